@@ -1,0 +1,204 @@
+"""Contour-to-stroke correspondence (paper 2.4 and an order-preserving successor).
+
+``normal_line_hits`` is the paper's fitting: each contour point moves to the nearest crossing
+of the line through it along its normal with the stroke. ``fit_contour_along_stroke`` is
+the default: it keeps the loop's order, pins every sharp stroke corner to a contour vertex
+and spreads the others along the stroke in proportion to their contour arc length.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .stroke import arc_lengths, point_at, polygon_area, segments_cross, turning_angles
+from .tolerances import CORNER_ANGLE_DEG
+
+
+@dataclass(frozen=True)
+class LineHits:
+    """Result of the paper's normal-line fitting.
+
+    hits : (k, 2) fitted positions (line crossing, or fallback)
+    hit : (k,) bool, True where the normal line crossed the stroke
+    fallbacks : number of points that used the fallback (nearest point on the stroke)
+    crossings : number of pairs of correspondence segments (point -> hit) that cross
+    """
+
+    hits: np.ndarray
+    hit: np.ndarray
+    fallbacks: int
+    crossings: int
+
+
+def nearest_on_polygon(Q: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest points on the closed polygon ``S`` to ``Q (k, 2)`` and their distances."""
+    A, B = S, np.roll(S, -1, axis=0)
+    d = B - A
+    t = np.einsum("ksj,sj->ks", Q[:, None, :] - A[None], d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300)
+    t = np.clip(t, 0, 1)
+    X = A[None] + t[..., None] * d[None]
+    dist = np.linalg.norm(X - Q[:, None, :], axis=2)
+    j = np.argmin(dist, axis=1)
+    k = np.arange(len(Q))
+    return X[k, j], dist[k, j]
+
+
+def correspondence_crossings(C: np.ndarray, H: np.ndarray) -> int:
+    """How many pairs of segments ``C_i -> H_i`` cross each other."""
+    if len(C) < 2:
+        return 0
+    hit = segments_cross(C[:, None], H[:, None], C[None], H[None])
+    return int(np.triu(hit, 1).sum())
+
+
+def normal_line_hits(C: np.ndarray, N: np.ndarray, S: np.ndarray) -> LineHits:
+    """The paper's fitting: intersect the line ``C_i + t N_i`` with the stroke segments.
+
+    The nearest crossing (smallest ``|t|``, either direction) wins; a line that misses the
+    stroke falls back to the nearest point on the stroke. Vectorised over points x segments.
+
+    Parameters
+    ----------
+    C : (k, 2) contour points, N : (k, 2) unit normals, S : (s, 2) closed stroke polygon
+    """
+    A, B = S, np.roll(S, -1, axis=0)
+    d = B - A  # (s, 2)
+    denom = N[:, None, 0] * d[None, :, 1] - N[:, None, 1] * d[None, :, 0]  # cross(N, d)
+    w = A[None] - C[:, None]  # (k, s, 2)
+    ok = np.abs(denom) > 1e-12
+    safe = np.where(ok, denom, 1.0)
+    t = (w[..., 0] * d[None, :, 1] - w[..., 1] * d[None, :, 0]) / safe
+    u = (w[..., 0] * N[:, None, 1] - w[..., 1] * N[:, None, 0]) / safe
+    valid = ok & (u >= 0) & (u <= 1)
+    score = np.where(valid, np.abs(t), np.inf)
+    j = np.argmin(score, axis=1)
+    k = np.arange(len(C))
+    hit = np.isfinite(score[k, j])
+    H = C + t[k, j][:, None] * N
+    if (~hit).any():
+        H[~hit] = nearest_on_polygon(C[~hit], S)[0]
+    return LineHits(hits=H, hit=hit, fallbacks=int((~hit).sum()), crossings=correspondence_crossings(C, H))
+
+
+@dataclass(frozen=True)
+class AlongStroke:
+    """Result of the order-preserving fitting.
+
+    targets : (k, 2) positions on the stroke, in the contour's order
+    params : (k,) arc-length fractions of each target along the stroke, oriented like the loop
+    corners : (q,) int, stroke vertex indices that are sharp corners
+    corner_vertices : (q,) int, which contour point (0..k-1) each corner is pinned to (-1: none)
+    offset : the rotation (arc-length fraction) aligning the contour with the stroke
+    """
+
+    targets: np.ndarray
+    params: np.ndarray
+    corners: np.ndarray
+    corner_vertices: np.ndarray
+    offset: float
+
+
+def _normalised(X: np.ndarray) -> np.ndarray:
+    Y = X - X.mean(0)
+    return Y / max(np.sqrt((Y**2).sum(1).mean()), 1e-300)
+
+
+def _circ(x: np.ndarray) -> np.ndarray:
+    """Signed circular difference in [-0.5, 0.5)."""
+    return (x + 0.5) % 1.0 - 0.5
+
+
+def _pin_corners(tau: np.ndarray, tc: np.ndarray) -> np.ndarray:
+    """Assign each corner param ``tc (q,)`` (sorted, in [0,1)) to a distinct contour point so
+    that the cyclic order is kept and ``sum (tau_p - tc_j)^2`` (circular) is minimal.
+
+    Dynamic programming over the loop cut in the largest gap between corners.
+    """
+    k, q = len(tau), len(tc)
+    gaps = np.diff(np.concatenate([tc, [tc[0] + 1]]))
+    g = int(np.argmax(gaps))
+    cut = tc[g] + gaps[g] / 2
+    tcr = np.sort((tc - cut) % 1.0)
+    cidx = np.argsort((tc - cut) % 1.0)
+    taur = (tau - cut) % 1.0
+    order = np.argsort(taur, kind="stable")
+    taus = taur[order]
+    cost = _circ(taus[None, :] - tcr[:, None]) ** 2  # (q, k)
+    D = np.full((q, k), np.inf)
+    arg = np.zeros((q, k), np.int64)
+    D[0] = cost[0]
+    for j in range(1, q):  # q corners: a handful
+        best = np.minimum.accumulate(D[j - 1])
+        run = np.arange(k)
+        # index of the running minimum of D[j-1][:p]
+        is_new = np.concatenate([[True], D[j - 1][1:] < best[:-1]])
+        barg = np.maximum.accumulate(np.where(is_new, run, 0))
+        D[j, 1:] = cost[j, 1:] + best[:-1]
+        arg[j, 1:] = barg[:-1]
+    p = np.empty(q, np.int64)
+    p[-1] = int(np.argmin(D[-1]))
+    for j in range(q - 1, 0, -1):
+        p[j - 1] = arg[j, p[j]]
+    pinned = np.full(q, -1)
+    pinned[cidx] = order[p]
+    return pinned
+
+
+def fit_contour_along_stroke(C: np.ndarray, S: np.ndarray, corner_deg: float = CORNER_ANGLE_DEG, offsets: int = 256) -> AlongStroke:
+    """Order-preserving correspondence of the contour loop ``C (k, 2)`` with the stroke ``S``.
+
+    1. Orient the stroke like the loop; parametrise both by arc-length fraction.
+    2. Rotation: the offset ``delta`` minimising ``sum_i |c_i - s(u_i + delta)|^2`` with both
+       curves centred and scaled to unit RMS radius (so offset and scaled strokes align).
+    3. Every stroke vertex turning by more than ``corner_deg`` is pinned to one contour
+       point by an order-preserving assignment (dynamic programming).
+    4. Between pinned points, contour points are spread along the stroke in proportion to
+       their contour arc length. Targets lie on the stroke, in the loop's order.
+    """
+    C = np.asarray(C, float)
+    S = np.asarray(S, float)
+    k = len(C)
+    reversed_ = np.sign(polygon_area(S)) != np.sign(polygon_area(C))
+    Sx = S[::-1].copy() if reversed_ else S
+    cum_s = arc_lengths(Sx)
+    cum_c = arc_lengths(C)
+    u = cum_c[:-1] / cum_c[-1]
+    Cn, Sn = _normalised(C), _normalised(Sx)
+
+    def cost(grid):
+        X = point_at(Sn, cum_s, (u[None, :] + grid[:, None]).ravel()).reshape(len(grid), k, 2)
+        return ((X - Cn[None]) ** 2).sum(axis=(1, 2))
+
+    coarse = np.arange(offsets) / offsets
+    best = float(coarse[np.argmin(cost(coarse))])
+    fine = best + np.arange(-10, 11) / (10 * offsets)  # refine around the coarse optimum
+    best = float(fine[np.argmin(cost(fine))]) % 1.0
+    tau = (u + best) % 1.0
+
+    corners_x = np.flatnonzero(turning_angles(Sx) > corner_deg)
+    if len(corners_x) > k:  # more corners than contour points: keep the sharpest
+        keep = np.argsort(-turning_angles(Sx)[corners_x])[:k]
+        corners_x = np.sort(corners_x[keep])
+    tc = cum_s[corners_x] / cum_s[-1]
+    params = tau.copy()
+    pinned = np.full(len(corners_x), -1)
+    if len(corners_x):
+        pinned = _pin_corners(tau, tc)
+        # piecewise-linear reparametrisation between pinned points, along contour arc length
+        order = np.argsort(pinned)
+        anchors, anchor_t = pinned[order], tc[order]
+        A = len(anchors)
+        for a in range(A):  # a handful of corners
+            i0, i1 = anchors[a], anchors[(a + 1) % A]
+            t0, t1 = anchor_t[a], anchor_t[(a + 1) % A]
+            span_i = (i1 - i0) % k or k
+            dt = (t1 - t0) % 1.0 or 1.0
+            idx = (i0 + np.arange(span_i)) % k
+            ell = (cum_c[idx] - cum_c[i0]) % cum_c[-1]
+            total = (cum_c[i1] - cum_c[i0]) % cum_c[-1] or cum_c[-1]
+            params[idx] = (t0 + dt * ell / total) % 1.0
+    targets = point_at(Sx, cum_s, params)
+    corners = (len(S) - 1 - corners_x) % len(S) if reversed_ else corners_x
+    return AlongStroke(targets=targets, params=params, corners=corners, corner_vertices=pinned, offset=best)

@@ -1,0 +1,116 @@
+"""How an example is judged (METHOD.md section 7): silhouette IoU and Hausdorff distance.
+
+Shapes are rasterised on a fine sample grid by signed edge crossings (winding numbers), so
+the union of thousands of projected triangles costs a few array operations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .fitting import nearest_on_polygon
+
+
+@dataclass(frozen=True)
+class Grid:
+    x0: float
+    y0: float
+    h: float
+    nx: int
+    ny: int
+
+
+def make_grid(points: np.ndarray, samples: int = 1200, margin: float = 0.05) -> Grid:
+    """A square-celled grid over the bounding box of ``points (k, 2)``, ``samples`` cells across
+    its longer side."""
+    lo, hi = points.min(0), points.max(0)
+    span = float(max(hi - lo)) or 1.0
+    lo = lo - margin * span
+    h = span * (1 + 2 * margin) / samples
+    nx = int(np.ceil((hi[0] - lo[0] + margin * span) / h)) + 1
+    ny = int(np.ceil((hi[1] - lo[1] + margin * span) / h)) + 1
+    return Grid(float(lo[0]), float(lo[1]), h, nx, ny)
+
+
+def winding(A: np.ndarray, B: np.ndarray, weight: np.ndarray, g: Grid) -> np.ndarray:
+    """Sum over directed edges ``A -> B`` of ``weight`` times their winding contribution at
+    every grid sample (sample centres at ``x0 + (c + 1/2) h``); ``(ny, nx) float``."""
+    ya = (A[:, 1] - g.y0) / g.h - 0.5
+    yb = (B[:, 1] - g.y0) / g.h - 0.5
+    xa = (A[:, 0] - g.x0) / g.h - 0.5
+    xb = (B[:, 0] - g.x0) / g.h - 0.5
+    lo = np.clip(np.ceil(np.minimum(ya, yb)), 0, g.ny).astype(np.int64)
+    hi = np.clip(np.ceil(np.maximum(ya, yb)), 0, g.ny).astype(np.int64)
+    count = hi - lo
+    e = np.repeat(np.arange(len(A)), count)
+    r = lo[e] + (np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count))
+    dy = yb[e] - ya[e]
+    x = xa[e] + (r - ya[e]) * (xb[e] - xa[e]) / dy
+    c = np.clip(np.floor(x).astype(np.int64) + 1, 0, g.nx)
+    sign = np.where(dy > 0, 1.0, -1.0) * weight[e]
+    acc = np.bincount(r * (g.nx + 1) + c, weights=sign, minlength=g.ny * (g.nx + 1)).reshape(g.ny, g.nx + 1)
+    return np.cumsum(acc, axis=1)[:, : g.nx]
+
+
+def polygon_mask(S: np.ndarray, g: Grid) -> np.ndarray:
+    """Samples inside the closed polygon ``S`` (non-zero winding)."""
+    w = winding(S, np.roll(S, -1, axis=0), np.ones(len(S)), g)
+    return np.abs(w) > 0.5
+
+
+def triangles_mask(P: np.ndarray, F: np.ndarray, g: Grid) -> np.ndarray:
+    """Samples covered by the union of the 2D triangles ``(P, F)``, whatever their orientation."""
+    a, b, c = P[F[:, 0]], P[F[:, 1]], P[F[:, 2]]
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    s = np.sign(area)
+    A = np.concatenate([a, b, c])
+    B = np.concatenate([b, c, a])
+    w = winding(A, B, np.tile(s, 3), g)
+    return np.abs(w) > 0.5
+
+
+def _boundary_samples(M: np.ndarray, g: Grid) -> np.ndarray:
+    pad = np.pad(M, 1)
+    inner = pad[1:-1, 1:-1] & pad[:-2, 1:-1] & pad[2:, 1:-1] & pad[1:-1, :-2] & pad[1:-1, 2:]
+    r, c = np.nonzero(M & ~inner)
+    return np.column_stack([g.x0 + (c + 0.5) * g.h, g.y0 + (r + 0.5) * g.h])
+
+
+def _densify(S: np.ndarray, h: float) -> np.ndarray:
+    A, B = S, np.roll(S, -1, axis=0)
+    k = np.maximum(1, np.ceil(np.linalg.norm(B - A, axis=1) / h).astype(int))
+    e = np.repeat(np.arange(len(S)), k)
+    t = (np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k)) / k[e]
+    return A[e] + t[:, None] * (B[e] - A[e])
+
+
+@dataclass(frozen=True)
+class Silhouette:
+    """iou; hausdorff (pixels) and hausdorff_rel (over the stroke's bounding-box diagonal)."""
+
+    iou: float
+    hausdorff: float
+    hausdorff_rel: float
+
+
+def silhouette_fidelity(P: np.ndarray, F: np.ndarray, S: np.ndarray, samples: int = 1200) -> Silhouette:
+    """Compare the union of projected triangles ``(P, F)`` with the stroke polygon ``S``."""
+    used = P[np.unique(F)]
+    g = make_grid(np.concatenate([used, S]), samples=samples)
+    Ms = triangles_mask(P, F, g)
+    Mk = polygon_mask(S, g)
+    union = np.sum(Ms | Mk)
+    iou = float(np.sum(Ms & Mk) / union) if union else 0.0
+    B = _boundary_samples(Ms, g)
+    diag = float(np.linalg.norm(S.max(0) - S.min(0)))
+    if len(B) == 0:
+        return Silhouette(iou, np.inf, np.inf)
+    d1 = 0.0
+    for s in range(0, len(B), 4096):
+        d1 = max(d1, float(nearest_on_polygon(B[s : s + 4096], S)[1].max()))
+    d2 = float(cKDTree(B).query(_densify(S, g.h))[0].max())
+    hd = max(d1, d2)
+    return Silhouette(iou, hd, hd / diag)

@@ -1,0 +1,106 @@
+"""Strokes: closed polylines in pixel coordinates (paper 2.3)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .tolerances import STROKE_DUPLICATE_PX, STROKE_MIN_REL_AREA
+
+
+class StrokeError(ValueError):
+    """A stroke that cannot define an outline."""
+
+
+def polygon_area(S: np.ndarray) -> float:
+    """Signed shoelace area of the closed polygon ``S (s, 2)``."""
+    x, y = S[:, 0], S[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def segments_cross(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """Proper crossings of segments ``A-B`` with ``C-D`` (broadcasting over leading axes)."""
+
+    def orient(p, q, r):
+        return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
+
+    d1, d2 = orient(C, D, A), orient(C, D, B)
+    d3, d4 = orient(A, B, C), orient(A, B, D)
+    return (d1 * d2 < 0) & (d3 * d4 < 0)
+
+
+def self_crossings(S: np.ndarray, closed: bool = True, chunk: int = 512) -> int:
+    """Number of pairs of non-adjacent segments of the polyline ``S`` that cross."""
+    S = np.asarray(S, float)
+    A = S
+    B = np.roll(S, -1, axis=0) if closed else S[1:]
+    A = A[: len(B)]
+    s = len(A)
+    total = 0
+    for i0 in range(0, s, chunk):
+        i = np.arange(i0, min(s, i0 + chunk))[:, None]
+        j = np.arange(s)[None, :]
+        hit = segments_cross(A[i], B[i], A[j], B[j])
+        adjacent = (np.abs(i - j) <= 1) | (closed & (np.abs(i - j) == s - 1))
+        total += int(np.sum(hit & ~adjacent & (j > i)))
+    return total
+
+
+def close_stroke(points) -> np.ndarray:
+    """Validate a stroke and return it as a closed polygon ``(s, 2)`` without repeated points.
+
+    The last point is joined to the first. Raises :class:`StrokeError` for non-finite
+    values, fewer than 3 distinct points, (near-)zero area, or self-intersection.
+    """
+    S = np.asarray(points, dtype=np.float64)
+    if S.ndim != 2 or S.shape[1] != 2:
+        raise StrokeError(f"stroke points must be a list of [x, y] pairs, got shape {S.shape}")
+    if not np.isfinite(S).all():
+        raise StrokeError("stroke has non-finite coordinates")
+    keep = np.ones(len(S), bool)
+    keep[1:] = np.linalg.norm(np.diff(S, axis=0), axis=1) > STROKE_DUPLICATE_PX
+    S = S[keep]
+    if len(S) > 1 and np.linalg.norm(S[-1] - S[0]) <= STROKE_DUPLICATE_PX:
+        S = S[:-1]
+    if len(np.unique(np.round(S / STROKE_DUPLICATE_PX), axis=0)) < 3:
+        raise StrokeError(f"stroke needs at least 3 distinct points, got {len(S)}")
+    # drop collinear interior points of straight runs (they carry no shape)
+    prev, nxt = np.roll(S, 1, axis=0), np.roll(S, -1, axis=0)
+    cross = (S[:, 0] - prev[:, 0]) * (nxt[:, 1] - prev[:, 1]) - (S[:, 1] - prev[:, 1]) * (nxt[:, 0] - prev[:, 0])
+    span = np.linalg.norm(nxt - prev, axis=1)
+    between = np.einsum("ij,ij->i", S - prev, nxt - S) > 0
+    straight = (np.abs(cross) <= 1e-9 * np.maximum(span, 1e-300) ** 2) & between
+    if (~straight).sum() >= 3:
+        S = S[~straight]
+    extent = S.max(0) - S.min(0)
+    area = polygon_area(S)
+    if abs(area) <= STROKE_MIN_REL_AREA * max(extent[0] * extent[1], 1e-300) or min(extent) <= STROKE_DUPLICATE_PX:
+        raise StrokeError(f"stroke encloses (near-)zero area ({abs(area):.3g} px^2)")
+    n = self_crossings(S)
+    if n:
+        raise StrokeError(f"stroke crosses itself ({n} crossing{'s' if n > 1 else ''}); draw a simple outline")
+    return S
+
+
+def arc_lengths(S: np.ndarray) -> np.ndarray:
+    """Cumulative arc length at each vertex of the closed polygon ``S`` and the total, ``(s + 1,)``."""
+    seg = np.linalg.norm(np.roll(S, -1, axis=0) - S, axis=1)
+    return np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def point_at(S: np.ndarray, cum: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Points at arc-length fractions ``t`` (any real, taken mod 1) along the closed polygon."""
+    total = cum[-1]
+    u = np.mod(np.asarray(t, float), 1.0) * total
+    i = np.clip(np.searchsorted(cum, u, side="right") - 1, 0, len(S) - 1)
+    seg = cum[i + 1] - cum[i]
+    w = np.where(seg > 0, (u - cum[i]) / np.where(seg > 0, seg, 1), 0.0)
+    return S[i] + w[:, None] * (S[(i + 1) % len(S)] - S[i])
+
+
+def turning_angles(S: np.ndarray) -> np.ndarray:
+    """Absolute turning angle (degrees) at each vertex of the closed polygon."""
+    d_in = S - np.roll(S, 1, axis=0)
+    d_out = np.roll(S, -1, axis=0) - S
+    cross = d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0]
+    dot = np.einsum("ij,ij->i", d_in, d_out)
+    return np.degrees(np.abs(np.arctan2(cross, dot)))
