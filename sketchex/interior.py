@@ -118,11 +118,12 @@ class TetArap:
         return self.V + self.lap.solve(None, disp)
 
     def solve(self, X_surface: np.ndarray, tol: float = 1e-5, max_iter: int = 200) -> InteriorResult:
+        """Harmonic start, then up to ``max_iter`` ARAP iterations (0: the harmonic extension)."""
         X = self.harmonic(X_surface)
         X0 = X.copy()
         diag = max(float(np.linalg.norm(self.V.max(0) - self.V.min(0))), 1e-300)
         it, res = 0, 0.0
-        if len(self.lap.free):
+        if len(self.lap.free) and max_iter > 0:
             res = np.inf
             for it in range(1, max_iter + 1):
                 cur = (self.D @ X).reshape(-1, 6, 3)

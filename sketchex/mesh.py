@@ -154,17 +154,29 @@ def make_mesh(V, T, source: str = "") -> TetMesh:
 # ----------------------------------------------------------------------------- file I/O
 
 
+def _meshio_read(path: Path):
+    """``meshio.read`` with its failures (exceptions, even ``sys.exit``, and console noise) as one MeshError."""
+    import contextlib
+    import io
+
+    import meshio
+
+    try:
+        with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+            return meshio.read(path)
+    except (Exception, SystemExit) as exc:  # meshio raises many types, and exits on unknown formats
+        detail = str(exc).splitlines()[0] if str(exc) and not isinstance(exc, SystemExit) else "unknown or corrupt format"
+        raise MeshError(f"{path}: cannot read mesh ({detail})") from None
+
+
 def load_mesh(path) -> TetMesh:
     """Read any tetrahedral mesh meshio reads (``.msh``, ``.vtu``, ``.vtk``, ``.mesh``, ``.ele``...)."""
     import meshio
 
     path = Path(path)
-    if not path.exists():
+    if not path.is_file():
         raise MeshError(f"{path}: mesh file not found")
-    try:
-        m = meshio.read(path)
-    except Exception as exc:  # meshio raises many types for unreadable files
-        raise MeshError(f"{path}: cannot read mesh ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no detail'})") from None
+    m = _meshio_read(path)
     tets = [c.data for c in m.cells if c.type == "tetra"]
     if not tets:
         kinds = ", ".join(sorted({c.type for c in m.cells})) or "none"
@@ -189,12 +201,7 @@ def load_points(path, n: int) -> np.ndarray:
         except (ValueError, IndexError):
             raise MeshError(f"{path}: not a readable tetgen .node file") from None
     else:
-        import meshio
-
-        try:
-            data = np.asarray(meshio.read(path).points, dtype=np.float64)
-        except Exception as exc:
-            raise MeshError(f"{path}: cannot read mesh ({type(exc).__name__})") from None
+        data = np.asarray(_meshio_read(path).points, dtype=np.float64)
     if data.shape != (n, 3):
         raise MeshError(f"{path}: has {data.shape[0]} points, the mesh has {n}")
     if not np.isfinite(data).all():

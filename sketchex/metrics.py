@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import binary_fill_holes
 from scipy.spatial import cKDTree
 
 from .fitting import nearest_on_polygon
@@ -48,7 +49,12 @@ def winding(A: np.ndarray, B: np.ndarray, weight: np.ndarray, g: Grid) -> np.nda
     e = np.repeat(np.arange(len(A)), count)
     r = lo[e] + (np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count))
     dy = yb[e] - ya[e]
-    x = xa[e] + (r - ya[e]) * (xb[e] - xa[e]) / dy
+    # interpolate from the lower end, so an edge shared by two triangles crosses each row at
+    # bit-identical x whichever way it is directed
+    low = ya[e] <= yb[e]
+    x0, y0 = np.where(low, xa[e], xb[e]), np.where(low, ya[e], yb[e])
+    x1, y1 = np.where(low, xb[e], xa[e]), np.where(low, yb[e], ya[e])
+    x = x0 + (r - y0) * (x1 - x0) / (y1 - y0)
     c = np.clip(np.floor(x).astype(np.int64) + 1, 0, g.nx)
     sign = np.where(dy > 0, 1.0, -1.0) * weight[e]
     acc = np.bincount(r * (g.nx + 1) + c, weights=sign, minlength=g.ny * (g.nx + 1)).reshape(g.ny, g.nx + 1)
@@ -97,10 +103,14 @@ class Silhouette:
 
 
 def silhouette_fidelity(P: np.ndarray, F: np.ndarray, S: np.ndarray, samples: int = 1200) -> Silhouette:
-    """Compare the union of projected triangles ``(P, F)`` with the stroke polygon ``S``."""
+    """Compare the union of projected triangles ``(P, F)`` with the stroke polygon ``S``.
+
+    The stroke is an outline, so holes of the silhouette (a torus seen from above) are
+    filled before comparing: only the outer outline is judged.
+    """
     used = P[np.unique(F)]
     g = make_grid(np.concatenate([used, S]), samples=samples)
-    Ms = triangles_mask(P, F, g)
+    Ms = binary_fill_holes(triangles_mask(P, F, g))
     Mk = polygon_mask(S, g)
     union = np.sum(Ms | Mk)
     iou = float(np.sum(Ms & Mk) / union) if union else 0.0

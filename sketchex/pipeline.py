@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .arap2d import Arap2D, count_folds
+from .arap2d import Arap2D, count_folds, folded
 from .camera import Camera
 from .contour import Loops, contour_loops, contour_normals, edge_on, front_facing, loop_areas, points_in_triangles, signed_areas_2d
 from .fitting import correspondence_crossings, fit_contour_along_stroke, normal_line_hits
@@ -29,7 +29,7 @@ from .interior import InteriorResult, MassSpring, TetArap
 from .mesh import TetMesh, signed_volumes
 from .metrics import silhouette_fidelity
 from .stroke import close_stroke, self_crossings
-from .tolerances import CORNER_ANGLE_DEG, STRAIGHT_CONTOUR_DEG
+from .tolerances import CORNER_ANGLE_DEG, EDGE_ON_REL_AREA, STRAIGHT_CONTOUR_DEG
 from .untangle import untangle
 from .warp2d import warp_points
 
@@ -45,6 +45,7 @@ class Options:
     corner_deg: float = CORNER_ANGLE_DEG
     arap_iterations: int = 200
     arap_tol: float = 1e-5
+    interior: str = "harmonic"  # improved method: "harmonic" or "arap" (volumetric ARAP after it)
     interior_tol: float = 1e-5
     interior_max_iter: int = 500
     spring_tol: float = 1e-6
@@ -53,6 +54,8 @@ class Options:
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.interior not in ("harmonic", "arap"):
+            raise ValueError(f"interior must be 'harmonic' or 'arap', got {self.interior!r}")
 
 
 # ----------------------------------------------------------------------------- per mesh
@@ -182,6 +185,72 @@ class Example:
     seconds: dict
 
 
+def _flatten_turned_ears(P: np.ndarray, F: np.ndarray, handles: np.ndarray, fitted: np.ndarray, protected: np.ndarray, rounds: int = 10) -> tuple[np.ndarray, int]:
+    """Fitted handle positions in which no all-handle triangle is turned over.
+
+    A triangle spanning three silhouette points straddles the contour; where the stroke is
+    concave, points placed in order on it turn such triangles over. Each run of handles
+    spanned by turned triangles is put on the chord between the run's ends (split at pinned
+    corners): the triangles are then seen edge-on, as triangles on the contour generator
+    should be, and the outline moves by at most the chord's sagitta.
+    """
+    n, k = len(P), len(handles)
+    pos = np.full(n, -1)
+    pos[handles] = np.arange(k)
+    Fb = F[(pos[F] >= 0).all(axis=1)]
+    fitted = fitted.copy()
+    moved = np.zeros(k, bool)
+    if len(Fb) == 0:
+        return fitted, 0
+    rest = signed_areas_2d(P, Fb)
+    diag = float(np.linalg.norm(P[handles].max(0) - P[handles].min(0)))
+    eps = EDGE_ON_REL_AREA * diag**2
+    corner = np.zeros(k, bool)
+    corner[pos[protected]] = True
+    for _ in range(rounds):  # a flattened run can turn a neighbour over: merge and repeat
+        Q = np.zeros((n, 2))
+        Q[handles] = fitted
+        turned = folded(Q, Fb, rest, eps)
+        if not turned.any():
+            break
+        mark = np.zeros(k, bool)  # loop positions inside some turned triangle's span
+        for p in np.sort(pos[Fb[turned]], axis=1):  # a handful of triangles
+            gaps = np.diff(np.concatenate([p, [p[0] + k]]))
+            g = int(np.argmax(gaps))
+            start = p[(g + 1) % 3]  # the span is the complement of the largest gap
+            mid = p[(g + 2) % 3]
+            if corner[mid]:
+                # a pinned corner in the middle (a concave corner): the nearer neighbour joins it
+                ends = [p[(g + 1) % 3], p[g]]
+                near = min(ends, key=lambda q: float(np.linalg.norm(fitted[q] - fitted[mid])))
+                fitted[near] = fitted[mid]
+                moved[near] = True
+                continue
+            span = k - int(gaps.max())
+            mark[(start + np.arange(span + 1)) % k] = True
+        # runs of marked positions, cut at corners, flattened onto their end-to-end chord
+        idx = np.flatnonzero(mark)
+        if len(idx) == k:
+            break  # everything turned: nothing sensible to flatten onto
+        first = int(np.flatnonzero(~mark)[0])
+        order = (first + np.arange(k)) % k
+        run = []
+        for q in list(order) + [first]:  # one pass around the loop
+            if mark[q] and not (corner[q] and len(run) > 1):
+                run.append(q)
+                continue
+            if corner[q] and mark[q]:
+                run.append(q)
+            if len(run) >= 3:
+                A, B = fitted[run[0]], fitted[run[-1]]
+                inner = np.array(run[1:-1])
+                t = np.clip((fitted[inner] - A) @ (B - A) / max(float((B - A) @ (B - A)), 1e-300), 0, 1)
+                fitted[inner] = A + t[:, None] * (B - A)
+                moved[inner] = True
+            run = [q] if (corner[q] and mark[q]) else []
+    return fitted, int(moved.sum())
+
+
 def _side_folds(U: np.ndarray, P: np.ndarray, side: Side, eps: float) -> int:
     return count_folds(U, side.F, signed_areas_2d(P, side.F), eps) if len(side.F) else 0
 
@@ -218,8 +287,9 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
         stats["corners"] = 0
     else:
         fit = fit_contour_along_stroke(P[vp.handles], S, options.corner_deg)
-        handles = vp.handles
-        fitted = fit.targets
+        handles, fitted = vp.handles, fit.targets
+        fitted, flattened = _flatten_turned_ears(P, mesh.F, handles, fitted, handles[fit.corner_vertices[fit.corner_vertices >= 0]])
+        stats["flattened_contour_triangles"] = flattened
         Q[handles] = fitted
         stats["corners"] = int(len(fit.corners))
         stats["corners_pinned"] = int(np.sum(fit.corner_vertices >= 0))
@@ -250,13 +320,14 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
         W = P.copy()
         W[sv] = warp_points(P[sv], P[handles], fitted)
         W[handles] = fitted
-        r = vp.arap.refine(W, Q, iterations=options.arap_iterations, tol=options.arap_tol)
+        arap = vp.arap
+        r = arap.refine(W, Q, iterations=options.arap_iterations, tol=options.arap_tol)
         U, U1, folds1, arap_iters = r.U, r.U1, r.folds_step1, r.iterations
         if r.folds:
             movable = np.zeros(len(P), bool)
-            movable[vp.arap.free] = True
-            ut = untangle(U, vp.F, P, movable, ignore=np.abs(vp.arap.rest_area) <= vp.arap.eps_area)
-            r = vp.arap.refine(ut.X, Q, iterations=options.arap_iterations, tol=options.arap_tol)
+            movable[arap.free] = True
+            ut = untangle(U, vp.F, P, movable, ignore=np.abs(arap.rest_area) <= arap.eps_area)
+            r = arap.refine(ut.X, Q, iterations=options.arap_iterations, tol=options.arap_tol)
             U = r.U
             stats["untangled_2d"] = {"folds_before": ut.before, "vertices_moved": ut.free, "rounds": ut.rounds}
     stats["folds_step1"] = int(folds1)
@@ -281,14 +352,30 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
         ir = mp.interior.solve(Xs, tol=options.spring_tol, max_iter=options.spring_max_iter)
         stats["interior"] = "mass-spring"
     else:
-        ir = mp.interior.solve(Xs, tol=options.interior_tol, max_iter=options.interior_max_iter)
-        stats["interior"] = "harmonic + volumetric ARAP"
+        arap = options.interior == "arap"
+        ir = mp.interior.solve(Xs, tol=options.interior_tol, max_iter=options.interior_max_iter if arap else 0)
+        stats["interior"] = "harmonic + volumetric ARAP" if arap else "harmonic"
         if ir.inverted:
             movable = np.zeros(mesh.n, bool)
             movable[mesh.interior_vertices] = True
             ut = untangle(ir.X, mesh.T, mesh.V, movable)
             stats["untangled_3d"] = {"inverted_before": ut.before, "vertices_moved": ut.free, "rounds": ut.rounds}
+            if ut.after:
+                # tets the interior cannot mend (all four vertices on the surface, say): let
+                # the nearby free surface vertices slide in their depth plane (view x, y)
+                cam = vp.camera
+                Xv, Vv = cam.to_view(ut.X), cam.to_view(mesh.V)
+                dof = np.zeros((mesh.n, 3), bool)
+                dof[mesh.interior_vertices] = True
+                bad_v = np.unique(mesh.T[signed_volumes(ut.X, mesh.T) <= 0])
+                slide = np.setdiff1d(bad_v, handles)
+                slide = slide[np.isin(slide, mesh.surface_vertices)]
+                dof[slide, :2] = True
+                ut2 = untangle(Xv, mesh.T, Vv, dof)
+                ut = type(ut)(cam.from_view(ut2.X), ut.before, ut2.after, ut.rounds + ut2.rounds, ut.free + ut2.free)
+                stats["untangled_3d"]["surface_vertices_slid"] = int(len(slide))
             ir = InteriorResult(ut.X, ir.X_init, ir.iterations, ir.residual, ir.converged, int(np.sum(signed_volumes(ut.X, mesh.T) <= 0)))
+            stats["interior"] += " + untangling"
     X = ir.X
     stats.update(interior_iterations=ir.iterations, interior_residual=ir.residual, interior_converged=bool(ir.converged), inverted_tets=ir.inverted)
     sec["interior"] = time.perf_counter() - t

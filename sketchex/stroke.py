@@ -71,13 +71,13 @@ def close_stroke(points) -> np.ndarray:
     straight = (np.abs(cross) <= 1e-9 * np.maximum(span, 1e-300) ** 2) & between
     if (~straight).sum() >= 3:
         S = S[~straight]
+    n = self_crossings(S)
+    if n:
+        raise StrokeError(f"stroke crosses itself ({n} crossing{'s' if n > 1 else ''}); draw a simple outline")
     extent = S.max(0) - S.min(0)
     area = polygon_area(S)
     if abs(area) <= STROKE_MIN_REL_AREA * max(extent[0] * extent[1], 1e-300) or min(extent) <= STROKE_DUPLICATE_PX:
         raise StrokeError(f"stroke encloses (near-)zero area ({abs(area):.3g} px^2)")
-    n = self_crossings(S)
-    if n:
-        raise StrokeError(f"stroke crosses itself ({n} crossing{'s' if n > 1 else ''}); draw a simple outline")
     return S
 
 

@@ -34,7 +34,9 @@ def _edges(X: np.ndarray, S: np.ndarray) -> np.ndarray:
 
 
 def _det(M: np.ndarray) -> np.ndarray:
-    return np.linalg.det(M) if M.shape[-1] == 3 else M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0]
+    if M.shape[-1] == 2:
+        return M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0]
+    return np.einsum("mi,mi->m", M[:, :, 0], np.cross(M[:, :, 1], M[:, :, 2]))
 
 
 def _cof(J: np.ndarray) -> np.ndarray:
@@ -56,13 +58,19 @@ def untangle(X: np.ndarray, S: np.ndarray, X_rest: np.ndarray, movable: np.ndarr
     Parameters
     ----------
     X : (n, d) current positions; S : (m, d + 1) simplices; X_rest : (n, d) rest positions
-    movable : (n,) bool, vertices allowed to move (handles and fixed vertices are False)
+    movable : (n,) bool, vertices allowed to move (handles and fixed vertices are False),
+        or (n, d) bool, which coordinates of which vertices may move
     rings : how many element rings around the inverted elements are freed
     ignore : (m,) bool, elements that take no part (e.g. edge-on at rest)
     """
     X = np.asarray(X, float).copy()
     d = X.shape[1]
+    dof = np.asarray(movable, bool)
+    if dof.ndim == 1:
+        dof = np.repeat(dof[:, None], d, axis=1)
+    movable = dof.any(axis=1)
     keep = np.ones(len(S), bool) if ignore is None else ~ignore
+    S_all = S[keep]
     keep &= movable[S].any(axis=1)  # an element nothing can move is not ours to fix
     S = S[keep]
     R = _edges(X_rest, S)
@@ -70,8 +78,9 @@ def untangle(X: np.ndarray, S: np.ndarray, X_rest: np.ndarray, movable: np.ndarr
     rest_sign = np.sign(detR)
     bad = inverted(X, S, rest_sign)
     before = int(bad.sum())
+    stuck = int(inverted(X, S_all, np.sign(_det(_edges(X_rest, S_all)))).sum()) - before  # nothing can move them
     if before == 0:
-        return UntangleResult(X, 0, 0, 0, 0)
+        return UntangleResult(X, stuck, stuck, 0, 0)
     Rinv = np.linalg.inv(R)
     vol = np.abs(detR)
     vol = vol / vol.mean()
@@ -85,19 +94,35 @@ def untangle(X: np.ndarray, S: np.ndarray, X_rest: np.ndarray, movable: np.ndarr
     free &= movable
     fidx = np.flatnonzero(free)
     if len(fidx) == 0:
-        return UntangleResult(X, before, before, 0, 0)
+        return UntangleResult(X, before + stuck, before + stuck, 0, 0)
     act = np.flatnonzero((inc @ free.astype(float)) > 0)
     Sa, Ria, va = S[act], Rinv[act], vol[act]
+    # d E / d x_free = Gt @ (d E / d edge columns): column k of element e is x_{S[e,k+1]} - x_{S[e,0]}
     pos = np.full(n, -1)
     pos[fidx] = np.arange(len(fidx))
+    ma = len(act)
+    rows = np.concatenate([pos[Sa[:, k + 1]] for k in range(d)] + [pos[Sa[:, 0]]] * d)
+    cols = np.concatenate([np.arange(ma) * d + k for k in range(d)] * 2)
+    vals = np.concatenate([np.ones(d * ma), -np.ones(d * ma)])
+    ok = rows >= 0
+    Gt = sp.csr_matrix((vals[ok], (rows[ok], cols[ok])), shape=(len(fidx), ma * d))
+
+    sub = dof[fidx]  # free coordinates of the free vertices
+
+    def place(z):
+        Y = X.copy()
+        Yf = Y[fidx]
+        Yf[sub] = z
+        Y[fidx] = Yf
+        return Y
 
     def energy(z, eps):
-        Y = X.copy()
-        Y[fidx] = z.reshape(-1, d)
+        Y = place(z)
         J = _edges(Y, Sa) @ Ria
         D = _det(J)
         root = np.sqrt(eps * eps + D * D)
-        chi = 0.5 * (D + root)
+        # (D + root) / 2 without cancellation for D << 0
+        chi = np.where(D >= 0, 0.5 * (D + root), 0.5 * eps * eps / (root - np.minimum(D, 0)))
         dchi = 0.5 * (1 + D / root)
         tr = np.einsum("mij,mij->m", J, J)
         f = tr / chi ** (2 / d)
@@ -107,18 +132,14 @@ def untangle(X: np.ndarray, S: np.ndarray, X_rest: np.ndarray, movable: np.ndarr
         dE_dD = (1 - theta) * (-(2 / d) * tr * chi ** (-2 / d - 1) * dchi) + theta * (2 * D / chi - (D * D + 1) * dchi / chi**2)
         dE_dJ = va[:, None, None] * ((1 - theta) * 2 * J / chi[:, None, None] ** (2 / d) + dE_dD[:, None, None] * C)
         G = dE_dJ @ np.swapaxes(Ria, 1, 2)  # d E / d (edge matrix), columns = x_k - x_0
-        grad = np.zeros((n, d))
-        for k in range(d):
-            np.add.at(grad, Sa[:, k + 1], G[:, :, k])
-            np.add.at(grad, Sa[:, 0], -G[:, :, k])
-        return E, grad[fidx].ravel()
+        # G[e, :, k] is the gradient w.r.t. edge column k of element e
+        return E, (Gt @ np.swapaxes(G, 1, 2).reshape(ma * d, d))[sub]
 
     def min_det(z):
-        Y = X.copy()
-        Y[fidx] = z.reshape(-1, d)
+        Y = place(z)
         return float((_det(_edges(Y, Sa)) * rest_sign[act] / np.abs(detR[act])).min())
 
-    z = X[fidx].ravel()
+    z = X[fidx][sub]
     Dm = min_det(z)
     eps = max(1e-3, 2 * abs(min(Dm, 0.0)))
     rounds = 0
@@ -130,6 +151,6 @@ def untangle(X: np.ndarray, S: np.ndarray, X_rest: np.ndarray, movable: np.ndarr
         if Dm > 0 and rounds >= 2:
             break
         eps = max(1e-12, 0.5 * 0.5 * (Dm + np.sqrt(eps * eps + Dm * Dm))) if Dm < 0 else eps * 0.5
-    X[fidx] = z.reshape(-1, d)
-    after = int(inverted(X, S, rest_sign).sum())
-    return UntangleResult(X, before, after, rounds, len(fidx))
+    X = place(z)
+    after = int(inverted(X, S_all, np.sign(_det(_edges(X_rest, S_all)))).sum())
+    return UntangleResult(X, before + stuck, after, rounds, len(fidx))

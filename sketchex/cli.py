@@ -1,0 +1,122 @@
+"""The ``sketchex`` command line (Typer). Thin: parse, call the runner, report."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=False, help="Sketch a 2D outline over a tet mesh, get a 3D example shape, simulate with it.", pretty_exceptions_enable=False)
+
+DEFAULT_OUT = Path("runs")
+
+
+def _fail(msg: str, code: int = 1):
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+def _user_errors():
+    from .camera import CameraError
+    from .experiment import ConfigError
+    from .mesh import MeshError
+    from .runner import RunError
+    from .stroke import StrokeError
+
+    return (ConfigError, MeshError, CameraError, StrokeError, RunError)
+
+
+def _load(path: Optional[Path]):
+    from .experiment import PAPER_EXPERIMENT, experiment_from_dict, load_experiment
+
+    if path is None:
+        return experiment_from_dict(PAPER_EXPERIMENT, "built-in paper experiment")
+    return load_experiment(path)
+
+
+class _Bar:
+    """A rich progress bar fed by the runner's (task, done, total) callback."""
+
+    def __init__(self):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self.p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), transient=True, disable=not sys.stderr.isatty())
+        self.tasks = {}
+
+    def __enter__(self):
+        self.p.__enter__()
+        return self
+
+    def __exit__(self, *a):
+        self.p.__exit__(*a)
+
+    def __call__(self, task: str, done: int, total: int):
+        if task not in self.tasks:
+            self.tasks[task] = self.p.add_task(task, total=total)
+        self.p.update(self.tasks[task], completed=done, total=total)
+
+
+@app.callback()
+def main(verbose: bool = typer.Option(False, "--verbose", "-v", help="log what the library does")):
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+
+
+@app.command()
+def run(
+    experiment: Optional[Path] = typer.Argument(None, help="experiment TOML; omitted: the paper's experiment (sphere, front view, triangle)"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="output folder (default: runs/<experiment name>)"),
+    force: bool = typer.Option(False, "--force", help="replace an existing output folder"),
+    record: bool = typer.Option(True, "--record/--no-record", help="write recording.rrd (Rerun)"),
+):
+    """Generate the examples of an experiment and write them with metrics into a run folder."""
+    from .runner import run as run_experiment
+
+    try:
+        exp = _load(experiment)
+        out = out or DEFAULT_OUT / exp.name
+        with _Bar() as bar:
+            res = run_experiment(exp, out, force=force, progress=bar, record=record)
+    except _user_errors() as exc:
+        _fail(str(exc))
+    for name, st in res.metrics["strokes"].items():
+        typer.echo(
+            f"{name}: IoU {st['iou']:.4f}, Hausdorff {100 * st['hausdorff_rel']:.2f}% of stroke diagonal, "
+            f"{st['folds']} folded triangles, {st['inverted_tets']} inverted tets, {1000 * st['seconds']['total']:.1f} ms"
+        )
+    typer.echo(f"wrote {out}")
+
+
+@app.command()
+def validate(experiment: Path = typer.Argument(..., help="experiment TOML to check")):
+    """Check an experiment file (schema, views, strokes, mesh) without running it."""
+    from .stroke import close_stroke
+
+    try:
+        exp = _load(experiment)
+        mesh = exp.load_mesh()
+        for i, s in enumerate(exp.strokes):
+            try:
+                close_stroke(s.points)
+            except ValueError as exc:
+                raise _user_errors()[0](f"{experiment}: strokes[{i}] ({s.name!r}): {exc}") from None
+        for v in exp.views:
+            v.camera().project(mesh.V)
+    except _user_errors() as exc:
+        _fail(str(exc))
+    typer.echo(f"{experiment}: ok ({mesh.n} vertices, {mesh.m} tets, {len(exp.views)} views, {len(exp.strokes)} strokes)")
+
+
+@app.command()
+def schema():
+    """Print the experiment file's JSON schema (for editor completion)."""
+    from .experiment import Experiment
+
+    typer.echo(json.dumps(Experiment.model_json_schema(), indent=2))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

@@ -1,0 +1,211 @@
+"""The experiment file: a TOML document validated by Pydantic (unknown keys are errors).
+
+Paths inside the file are relative to the file. ``load_experiment`` returns a frozen
+:class:`Experiment`; every error is a :class:`ConfigError` with one line naming the file and key.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
+
+from . import mesh as mesh_mod
+from .camera import Camera, CameraError
+from .pipeline import Options
+
+
+class ConfigError(ValueError):
+    """A bad experiment file, with a one-line message."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+Vec3 = tuple[float, float, float]
+
+PRIMITIVE_KEYS = {
+    "sphere": {"resolution", "radius"},
+    "peanut": {"resolution", "waist"},
+    "box": {"size", "cells"},
+    "torus": {"major", "minor", "segments", "cross"},
+}
+
+
+class MeshSpec(_Model):
+    """The rest mesh: a file meshio reads (``path``) or a built-in ``primitive``."""
+
+    path: Optional[str] = Field(None, description="tetrahedral mesh file, relative to the experiment file")
+    primitive: Optional[Literal["sphere", "box", "torus", "peanut"]] = Field(None, description="built-in mesh")
+    resolution: Optional[int] = Field(None, ge=1, le=40, description="sphere/peanut: number of point shells (1 = the paper's ~220-tet sphere)")
+    radius: Optional[float] = Field(None, gt=0)
+    waist: Optional[float] = Field(None, ge=0, lt=1)
+    size: Optional[Vec3] = None
+    cells: Optional[tuple[int, int, int]] = None
+    major: Optional[float] = Field(None, gt=0)
+    minor: Optional[float] = Field(None, gt=0)
+    segments: Optional[int] = Field(None, ge=3)
+    cross: Optional[int] = Field(None, ge=1)
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        if (self.path is None) == (self.primitive is None):
+            raise ValueError("give exactly one of 'path' or 'primitive'")
+        given = {k for k in self.model_fields_set if k not in ("path", "primitive")}
+        allowed = PRIMITIVE_KEYS.get(self.primitive, set())
+        extra = given - allowed
+        if extra:
+            what = f"primitive {self.primitive!r}" if self.primitive else "a mesh file"
+            raise ValueError(f"{', '.join(sorted(extra))} not a parameter of {what}")
+        return self
+
+    def primitive_kwargs(self) -> dict:
+        return {k: getattr(self, k) for k in PRIMITIVE_KEYS.get(self.primitive, ()) if getattr(self, k) is not None}
+
+
+class ViewSpec(_Model):
+    """A named camera (METHOD.md section 3 conventions)."""
+
+    name: str
+    eye: Vec3
+    target: Vec3 = (0.0, 0.0, 0.0)
+    up: Vec3 = (0.0, 1.0, 0.0)
+    projection: Literal["perspective", "orthographic"] = "perspective"
+    fov_y_deg: Optional[float] = Field(None, description="perspective only")
+    ortho_height: Optional[float] = Field(None, description="orthographic only: world units spanned by the image height")
+    width: int = 600
+    height: int = 600
+
+    @model_validator(mode="after")
+    def _projection_keys(self):
+        if self.projection == "perspective" and self.ortho_height is not None:
+            raise ValueError("ortho_height is for orthographic views")
+        if self.projection == "orthographic" and self.fov_y_deg is not None:
+            raise ValueError("fov_y_deg is for perspective views")
+        try:
+            self.camera()
+        except CameraError as exc:
+            raise ValueError(str(exc)) from None
+        return self
+
+    def camera(self) -> Camera:
+        kw = dict(eye=self.eye, target=self.target, up=self.up, projection=self.projection, width=self.width, height=self.height)
+        if self.fov_y_deg is not None:
+            kw["fov_y_deg"] = self.fov_y_deg
+        if self.ortho_height is not None:
+            kw["ortho_height"] = self.ortho_height
+        return Camera(**kw)
+
+
+class StrokeSpec(_Model):
+    """A closed outline in pixel coordinates of one view (origin top-left, y down)."""
+
+    name: str
+    view: str
+    points: list[tuple[float, float]]
+
+    @field_validator("name")
+    @classmethod
+    def _safe_name(cls, v):
+        if not v or any(c in v for c in '/\\:*?"<>|') or v.startswith("."):
+            raise ValueError(f"stroke name {v!r} must be a plain file name")
+        return v
+
+
+class PipelineSpec(_Model):
+    """Example generation parameters (defaults are the improved method)."""
+
+    method: Literal["improved", "paper"] = Field("improved", description="'paper': the method of the paper taken literally")
+    straight_deg: float = Field(Options.straight_deg, gt=0, lt=90, description="contour normals: below this deviation from straight, use the edge perpendicular")
+    corner_deg: float = Field(Options.corner_deg, gt=0, lt=180, description="stroke vertices turning more than this are corners the contour must reach")
+    arap_iterations: int = Field(Options.arap_iterations, ge=0)
+    arap_tol: float = Field(Options.arap_tol, gt=0)
+    interior: Literal["harmonic", "arap"] = Field(Options.interior, description="improved method: interior start; 'arap' adds volumetric ARAP iterations. Both end with untangling of any inverted tet")
+    interior_tol: float = Field(Options.interior_tol, gt=0)
+    interior_max_iter: int = Field(Options.interior_max_iter, ge=1)
+    spring_tol: float = Field(Options.spring_tol, gt=0)
+    spring_max_iter: int = Field(Options.spring_max_iter, ge=1)
+
+    def options(self) -> Options:
+        return Options(**self.model_dump())
+
+
+class Experiment(_Model):
+    """An experiment: a mesh, named views, strokes drawn in them, and parameters."""
+
+    name: str = "experiment"
+    mesh: MeshSpec
+    views: list[ViewSpec] = Field(min_length=1)
+    strokes: list[StrokeSpec] = Field(default_factory=list)
+    pipeline: PipelineSpec = PipelineSpec()
+    _base_dir: str = PrivateAttr(".")  # folder relative paths are resolved against
+
+    @model_validator(mode="after")
+    def _names(self):
+        for kind, items in (("view", self.views), ("stroke", self.strokes)):
+            seen = set()
+            for it in items:
+                if it.name in seen:
+                    raise ValueError(f"duplicate {kind} name {it.name!r}")
+                seen.add(it.name)
+        views = {v.name for v in self.views}
+        for i, s in enumerate(self.strokes):
+            if s.view not in views:
+                raise ValueError(f"strokes[{i}] ({s.name!r}) names view {s.view!r}, not one of {sorted(views)}")
+        return self
+
+    def resolve(self, rel: str) -> Path:
+        p = Path(rel)
+        return p if p.is_absolute() else Path(self._base_dir) / p
+
+    def load_mesh(self) -> mesh_mod.TetMesh:
+        if self.mesh.path is not None:
+            return mesh_mod.load_mesh(self.resolve(self.mesh.path))
+        return mesh_mod.PRIMITIVES[self.mesh.primitive](**self.mesh.primitive_kwargs())
+
+    def view(self, name: str) -> ViewSpec:
+        return next(v for v in self.views if v.name == name)
+
+
+PAPER_EXPERIMENT = {
+    "name": "paper-sphere-triangle",
+    "mesh": {"primitive": "sphere", "resolution": 1},
+    "views": [{"name": "front", "eye": [0.0, 0.0, 5.0], "target": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "projection": "perspective", "fov_y_deg": 40.0, "width": 600, "height": 600}],
+    "strokes": [{"name": "triangle", "view": "front", "points": [[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]]}],
+}
+
+
+def _format(exc: ValidationError, where: str) -> str:
+    err = exc.errors()[0]
+    loc = ""
+    for part in err["loc"]:
+        loc += f"[{part}]" if isinstance(part, int) else (f".{part}" if loc else str(part))
+    msg = err["msg"].removeprefix("Value error, ")
+    if err["type"] == "extra_forbidden":
+        msg = "unknown key"
+    more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
+    return f"{where}: {loc + ': ' if loc else ''}{msg}{more}"
+
+
+def experiment_from_dict(data: dict, where: str = "experiment", base_dir: str | Path = ".") -> Experiment:
+    try:
+        exp = Experiment.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_format(exc, where)) from None
+    exp._base_dir = str(base_dir)
+    return exp
+
+
+def load_experiment(path) -> Experiment:
+    """Read and validate an experiment TOML file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: experiment file not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    return experiment_from_dict(data, str(path), path.parent.resolve())

@@ -1,0 +1,140 @@
+"""Runs an experiment: examples from strokes (and the simulation), then writes the outputs.
+
+Outputs go to a temporary folder beside ``out`` that is renamed into place at the end, so a
+failed run leaves nothing half-written and an existing run is only replaced with ``force``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import pipeline
+from .experiment import Experiment
+from .mesh import TetMesh, save_mesh
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str, int, int], None]  # (task, done, total)
+
+
+class RunError(ValueError):
+    """A run that cannot start or finish, with a one-line reason."""
+
+
+@dataclass
+class RunResult:
+    experiment: Experiment
+    mesh: TetMesh
+    mesh_prep: pipeline.MeshPrep
+    views: dict[str, pipeline.ViewPrep]
+    examples: dict[str, pipeline.Example]
+    metrics: dict
+    simulation: object | None = None
+    extras: dict = field(default_factory=dict)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def compute(exp: Experiment, progress: Progress | None = None) -> RunResult:
+    """Everything an experiment asks for, in memory (no files written)."""
+    progress = progress or (lambda *a: None)
+    opts = exp.pipeline.options()
+    t0 = time.perf_counter()
+    mesh = exp.load_mesh()
+    t_load = time.perf_counter() - t0
+    mp = pipeline.prepare_mesh(mesh, opts)
+    views: dict[str, pipeline.ViewPrep] = {}
+    needed = [v for v in exp.views if any(s.view == v.name for s in exp.strokes)]
+    for v in needed:  # a view nobody draws in costs nothing
+        views[v.name] = pipeline.prepare_view(mesh, v.camera(), v.name, opts)
+    examples: dict[str, pipeline.Example] = {}
+    total = len(exp.strokes)
+    for i, s in enumerate(exp.strokes):
+        progress("examples", i, total)
+        try:
+            examples[s.name] = pipeline.make_example(mp, views[s.view], s.points, s.name, opts)
+        except ValueError as exc:
+            raise RunError(f"strokes[{i}] ({s.name!r}): {exc}") from None
+    progress("examples", total, total)
+    metrics = {
+        "experiment": exp.name,
+        "method": opts.method,
+        "mesh": {"source": mesh.source, "vertices": mesh.n, "tets": mesh.m, "surface_vertices": int(len(mesh.surface_vertices)), "interior_vertices": int(len(mesh.interior_vertices)), "surface_triangles": int(len(mesh.F)), "reoriented_tets": mesh.reoriented, "load_seconds": t_load, "prepare_seconds": mp.seconds},
+        "views": {name: {"seconds": vp.seconds, "notes": vp.notes, "contour_loops": len(vp.front.loops), "handles": int(len(vp.handles)), "hidden_contour_vertices": vp.hidden, "strokes": [s.name for s in exp.strokes if s.view == name]} for name, vp in views.items()},
+        "strokes": {name: {"view": ex.view, "seconds": ex.seconds, **ex.stats} for name, ex in examples.items()},
+    }
+    return RunResult(exp, mesh, mp, views, examples, metrics)
+
+
+def _prepare_out(out: Path, force: bool) -> Path:
+    out = Path(out)
+    if out.exists() and not force:
+        raise RunError(f"{out}: output folder exists (use --force to replace it)")
+    if out.exists() and not out.is_dir():
+        raise RunError(f"{out}: exists and is not a folder")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+
+
+def _commit(tmp: Path, out: Path) -> None:
+    if out.exists():
+        trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        os.replace(out, trash / "run")
+        os.replace(tmp, out)
+        shutil.rmtree(trash, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
+
+
+def write_outputs(res: RunResult, folder: Path) -> None:
+    exp = res.experiment
+    (folder / "examples").mkdir()
+    for name, ex in res.examples.items():
+        save_mesh(folder / "examples" / f"{name}.vtu", ex.X, res.mesh.T)
+    (folder / "config.json").write_text(json.dumps(exp.model_dump(mode="json"), indent=2))
+    (folder / "metrics.json").write_text(json.dumps(_jsonable(res.metrics), indent=2))
+
+
+def run(exp: Experiment, out, force: bool = False, progress: Progress | None = None, record: bool = True) -> RunResult:
+    """Compute the experiment and write ``out/`` atomically."""
+    out = Path(out)
+    if out.exists() and not force:
+        raise RunError(f"{out}: output folder exists (use --force to replace it)")
+    res = compute(exp, progress)
+    tmp = _prepare_out(out, force)
+    try:
+        write_outputs(res, tmp)
+        if record:
+            try:
+                from logging_ import record_run
+            except ImportError:  # recording needs rerun-sdk
+                log.warning("rerun-sdk not installed: no recording written")
+            else:
+                record_run(res, tmp / "recording.rrd")
+        _commit(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return res

@@ -1,0 +1,49 @@
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sketchex import mesh, pipeline
+from sketchex.camera import Camera
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+
+FRONT = Camera(eye=(0.0, 0.0, 5.0), target=(0.0, 0.0, 0.0), fov_y_deg=40.0, width=600, height=600)
+FRONT_ORTHO = Camera(eye=(0.0, 0.0, 5.0), target=(0.0, 0.0, 0.0), projection="orthographic", ortho_height=3.0)
+TRIANGLE = [[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]]
+SQUARE = [[180.0, 180.0], [420.0, 180.0], [420.0, 420.0], [180.0, 420.0]]
+
+
+def ellipse(cx=300.0, cy=300.0, rx=150.0, ry=95.0, k=40):
+    t = 2 * math.pi * np.arange(k) / k
+    return np.column_stack([cx + rx * np.cos(t), cy + ry * np.sin(t)]).tolist()
+
+
+def circle(r, k=40, cx=300.0, cy=300.0):
+    return ellipse(cx, cy, r, r, k)
+
+
+def example(m, cam, stroke, method="improved", **kw):
+    opt = pipeline.Options(method=method, **kw)
+    mp = pipeline.prepare_mesh(m, opt)
+    vp = pipeline.prepare_view(m, cam, "v", opt)
+    return pipeline.make_example(mp, vp, stroke, "s", opt), vp
+
+
+@pytest.fixture(scope="session")
+def paper_sphere():
+    return mesh.sphere(1)
+
+
+@pytest.fixture(scope="session")
+def sphere_1k():
+    return mesh.sphere(5)
+
+
+@pytest.fixture(scope="session")
+def shared():
+    if not SHARED.exists():
+        pytest.fail(f"shared data not found at {SHARED}")
+    return SHARED

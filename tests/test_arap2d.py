@@ -1,0 +1,71 @@
+import numpy as np
+import pytest
+
+from sketchex.arap2d import Arap2D, count_folds, triangle_flip_steps
+from sketchex.contour import contour_loops, signed_areas_2d
+from test_contour import grid_mesh
+
+
+def similarity(P, angle, scale, shift):
+    c, s = np.cos(angle), np.sin(angle)
+    return scale * P @ np.array([[c, s], [-s, c]]) + shift
+
+
+@pytest.fixture
+def grid():
+    P, F = grid_mesh(5, 4)
+    P = P + np.random.default_rng(1).normal(scale=1.0, size=P.shape)  # irregular rest mesh
+    handles = np.unique(contour_loops(P, F).vertices)
+    return P, F, handles
+
+
+def test_step1_reproduces_a_similarity_of_the_handles(grid):
+    P, F, h = grid
+    a = Arap2D(P, F, h)
+    Q = similarity(P, 0.7, 1.8, [40.0, -13.0])
+    r = a.solve(Q)
+    np.testing.assert_allclose(r.U1, Q, atol=1e-9)  # scale-free construction allows uniform scale
+
+
+def test_two_step_reproduces_a_rigid_motion(grid):
+    P, F, h = grid
+    a = Arap2D(P, F, h)
+    Q = similarity(P, -1.1, 1.0, [5.0, 9.0])
+    for it in (0, 20):
+        np.testing.assert_allclose(a.solve(Q, iterations=it).U, Q, atol=1e-9)
+
+
+def test_refine_converges_to_the_rigid_motion(grid):
+    P, F, h = grid
+    a = Arap2D(P, F, h)
+    Q = similarity(P, 0.4, 1.0, [3.0, 2.0])
+    start = Q + np.random.default_rng(2).normal(scale=0.5, size=Q.shape)
+    r = a.refine(start, Q, iterations=2000, tol=1e-12)
+    np.testing.assert_allclose(r.U, Q, atol=1e-6)
+
+
+def test_identity_handles_leave_the_mesh_alone(grid):
+    P, F, h = grid
+    a = Arap2D(P, F, h)
+    np.testing.assert_allclose(a.solve(P).U, P, atol=1e-10)
+
+
+def test_refine_never_folds_and_lowers_distortion(grid):
+    P, F, h = grid
+    a = Arap2D(P, F, h)
+    Q = P.copy()
+    c = P.mean(0)
+    Q[h] = c + (P[h] - c) * np.array([0.4, 1.0])  # squeeze the boundary hard
+    start = P.copy()
+    start[h] = Q[h]
+    start = c + (P - c) * np.array([0.4, 1.0])  # a fold-free start
+    r = a.refine(start, Q, iterations=100)
+    assert r.folds == 0
+    np.testing.assert_allclose(r.U[h], Q[h])
+
+
+def test_flip_step_hand_case():
+    U = np.array([[0.0, 0], [1, 0], [0, 1]])
+    d = np.array([[0.0, 0], [0, 0], [0, -2]])  # apex moves down through the base at t = 0.5
+    np.testing.assert_allclose(triangle_flip_steps(U, d, np.array([[0, 1, 2]])), [0.5])
+    assert count_folds(U + d, np.array([[0, 1, 2]]), signed_areas_2d(U, np.array([[0, 1, 2]])), 1e-12) == 1

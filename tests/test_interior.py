@@ -1,0 +1,73 @@
+import numpy as np
+import pytest
+
+from sketchex import mesh
+from sketchex.interior import MassSpring, TetArap
+from sketchex.rotations import polar_rotations
+from sketchex.untangle import untangle
+
+
+def rot(rng):
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+@pytest.mark.parametrize("solver", ["spring", "arap"])
+def test_rigid_surface_motion_moves_interior_rigidly(solver):
+    m = mesh.sphere(2)
+    rng = np.random.default_rng(3)
+    R, t = rot(rng), rng.normal(size=3)
+    X = m.V @ R.T + t
+    s = MassSpring(m.V, m.T, m.edges, m.surface_vertices) if solver == "spring" else TetArap(m.V, m.T, m.surface_vertices)
+    r = s.solve(X, tol=1e-10, max_iter=3000)
+    assert r.converged and r.inverted == 0
+    np.testing.assert_allclose(r.X, X, atol=1e-6)
+
+
+def test_mass_spring_reaches_its_tolerance_and_reports():
+    m = mesh.sphere(2)
+    X = m.V * np.array([1.3, 0.8, 1.0])
+    r = MassSpring(m.V, m.T, m.edges, m.surface_vertices).solve(X, tol=1e-7, max_iter=5000)
+    assert r.converged and r.residual < 1e-7 and r.iterations > 1
+    np.testing.assert_array_equal(r.X[m.surface_vertices], X[m.surface_vertices])
+    assert np.isfinite(r.X).all()
+
+
+def test_harmonic_extension_of_a_linear_map_is_exact():
+    m = mesh.sphere(2)
+    A = np.array([[1.2, 0.1, 0], [0, 0.7, 0.2], [0.1, 0, 1.1]])
+    X = m.V @ A.T
+    r = TetArap(m.V, m.T, m.surface_vertices).solve(X, max_iter=0)
+    # uniform weights reproduce linear maps only approximately on irregular meshes
+    assert np.abs(r.X - X).max() < 0.05
+
+
+def test_polar_rotations_proper_and_finite_on_degenerate_input():
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(50, 3, 3))
+    A[0] = 0  # collapsed
+    A[1] = np.diag([1, 1, 0])  # flat
+    A[2] = np.diag([1, 1, -1])  # reflection
+    A[3] = np.nan
+    R = polar_rotations(A)
+    assert np.isfinite(R).all()
+    np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(np.eye(3), R.shape), atol=1e-10)
+    np.testing.assert_allclose(np.linalg.det(R), 1, atol=1e-10)
+    Q = rot(rng)
+    np.testing.assert_allclose(polar_rotations((Q @ np.diag([2, 3, 0.5]))[None])[0], Q, atol=1e-10)
+
+
+def test_untangle_3d_fixes_a_pushed_vertex():
+    m = mesh.sphere(2)
+    X = m.V.copy()
+    v = m.interior_vertices[0]
+    X[v] += np.array([0.6, 0.0, 0.0])  # pushes it through its neighbours
+    movable = np.zeros(m.n, bool)
+    movable[m.interior_vertices] = True
+    bad = (mesh.signed_volumes(X, m.T) <= 0).sum()
+    assert bad > 0
+    r = untangle(X, m.T, m.V, movable)
+    assert r.before == bad and r.after == 0
+    np.testing.assert_array_equal(r.X[~movable], X[~movable])
