@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .stroke import arc_lengths, point_at, polygon_area, segments_cross, turning_angles
-from .tolerances import CORNER_ANGLE_DEG
+from .tolerances import CORNER_ANGLE_DEG, CORNER_ATTRACTION
 
 
 @dataclass(frozen=True)
@@ -100,6 +100,14 @@ class AlongStroke:
     offset: float
 
 
+def _signed_turn(S: np.ndarray) -> np.ndarray:
+    """Signed turning angle (degrees) at each vertex of a closed polygon."""
+    d_in = S - np.roll(S, 1, axis=0)
+    d_out = np.roll(S, -1, axis=0) - S
+    cross = d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0]
+    return np.degrees(np.arctan2(cross, np.einsum("ij,ij->i", d_in, d_out)))
+
+
 def _normalised(X: np.ndarray) -> np.ndarray:
     Y = X - X.mean(0)
     return Y / max(np.sqrt((Y**2).sum(1).mean()), 1e-300)
@@ -110,11 +118,13 @@ def _circ(x: np.ndarray) -> np.ndarray:
     return (x + 0.5) % 1.0 - 0.5
 
 
-def _pin_corners(tau: np.ndarray, tc: np.ndarray) -> np.ndarray:
+def _pin_corners(tau: np.ndarray, tc: np.ndarray, affinity: np.ndarray | None = None) -> np.ndarray:
     """Assign each corner param ``tc (q,)`` (sorted, in [0,1)) to a distinct contour point so
     that the cyclic order is kept and ``sum (tau_p - tc_j)^2`` (circular) is minimal.
 
     Dynamic programming over the loop cut in the largest gap between corners.
+    ``affinity (q, k)``, if given, is subtracted from the cost (corners of the contour that
+    turn the same way as a stroke corner attract it).
     """
     k, q = len(tau), len(tc)
     gaps = np.diff(np.concatenate([tc, [tc[0] + 1]]))
@@ -126,6 +136,8 @@ def _pin_corners(tau: np.ndarray, tc: np.ndarray) -> np.ndarray:
     order = np.argsort(taur, kind="stable")
     taus = taur[order]
     cost = _circ(taus[None, :] - tcr[:, None]) ** 2  # (q, k)
+    if affinity is not None:  # (q, k) bonus for a stroke corner landing on a like contour corner
+        cost = cost - affinity[cidx][:, order]
     D = np.full((q, k), np.inf)
     arg = np.zeros((q, k), np.int64)
     D[0] = cost[0]
@@ -185,7 +197,12 @@ def fit_contour_along_stroke(C: np.ndarray, S: np.ndarray, corner_deg: float = C
     params = tau.copy()
     pinned = np.full(len(corners_x), -1)
     if len(corners_x):
-        pinned = _pin_corners(tau, tc)
+        # a sharp contour corner that turns like a stroke corner and lies near it takes it
+        ts = _signed_turn(Sx)[corners_x]
+        tcn = _signed_turn(C)
+        like = (np.abs(tcn) > corner_deg)[None, :] & (np.sign(tcn)[None, :] == np.sign(ts)[:, None])
+        near = np.abs(_circ(tau[None, :] - tc[:, None])) < CORNER_ATTRACTION
+        pinned = _pin_corners(tau, tc, np.where(like & near, CORNER_ATTRACTION**2, 0.0))
         # piecewise-linear reparametrisation between pinned points, along contour arc length
         order = np.argsort(pinned)
         anchors, anchor_t = pinned[order], tc[order]

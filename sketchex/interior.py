@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .mesh import TET_EDGES, signed_volumes
+from .mesh import TET_EDGES, signed_volumes, tet_orientation
 from .rotations import polar_rotations
 from .sparse import Factor
 
@@ -30,7 +30,8 @@ from .sparse import Factor
 @dataclass(frozen=True)
 class InteriorResult:
     """X : (n, 3) positions; iterations; residual (last relative move); converged;
-    inverted : tets with non-positive signed volume; X_init : (n, 3) start of the iterations."""
+    inverted, flat : tets turned over and tets flattened (see ``tet_orientation``);
+    X_init : (n, 3) start of the iterations."""
 
     X: np.ndarray
     X_init: np.ndarray
@@ -38,6 +39,12 @@ class InteriorResult:
     residual: float
     converged: bool
     inverted: int
+    flat: int = 0
+
+    @staticmethod
+    def of(X, X_init, T, rest_volumes, iterations=0, residual=0.0, converged=True) -> "InteriorResult":
+        inv, flat = tet_orientation(X, T, rest_volumes)
+        return InteriorResult(X, X_init, iterations, residual, converged, int(inv.sum()), int(flat.sum()))
 
 
 def _incidence(E: np.ndarray, n: int) -> sp.csr_matrix:
@@ -74,6 +81,7 @@ class MassSpring:
 
     def __init__(self, V: np.ndarray, T: np.ndarray, E: np.ndarray, fixed: np.ndarray):
         self.V, self.T, self.E = np.asarray(V, float), T, E
+        self.rest_volumes = signed_volumes(self.V, T)
         self.D = _incidence(E, len(V))
         self.rest = np.linalg.norm(self.D @ self.V, axis=1)
         self.lap = _LaplacianSolve(self.D, fixed, len(V))
@@ -97,7 +105,7 @@ class MassSpring:
                     break
         else:
             res = 0.0
-        return InteriorResult(X, X0, it, res, res < tol, int(np.sum(signed_volumes(X, self.T) <= 0)))
+        return InteriorResult.of(X, X0, self.T, self.rest_volumes, it, res, res < tol)
 
 
 class TetArap:
@@ -105,6 +113,7 @@ class TetArap:
 
     def __init__(self, V: np.ndarray, T: np.ndarray, fixed: np.ndarray):
         self.V, self.T = np.asarray(V, float), np.asarray(T, np.int64)
+        self.rest_volumes = signed_volumes(self.V, self.T)
         m = len(T)
         self.E = T[:, TET_EDGES].reshape(-1, 2)  # 6 edges per tet, tet-major
         self.D = _incidence(self.E, len(V))
@@ -135,4 +144,4 @@ class TetArap:
                 X = Xn
                 if res < tol:
                     break
-        return InteriorResult(X, X0, it, res, res < tol, int(np.sum(signed_volumes(X, self.T) <= 0)))
+        return InteriorResult.of(X, X0, self.T, self.rest_volumes, it, res, res < tol)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import Delaunay
 
-from .tolerances import DEGENERATE_TET_REL_VOLUME
+from .tolerances import DEGENERATE_TET_REL_VOLUME, FLAT_TET_REL
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +84,13 @@ class TetMesh:
         return self._cache["E"]
 
     @property
+    def volumes(self) -> np.ndarray:
+        """Rest signed volumes ``(m,)``, all positive."""
+        if "vol" not in self._cache:
+            self._cache["vol"] = signed_volumes(self.V, self.T)
+        return self._cache["vol"]
+
+    @property
     def diagonal(self) -> float:
         return float(np.linalg.norm(self.V.max(0) - self.V.min(0)))
 
@@ -92,6 +99,18 @@ def signed_volumes(V: np.ndarray, T: np.ndarray) -> np.ndarray:
     """Signed volume of every tet, ``(m,) float`` (positive = right-handed)."""
     a, b, c, d = (V[T[:, i]] for i in range(4))
     return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) / 6.0
+
+
+def tet_orientation(X: np.ndarray, T: np.ndarray, rest_volumes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(inverted, flat)`` masks of tets deformed to ``X``.
+
+    Inverted: signed volume below ``-FLAT_TET_REL`` times the rest volume (turned inside out).
+    Flat: volume within that round-off band (four points on one plane, e.g. three of them
+    on one straight line at one depth); reported apart, they are not turned over.
+    """
+    v = signed_volumes(X, T)
+    band = FLAT_TET_REL * np.abs(rest_volumes)
+    return v < -band, np.abs(v) <= band
 
 
 def unique_edges(T: np.ndarray) -> np.ndarray:

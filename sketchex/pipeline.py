@@ -26,7 +26,7 @@ from .camera import Camera
 from .contour import Loops, contour_loops, contour_normals, edge_on, front_facing, loop_areas, points_in_triangles, signed_areas_2d
 from .fitting import correspondence_crossings, fit_contour_along_stroke, normal_line_hits
 from .interior import InteriorResult, MassSpring, TetArap
-from .mesh import TetMesh, signed_volumes
+from .mesh import TetMesh, tet_orientation
 from .metrics import silhouette_fidelity
 from .stroke import close_stroke, self_crossings
 from .tolerances import CORNER_ANGLE_DEG, EDGE_ON_REL_AREA, STRAIGHT_CONTOUR_DEG
@@ -326,7 +326,10 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
         if r.folds:
             movable = np.zeros(len(P), bool)
             movable[arap.free] = True
-            ut = untangle(U, vp.F, P, movable, ignore=np.abs(arap.rest_area) <= arap.eps_area)
+            edge_on = np.abs(arap.rest_area) <= arap.eps_area
+            ut = untangle(U, vp.F, P, movable, ignore=edge_on)
+            if ut.after:  # the neighbourhood was not enough: free every vertex
+                ut = untangle(ut.X, vp.F, P, movable, ignore=edge_on, rings=10**6)
             r = arap.refine(ut.X, Q, iterations=options.arap_iterations, tol=options.arap_tol)
             U = r.U
             stats["untangled_2d"] = {"folds_before": ut.before, "vertices_moved": ut.free, "rounds": ut.rounds}
@@ -346,7 +349,7 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
 
     t = time.perf_counter()
     if mp.interior is None:
-        ir = InteriorResult(Xs, Xs, 0, 0.0, True, int(np.sum(signed_volumes(Xs, mesh.T) <= 0)))
+        ir = InteriorResult.of(Xs, Xs, mesh.T, mesh.volumes)
         stats["interior"] = "skipped: no interior vertex"
     elif options.method == "paper":
         ir = mp.interior.solve(Xs, tol=options.spring_tol, max_iter=options.spring_max_iter)
@@ -367,17 +370,17 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
                 Xv, Vv = cam.to_view(ut.X), cam.to_view(mesh.V)
                 dof = np.zeros((mesh.n, 3), bool)
                 dof[mesh.interior_vertices] = True
-                bad_v = np.unique(mesh.T[signed_volumes(ut.X, mesh.T) <= 0])
+                bad_v = np.unique(mesh.T[tet_orientation(ut.X, mesh.T, mesh.volumes)[0]])
                 slide = np.setdiff1d(bad_v, handles)
                 slide = slide[np.isin(slide, mesh.surface_vertices)]
                 dof[slide, :2] = True
                 ut2 = untangle(Xv, mesh.T, Vv, dof)
                 ut = type(ut)(cam.from_view(ut2.X), ut.before, ut2.after, ut.rounds + ut2.rounds, ut.free + ut2.free)
                 stats["untangled_3d"]["surface_vertices_slid"] = int(len(slide))
-            ir = InteriorResult(ut.X, ir.X_init, ir.iterations, ir.residual, ir.converged, int(np.sum(signed_volumes(ut.X, mesh.T) <= 0)))
+            ir = InteriorResult.of(ut.X, ir.X_init, mesh.T, mesh.volumes, ir.iterations, ir.residual, ir.converged)
             stats["interior"] += " + untangling"
     X = ir.X
-    stats.update(interior_iterations=ir.iterations, interior_residual=ir.residual, interior_converged=bool(ir.converged), inverted_tets=ir.inverted)
+    stats.update(interior_iterations=ir.iterations, interior_residual=ir.residual, interior_converged=bool(ir.converged), inverted_tets=ir.inverted, flat_tets=ir.flat)
     sec["interior"] = time.perf_counter() - t
     sec["total"] = sum(sec.values())
 

@@ -3,6 +3,9 @@
 # A tet whose |volume| is below this times (bounding-box diagonal)^3 is degenerate.
 DEGENERATE_TET_REL_VOLUME = 1e-14
 
+# A deformed tet with |volume| below this times its rest volume is flat (round-off), not inverted.
+FLAT_TET_REL = 1e-9
+
 # A 2D triangle whose rest |area| is below this times (2D bbox diagonal)^2 is edge-on:
 # its orientation is undefined, so it is neither counted as folded nor used as a fold guard.
 EDGE_ON_REL_AREA = 1e-9
@@ -22,3 +25,6 @@ CORNER_ANGLE_DEG = 35.0
 # Camera: perspective points must be in front of the eye by more than this (world units
 # relative to the eye-target distance).
 NEAR_REL = 1e-6
+# A stroke corner is drawn to a contour corner turning the same way within this arc-length
+# fraction of where the alignment puts it.
+CORNER_ATTRACTION = 0.08

@@ -88,8 +88,12 @@ def untangle(X: np.ndarray, S: np.ndarray, X_rest: np.ndarray, movable: np.ndarr
     inc = sp.csr_matrix((np.ones(S.size), (np.repeat(np.arange(len(S)), d + 1), S.ravel())), shape=(len(S), n))
     free = np.zeros(n, bool)
     elems = bad.copy()
+    incT = inc.T.tocsr()
     for _ in range(rings + 1):
-        free |= (inc.T @ elems.astype(float)) > 0
+        grown = free | ((incT @ elems.astype(float)) > 0)
+        if grown.sum() == free.sum() and _ > 0:
+            break  # the whole connected piece is free already
+        free = grown
         elems = (inc @ free.astype(float)) > 0
     free &= movable
     fidx = np.flatnonzero(free)

@@ -1,0 +1,156 @@
+"""The command line end to end, as a user runs it (subprocesses: real exit codes, real stderr)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import meshio
+import numpy as np
+import pytest
+
+from conftest import ROOT
+
+EXE = [sys.executable, "-m", "sketchex.cli"]
+
+
+def sx(*args, cwd=None):
+    return subprocess.run(EXE + [str(a) for a in args], capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+def one_line_error(r, *needles):
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr and "Traceback" not in r.stdout
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp("cwd")
+    r = sx("run", "--no-record", cwd=cwd)
+    assert r.returncode == 0, r.stderr
+    return cwd / "runs" / "paper-sphere-triangle", r
+
+
+def test_run_without_arguments_runs_the_paper_experiment(default_run):
+    out, r = default_run
+    assert "triangle: IoU" in r.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    st = m["strokes"]["triangle"]
+    assert m["method"] == "improved" and st["method"] == "improved"
+    assert st["iou"] >= 0.95 and st["inverted_tets"] == 0 and st["folds"] == 0
+    assert {"fit", "arap", "unproject", "interior", "total"} <= set(st["seconds"])
+    assert "line_fallbacks" in st and "interior_residual" in st
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["pipeline"]["method"] == "improved" and cfg["mesh"]["resolution"] == 1
+
+
+def test_example_file_keeps_order_and_cells(default_run):
+    out, _ = default_run
+    from sketchex import mesh
+
+    ex = meshio.read(out / "examples" / "triangle.vtu")
+    rest = mesh.sphere(1)
+    np.testing.assert_array_equal(ex.cells_dict["tetra"], rest.T)
+    assert ex.points.shape == rest.V.shape and not np.allclose(ex.points, rest.V)
+
+
+def test_refuses_to_overwrite_then_force(default_run):
+    out, _ = default_run
+    before = (out / "metrics.json").stat().st_mtime_ns
+    r = sx("run", "--no-record", "--out", out)
+    one_line_error(r, "exists", "--force")
+    assert (out / "metrics.json").stat().st_mtime_ns == before
+    r = sx("run", "--no-record", "--out", out, "--force")
+    assert r.returncode == 0, r.stderr
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temp folders left
+
+
+def test_shipped_experiments_validate():
+    for p in sorted((ROOT / "experiments").glob("*.toml")):
+        r = sx("validate", p)
+        assert r.returncode == 0, (p, r.stderr)
+
+
+def test_paper_file_equals_built_in_default():
+    from sketchex.experiment import PAPER_EXPERIMENT, experiment_from_dict, load_experiment
+
+    a = load_experiment(ROOT / "experiments" / "paper_sphere_triangle.toml")
+    assert a.model_dump() == experiment_from_dict(PAPER_EXPERIMENT).model_dump()
+
+
+def write(tmp_path, text, name="e.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+BASE = """
+name = "t"
+[mesh]
+primitive = "sphere"
+resolution = 1
+[[views]]
+name = "front"
+eye = [0.0, 0.0, 5.0]
+fov_y_deg = 40.0
+[[strokes]]
+name = "tri"
+view = "front"
+points = [[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]]
+"""
+
+
+@pytest.mark.parametrize(
+    "text, needles",
+    [
+        (BASE + "\ncolour = 3\n", ["e.toml", "colour", "unknown key"]),
+        (BASE.replace("fov_y_deg = 40.0", "fov_y_deg = 40.0\nzoom = 2"), ["views[0].zoom", "unknown key"]),
+        (BASE.replace('primitive = "sphere"\nresolution = 1', 'path = "missing.vtu"'), ["missing.vtu", "not found"]),
+        (BASE.replace("[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]", "[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]"), ["tri", "zero area"]),
+        (BASE.replace("[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]", "[0.0, 0.0], [10.0, 10.0], [10.0, 0.0], [0.0, 10.0]"), ["tri", "crosses itself"]),
+        (BASE.replace('eye = [0.0, 0.0, 5.0]', 'eye = [0.0, 0.0, 0.0]'), ["views[0]", "coincide"]),
+        (BASE.replace('eye = [0.0, 0.0, 5.0]', 'eye = [0.0, 0.0, 0.5]'), ["behind"]),
+        (BASE.replace('view = "front"', 'view = "side"'), ["side", "front"]),
+        (BASE.replace("fov_y_deg = 40.0", "fov_y_deg = 40.0\northo_height = 2.0"), ["ortho_height"]),
+        ("name = [", ["not valid TOML"]),
+    ],
+)
+def test_bad_input_is_one_clear_line(tmp_path, text, needles):
+    p = write(tmp_path, text)
+    r = sx("run", p, "--no-record", "--out", tmp_path / "out")
+    one_line_error(r, *needles)
+    assert not (tmp_path / "out").exists()  # nothing half-written
+    assert not [q for q in tmp_path.iterdir() if q.name.startswith(".out")]
+
+
+def test_broken_mesh_file(tmp_path):
+    bad = tmp_path / "flat.vtu"
+    meshio.write(bad, meshio.Mesh(np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0]], float), [("tetra", np.array([[0, 1, 2, 3]]))]))
+    p = write(tmp_path, BASE.replace('primitive = "sphere"\nresolution = 1', 'path = "flat.vtu"'))
+    one_line_error(sx("validate", p), "flat.vtu", "degenerate")
+
+
+def test_mesh_from_file_relative_to_experiment(tmp_path):
+    from sketchex import mesh
+
+    m = mesh.sphere(2)
+    (tmp_path / "sub").mkdir()
+    mesh.save_mesh(tmp_path / "sub" / "ball.msh", m.V, m.T)
+    p = write(tmp_path / "sub", BASE.replace('primitive = "sphere"\nresolution = 1', 'path = "ball.msh"'))
+    r = sx("run", p, "--no-record", "--out", tmp_path / "o")
+    assert r.returncode == 0, r.stderr
+    assert meshio.read(tmp_path / "o" / "examples" / "tri.vtu").points.shape == (m.n, 3)
+
+
+def test_schema_and_help():
+    r = sx("schema")
+    assert r.returncode == 0
+    schema = json.loads(r.stdout)
+    assert "mesh" in schema["properties"] and "strokes" in schema["properties"]
+    for cmd in ([], ["run"], ["validate"], ["schema"]):
+        h = sx(*cmd, "--help")
+        assert h.returncode == 0 and "Usage" in h.stdout
