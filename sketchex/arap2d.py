@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from . import kernels
 from .contour import signed_areas_2d
 from .sparse import Factor
 from .tolerances import EDGE_ON_REL_AREA
@@ -168,10 +169,15 @@ class Arap2D:
         # edge targets (f_j - f_i), ordered as the rows of D
         fi = Ffit[:, [0, 1, 2]].reshape(-1, 2)
         fj = Ffit[:, [1, 2, 0]].reshape(-1, 2)
-        target = fj - fi
+        return self._solve_edges(fj - fi, Q)
+
+    def _solve_edges(self, target: np.ndarray, Q: np.ndarray, fixed_rhs: np.ndarray | None = None) -> np.ndarray:
+        """Step 2b: positions whose triangle edges best match ``target (3 f, 2)``.
+
+        ``fixed_rhs`` is ``L_uq @ Q[fixed]``, passed in when it is reused over iterations."""
         U = Q.copy()
         if len(self.free):
-            rhs = self._Dt_free @ target - self._L_uq @ Q[self.fixed_idx]
+            rhs = self._Dt_free @ target - (self._L_uq @ Q[self.fixed_idx] if fixed_rhs is None else fixed_rhs)
             U[self.free] = self._L.solve(rhs)
         return U
 
@@ -215,19 +221,15 @@ class Arap2D:
         oriented = np.abs(self.rest_area) > self.eps_area
         sign = np.sign(self.rest_area)
         it = 0
+        R = np.ascontiguousarray(self.P[self.F])
+        edge_t = np.empty((3 * len(self.F), 2))
+        fixed_rhs = self._L_uq @ Qf[self.fixed_idx]
         for it in range(1, iterations + 1):
-            target = self._step2(self._fit_triangles(U), Qf)
+            kernels.arap2d_edge_targets(R, U, self.F, edge_t)
+            target = self._solve_edges(edge_t, Qf, fixed_rhs)
             d = target - U
             good = oriented & (np.sign(signed_areas_2d(U, self.F)) == sign)
-            Fg = self.F[good]
-            # vertices whose move would turn a triangle over sit this step out; the rest move
-            for _ in range(8):
-                roots = triangle_flip_steps(U, d, Fg)
-                blocking = roots < 1.0 / 0.9
-                if not blocking.any():
-                    break
-                d[Fg[blocking].ravel()] = 0.0
-            alpha = min(1.0, 0.9 * float(triangle_flip_steps(U, d, Fg).min(initial=np.inf)))
+            alpha = kernels.flip_safe_step(U, d, self.F, good, 0.9)
             U = U + alpha * d
             if alpha * float(np.abs(d).max()) < tol * size:
                 break

@@ -9,6 +9,7 @@ coordinates have their origin top-left, x right, y down; a point at NDC (x, y) l
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -61,7 +62,7 @@ class Camera:
             raise CameraError(f"camera ortho_height must be > 0, got {self.ortho_height}")
 
     # --------------------------------------------------------------- frames
-    @property
+    @cached_property
     def rotation(self) -> np.ndarray:
         """World-to-view rotation ``(3, 3)``; rows are the camera's x, y, z axes in world."""
         eye, target, up = (np.asarray(x, float) for x in (self.eye, self.target, self.up))

@@ -30,7 +30,7 @@ from .mesh import TetMesh, tet_orientation
 from .metrics import silhouette_fidelity
 from .stroke import close_stroke, self_crossings
 from .tolerances import CORNER_ANGLE_DEG, EDGE_ON_REL_AREA, STRAIGHT_CONTOUR_DEG
-from .untangle import untangle
+from .untangle import Untangler, untangle_with_screen
 from .warp2d import warp_points
 
 METHODS = ("improved", "paper")
@@ -68,6 +68,14 @@ class MeshPrep:
     mesh: TetMesh
     interior: MassSpring | TetArap | None
     seconds: float
+    _untangler: Untangler | None = None
+
+    @property
+    def untangler(self) -> Untangler:
+        """Tet untangling data, built on first need."""
+        if self._untangler is None:
+            self._untangler = Untangler(self.mesh.T, self.mesh.V)
+        return self._untangler
 
 
 def prepare_mesh(mesh: TetMesh, options: Options = Options()) -> MeshPrep:
@@ -110,6 +118,19 @@ class ViewPrep:
     arap: Arap2D | None  # improved method: both sides in one system
     notes: list = field(default_factory=list)
     seconds: dict = field(default_factory=dict)
+    _lazy: dict = field(default_factory=dict, repr=False)
+
+    def untangler_2d(self) -> Untangler:
+        """Triangle untangling data for the joint 2D system, built on first need."""
+        if "2d" not in self._lazy:
+            self._lazy["2d"] = Untangler(self.F, self.P, ignore=np.abs(self.arap.rest_area) <= self.arap.eps_area)
+        return self._lazy["2d"]
+
+    def untangler_view(self, mesh: TetMesh) -> Untangler:
+        """Tet untangling data in this camera's view coordinates, built on first need."""
+        if "view" not in self._lazy:
+            self._lazy["view"] = Untangler(mesh.T, self.camera.to_view(mesh.V))
+        return self._lazy["view"]
 
 
 def _side(name: str, P: np.ndarray, F: np.ndarray, straight_deg: float, paper: bool) -> Side:
@@ -326,10 +347,9 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
         if r.folds:
             movable = np.zeros(len(P), bool)
             movable[arap.free] = True
-            edge_on = np.abs(arap.rest_area) <= arap.eps_area
-            ut = untangle(U, vp.F, P, movable, ignore=edge_on)
+            ut = vp.untangler_2d().run(U, movable, min_rounds=2)
             if ut.after:  # the neighbourhood was not enough: free every vertex
-                ut = untangle(ut.X, vp.F, P, movable, ignore=edge_on, rings=10**6)
+                ut = vp.untangler_2d().run(ut.X, movable, rings=10**6, min_rounds=2)
             r = arap.refine(ut.X, Q, iterations=options.arap_iterations, tol=options.arap_tol)
             U = r.U
             stats["untangled_2d"] = {"folds_before": ut.before, "vertices_moved": ut.free, "rounds": ut.rounds}
@@ -361,20 +381,27 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
         if ir.inverted:
             movable = np.zeros(mesh.n, bool)
             movable[mesh.interior_vertices] = True
-            ut = untangle(ir.X, mesh.T, mesh.V, movable)
+            ut = mp.untangler.run(ir.X, movable, rings=0)
+            if ut.after:  # the inverted tets' own vertices were not enough: two rings more
+                ut = mp.untangler.run(ir.X, movable, rings=0)
             stats["untangled_3d"] = {"inverted_before": ut.before, "vertices_moved": ut.free, "rounds": ut.rounds}
-            if ut.after:
+            if tet_orientation(ut.X, mesh.T, mesh.volumes)[0].any():
                 # tets the interior cannot mend (all four vertices on the surface, say): let
                 # the nearby free surface vertices slide in their depth plane (view x, y)
                 cam = vp.camera
-                Xv, Vv = cam.to_view(ut.X), cam.to_view(mesh.V)
+                Xv = cam.to_view(ut.X)
                 dof = np.zeros((mesh.n, 3), bool)
                 dof[mesh.interior_vertices] = True
                 bad_v = np.unique(mesh.T[tet_orientation(ut.X, mesh.T, mesh.volumes)[0]])
-                slide = np.setdiff1d(bad_v, handles)
+                near = np.unique(mesh.F[np.isin(mesh.F, bad_v).any(axis=1)])  # their surface 1-ring
+                slide = np.setdiff1d(np.union1d(bad_v, near), handles)
                 slide = slide[np.isin(slide, mesh.surface_vertices)]
                 dof[slide, :2] = True
-                ut2 = untangle(Xv, mesh.T, Vv, dof)
+                # screen position at fixed depth is affine in view x, y: P = offset + scale * xy
+                ones = np.ones((mesh.n, 2))
+                offset = cam.project(cam.from_view(np.column_stack([np.zeros((mesh.n, 2)), -vp.depth])), check=False)[0]
+                scale = cam.project(cam.from_view(np.column_stack([ones, -vp.depth])), check=False)[0] - offset
+                ut2 = untangle_with_screen(Xv, vp.untangler_view(mesh), vp.untangler_2d(), dof, scale, offset)
                 ut = type(ut)(cam.from_view(ut2.X), ut.before, ut2.after, ut.rounds + ut2.rounds, ut.free + ut2.free)
                 stats["untangled_3d"]["surface_vertices_slid"] = int(len(slide))
             ir = InteriorResult.of(ut.X, ir.X_init, mesh.T, mesh.volumes, ir.iterations, ir.residual, ir.converged)
@@ -398,3 +425,5 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
         handles=handles, fitted=fitted, U2d=U, U2d_step1=U1, X_surface=Xs, X_interior_init=ir.X_init, X=X,
         stats=stats, seconds=sec,
     )
+
+

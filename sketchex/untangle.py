@@ -52,96 +52,197 @@ def inverted(X: np.ndarray, S: np.ndarray, rest_sign: np.ndarray) -> np.ndarray:
     return _det(_edges(X, S)) * rest_sign <= 0
 
 
-def untangle(X: np.ndarray, S: np.ndarray, X_rest: np.ndarray, movable: np.ndarray, rings: int = 2, theta: float = 1 / 128, max_rounds: int = 30, ignore: np.ndarray | None = None) -> UntangleResult:
-    """Move vertices near inverted elements of ``S`` until none is inverted.
+def _energy(Y, S, Rinv, vol, eps, theta, grad):
+    """Numpy reference of ``kernels.untangle_energy_{2d,3d}``: energy, gradient into ``grad``."""
+    d = Y.shape[1]
+    J = _edges(Y, S) @ Rinv
+    D = _det(J)
+    root = np.sqrt(eps * eps + D * D)
+    chi = np.where(D >= 0, 0.5 * (D + root), 0.5 * eps * eps / (root - np.minimum(D, 0)))  # no cancellation for D << 0
+    dchi = 0.5 * (1 + D / root)
+    tr = np.einsum("mij,mij->m", J, J)
+    E = np.sum(vol * ((1 - theta) * tr / chi ** (2 / d) + theta * (D * D + 1) / chi))
+    dE_dD = (1 - theta) * (-(2 / d) * tr * chi ** (-2 / d - 1) * dchi) + theta * (2 * D / chi - (D * D + 1) * dchi / chi**2)
+    dE_dJ = vol[:, None, None] * ((1 - theta) * 2 * J / chi[:, None, None] ** (2 / d) + dE_dD[:, None, None] * _cof(J))
+    G = dE_dJ @ np.swapaxes(Rinv, 1, 2)  # G[e, :, k]: gradient w.r.t. edge column k = x_{k+1} - x_0
+    grad[:] = 0.0
+    for k in range(d):
+        np.add.at(grad, S[:, k + 1], G[:, :, k])
+        np.add.at(grad, S[:, 0], -G[:, :, k])
+    return float(E)
 
-    Parameters
-    ----------
-    X : (n, d) current positions; S : (m, d + 1) simplices; X_rest : (n, d) rest positions
-    movable : (n,) bool, vertices allowed to move (handles and fixed vertices are False),
-        or (n, d) bool, which coordinates of which vertices may move
-    rings : how many element rings around the inverted elements are freed
-    ignore : (m,) bool, elements that take no part (e.g. edge-on at rest)
+
+def _kernel(d: int):
+    from . import kernels
+
+    return kernels.untangle_energy_3d if d == 3 else kernels.untangle_energy_2d
+
+
+class Untangler:
+    """Everything about the elements ``S`` over rest positions ``X_rest`` that a run needs,
+    computed once (inverse rest edge matrices, weights, incidence); ``run`` untangles.
+
+    ``ignore (m,) bool`` marks elements that take no part (e.g. edge-on at rest).
     """
-    X = np.asarray(X, float).copy()
-    d = X.shape[1]
-    dof = np.asarray(movable, bool)
-    if dof.ndim == 1:
-        dof = np.repeat(dof[:, None], d, axis=1)
-    movable = dof.any(axis=1)
-    keep = np.ones(len(S), bool) if ignore is None else ~ignore
-    S_all = S[keep]
-    keep &= movable[S].any(axis=1)  # an element nothing can move is not ours to fix
-    S = S[keep]
-    R = _edges(X_rest, S)
-    detR = _det(R)
-    rest_sign = np.sign(detR)
-    bad = inverted(X, S, rest_sign)
-    before = int(bad.sum())
-    stuck = int(inverted(X, S_all, np.sign(_det(_edges(X_rest, S_all)))).sum()) - before  # nothing can move them
-    if before == 0:
-        return UntangleResult(X, stuck, stuck, 0, 0)
-    Rinv = np.linalg.inv(R)
-    vol = np.abs(detR)
-    vol = vol / vol.mean()
-    n = len(X)
-    inc = sp.csr_matrix((np.ones(S.size), (np.repeat(np.arange(len(S)), d + 1), S.ravel())), shape=(len(S), n))
-    free = np.zeros(n, bool)
-    elems = bad.copy()
-    incT = inc.T.tocsr()
-    for _ in range(rings + 1):
-        grown = free | ((incT @ elems.astype(float)) > 0)
-        if grown.sum() == free.sum() and _ > 0:
-            break  # the whole connected piece is free already
-        free = grown
-        elems = (inc @ free.astype(float)) > 0
-    free &= movable
-    fidx = np.flatnonzero(free)
-    if len(fidx) == 0:
-        return UntangleResult(X, before + stuck, before + stuck, 0, 0)
-    act = np.flatnonzero((inc @ free.astype(float)) > 0)
-    Sa, Ria, va = S[act], Rinv[act], vol[act]
-    # d E / d x_free = Gt @ (d E / d edge columns): column k of element e is x_{S[e,k+1]} - x_{S[e,0]}
-    pos = np.full(n, -1)
-    pos[fidx] = np.arange(len(fidx))
-    ma = len(act)
-    rows = np.concatenate([pos[Sa[:, k + 1]] for k in range(d)] + [pos[Sa[:, 0]]] * d)
-    cols = np.concatenate([np.arange(ma) * d + k for k in range(d)] * 2)
-    vals = np.concatenate([np.ones(d * ma), -np.ones(d * ma)])
-    ok = rows >= 0
-    Gt = sp.csr_matrix((vals[ok], (rows[ok], cols[ok])), shape=(len(fidx), ma * d))
 
-    sub = dof[fidx]  # free coordinates of the free vertices
+    def __init__(self, S: np.ndarray, X_rest: np.ndarray, ignore: np.ndarray | None = None):
+        S = np.asarray(S, np.int64)
+        self.S = S if ignore is None else S[~ignore]
+        self.n, self.d = len(X_rest), X_rest.shape[1]
+        R = _edges(np.asarray(X_rest, float), self.S)
+        detR = _det(R)
+        self.rest_sign = np.sign(detR)
+        self.rest_measure = np.abs(detR)
+        ok = self.rest_measure > 0
+        self.Rinv = np.zeros_like(R)
+        self.Rinv[ok] = np.linalg.inv(R[ok])
+        self.vol = self.rest_measure / max(self.rest_measure.mean(), 1e-300)
+        m, d = len(self.S), self.d
+        self.inc = sp.csr_matrix((np.ones(self.S.size), (np.repeat(np.arange(m), d + 1), self.S.ravel())), shape=(m, self.n))
+        self.incT = self.inc.T.tocsr()
+
+    def inverted(self, X: np.ndarray) -> np.ndarray:
+        return inverted(X, self.S, self.rest_sign)
+
+    def run(self, X: np.ndarray, movable: np.ndarray, rings: int = 2, theta: float = 1 / 128, max_rounds: int = 30, min_rounds: int = 1, compiled: bool = True) -> UntangleResult:
+        """Move vertices near inverted elements until none is inverted.
+
+        movable : (n,) bool, vertices allowed to move (handles and fixed vertices are False),
+            or (n, d) bool, which coordinates of which vertices may move
+        rings : how many element rings around the inverted elements are freed
+        min_rounds : rounds (each a minimisation with a smaller eps) run even when untangled
+            sooner; later rounds relax the result toward the rest shapes
+        compiled : use the numba kernel for the energy (False: the numpy reference)
+        """
+        X = np.asarray(X, float).copy()
+        d, n = self.d, self.n
+        dof = np.asarray(movable, bool)
+        if dof.ndim == 1:
+            dof = np.repeat(dof[:, None], d, axis=1)
+        movable = dof.any(axis=1)
+        bad_all = self.inverted(X)
+        can = movable[self.S].any(axis=1)  # an element nothing can move is not ours to fix
+        bad = bad_all & can
+        before, stuck = int(bad.sum()), int((bad_all & ~can).sum())
+        if before == 0:
+            return UntangleResult(X, stuck, stuck, 0, 0)
+        free = np.zeros(n, bool)
+        elems = bad.copy()
+        for r in range(rings + 1):
+            grown = free | ((self.incT @ elems.astype(float)) > 0)
+            if r > 0 and grown.sum() == free.sum():
+                break  # the whole connected piece is free already
+            free = grown
+            elems = (self.inc @ free.astype(float)) > 0
+        free &= movable
+        fidx = np.flatnonzero(free)
+        if len(fidx) == 0:
+            return UntangleResult(X, before + stuck, before + stuck, 0, 0)
+        act = np.flatnonzero(((self.inc @ free.astype(float)) > 0) & can)
+        S, rest_sign, rest_measure = self.S, self.rest_sign, self.rest_measure
+        # work on the vertices of the active elements only, renumbered 0..w-1
+        verts = np.unique(S[act])
+        local = np.full(n, -1)
+        local[verts] = np.arange(len(verts))
+        Sa = np.ascontiguousarray(local[S[act]])
+        Ria, va = np.ascontiguousarray(self.Rinv[act]), np.ascontiguousarray(self.vol[act])
+        Y0 = X[verts].copy()
+        lf = local[fidx]
+        sub = dof[fidx]  # free coordinates of the free vertices
+        kernel = _kernel(d) if compiled else None
+        grad = np.zeros_like(Y0)
+
+        def place(z):
+            Y = Y0.copy()
+            Yf = Y[lf]
+            Yf[sub] = z
+            Y[lf] = Yf
+            return Y
+
+        def energy(z, eps):
+            Y = place(z)
+            E = kernel(Y, Sa, Ria, va, eps, theta, grad) if kernel else _energy(Y, Sa, Ria, va, eps, theta, grad)
+            return E, grad[lf][sub]
+
+        def min_det(z):
+            return float((_det(_edges(place(z), Sa)) * rest_sign[act] / rest_measure[act]).min())
+
+        z = X[fidx][sub]
+        Dm = min_det(z)
+        eps = max(1e-3, 2 * abs(min(Dm, 0.0)))
+        rounds = 0
+        for rounds in range(1, max_rounds + 1):
+            res = minimize(energy, z, args=(eps,), jac=True, method="L-BFGS-B", options={"maxiter": 300, "gtol": 1e-10})
+            if np.isfinite(res.x).all():
+                z = res.x
+            Dm = min_det(z)
+            if Dm > 0 and rounds >= min_rounds:
+                break
+            eps = max(1e-12, 0.5 * 0.5 * (Dm + np.sqrt(eps * eps + Dm * Dm))) if Dm < 0 else eps * 0.5
+        X[verts] = place(z)
+        after = int(self.inverted(X).sum())
+        return UntangleResult(X, before + stuck, after, rounds, len(fidx))
+
+
+def untangle(X: np.ndarray, S: np.ndarray, X_rest: np.ndarray, movable: np.ndarray, ignore: np.ndarray | None = None, **kw) -> UntangleResult:
+    """One-shot :class:`Untangler` (builds the per-element data, then runs)."""
+    return Untangler(S, X_rest, ignore).run(X, movable, **kw)
+
+
+def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: np.ndarray, screen_scale: np.ndarray, screen_offset: np.ndarray, theta: float = 1 / 128, max_rounds: int = 30) -> UntangleResult:
+    """Untangle tets in view coordinates while keeping the projected surface triangles unfolded.
+
+    The energy is the tets' (over view positions ``Xv``) plus the surface triangles' (over
+    screen positions ``P = screen_offset + screen_scale * Xv[:, :2]``, the projection at each
+    vertex's fixed depth), so a surface vertex sliding in its depth plane can neither invert
+    a tet nor cross the outline. ``dof (n, 3)``: free coordinates.
+    """
+    from . import kernels
+
+    X = np.asarray(Xv, float).copy()
+    n = len(X)
+    dof = np.asarray(dof, bool)
+    movable = dof.any(axis=1)
+    bad_t = tets.inverted(X)
+    if not bad_t.any():
+        return UntangleResult(X, 0, 0, 0, 0)
+    fidx = np.flatnonzero(movable)
+    act_t = np.flatnonzero((tets.inc @ movable.astype(float)) > 0)
+    act_f = np.flatnonzero((tris.inc @ movable.astype(float)) > 0)
+    St, Sf = tets.S[act_t], tris.S[act_f]
+    verts = np.unique(np.concatenate([St.ravel(), Sf.ravel()]))
+    local = np.full(n, -1)
+    local[verts] = np.arange(len(verts))
+    St, Sf = np.ascontiguousarray(local[St]), np.ascontiguousarray(local[Sf])
+    Rt, vt = np.ascontiguousarray(tets.Rinv[act_t]), np.ascontiguousarray(tets.vol[act_t])
+    Rf, vf = np.ascontiguousarray(tris.Rinv[act_f]), np.ascontiguousarray(tris.vol[act_f])
+    scale, offset = screen_scale[verts], screen_offset[verts]
+    Y0 = X[verts].copy()
+    lf = local[fidx]
+    sub = dof[fidx]
+    g3, g2 = np.zeros_like(Y0), np.zeros((len(verts), 2))
 
     def place(z):
-        Y = X.copy()
-        Yf = Y[fidx]
+        Y = Y0.copy()
+        Yf = Y[lf]
         Yf[sub] = z
-        Y[fidx] = Yf
+        Y[lf] = Yf
         return Y
 
     def energy(z, eps):
         Y = place(z)
-        J = _edges(Y, Sa) @ Ria
-        D = _det(J)
-        root = np.sqrt(eps * eps + D * D)
-        # (D + root) / 2 without cancellation for D << 0
-        chi = np.where(D >= 0, 0.5 * (D + root), 0.5 * eps * eps / (root - np.minimum(D, 0)))
-        dchi = 0.5 * (1 + D / root)
-        tr = np.einsum("mij,mij->m", J, J)
-        f = tr / chi ** (2 / d)
-        g = (D * D + 1) / chi
-        E = np.sum(va * ((1 - theta) * f + theta * g))
-        C = _cof(J)
-        dE_dD = (1 - theta) * (-(2 / d) * tr * chi ** (-2 / d - 1) * dchi) + theta * (2 * D / chi - (D * D + 1) * dchi / chi**2)
-        dE_dJ = va[:, None, None] * ((1 - theta) * 2 * J / chi[:, None, None] ** (2 / d) + dE_dD[:, None, None] * C)
-        G = dE_dJ @ np.swapaxes(Ria, 1, 2)  # d E / d (edge matrix), columns = x_k - x_0
-        # G[e, :, k] is the gradient w.r.t. edge column k of element e
-        return E, (Gt @ np.swapaxes(G, 1, 2).reshape(ma * d, d))[sub]
+        P = offset + scale * Y[:, :2]
+        E = kernels.untangle_energy_3d(Y, St, Rt, vt, eps, theta, g3) + kernels.untangle_energy_2d(P, Sf, Rf, vf, eps, theta, g2)
+        g = g3.copy()
+        g[:, :2] += scale * g2
+        return E, g[lf][sub]
 
     def min_det(z):
         Y = place(z)
-        return float((_det(_edges(Y, Sa)) * rest_sign[act] / np.abs(detR[act])).min())
+        P = offset + scale * Y[:, :2]
+        d3 = _det(_edges(Y, St)) * tets.rest_sign[act_t] / tets.rest_measure[act_t]
+        d2 = _det(_edges(P, Sf)) * tris.rest_sign[act_f] / tris.rest_measure[act_f]
+        return float(min(d3.min(), d2.min() if len(d2) else np.inf))
 
     z = X[fidx][sub]
     Dm = min_det(z)
@@ -154,7 +255,6 @@ def untangle(X: np.ndarray, S: np.ndarray, X_rest: np.ndarray, movable: np.ndarr
         Dm = min_det(z)
         if Dm > 0 and rounds >= 2:
             break
-        eps = max(1e-12, 0.5 * 0.5 * (Dm + np.sqrt(eps * eps + Dm * Dm))) if Dm < 0 else eps * 0.5
-    X = place(z)
-    after = int(inverted(X, S_all, np.sign(_det(_edges(X_rest, S_all)))).sum())
-    return UntangleResult(X, before + stuck, after, rounds, len(fidx))
+        eps = max(1e-12, 0.25 * (Dm + np.sqrt(eps * eps + Dm * Dm))) if Dm < 0 else eps * 0.5
+    X[verts] = place(z)
+    return UntangleResult(X, int(bad_t.sum()), int(tets.inverted(X).sum()), rounds, len(fidx))

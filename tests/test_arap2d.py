@@ -69,3 +69,27 @@ def test_flip_step_hand_case():
     d = np.array([[0.0, 0], [0, 0], [0, -2]])  # apex moves down through the base at t = 0.5
     np.testing.assert_allclose(triangle_flip_steps(U, d, np.array([[0, 1, 2]])), [0.5])
     assert count_folds(U + d, np.array([[0, 1, 2]]), signed_areas_2d(U, np.array([[0, 1, 2]])), 1e-12) == 1
+
+
+def test_kernels_match_numpy_reference(grid):
+    from sketchex import kernels
+
+    P, F, h = grid
+    a = Arap2D(P, F, h)
+    rng = np.random.default_rng(5)
+    U = P + rng.normal(scale=2.0, size=P.shape)
+    fitted = a._fit_triangles(U)
+    ref = (fitted[:, [1, 2, 0]] - fitted[:, [0, 1, 2]]).reshape(-1, 2)
+    out = np.empty_like(ref)
+    kernels.arap2d_edge_targets(np.ascontiguousarray(P[F]), U, F, out)
+    np.testing.assert_allclose(out, ref, atol=1e-10)
+    d = rng.normal(scale=3.0, size=P.shape)
+    good = np.ones(len(F), bool)
+    roots = triangle_flip_steps(U, d, F)
+    dd = d.copy()
+    alpha = kernels.flip_safe_step(U, dd, F, good, 0.9)
+    frozen = (dd == 0).all(1) & ~(d == 0).all(1)
+    assert alpha <= 1.0
+    assert triangle_flip_steps(U, dd, F).min() * 0.9 >= alpha - 1e-12  # no triangle flips within the step
+    if roots.min() >= 1 / 0.9:
+        assert not frozen.any() and alpha == 1.0

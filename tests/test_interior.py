@@ -71,3 +71,33 @@ def test_untangle_3d_fixes_a_pushed_vertex():
     r = untangle(X, m.T, m.V, movable)
     assert r.before == bad and r.after == 0
     np.testing.assert_array_equal(r.X[~movable], X[~movable])
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_untangle_kernel_matches_numpy_reference(d):
+    from sketchex import kernels
+    from sketchex.untangle import _energy
+
+    rng = np.random.default_rng(d)
+    n, m = 30, 60
+    Y = rng.normal(size=(n, d))
+    S = np.array([rng.choice(n, d + 1, replace=False) for _ in range(m)])
+    Rinv = rng.normal(size=(m, d, d))
+    vol = rng.uniform(0.5, 2, m)
+    for eps in (1e-1, 1e-3):
+        g1, g2 = np.zeros_like(Y), np.zeros_like(Y)
+        k = kernels.untangle_energy_3d if d == 3 else kernels.untangle_energy_2d
+        E1 = k(Y, S, Rinv, vol, eps, 1 / 128, g1)
+        E2 = _energy(Y, S, Rinv, vol, eps, 1 / 128, g2)
+        np.testing.assert_allclose(E1, E2, rtol=1e-10)
+        np.testing.assert_allclose(g1, g2, rtol=1e-8, atol=1e-8 * np.abs(g2).max())
+    # the gradient is the gradient: central differences
+    g = np.zeros_like(Y)
+    E0 = _energy(Y, S, Rinv, vol, 1e-1, 1 / 128, g)
+    h = 1e-6
+    for i, j in [(0, 0), (5, 1), (17, d - 1)]:
+        Yp, Ym = Y.copy(), Y.copy()
+        Yp[i, j] += h
+        Ym[i, j] -= h
+        num = (_energy(Yp, S, Rinv, vol, 1e-1, 1 / 128, np.zeros_like(Y)) - _energy(Ym, S, Rinv, vol, 1e-1, 1 / 128, np.zeros_like(Y))) / (2 * h)
+        assert num == pytest.approx(g[i, j], rel=1e-4, abs=1e-6 * abs(E0))
