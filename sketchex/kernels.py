@@ -9,6 +9,7 @@ seconds it took.
 from __future__ import annotations
 
 import time
+import types
 
 import numpy as np
 from numba import njit, prange
@@ -209,6 +210,496 @@ def flip_safe_step(U, d, F, good, shrink):
     return min(1.0, shrink * first)
 
 
+# ----------------------------------------------------------------------------- shape matching
+
+
+@njit(cache=True, error_model="numpy")
+def _quat_to_mat(q, R):
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    R[0, 0] = 1 - 2 * (y * y + z * z)
+    R[0, 1] = 2 * (x * y - w * z)
+    R[0, 2] = 2 * (x * z + w * y)
+    R[1, 0] = 2 * (x * y + w * z)
+    R[1, 1] = 1 - 2 * (x * x + z * z)
+    R[1, 2] = 2 * (y * z - w * x)
+    R[2, 0] = 2 * (x * z - w * y)
+    R[2, 1] = 2 * (y * z + w * x)
+    R[2, 2] = 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True, error_model="numpy")
+def extract_rotation(A, q, R, max_iter, tol):
+    """Rotation part of ``A (3, 3)`` by Mueller et al. 2016's iteration, warm-started from the
+    unit quaternion ``q (4,)`` (updated in place; ``R`` receives the matrix). Always a proper
+    rotation; at most ``max_iter`` iterations. Reference: ``rotations.polar_rotations``."""
+    for _ in range(max_iter):
+        _quat_to_mat(q, R)
+        ox = oy = oz = 0.0
+        dot = 0.0
+        for k in range(3):
+            rx, ry, rz = R[0, k], R[1, k], R[2, k]
+            ax, ay, az = A[0, k], A[1, k], A[2, k]
+            ox += ry * az - rz * ay
+            oy += rz * ax - rx * az
+            oz += rx * ay - ry * ax
+            dot += rx * ax + ry * ay + rz * az
+        inv = 1.0 / (abs(dot) + 1e-300)
+        ox *= inv
+        oy *= inv
+        oz *= inv
+        ang = np.sqrt(ox * ox + oy * oy + oz * oz)
+        if ang < tol:
+            break
+        s = np.sin(0.5 * ang) / ang
+        dw, dx, dy, dz = np.cos(0.5 * ang), ox * s, oy * s, oz * s
+        w, x, y, z = q[0], q[1], q[2], q[3]
+        q[0] = dw * w - dx * x - dy * y - dz * z
+        q[1] = dw * x + dx * w + dy * z - dz * y
+        q[2] = dw * y - dx * z + dy * w + dz * x
+        q[3] = dw * z + dx * y - dy * x + dz * w
+        nq = np.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+        for k in range(4):
+            q[k] /= nq
+    _quat_to_mat(q, R)
+
+
+@njit(cache=True, error_model="numpy")
+def polar_rotation(F, quat, R, Ci, max_iter, tol):
+    """Rotation factor of ``F (3, 3)`` into ``R``.
+
+    det F > 0 (the usual case): Higham's scaled Newton iteration
+    ``X <- (zeta X + (zeta X)^-T) / 2``, quadratically convergent to the polar factor, at most
+    ``max_iter`` steps. Otherwise (flat, collapsed or inverted) Mueller et al. 2016's
+    iteration warm-started from ``quat``, which always yields a proper rotation. ``quat`` is
+    refreshed from the result either way, so the fallback starts warm. ``Ci`` is scratch. Reference:
+    ``rotations.polar_rotations`` (SVD with the reflection removed).
+    """
+    det = F[0, 0] * (F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1]) - F[0, 1] * (F[1, 0] * F[2, 2] - F[1, 2] * F[2, 0]) + F[0, 2] * (F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0])
+    nf = 0.0
+    for a in range(3):
+        for b in range(3):
+            nf += F[a, b] * F[a, b]
+    if not (det > 1e-9 * nf * np.sqrt(nf)):
+        extract_rotation(F, quat, R, max_iter, 1e-12)
+        return
+    for a in range(3):
+        for b in range(3):
+            R[a, b] = F[a, b]
+    for _ in range(max_iter):
+        # inverse transpose = cofactor / det
+        c00 = R[1, 1] * R[2, 2] - R[1, 2] * R[2, 1]
+        c01 = R[1, 2] * R[2, 0] - R[1, 0] * R[2, 2]
+        c02 = R[1, 0] * R[2, 1] - R[1, 1] * R[2, 0]
+        c10 = R[0, 2] * R[2, 1] - R[0, 1] * R[2, 2]
+        c11 = R[0, 0] * R[2, 2] - R[0, 2] * R[2, 0]
+        c12 = R[0, 1] * R[2, 0] - R[0, 0] * R[2, 1]
+        c20 = R[0, 1] * R[1, 2] - R[0, 2] * R[1, 1]
+        c21 = R[0, 2] * R[1, 0] - R[0, 0] * R[1, 2]
+        c22 = R[0, 0] * R[1, 1] - R[0, 1] * R[1, 0]
+        d = R[0, 0] * c00 + R[0, 1] * c01 + R[0, 2] * c02
+        Ci[0, 0], Ci[0, 1], Ci[0, 2] = c00 / d, c01 / d, c02 / d
+        Ci[1, 0], Ci[1, 1], Ci[1, 2] = c10 / d, c11 / d, c12 / d
+        Ci[2, 0], Ci[2, 1], Ci[2, 2] = c20 / d, c21 / d, c22 / d
+        nx = 0.0
+        ni = 0.0
+        for a in range(3):
+            for b in range(3):
+                nx += R[a, b] * R[a, b]
+                ni += Ci[a, b] * Ci[a, b]
+        zeta = np.sqrt(np.sqrt(ni / nx))
+        change = 0.0
+        for a in range(3):
+            for b in range(3):
+                v = 0.5 * (zeta * R[a, b] + Ci[a, b] / zeta)
+                change += (v - R[a, b]) ** 2
+                R[a, b] = v
+        if change < tol * tol:
+            break
+    # keep the quaternion in step for a warm fallback (Shepperd's method)
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0:
+        s = 0.5 / np.sqrt(tr + 1.0)
+        quat[0], quat[1], quat[2], quat[3] = 0.25 / s, (R[2, 1] - R[1, 2]) * s, (R[0, 2] - R[2, 0]) * s, (R[1, 0] - R[0, 1]) * s
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        quat[0], quat[1], quat[2], quat[3] = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        quat[0], quat[1], quat[2], quat[3] = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        quat[0], quat[1], quat[2], quat[3] = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
+
+
+@njit(cache=True, error_model="numpy")
+def sm_finish(X, Vel, mass, k_damp, h, floor_on, floor_y, friction, restitution):
+    """Rigid-motion-preserving damping (Mueller 2007), position update and the floor plane,
+    serial (fixed summation order: runs are bit-reproducible). Reference:
+    ``shape_matching.rigid_damping`` and ``collide_floor``. Returns (contacts, max speed)."""
+    n = X.shape[0]
+    if k_damp > 0:
+        M = 0.0
+        xc = np.zeros(3)
+        vc = np.zeros(3)
+        for i in range(n):
+            M += mass[i]
+            for a in range(3):
+                xc[a] += mass[i] * X[i, a]
+                vc[a] += mass[i] * Vel[i, a]
+        xc /= M
+        vc /= M
+        L = np.zeros(3)
+        I = np.zeros((3, 3))
+        for i in range(n):
+            rx, ry, rz = X[i, 0] - xc[0], X[i, 1] - xc[1], X[i, 2] - xc[2]
+            vx, vy, vz = Vel[i, 0] - vc[0], Vel[i, 1] - vc[1], Vel[i, 2] - vc[2]
+            m = mass[i]
+            L[0] += m * (ry * vz - rz * vy)
+            L[1] += m * (rz * vx - rx * vz)
+            L[2] += m * (rx * vy - ry * vx)
+            rr = rx * rx + ry * ry + rz * rz
+            I[0, 0] += m * (rr - rx * rx)
+            I[1, 1] += m * (rr - ry * ry)
+            I[2, 2] += m * (rr - rz * rz)
+            I[0, 1] -= m * rx * ry
+            I[0, 2] -= m * rx * rz
+            I[1, 2] -= m * ry * rz
+        I[1, 0], I[2, 0], I[2, 1] = I[0, 1], I[0, 2], I[1, 2]
+        # omega = I^-1 L by Cramer's rule; a degenerate inertia (a collinear body) keeps omega 0
+        c00 = I[1, 1] * I[2, 2] - I[1, 2] * I[2, 1]
+        c01 = I[1, 2] * I[2, 0] - I[1, 0] * I[2, 2]
+        c02 = I[1, 0] * I[2, 1] - I[1, 1] * I[2, 0]
+        det = I[0, 0] * c00 + I[0, 1] * c01 + I[0, 2] * c02
+        tr = I[0, 0] + I[1, 1] + I[2, 2]
+        om = np.zeros(3)
+        if abs(det) > 1e-12 * tr * tr * tr:
+            inv = np.empty((3, 3))
+            inv[0, 0], inv[1, 0], inv[2, 0] = c00 / det, c01 / det, c02 / det
+            inv[0, 1] = (I[0, 2] * I[2, 1] - I[0, 1] * I[2, 2]) / det
+            inv[1, 1] = (I[0, 0] * I[2, 2] - I[0, 2] * I[2, 0]) / det
+            inv[2, 1] = (I[0, 1] * I[2, 0] - I[0, 0] * I[2, 1]) / det
+            inv[0, 2] = (I[0, 1] * I[1, 2] - I[0, 2] * I[1, 1]) / det
+            inv[1, 2] = (I[0, 2] * I[1, 0] - I[0, 0] * I[1, 2]) / det
+            inv[2, 2] = (I[0, 0] * I[1, 1] - I[0, 1] * I[1, 0]) / det
+            for a in range(3):
+                om[a] = inv[a, 0] * L[0] + inv[a, 1] * L[1] + inv[a, 2] * L[2]
+        for i in range(n):
+            rx, ry, rz = X[i, 0] - xc[0], X[i, 1] - xc[1], X[i, 2] - xc[2]
+            tx = vc[0] + om[1] * rz - om[2] * ry
+            ty = vc[1] + om[2] * rx - om[0] * rz
+            tz = vc[2] + om[0] * ry - om[1] * rx
+            Vel[i, 0] += k_damp * (tx - Vel[i, 0])
+            Vel[i, 1] += k_damp * (ty - Vel[i, 1])
+            Vel[i, 2] += k_damp * (tz - Vel[i, 2])
+    contacts = 0
+    vmax = 0.0
+    for i in range(n):
+        for a in range(3):
+            X[i, a] += h * Vel[i, a]
+        if floor_on and X[i, 1] < floor_y:
+            contacts += 1
+            X[i, 1] = floor_y
+            if Vel[i, 1] < 0:
+                Vel[i, 1] = -restitution * Vel[i, 1]
+            Vel[i, 0] *= 1 - friction
+            Vel[i, 2] *= 1 - friction
+        sp2 = Vel[i, 0] ** 2 + Vel[i, 1] ** 2 + Vel[i, 2] ** 2
+        if sp2 > vmax:
+            vmax = sp2
+    return contacts, np.sqrt(vmax)
+
+
+@njit(cache=True, error_model="numpy")
+def _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat, max_iter, tol):
+    """Scalar-register version of :func:`polar_rotation` (same iterations); returns R row-major."""
+    det = f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
+    nf = f00 * f00 + f01 * f01 + f02 * f02 + f10 * f10 + f11 * f11 + f12 * f12 + f20 * f20 + f21 * f21 + f22 * f22
+    if not (det > 1e-9 * nf * np.sqrt(nf)):
+        F = np.array([[f00, f01, f02], [f10, f11, f12], [f20, f21, f22]])
+        R = np.empty((3, 3))
+        extract_rotation(F, quat, R, max_iter, 1e-12)
+        return R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = f00, f01, f02, f10, f11, f12, f20, f21, f22
+    for _ in range(max_iter):
+        c00 = r11 * r22 - r12 * r21
+        c01 = r12 * r20 - r10 * r22
+        c02 = r10 * r21 - r11 * r20
+        c10 = r02 * r21 - r01 * r22
+        c11 = r00 * r22 - r02 * r20
+        c12 = r01 * r20 - r00 * r21
+        c20 = r01 * r12 - r02 * r11
+        c21 = r02 * r10 - r00 * r12
+        c22 = r00 * r11 - r01 * r10
+        d = r00 * c00 + r01 * c01 + r02 * c02
+        nx = r00 * r00 + r01 * r01 + r02 * r02 + r10 * r10 + r11 * r11 + r12 * r12 + r20 * r20 + r21 * r21 + r22 * r22
+        nc = c00 * c00 + c01 * c01 + c02 * c02 + c10 * c10 + c11 * c11 + c12 * c12 + c20 * c20 + c21 * c21 + c22 * c22
+        # zeta = (|X^-T| / |X|)^(1/2) with X^-T = C / d
+        zeta = np.sqrt(np.sqrt(nc / (d * d * nx)))
+        a = 0.5 * zeta
+        b = 0.5 / (zeta * d)
+        n00, n01, n02 = a * r00 + b * c00, a * r01 + b * c01, a * r02 + b * c02
+        n10, n11, n12 = a * r10 + b * c10, a * r11 + b * c11, a * r12 + b * c12
+        n20, n21, n22 = a * r20 + b * c20, a * r21 + b * c21, a * r22 + b * c22
+        ch = (n00 - r00) ** 2 + (n01 - r01) ** 2 + (n02 - r02) ** 2 + (n10 - r10) ** 2 + (n11 - r11) ** 2 + (n12 - r12) ** 2 + (n20 - r20) ** 2 + (n21 - r21) ** 2 + (n22 - r22) ** 2
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = n00, n01, n02, n10, n11, n12, n20, n21, n22
+        if ch < tol * tol:
+            break
+    # keep the quaternion in step for a warm fallback (Shepperd's method)
+    tr = r00 + r11 + r22
+    if tr > 0:
+        s = 0.5 / np.sqrt(tr + 1.0)
+        quat[0], quat[1], quat[2], quat[3] = 0.25 / s, (r21 - r12) * s, (r02 - r20) * s, (r10 - r01) * s
+    elif r00 > r11 and r00 > r22:
+        s = 2.0 * np.sqrt(1.0 + r00 - r11 - r22)
+        quat[0], quat[1], quat[2], quat[3] = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
+    elif r11 > r22:
+        s = 2.0 * np.sqrt(1.0 + r11 - r00 - r22)
+        quat[0], quat[1], quat[2], quat[3] = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
+    else:
+        s = 2.0 * np.sqrt(1.0 + r22 - r00 - r11)
+        quat[0], quat[1], quat[2], quat[3] = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
+    return r00, r01, r02, r10, r11, r12, r20, r21, r22
+
+
+@njit(cache=True, error_model="numpy")
+def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat, max_iter, tol):
+    """Rotation of F (row-major scalars) by Newton's method on SO(3), warm-started from the
+    unit quaternion ``quat`` (last step's rotation; updated in place).
+
+    Maximises tr(R^T F): with M = R^T F, gradient g = (M32 - M23, M13 - M31, M21 - M12) and
+    Hessian H = tr(M) I - sym(M), the step w = H^-1 g converges quadratically (two or three
+    steps from a warm start). Where H is not positive definite (far from the optimum, or an
+    inverted cluster) it returns None-equivalent flag False so the caller can fall back.
+    """
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    for _ in range(max_iter):
+        r00 = 1 - 2 * (y * y + z * z)
+        r01 = 2 * (x * y - w * z)
+        r02 = 2 * (x * z + w * y)
+        r10 = 2 * (x * y + w * z)
+        r11 = 1 - 2 * (x * x + z * z)
+        r12 = 2 * (y * z - w * x)
+        r20 = 2 * (x * z - w * y)
+        r21 = 2 * (y * z + w * x)
+        r22 = 1 - 2 * (x * x + y * y)
+        m00 = r00 * f00 + r10 * f10 + r20 * f20
+        m01 = r00 * f01 + r10 * f11 + r20 * f21
+        m02 = r00 * f02 + r10 * f12 + r20 * f22
+        m10 = r01 * f00 + r11 * f10 + r21 * f20
+        m11 = r01 * f01 + r11 * f11 + r21 * f21
+        m12 = r01 * f02 + r11 * f12 + r21 * f22
+        m20 = r02 * f00 + r12 * f10 + r22 * f20
+        m21 = r02 * f01 + r12 * f11 + r22 * f21
+        m22 = r02 * f02 + r12 * f12 + r22 * f22
+        g0, g1, g2 = m21 - m12, m02 - m20, m10 - m01
+        t = m00 + m11 + m22
+        h00, h11, h22 = t - m00, t - m11, t - m22
+        h01, h02, h12 = -0.5 * (m01 + m10), -0.5 * (m02 + m20), -0.5 * (m12 + m21)
+        c00 = h11 * h22 - h12 * h12
+        c01 = h02 * h12 - h01 * h22
+        c02 = h01 * h12 - h02 * h11
+        det = h00 * c00 + h01 * c01 + h02 * c02
+        if not (h00 > 0 and c00 > 0 and det > 1e-12 * t * t * t):
+            return False, r00, r01, r02, r10, r11, r12, r20, r21, r22
+        c11 = h00 * h22 - h02 * h02
+        c12 = h01 * h02 - h00 * h12
+        c22 = h00 * h11 - h01 * h01
+        o0 = (c00 * g0 + c01 * g1 + c02 * g2) / det
+        o1 = (c01 * g0 + c11 * g1 + c12 * g2) / det
+        o2 = (c02 * g0 + c12 * g1 + c22 * g2) / det
+        # q <- q * (1, o / 2), normalised: an exact rotation whatever the step
+        hw, hx, hy, hz = 1.0, 0.5 * o0, 0.5 * o1, 0.5 * o2
+        nw = w * hw - x * hx - y * hy - z * hz
+        nx = w * hx + x * hw + y * hz - z * hy
+        ny = w * hy - x * hz + y * hw + z * hx
+        nz = w * hz + x * hy - y * hx + z * hw
+        nq = np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        w, x, y, z = nw / nq, nx / nq, ny / nq, nz / nq
+        if o0 * o0 + o1 * o1 + o2 * o2 < tol * tol:
+            break
+    quat[0], quat[1], quat[2], quat[3] = w, x, y, z
+    return True, 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y), 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x), 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True, error_model="numpy")
+def _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch_out, rot_out, centre_out, rhs_out, max_iter, tol):
+    """Cluster c: centre, F = A_pq A_qq, its rotation, and with examples the stretch U_c and
+    the least-squares right-hand side row ``D_c^T vec(U_c - I)``. ``mwq`` = m_i q_i."""
+    cx = cy = cz = 0.0
+    for r in range(ptr[c], ptr[c + 1]):
+        i = members[r]
+        cx += wn[r] * X[i, 0]
+        cy += wn[r] * X[i, 1]
+        cz += wn[r] * X[i, 2]
+    a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = 0.0
+    for r in range(ptr[c], ptr[c + 1]):
+        i = members[r]
+        px, py, pz = X[i, 0] - cx, X[i, 1] - cy, X[i, 2] - cz
+        q0, q1, q2 = mwq[r, 0], mwq[r, 1], mwq[r, 2]
+        a00 += px * q0
+        a01 += px * q1
+        a02 += px * q2
+        a10 += py * q0
+        a11 += py * q1
+        a12 += py * q2
+        a20 += pz * q0
+        a21 += pz * q1
+        a22 += pz * q2
+    B = Aqq[c]
+    f00 = a00 * B[0, 0] + a01 * B[1, 0] + a02 * B[2, 0]
+    f01 = a00 * B[0, 1] + a01 * B[1, 1] + a02 * B[2, 1]
+    f02 = a00 * B[0, 2] + a01 * B[1, 2] + a02 * B[2, 2]
+    f10 = a10 * B[0, 0] + a11 * B[1, 0] + a12 * B[2, 0]
+    f11 = a10 * B[0, 1] + a11 * B[1, 1] + a12 * B[2, 1]
+    f12 = a10 * B[0, 2] + a11 * B[1, 2] + a12 * B[2, 2]
+    f20 = a20 * B[0, 0] + a21 * B[1, 0] + a22 * B[2, 0]
+    f21 = a20 * B[0, 1] + a21 * B[1, 1] + a22 * B[2, 1]
+    f22 = a20 * B[0, 2] + a21 * B[1, 2] + a22 * B[2, 2]
+    ok, r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat[c], max_iter, tol)
+    if not ok:  # far from last step's rotation, or inverted: the robust route
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat[c], max_iter, tol)
+    R = rot_out[c]
+    R[0, 0], R[0, 1], R[0, 2] = r00, r01, r02
+    R[1, 0], R[1, 1], R[1, 2] = r10, r11, r12
+    R[2, 0], R[2, 1], R[2, 2] = r20, r21, r22
+    centre_out[c, 0], centre_out[c, 1], centre_out[c, 2] = cx, cy, cz
+    if K > 1:
+        # U = R^T F, symmetrised
+        u00 = r00 * f00 + r10 * f10 + r20 * f20
+        u11 = r01 * f01 + r11 * f11 + r21 * f21
+        u22 = r02 * f02 + r12 * f12 + r22 * f22
+        u01 = 0.5 * ((r00 * f01 + r10 * f11 + r20 * f21) + (r01 * f00 + r11 * f10 + r21 * f20))
+        u02 = 0.5 * ((r00 * f02 + r10 * f12 + r20 * f22) + (r02 * f00 + r12 * f10 + r22 * f20))
+        u12 = 0.5 * ((r01 * f02 + r11 * f12 + r21 * f22) + (r02 * f01 + r12 * f11 + r22 * f21))
+        S = stretch_out[c]
+        S[0, 0], S[0, 1], S[0, 2] = u00, u01, u02
+        S[1, 0], S[1, 1], S[1, 2] = u01, u11, u12
+        S[2, 0], S[2, 1], S[2, 2] = u02, u12, u22
+        e00, e11, e22 = u00 - 1.0, u11 - 1.0, u22 - 1.0
+        Dc = D[c]
+        for k in range(K - 1):
+            rhs_out[c, k] = (Dc[0, k] * e00 + Dc[1, k] * u01 + Dc[2, k] * u02 + Dc[3, k] * u01 + Dc[4, k] * e11 + Dc[5, k] * u12
+                             + Dc[6, k] * u02 + Dc[7, k] * u12 + Dc[8, k] * e22)
+
+
+@njit(cache=True, error_model="numpy")
+def _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm):
+    """Member goals of cluster c: ``R (sum_k w_k U_ck q + sum_k w_k s_cki) + c``."""
+    u00 = u01 = u02 = u10 = u11 = u12 = u20 = u21 = u22 = 0.0
+    if K > 1:
+        for k in range(K):
+            wk = w[k]
+            u00 += wk * U[k, c, 0, 0]
+            u01 += wk * U[k, c, 0, 1]
+            u02 += wk * U[k, c, 0, 2]
+            u10 += wk * U[k, c, 1, 0]
+            u11 += wk * U[k, c, 1, 1]
+            u12 += wk * U[k, c, 1, 2]
+            u20 += wk * U[k, c, 2, 0]
+            u21 += wk * U[k, c, 2, 1]
+            u22 += wk * U[k, c, 2, 2]
+    else:
+        u00 = u11 = u22 = 1.0
+    for r in range(ptr[c], ptr[c + 1]):
+        q0, q1, q2 = q[r, 0], q[r, 1], q[r, 2]
+        lx = u00 * q0 + u01 * q1 + u02 * q2
+        ly = u10 * q0 + u11 * q1 + u12 * q2
+        lz = u20 * q0 + u21 * q1 + u22 * q2
+        if residual_on and K > 1:
+            for k in range(1, K):  # the rest shape has no residual
+                lx += w[k] * residual[k, r, 0]
+                ly += w[k] * residual[k, r, 1]
+                lz += w[k] * residual[k, r, 2]
+        for a in range(3):
+            gm[r, a] = rot[c, a, 0] * lx + rot[c, a, 1] * ly + rot[c, a, 2] * lz + centre[c, a]
+
+
+@njit(cache=True, error_model="numpy")
+def _weights(rhs, normal_inv, K, clamp, beta, w):
+    """Global example weights: least squares with sum 1, clamped (one pass, bounded), blended
+    toward the rest shape by beta. Reference: ``shape_matching.estimate_weights``. Returns
+    how many weights were clamped."""
+    C = rhs.shape[0]
+    tot = np.zeros(K - 1)
+    for c in range(C):  # fixed order: bit-reproducible
+        for k in range(K - 1):
+            tot[k] += rhs[c, k]
+    s = 0.0
+    for k in range(K - 1):
+        acc = 0.0
+        for l in range(K - 1):
+            acc += normal_inv[k, l] * tot[l]
+        w[k + 1] = acc
+        s += acc
+    w[0] = 1.0 - s
+    clamped = 0
+    if clamp:
+        pos = 0.0
+        for k in range(K):
+            if w[k] < 0:
+                w[k] = 0.0
+                clamped += 1
+            pos += w[k]
+        if pos < 1e-12:
+            for k in range(K):
+                w[k] = 0.0
+            w[0] = 1.0
+        else:
+            for k in range(K):
+                w[k] /= pos
+    for k in range(K):
+        w[k] *= beta
+    w[0] += 1.0 - beta
+    return clamped
+
+
+@njit(cache=True, error_model="numpy")
+def _integrate(i, X, Vel, gm, vptr, vrows, alpha, h, gravity, lin_damp):
+    gx = gy = gz = 0.0
+    for j in range(vptr[i], vptr[i + 1]):
+        r = vrows[j]
+        gx += gm[r, 0]
+        gy += gm[r, 1]
+        gz += gm[r, 2]
+    cnt = vptr[i + 1] - vptr[i]
+    Vel[i, 0] = (Vel[i, 0] + alpha * (gx / cnt - X[i, 0]) / h) * lin_damp
+    Vel[i, 1] = (Vel[i, 1] + alpha * (gy / cnt - X[i, 1]) / h - h * gravity) * lin_damp
+    Vel[i, 2] = (Vel[i, 2] + alpha * (gz / cnt - X[i, 2]) / h) * lin_damp
+
+
+def _sm_step(X, Vel, mass, ptr, members, wn, mwq, q, Aqq, quat, vptr, vrows, K, U, D, normal_inv, residual_on, residual, clamp, beta, w, stretch, rot, centre, rhs, gm, alpha, h, gravity, lin_damp, k_damp, floor_on, floor_y, friction, restitution, max_iter, tol):
+    """One fused shape-matching step (reference: ``shape_matching.step_reference``): clusters
+    and goals in parallel over clusters, the velocity update in parallel over vertices, the
+    weight solve and the rigid damping / floor serially. Returns (clamped, contacts, max speed)."""
+    C = ptr.shape[0] - 1
+    n = X.shape[0]
+    for c in prange(C):
+        _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch, rot, centre, rhs, max_iter, tol)
+    clamped = 0
+    if K > 1:
+        clamped = _weights(rhs, normal_inv, K, clamp, beta, w)
+    for c in prange(C):
+        _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm)
+    for i in prange(n):
+        _integrate(i, X, Vel, gm, vptr, vrows, alpha, h, gravity, lin_damp)
+    contacts, vmax = sm_finish(X, Vel, mass, k_damp, h, floor_on, floor_y, friction, restitution)
+    return clamped, contacts, vmax
+
+
+# two builds: threaded (prange over both cores) for large meshes, serial for small ones,
+# where starting threads costs more than the work
+def _clone(fn, name):
+    """A copy of ``fn`` under another name: numba's disk cache is keyed by the function's
+    name, so two builds of one function would otherwise overwrite each other's cache."""
+    g = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
+    g.__qualname__ = name
+    return g
+
+
+sm_step = njit(cache=True, parallel=True, error_model="numpy")(_clone(_sm_step, "sm_step"))
+sm_step_serial = njit(cache=True, error_model="numpy")(_clone(_sm_step, "sm_step_serial"))
+
+
 def warm_up() -> float:
     """Compile (or load from cache) every kernel; returns the seconds spent."""
     t = time.perf_counter()
@@ -222,4 +713,4 @@ def warm_up() -> float:
     return time.perf_counter() - t
 
 
-__all__ = ["untangle_energy_3d", "untangle_energy_2d", "arap2d_edge_targets", "flip_safe_step", "warm_up", "prange"]
+__all__ = ["untangle_energy_3d", "untangle_energy_2d", "arap2d_edge_targets", "flip_safe_step", "extract_rotation", "polar_rotation", "sm_step", "sm_step_serial", "sm_finish", "warm_up"]

@@ -1,0 +1,166 @@
+"""Runs the example-based shape-matching simulation: precompute once, step many times.
+
+``Simulator(V, T, examples, params, fast=True)`` holds clusters, masses, example stretches
+and the weight solver's normal matrix. ``step()`` advances one time step with the fused
+compiled step (``kernels.sm_*``) or, with ``fast=False`` or per-cluster weights, the numpy
+reference (``shape_matching.step_reference``); the two agree to round-off (tested).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import shape_matching as sm
+from .mesh import signed_volumes
+
+ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
+ROTATION_TOL = 1e-14
+PARALLEL_FROM = 64  # vertices; below this the serial build wins (thread start-up); measured: threads pay from the 225-vertex box up
+
+
+@dataclass
+class SimResult:
+    """Recorded frames and figures of one run."""
+
+    times: np.ndarray  # (F,)
+    positions: np.ndarray  # (F, n, 3)
+    weights: np.ndarray  # (F, K)
+    kinetic: np.ndarray  # (F,)
+    potential: np.ndarray  # (F,) gravity
+    elastic: np.ndarray  # (F,) shape-matching energy 1/2 alpha/h^2 sum m |g - x|^2
+    stats: dict = field(default_factory=dict)
+
+
+class Simulator:
+    def __init__(self, V, T, examples: list[np.ndarray], params: sm.Params = sm.Params(), rings: int = 1, density: float = 1.0, fast: bool = True):
+        t0 = time.perf_counter()
+        self.V = np.asarray(V, float)
+        self.T = np.asarray(T, np.int64)
+        self.p = params
+        self.mass = sm.vertex_masses(self.V, self.T, density)
+        self.cl = sm.build_clusters(self.V, self.T, self.mass, rings)
+        self.ex = sm.prepare_examples(examples, self.cl) if examples else None
+        self.K = self.ex.K if self.ex is not None else 1
+        self.fast = fast and not params.per_cluster_weights
+        self.rest_volumes = signed_volumes(self.V, self.T)
+        cl = self.cl
+        # vertex -> membership rows (CSR), for the compiled goal averaging
+        order = np.argsort(cl.members, kind="stable")
+        self.vrows = order.astype(np.int64)
+        self.vptr = np.concatenate([[0], np.cumsum(np.bincount(cl.members, minlength=len(self.V)))]).astype(np.int64)
+        Mc = np.add.reduceat(cl.mw, cl.ptr[:-1])
+        self.wn = cl.mw / Mc[cl.cid]
+        C = cl.C
+        self.quat = np.tile([1.0, 0.0, 0.0, 0.0], (C, 1))
+        self._rot = np.zeros((C, 3, 3))
+        self._centre = np.zeros((C, 3))
+        self._stretch = np.zeros((C, 3, 3))
+        self._rhs = np.zeros((C, max(self.K - 1, 1)))
+        self._gm = np.zeros((len(cl.members), 3))
+        self._goal = np.zeros_like(self.V)
+        self._U = self.ex.U if self.ex is not None else np.zeros((1, C, 3, 3))
+        self._D = self.ex.D if self.ex is not None else np.zeros((C, 9, 1))
+        self._res = self.ex.residual if self.ex is not None else np.zeros((1, len(cl.members), 3))
+        self.clamped_total = 0
+        self.contacts = 0
+        self.vmax = 0.0
+        from . import kernels
+
+        self._step_kernel = kernels.sm_step if len(self.V) >= PARALLEL_FROM else kernels.sm_step_serial
+        self.mwq = cl.mw[:, None] * cl.q
+        self.setup_seconds = time.perf_counter() - t0
+        self.reset(self.V.copy())
+
+    def reset(self, X: np.ndarray, Vel: np.ndarray | None = None) -> None:
+        w = np.zeros(self.K)
+        w[0] = 1.0
+        self.state = sm.State(np.asarray(X, float).copy(), np.zeros_like(self.V) if Vel is None else np.asarray(Vel, float).copy(), w)
+        self.quat[:] = [1.0, 0.0, 0.0, 0.0]
+
+    # ------------------------------------------------------------------ stepping
+    def step(self) -> None:
+        if not self.fast:
+            self.state = sm.step_reference(self.state, self.V, self.mass, self.cl, self.ex, self.p)
+            self.clamped_total += self.state.clamped
+            Vel = self.state.Vel
+            self.vmax = max(self.vmax, float(np.sqrt((Vel**2).sum(1)).max()))
+            return
+        p, cl, st = self.p, self.cl, self.state
+        floor = p.floor_height is not None
+        ex = self.ex
+        clamped, contacts, vmax = self._step_kernel(
+            st.X, st.Vel, self.mass, cl.ptr, cl.members, self.wn, self.mwq, cl.q, cl.Aqq, self.quat, self.vptr, self.vrows,
+            self.K, self._U, self._D, ex.normal_inv if ex is not None else np.zeros((1, 1)), p.example_residuals, self._res,
+            p.clamp_weights, p.beta, st.w, self._stretch, self._rot, self._centre, self._rhs, self._gm,
+            p.alpha, p.dt, p.gravity, max(0.0, 1 - p.linear_damping * p.dt), 1 - np.exp(-p.damping * p.dt),
+            floor, p.floor_height if floor else 0.0, p.friction, p.restitution, ROTATION_MAX_ITER, ROTATION_TOL,
+        )
+        self.clamped_total += clamped
+        self.contacts += contacts
+        self.vmax = max(self.vmax, vmax)
+
+    # ------------------------------------------------------------------ figures
+    def energies(self) -> tuple[float, float, float]:
+        """(kinetic, gravitational potential, shape-matching elastic) of the current state."""
+        st = self.state
+        kin = 0.5 * float(np.sum(self.mass * (st.Vel**2).sum(1)))
+        floor = self.p.floor_height or 0.0
+        pot = float(np.sum(self.mass * self.p.gravity * (st.X[:, 1] - floor)))
+        Ub = sm.blended_stretch(st.w, self.ex) if self.ex is not None and self.K > 1 else np.broadcast_to(np.eye(3), (self.cl.C, 3, 3))
+        g = sm.goals(st.X, self.cl, Ub)
+        el = 0.5 * self.p.alpha / self.p.dt**2 * float(np.sum(self.mass * ((g - st.X) ** 2).sum(1)))
+        return kin, pot, el
+
+    def run(self, steps: int, record_every: int = 5, progress=None, stop_at_rest: float | None = None) -> SimResult:
+        """Step ``steps`` times, recording every ``record_every`` steps (and the start)."""
+        frames, times, weights, energies = [], [], [], []
+        min_vol_ratio = 1.0
+        max_pen = 0.0
+
+        def record(k):
+            nonlocal min_vol_ratio, max_pen
+            st = self.state
+            frames.append(st.X.copy())
+            times.append(k * self.p.dt)
+            weights.append(st.w.copy() if st.w.ndim == 1 else st.w.mean(0))
+            energies.append(self.energies())
+            min_vol_ratio = min(min_vol_ratio, float((signed_volumes(st.X, self.T) / self.rest_volumes).min()))
+
+        t0 = time.perf_counter()
+        record(0)
+        done = steps
+        for k in range(1, steps + 1):
+            self.step()
+            if not np.isfinite(self.state.X).all():
+                raise FloatingPointError(f"simulation diverged at step {k}")
+            if self.p.floor_height is not None:
+                max_pen = max(max_pen, float(self.p.floor_height - self.state.X[:, 1].min()))
+            if k % record_every == 0 or k == steps:
+                record(k)
+                if progress:
+                    progress("simulation", k, steps)
+                if stop_at_rest is not None and k > 10 * record_every and float(np.sqrt((self.state.Vel**2).sum(1)).max()) < stop_at_rest:
+                    done = k
+                    break
+        wall = time.perf_counter() - t0
+        E = np.array(energies)
+        stats = {
+            "steps": done,
+            "stopped_at_rest": done < steps,
+            "frames": len(frames),
+            "seconds": wall,
+            "steps_per_second": done / wall if wall > 0 else None,
+            "setup_seconds": self.setup_seconds,
+            "max_speed": self.vmax,
+            "min_tet_volume_ratio": min_vol_ratio,
+            "floor_penetration": max(0.0, max_pen) if self.p.floor_height is not None else None,
+            "floor_contacts": self.contacts,
+            "weights_clamped": self.clamped_total,
+            "step": "compiled" if self.fast else "numpy reference",
+            "clusters": self.cl.C,
+            "examples": self.K - 1,
+        }
+        return SimResult(np.array(times), np.array(frames), np.array(weights), E[:, 0], E[:, 1], E[:, 2], stats)
