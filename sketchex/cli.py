@@ -87,6 +87,12 @@ def run(
             f"{name}: IoU {st['iou']:.4f}, Hausdorff {100 * st['hausdorff_rel']:.2f}% of stroke diagonal, "
             f"{st['folds']} folded triangles, {st['inverted_tets']} inverted tets, {1000 * st['seconds']['total']:.1f} ms"
         )
+    sim = res.metrics.get("simulation")
+    if sim:
+        typer.echo(
+            f"simulation: {sim['steps']} steps ({sim['frames']} frames) at {sim['steps_per_second']:.0f} steps/s with {len(sim['examples'])} examples, "
+            f"max speed {sim['max_speed']:.2f} m/s, min tet volume ratio {sim['min_tet_volume_ratio']:.2f}, {sim['weights_clamped']} weights clamped"
+        )
     typer.echo(f"wrote {out}")
 
 

@@ -133,6 +133,40 @@ class PipelineSpec(_Model):
         return Options(**self.model_dump())
 
 
+class SimulationSpec(_Model):
+    """Example-based shape matching (Koyama et al. 2012). Omit the table to skip the simulation."""
+
+    steps: int = Field(1500, ge=1, description="time steps")
+    dt: float = Field(1 / 300, gt=0, le=0.1, description="time step, seconds")
+    gravity: float = Field(9.8, description="acceleration along -y")
+    floor_height: Optional[float] = Field(None, description="collision plane y = floor_height (omitted: no floor)")
+    alpha: float = Field(0.2, ge=0, le=1, description="shape-matching stiffness")
+    beta: float = Field(0.98, ge=0, le=1, description="weight blend toward the rest shape (1: examples only)")
+    damping: float = Field(3.0, ge=0, description="rigid-motion-preserving damping rate, 1/s (Mueller 2007)")
+    linear_damping: float = Field(0.5, ge=0, description="uniform velocity damping rate (air drag), 1/s; stops rolling")
+    friction: float = Field(0.5, ge=0, le=1, description="fraction of tangential velocity lost on floor contact")
+    restitution: float = Field(0.2, ge=0, le=1, description="bounce: fraction of normal velocity kept")
+    examples: Optional[list[str]] = Field(None, description="stroke names or example mesh files (.node or any meshio mesh); default: every stroke")
+    start: str = Field("rest", description="'rest' or the name of an example (a stroke, or a file's stem)")
+    offset: Vec3 = Field((0.0, 0.0, 0.0), description="translation applied to the start shape")
+    initial_velocity: Vec3 = Field((0.0, 0.0, 0.0), description="initial velocity of every vertex")
+    record_every: int = Field(5, ge=1, description="record a frame every this many steps")
+    cluster_rings: int = Field(1, ge=1, le=3, description="cluster = vertex and its n-ring")
+    per_cluster_weights: bool = False
+    example_residuals: bool = Field(True, description="goals reproduce each example exactly (false: Koyama's linear goals)")
+    clamp_weights: bool = True
+    density: float = Field(1.0, gt=0)
+    compiled: bool = Field(True, description="fused numba step (false: the numpy reference step)")
+    stop_at_rest: Optional[float] = Field(None, gt=0, description="stop early once every speed is below this (m/s)")
+
+    def params(self):
+        from .shape_matching import Params
+
+        return Params(dt=self.dt, alpha=self.alpha, beta=self.beta, gravity=self.gravity, damping=self.damping, linear_damping=self.linear_damping,
+                      floor_height=self.floor_height, friction=self.friction, restitution=self.restitution, per_cluster_weights=self.per_cluster_weights,
+                      clamp_weights=self.clamp_weights, example_residuals=self.example_residuals)
+
+
 class Experiment(_Model):
     """An experiment: a mesh, named views, strokes drawn in them, and parameters."""
 
@@ -141,6 +175,7 @@ class Experiment(_Model):
     views: list[ViewSpec] = Field(min_length=1)
     strokes: list[StrokeSpec] = Field(default_factory=list)
     pipeline: PipelineSpec = PipelineSpec()
+    simulation: Optional[SimulationSpec] = None
     _base_dir: str = PrivateAttr(".")  # folder relative paths are resolved against
 
     @model_validator(mode="after")
@@ -155,7 +190,25 @@ class Experiment(_Model):
         for i, s in enumerate(self.strokes):
             if s.view not in views:
                 raise ValueError(f"strokes[{i}] ({s.name!r}) names view {s.view!r}, not one of {sorted(views)}")
+        if self.simulation is not None:
+            sim = self.simulation
+            names = self.example_names()
+            if len(set(names)) != len(names):
+                raise ValueError(f"simulation.examples: names repeat: {names}")
+            if sim.start != "rest" and sim.start not in names:
+                raise ValueError(f"simulation.start: {sim.start!r} is not 'rest' nor one of the examples {names}")
         return self
+
+    def example_sources(self) -> list[tuple[str, str]]:
+        """``(name, source)`` of each simulation example: source "stroke" or a file path."""
+        if self.simulation is None:
+            return []
+        strokes = {s.name for s in self.strokes}
+        items = self.simulation.examples if self.simulation.examples is not None else [s.name for s in self.strokes]
+        return [(it, "stroke") if it in strokes else (Path(it).stem, it) for it in items]
+
+    def example_names(self) -> list[str]:
+        return [n for n, _ in self.example_sources()]
 
     def resolve(self, rel: str) -> Path:
         p = Path(rel)
@@ -175,6 +228,7 @@ PAPER_EXPERIMENT = {
     "mesh": {"primitive": "sphere", "resolution": 1},
     "views": [{"name": "front", "eye": [0.0, 0.0, 5.0], "target": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "projection": "perspective", "fov_y_deg": 40.0, "width": 600, "height": 600}],
     "strokes": [{"name": "triangle", "view": "front", "points": [[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]]}],
+    "simulation": {"steps": 1500, "floor_height": -1.5, "offset": [0.0, 0.8, 0.0], "initial_velocity": [0.0, 0.0, 0.0]},
 }
 
 

@@ -332,10 +332,12 @@ def polar_rotation(F, quat, R, Ci, max_iter, tol):
 
 
 @njit(cache=True, error_model="numpy")
-def sm_finish(X, Vel, mass, k_damp, h, floor_on, floor_y, friction, restitution):
+def sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitution, resting):
     """Rigid-motion-preserving damping (Mueller 2007), position update and the floor plane,
-    serial (fixed summation order: runs are bit-reproducible). Reference:
-    ``shape_matching.rigid_damping`` and ``collide_floor``. Returns (contacts, max speed)."""
+    serial (fixed summation order: runs are bit-reproducible). ``vy0`` is each point's
+    vertical velocity at the start of the step (before the goal pull), which tells an impact
+    from a resting contact. Reference: ``shape_matching.rigid_damping`` and
+    ``collide_floor``. Returns (contacts, max speed)."""
     n = X.shape[0]
     if k_damp > 0:
         M = 0.0
@@ -394,15 +396,20 @@ def sm_finish(X, Vel, mass, k_damp, h, floor_on, floor_y, friction, restitution)
     contacts = 0
     vmax = 0.0
     for i in range(n):
+        if floor_on and X[i, 1] + h * Vel[i, 1] < floor_y:
+            # contact (velocity level): an impact (already falling fast before this step's goal
+            # pull) bounces, a resting contact lands on the plane
+            contacts += 1
+            if vy0[i] < -resting:
+                Vel[i, 1] = -restitution * Vel[i, 1]
+            else:
+                Vel[i, 1] = (floor_y - X[i, 1]) / h
+            Vel[i, 0] *= 1 - friction
+            Vel[i, 2] *= 1 - friction
         for a in range(3):
             X[i, a] += h * Vel[i, a]
         if floor_on and X[i, 1] < floor_y:
-            contacts += 1
             X[i, 1] = floor_y
-            if Vel[i, 1] < 0:
-                Vel[i, 1] = -restitution * Vel[i, 1]
-            Vel[i, 0] *= 1 - friction
-            Vel[i, 2] *= 1 - friction
         sp2 = Vel[i, 0] ** 2 + Vel[i, 1] ** 2 + Vel[i, 2] ** 2
         if sp2 > vmax:
             vmax = sp2
@@ -654,7 +661,8 @@ def _weights(rhs, normal_inv, K, clamp, beta, w):
 
 
 @njit(cache=True, error_model="numpy")
-def _integrate(i, X, Vel, gm, vptr, vrows, alpha, h, gravity, lin_damp):
+def _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp):
+    vy0[i] = Vel[i, 1]
     gx = gy = gz = 0.0
     for j in range(vptr[i], vptr[i + 1]):
         r = vrows[j]
@@ -667,7 +675,7 @@ def _integrate(i, X, Vel, gm, vptr, vrows, alpha, h, gravity, lin_damp):
     Vel[i, 2] = (Vel[i, 2] + alpha * (gz / cnt - X[i, 2]) / h) * lin_damp
 
 
-def _sm_step(X, Vel, mass, ptr, members, wn, mwq, q, Aqq, quat, vptr, vrows, K, U, D, normal_inv, residual_on, residual, clamp, beta, w, stretch, rot, centre, rhs, gm, alpha, h, gravity, lin_damp, k_damp, floor_on, floor_y, friction, restitution, max_iter, tol):
+def _sm_step(X, Vel, vy0, mass, ptr, members, wn, mwq, q, Aqq, quat, vptr, vrows, K, U, D, normal_inv, residual_on, residual, clamp, beta, w, stretch, rot, centre, rhs, gm, alpha, h, gravity, lin_damp, k_damp, floor_on, floor_y, friction, restitution, resting, max_iter, tol):
     """One fused shape-matching step (reference: ``shape_matching.step_reference``): clusters
     and goals in parallel over clusters, the velocity update in parallel over vertices, the
     weight solve and the rigid damping / floor serially. Returns (clamped, contacts, max speed)."""
@@ -681,8 +689,8 @@ def _sm_step(X, Vel, mass, ptr, members, wn, mwq, q, Aqq, quat, vptr, vrows, K, 
     for c in prange(C):
         _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm)
     for i in prange(n):
-        _integrate(i, X, Vel, gm, vptr, vrows, alpha, h, gravity, lin_damp)
-    contacts, vmax = sm_finish(X, Vel, mass, k_damp, h, floor_on, floor_y, friction, restitution)
+        _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp)
+    contacts, vmax = sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitution, resting)
     return clamped, contacts, vmax
 
 
@@ -710,6 +718,15 @@ def warm_up() -> float:
     U = Y[:3, :2].copy()
     arap2d_edge_targets(U[None].copy(), U, F, np.zeros((3, 2)))
     flip_safe_step(U, np.zeros_like(U), F, np.ones(1, np.bool_), 0.9)
+    from .simulation import Simulator
+    from .shape_matching import Params
+
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]], float)
+    T = np.array([[0, 1, 2, 3], [1, 2, 3, 4]])
+    for n in (0, 10**9):  # both builds of the step
+        s = Simulator(V, T, [V * 1.1], Params(floor_height=-1.0))
+        s._step_kernel = sm_step if n == 0 else sm_step_serial
+        s.step()
     return time.perf_counter() - t
 
 

@@ -78,6 +78,10 @@ def compute(exp: Experiment, progress: Progress | None = None) -> RunResult:
         except ValueError as exc:
             raise RunError(f"strokes[{i}] ({s.name!r}): {exc}") from None
     progress("examples", total, total)
+    simulation = None
+    sim_names: list[str] = []
+    if exp.simulation is not None:
+        simulation, sim_names = _simulate(exp, mesh, examples, progress)
     metrics = {
         "experiment": exp.name,
         "method": opts.method,
@@ -85,7 +89,34 @@ def compute(exp: Experiment, progress: Progress | None = None) -> RunResult:
         "views": {name: {"seconds": vp.seconds, "notes": vp.notes, "contour_loops": len(vp.front.loops), "handles": int(len(vp.handles)), "hidden_contour_vertices": vp.hidden, "strokes": [s.name for s in exp.strokes if s.view == name]} for name, vp in views.items()},
         "strokes": {name: {"view": ex.view, "seconds": ex.seconds, **ex.stats} for name, ex in examples.items()},
     }
-    return RunResult(exp, mesh, mp, views, examples, metrics)
+    if simulation is not None:
+        metrics["simulation"] = {"examples": sim_names, **simulation.stats}
+    res = RunResult(exp, mesh, mp, views, examples, metrics, simulation)
+    res.extras["example_names"] = sim_names
+    return res
+
+
+def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress):
+    """The simulation table of ``exp``, with the examples from strokes or files."""
+    from .mesh import load_points
+    from .simulation import Simulator
+
+    spec = exp.simulation
+    shapes, names = [], []
+    for name, src in exp.example_sources():
+        try:
+            shapes.append(examples[name].X if src == "stroke" else load_points(exp.resolve(src), mesh.n))
+        except ValueError as exc:
+            raise RunError(f"simulation.examples: {exc}") from None
+        names.append(name)
+    sim = Simulator(mesh.V, mesh.T, shapes, spec.params(), rings=spec.cluster_rings, density=spec.density, fast=spec.compiled)
+    start = mesh.V if spec.start == "rest" else shapes[names.index(spec.start)]
+    sim.reset(start + np.asarray(spec.offset), np.tile(np.asarray(spec.initial_velocity, float), (mesh.n, 1)))
+    try:
+        result = sim.run(spec.steps, spec.record_every, progress, spec.stop_at_rest)
+    except FloatingPointError as exc:
+        raise RunError(f"simulation: {exc}") from None
+    return result, names
 
 
 def _prepare_out(out: Path, force: bool) -> Path:
@@ -114,6 +145,9 @@ def write_outputs(res: RunResult, folder: Path) -> None:
     for name, ex in res.examples.items():
         save_mesh(folder / "examples" / f"{name}.vtu", ex.X, res.mesh.T)
     (folder / "config.json").write_text(json.dumps(exp.model_dump(mode="json"), indent=2))
+    if res.simulation is not None:
+        sim = res.simulation
+        np.savez_compressed(folder / "simulation.npz", times=sim.times, positions=sim.positions, weights=sim.weights, kinetic=sim.kinetic, potential=sim.potential, elastic=sim.elastic, examples=np.array(["rest"] + res.extras["example_names"]))
     (folder / "metrics.json").write_text(json.dumps(_jsonable(res.metrics), indent=2))
 
 

@@ -81,9 +81,12 @@ def build_clusters(V: np.ndarray, T: np.ndarray, mass: np.ndarray, rings: int = 
     q = V[members] - c0[cid]
     Aqq_inv = np.zeros((n, 3, 3))
     np.add.at(Aqq_inv, cid, mw[:, None, None] * q[:, :, None] * q[:, None, :])
-    # flat clusters (all members in a plane) have a singular moment: regularise slightly
-    scale = np.trace(Aqq_inv, axis1=1, axis2=2)[:, None, None] / 3
-    Aqq = np.linalg.inv(Aqq_inv + 1e-9 * scale * np.eye(3))
+    # flat clusters (all members in a plane) have a singular moment: regularise those only,
+    # so that F = A_pq A_qq is exactly I at rest everywhere else
+    lam = np.linalg.eigvalsh(Aqq_inv)
+    flat = lam[:, 0] <= 1e-9 * lam[:, 2]
+    reg = np.where(flat, 1e-9 * lam[:, 2], 0.0)[:, None, None] * np.eye(3)
+    Aqq = np.linalg.inv(Aqq_inv + reg)
     count = np.bincount(members, minlength=n)
     W = sp.csr_matrix((mw / M[cid], (cid, members)), shape=(n, n))
     Avg = sp.csr_matrix((1.0 / count[members], (members, np.arange(len(members)))), shape=(n, len(members)))
@@ -224,7 +227,7 @@ class Params:
     beta: float = 0.98
     gravity: float = 9.8
     damping: float = 3.0  # rigid-motion-preserving damping rate (Mueller 2007), 1/s
-    linear_damping: float = 0.0  # uniform velocity damping, 1/s
+    linear_damping: float = 0.5  # uniform velocity damping (air drag), 1/s: lets a rolling body stop
     floor_height: float | None = None
     friction: float = 0.5  # fraction of tangential velocity removed on contact
     restitution: float = 0.2
@@ -269,6 +272,7 @@ def goals(X: np.ndarray, cl: Clusters, Ub: np.ndarray) -> np.ndarray:
 def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters, ex: Examples | None, p: Params) -> State:
     """One time step, plain numpy (the readable reference for the compiled step)."""
     X, Vel = state.X, state.Vel
+    vy0 = Vel[:, 1].copy()
     h = p.dt
     clamped = 0
     c, F = cluster_deformation(X, cl)
@@ -291,23 +295,36 @@ def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters,
     if p.linear_damping > 0:
         Vel = Vel * max(0.0, 1 - p.linear_damping * h)
     Vel = rigid_damping(X, Vel, mass, 1 - np.exp(-p.damping * h))
-    Xn = X + h * Vel
     if p.floor_height is not None:
-        Xn, Vel = collide_floor(Xn, Vel, p.floor_height, p.friction, p.restitution)
+        Xn, Vel = collide_floor(X, Vel, vy0, p.floor_height, p.friction, p.restitution, resting_speed(p), h)
+    else:
+        Xn = X + h * Vel
     return State(Xn, Vel, w, clamped)
 
 
-def collide_floor(X: np.ndarray, Vel: np.ndarray, y0: float, friction: float, restitution: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points below the plane y = y0 are put on it; normal velocity reflected by
-    ``restitution``, tangential velocity reduced by ``friction``."""
-    below = X[:, 1] < y0
-    if not below.any():
-        return X, Vel
-    X = X.copy()
+def resting_speed(p: "Params") -> float:
+    """Normal speed below which a floor contact is resting, not an impact: what gravity adds
+    in two steps."""
+    return 2.0 * abs(p.gravity) * p.dt
+
+
+def collide_floor(X: np.ndarray, Vel: np.ndarray, vy0: np.ndarray, y0: float, friction: float, restitution: float, resting_speed: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity-level contact with the plane y = y0, then the position update.
+
+    A point whose next position would pass the plane either bounces (an impact: falling
+    faster than ``resting_speed`` already before this step's goal pull, ``vy0``; normal
+    velocity reflected by ``restitution``)
+    or lands exactly on the plane (a resting contact, such as a point whose goal lies below
+    the floor: no kick up, so a body can come to rest); its tangential
+    velocity is reduced by ``friction``. Returns the new positions and velocities.
+    """
     Vel = Vel.copy()
-    X[below, 1] = y0
-    vy = Vel[below, 1]
-    Vel[below, 1] = np.where(vy < 0, -restitution * vy, vy)
-    Vel[below, 0] *= 1 - friction
-    Vel[below, 2] *= 1 - friction
-    return X, Vel
+    hit = X[:, 1] + h * Vel[:, 1] < y0
+    vy = Vel[hit, 1]
+    impact = vy0[hit] < -resting_speed
+    Vel[hit, 1] = np.where(impact, -restitution * vy, (y0 - X[hit, 1]) / h)
+    Vel[hit, 0] *= 1 - friction
+    Vel[hit, 2] *= 1 - friction
+    Xn = X + h * Vel
+    Xn[:, 1] = np.maximum(Xn[:, 1], y0)
+    return Xn, Vel

@@ -60,7 +60,7 @@ class Simulator:
         self._stretch = np.zeros((C, 3, 3))
         self._rhs = np.zeros((C, max(self.K - 1, 1)))
         self._gm = np.zeros((len(cl.members), 3))
-        self._goal = np.zeros_like(self.V)
+        self._vy0 = np.zeros(len(self.V))
         self._U = self.ex.U if self.ex is not None else np.zeros((1, C, 3, 3))
         self._D = self.ex.D if self.ex is not None else np.zeros((C, 9, 1))
         self._res = self.ex.residual if self.ex is not None else np.zeros((1, len(cl.members), 3))
@@ -92,11 +92,11 @@ class Simulator:
         floor = p.floor_height is not None
         ex = self.ex
         clamped, contacts, vmax = self._step_kernel(
-            st.X, st.Vel, self.mass, cl.ptr, cl.members, self.wn, self.mwq, cl.q, cl.Aqq, self.quat, self.vptr, self.vrows,
+            st.X, st.Vel, self._vy0, self.mass, cl.ptr, cl.members, self.wn, self.mwq, cl.q, cl.Aqq, self.quat, self.vptr, self.vrows,
             self.K, self._U, self._D, ex.normal_inv if ex is not None else np.zeros((1, 1)), p.example_residuals, self._res,
             p.clamp_weights, p.beta, st.w, self._stretch, self._rot, self._centre, self._rhs, self._gm,
             p.alpha, p.dt, p.gravity, max(0.0, 1 - p.linear_damping * p.dt), 1 - np.exp(-p.damping * p.dt),
-            floor, p.floor_height if floor else 0.0, p.friction, p.restitution, ROTATION_MAX_ITER, ROTATION_TOL,
+            floor, p.floor_height if floor else 0.0, p.friction, p.restitution, sm.resting_speed(p), ROTATION_MAX_ITER, ROTATION_TOL,
         )
         self.clamped_total += clamped
         self.contacts += contacts
@@ -161,6 +161,6 @@ class Simulator:
             "weights_clamped": self.clamped_total,
             "step": "compiled" if self.fast else "numpy reference",
             "clusters": self.cl.C,
-            "examples": self.K - 1,
+            "example_count": self.K - 1,
         }
         return SimResult(np.array(times), np.array(frames), np.array(weights), E[:, 0], E[:, 1], E[:, 2], stats)

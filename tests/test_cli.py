@@ -154,3 +154,41 @@ def test_schema_and_help():
     for cmd in ([], ["run"], ["validate"], ["schema"]):
         h = sx(*cmd, "--help")
         assert h.returncode == 0 and "Usage" in h.stdout
+
+
+def test_simulation_outputs(default_run):
+    out, r = default_run
+    assert "simulation:" in r.stdout
+    d = np.load(out / "simulation.npz")
+    F = len(d["times"])
+    assert d["positions"].shape == (F, 73, 3) and d["weights"].shape == (F, 2)
+    assert {"kinetic", "potential", "elastic"} <= set(d.files)
+    np.testing.assert_allclose(d["weights"].sum(1), 1)
+    assert d["positions"][:, :, 1].min() >= -1.5 - 1e-12
+    sim = json.loads((out / "metrics.json").read_text())["simulation"]
+    assert sim["examples"] == ["triangle"] and sim["steps"] == 1500
+    assert {"max_speed", "min_tet_volume_ratio", "floor_penetration", "weights_clamped", "steps_per_second"} <= set(sim)
+
+
+def test_koyama_box_with_file_examples(tmp_path):
+    r = sx("run", ROOT / "experiments" / "koyama_box.toml", "--no-record", "--out", tmp_path / "k")
+    assert r.returncode == 0, r.stderr
+    sim = json.loads((tmp_path / "k" / "metrics.json").read_text())["simulation"]
+    assert sim["examples"] == ["box_bend", "box_twist", "box_shear", "box_shrink"]
+    assert np.isfinite(np.load(tmp_path / "k" / "simulation.npz")["positions"]).all()
+
+
+def test_no_simulation_table_no_simulation(tmp_path):
+    p = write(tmp_path, BASE)
+    r = sx("run", p, "--no-record", "--out", tmp_path / "o")
+    assert r.returncode == 0 and not (tmp_path / "o" / "simulation.npz").exists()
+    assert "simulation" not in json.loads((tmp_path / "o" / "metrics.json").read_text())
+
+
+def test_bad_simulation_keys(tmp_path):
+    p = write(tmp_path, BASE + '\n[simulation]\nstart = "square"\n')
+    one_line_error(sx("run", p, "--no-record", "--out", tmp_path / "o"), "simulation.start", "square")
+    p = write(tmp_path, BASE + '\n[simulation]\nexamples = ["nope.node"]\n')
+    one_line_error(sx("run", p, "--no-record", "--out", tmp_path / "o2"), "nope.node", "not found")
+    p = write(tmp_path, BASE + '\n[simulation]\nalpha = 3\n')
+    one_line_error(sx("run", p, "--no-record", "--out", tmp_path / "o3"), "simulation.alpha")

@@ -1,0 +1,205 @@
+"""Example-based shape matching: the numpy reference step, the compiled step, and what the
+simulation issue asks to be shown."""
+
+import numpy as np
+import pytest
+
+from conftest import FRONT, TRIANGLE, example
+from sketchex import mesh
+from sketchex import shape_matching as sm
+from sketchex.simulation import Simulator
+from test_interior import rot
+
+BOX = ("bend", "twist", "shear", "shrink")
+
+
+@pytest.fixture(scope="module")
+def box(shared):
+    m = mesh.load_mesh(shared / "koyama-box" / "box.ele")
+    shapes = [mesh.load_points(shared / "koyama-box" / f"box_{k}.node", m.n) for k in BOX]
+    return m, shapes
+
+
+@pytest.fixture(scope="module")
+def sketched(paper_sphere):
+    ex, _ = example(paper_sphere, FRONT, TRIANGLE)
+    return paper_sphere, ex.X
+
+
+@pytest.mark.parametrize("fast", [False, True])
+def test_rest_without_forces_stays_exactly_at_rest(box, fast):
+    m, shapes = box
+    s = Simulator(m.V, m.T, shapes, sm.Params(gravity=0.0), fast=fast)
+    for _ in range(200):
+        s.step()
+    np.testing.assert_allclose(s.state.X, m.V, rtol=0, atol=1e-12)  # exactly, to round-off
+    assert np.abs(s.state.Vel).max() < 1e-10
+    np.testing.assert_allclose(s.state.w, np.eye(5)[0] * 0.98 + 0.02 * np.eye(5)[0], atol=1e-9)
+
+
+def test_rigidly_moved_rest_shape_goals_equal_positions(box):
+    m, _ = box
+    mass = sm.vertex_masses(m.V, m.T)
+    cl = sm.build_clusters(m.V, m.T, mass)
+    R = rot(np.random.default_rng(1))
+    X = m.V @ R.T + [0.3, -1.0, 2.0]
+    g = sm.goals(X, cl, np.broadcast_to(np.eye(3), (cl.C, 3, 3)))
+    np.testing.assert_allclose(g, X, atol=1e-12)
+
+
+def test_recovers_a_known_rotation_of_a_cluster(box):
+    m, _ = box
+    mass = sm.vertex_masses(m.V, m.T)
+    cl = sm.build_clusters(m.V, m.T, mass)
+    from sketchex.rotations import polar_rotations
+
+    for seed in range(5):
+        R = rot(np.random.default_rng(seed))
+        _, F = sm.cluster_deformation(m.V @ R.T, cl)
+        np.testing.assert_allclose(polar_rotations(F), np.broadcast_to(R, F.shape), atol=1e-10)
+
+
+def test_weights_recognise_each_example(box):
+    m, shapes = box
+    mass = sm.vertex_masses(m.V, m.T)
+    cl = sm.build_clusters(m.V, m.T, mass)
+    ex = sm.prepare_examples(shapes, cl)
+    for k, S in enumerate(shapes, 1):
+        w, _ = sm.estimate_weights(sm.stretch_tensors(S, cl), ex)
+        np.testing.assert_allclose(w, np.eye(ex.K)[k], atol=1e-4)
+        w, _ = sm.estimate_weights(sm.stretch_tensors(S @ rot(np.random.default_rng(k)).T, cl), ex)
+        np.testing.assert_allclose(w, np.eye(ex.K)[k], atol=1e-4)  # rotation invariant
+
+
+@pytest.mark.parametrize("fast", [False, True])
+def test_example_is_an_equilibrium_plain_matching_is_not(sketched, fast):
+    m, X_ex = sketched
+    diag = m.diagonal
+    s = Simulator(m.V, m.T, [X_ex], sm.Params(gravity=0.0, beta=1.0), fast=fast)
+    s.reset(X_ex)
+    for _ in range(1000):
+        s.step()
+    assert np.abs(s.state.X - X_ex).max() < 0.01 * diag
+    plain = Simulator(m.V, m.T, [], sm.Params(gravity=0.0), fast=fast)
+    plain.reset(X_ex)
+    for _ in range(1000):
+        plain.step()
+    # plain shape matching goes back to the rest shape (up to a rigid motion)
+    from sketchex.rotations import polar_rotations
+
+    def to_rest(X):
+        P, Q = X - X.mean(0), m.V - m.V.mean(0)
+        R = polar_rotations((P.T @ Q)[None])[0]
+        return np.abs(P - Q @ R.T).max()
+
+    assert to_rest(plain.state.X) < 0.2 * to_rest(X_ex)
+
+
+def test_single_koyama_examples_are_equilibria(box):
+    m, shapes = box
+    for S in shapes:
+        s = Simulator(m.V, m.T, [S], sm.Params(gravity=0.0, beta=1.0))
+        s.reset(S)
+        for _ in range(1000):
+            s.step()
+        assert np.abs(s.state.X - S).max() < 0.01 * m.diagonal
+
+
+def drop(m, shapes, steps=3000, **kw):
+    p = sm.Params(floor_height=-1.5, **kw)
+    s = Simulator(m.V, m.T, shapes, p)
+    s.reset(m.V + [0, 0.8, 0])
+    return s, s.run(steps, record_every=5)
+
+
+def test_drop_on_floor_stays_above_bounded_and_comes_to_rest(sketched):
+    m, X_ex = sketched
+    s, r = drop(m, [X_ex])
+    assert r.positions[:, :, 1].min() >= -1.5 - 1e-12
+    total = r.kinetic + r.potential
+    assert total.max() <= total[0] * 1.05  # energy never grows past what the drop put in
+    # comes to rest: the kinetic energy of the last second is a small fraction of the impact's
+    last = r.kinetic[r.times > r.times[-1] - 1.0]
+    assert last.max() < 0.01 * r.kinetic.max()
+    assert np.isfinite(r.positions).all()
+
+
+def test_drop_deforms_toward_the_example_compared_with_plain(sketched):
+    m, X_ex = sketched
+    _, with_ex = drop(m, [X_ex], steps=900)
+    _, plain = drop(m, [], steps=900)
+    w = with_ex.weights[:, 1]
+    assert w[0] == 0 and w.max() > 0.3  # the example weight rises on impact
+
+    def dist(X):
+        from sketchex.rotations import polar_rotations
+
+        P, Q = X - X.mean(0), X_ex - X_ex.mean(0)
+        R = polar_rotations((P.T @ Q)[None])[0]
+        return np.abs(P - Q @ R.T).max()
+
+    d_ex = min(dist(X) for X in with_ex.positions)
+    d_plain = min(dist(X) for X in plain.positions)
+    assert d_ex < 0.7 * d_plain
+
+
+@pytest.mark.parametrize("dt", [1 / 1000, 1 / 300, 1 / 30])
+@pytest.mark.parametrize("alpha", [0.01, 0.5, 1.0])
+def test_stability_sweep(sketched, dt, alpha):
+    m, X_ex = sketched
+    for beta in (0.9, 1.0):
+        s = Simulator(m.V, m.T, [X_ex, X_ex.copy()], sm.Params(dt=dt, alpha=alpha, beta=beta, floor_height=-1.5))  # two identical examples
+        inverted = m.V * [1, 1, -1]  # mirrored: every tet inside out
+        s.reset(inverted)
+        r = s.run(10_000 if dt != 1 / 1000 else 3_000, record_every=500)
+        assert np.isfinite(r.positions).all() and np.isfinite(r.weights).all()
+        # bounded: no step moves a point further than the body's size, nothing flies away
+        assert s.vmax * dt < 2 * m.diagonal
+        assert np.abs(r.positions).max() < 10 * m.diagonal
+
+
+def test_collapsed_start_recovers(sketched):
+    m, X_ex = sketched
+    s = Simulator(m.V, m.T, [X_ex], sm.Params(gravity=0.0))
+    s.reset(np.zeros_like(m.V))  # every vertex at one point
+    r = s.run(3000, record_every=100)
+    assert np.isfinite(r.positions).all()
+    final = r.positions[-1]
+    assert np.abs(np.linalg.norm(final - final.mean(0), axis=1).max() - 1.0) < 0.3  # back to a ball
+
+
+def test_compiled_step_matches_reference(box):
+    m, shapes = box
+    sims = []
+    for fast in (False, True):
+        s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.3), fast=fast)
+        s.reset(m.V + [0, 0.5, 0], np.tile([0.5, 0.0, 0.3], (m.n, 1)))
+        for _ in range(1000):
+            s.step()
+        sims.append(s)
+    a, b = sims[0].state.X, sims[1].state.X
+    assert np.abs(a - b).max() <= 1e-9 * np.abs(a).max()
+    np.testing.assert_allclose(sims[0].state.w, sims[1].state.w, atol=1e-9)
+
+
+@pytest.mark.parametrize("k", [2, 3, 4, 8])
+def test_clamping_terminates_with_many_and_coinciding_examples(box, k):
+    m, shapes = box
+    exs = [shapes[i % 4] * (1 + 1e-300 * i) for i in range(k)]  # repeats coincide
+    for fast in (False, True):
+        s = Simulator(m.V, m.T, exs, sm.Params(floor_height=-0.3), fast=fast)
+        s.reset(m.V + [0, 0.5, 0])
+        for _ in range(50):
+            s.step()
+            assert np.isfinite(s.state.w).all() and abs(s.state.w.sum() - 1) < 1e-12 and (s.state.w >= 0).all()
+    w, n = sm.clamp_weights(np.array([1.0, -5e-324, 5e-324, -1e-310, 2.0]))
+    assert n == 2 and abs(w.sum() - 1) < 1e-15 and (w >= 0).all()
+
+
+def test_per_cluster_weights_run(box):
+    m, shapes = box
+    s = Simulator(m.V, m.T, shapes, sm.Params(per_cluster_weights=True, floor_height=-0.3))
+    s.reset(shapes[0])
+    for _ in range(20):
+        s.step()
+    assert s.state.w.shape == (s.cl.C, 5) and np.isfinite(s.state.X).all()
