@@ -1,0 +1,32 @@
+"""Turns finished sketchex results into a Rerun recording. Algorithms never call Rerun;
+this package only reads their result objects.
+
+Entity hierarchy (pixel coordinates in ``views/``, world coordinates in ``world/``)::
+
+    views/<view>/rest/front, rest/back        projected surface triangles of each side (edges)
+    views/<view>/contour/points, normals      contour points and the paper's normals (arrows)
+    views/<view>/strokes/<stroke>/stroke      the stroke, closed
+    views/<view>/strokes/<stroke>/line_hits   where the normal lines cross the stroke
+    views/<view>/strokes/<stroke>/fallbacks   points whose line missed (nearest stroke point)
+    views/<view>/strokes/<stroke>/fitted      the fitted contour (handles, in loop order)
+    views/<view>/strokes/<stroke>/relaxed     the relaxed 2D mesh (both sides)
+    world/rest                                rest surface
+    world/cameras/<view>                      each view's camera (pinhole frustum)
+    world/examples/<stroke>/backprojected     surface un-projected at its own depth
+    world/examples/<stroke>/relaxed           the 3D example (interior relaxed)
+    world/sim/mesh                            simulated surface on timelines frame and sim_time
+    world/sim/floor                           the collision plane
+    metrics/weights/<example>                 example weights over the simulation
+    metrics/energy/{kinetic,potential,elastic}
+    summary                                   a markdown table of the accuracy figures
+
+Timings are left out on purpose: two runs of one experiment give equal recordings.
+"""
+
+from __future__ import annotations
+
+
+
+from .recording import record_run
+
+__all__ = ["record_run"]

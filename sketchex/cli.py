@@ -117,6 +117,30 @@ def validate(experiment: Path = typer.Argument(..., help="experiment TOML to che
 
 
 @app.command()
+def view(
+    target: Path = typer.Argument(..., help="a run folder or a .rrd recording"),
+    web: bool = typer.Option(False, "--web", help="serve the web viewer on localhost instead of opening a window"),
+    port: int = typer.Option(9090, "--port", help="web viewer port (with --web)"),
+    screenshot: Optional[Path] = typer.Option(None, "--screenshot", help="render the real viewer headless into this PNG and exit"),
+    frame: Optional[int] = typer.Option(None, "--frame", help="with --screenshot: the simulation frame to show (default: the last)"),
+    size: str = typer.Option("1920x1080", "--size", help="with --screenshot: window size WxH"),
+):
+    """Open a recording in the Rerun viewer (native, --web, or a headless --screenshot)."""
+    from logging_.viewer import ViewerError, open_native, resolve, serve_web
+    from logging_.viewer import screenshot as shoot
+
+    try:
+        path = resolve(target)
+        if screenshot is not None:
+            typer.echo(f"wrote {shoot(path, screenshot, size=size, frame=frame)}")
+            return
+        code = serve_web(path, port) if web else open_native(path)
+    except (ViewerError, ValueError) as exc:
+        _fail(str(exc))
+    raise typer.Exit(code)
+
+
+@app.command()
 def schema():
     """Print the experiment file's JSON schema (for editor completion)."""
     from .experiment import Experiment

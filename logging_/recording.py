@@ -1,0 +1,172 @@
+"""One recording per run (see the package docstring for the entity hierarchy)."""
+
+from __future__ import annotations
+
+import uuid
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+REST = [160, 160, 170]
+FRONT = [70, 130, 220]
+BACK = [220, 130, 70]
+STROKE = [230, 30, 30]
+FITTED = [30, 170, 60]
+EXAMPLE = [240, 180, 60]
+
+
+def _edges(F: np.ndarray) -> np.ndarray:
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    return np.unique(e, axis=0)
+
+
+def _segments(P: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Triangle edges as ``(e, 2, 2)`` line segments."""
+    E = _edges(F)
+    return P[E]
+
+
+def _closed(S: np.ndarray) -> np.ndarray:
+    return np.vstack([S, S[:1]])
+
+
+def _log_view(rec, name: str, vp, examples: dict) -> None:
+    base = f"views/{name}"
+    rec.log(f"{base}/rest/front", rr.LineStrips2D(_segments(vp.P, vp.front.F), colors=FRONT, radii=0.4), static=True)
+    rec.log(f"{base}/rest/back", rr.LineStrips2D(_segments(vp.P, vp.back.F), colors=BACK, radii=0.4), static=True)
+    L = vp.front.loops
+    rec.log(f"{base}/contour/points", rr.Points2D(vp.P[L.vertices], colors=[20, 20, 20], radii=2.0), static=True)
+    scale = 0.04 * float(np.linalg.norm(vp.P[L.vertices].max(0) - vp.P[L.vertices].min(0)) or 1.0)
+    rec.log(f"{base}/contour/normals", rr.Arrows2D(origins=vp.P[L.vertices], vectors=scale * vp.front.normals, colors=[90, 90, 90]), static=True)
+    for sname, ex in examples.items():
+        if ex.view != name:
+            continue
+        b = f"{base}/strokes/{sname}"
+        rec.log(f"{b}/stroke", rr.LineStrips2D([_closed(ex.stroke)], colors=STROKE, radii=1.5), static=True)
+        rec.log(f"{b}/line_hits", rr.Points2D(ex.line_hits[ex.line_hit], colors=[200, 60, 200], radii=2.0), static=True)
+        rec.log(f"{b}/fallbacks", rr.Points2D(ex.line_hits[~ex.line_hit], colors=[255, 140, 0], radii=3.0), static=True)
+        rec.log(f"{b}/fitted", rr.LineStrips2D([_closed(ex.fitted)], colors=FITTED, radii=1.0), static=True)
+        rec.log(f"{b}/relaxed", rr.LineStrips2D(_segments(ex.U2d, vp.F), colors=[60, 60, 200], radii=0.4), static=True)
+
+
+def _log_camera(rec, name: str, cam) -> None:
+    R = cam.rotation  # world -> view rows
+    if cam.projection == "perspective":
+        pin = rr.Pinhole(fov_y=float(np.radians(cam.fov_y_deg)), aspect_ratio=float(cam.aspect), camera_xyz=rr.ViewCoordinates.RUB, image_plane_distance=0.5)
+    else:
+        f = cam.height / cam.ortho_height
+        pin = rr.Pinhole(focal_length=f, width=cam.width, height=cam.height, camera_xyz=rr.ViewCoordinates.RUB, image_plane_distance=0.5)
+    rec.log(f"world/cameras/{name}", rr.Transform3D(translation=np.asarray(cam.eye, float), mat3x3=R.T), static=True)
+    rec.log(f"world/cameras/{name}", pin, static=True)
+
+
+def _mesh(X: np.ndarray, F: np.ndarray, color) -> rr.Mesh3D:
+    return rr.Mesh3D(vertex_positions=X, triangle_indices=F, vertex_normals=_normals(X, F), albedo_factor=color)
+
+
+def _normals(X: np.ndarray, F: np.ndarray) -> np.ndarray:
+    n = np.cross(X[F[:, 1]] - X[F[:, 0]], X[F[:, 2]] - X[F[:, 0]])
+    N = np.zeros_like(X)
+    for k in range(3):
+        np.add.at(N, F[:, k], n)
+    return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+
+
+def _log_simulation(rec, res) -> None:
+    sim, mesh = res.simulation, res.mesh
+    F = mesh.F
+    used = np.unique(F)  # only surface vertices are drawn: compact the index space
+    remap = np.full(mesh.n, -1)
+    remap[used] = np.arange(len(used))
+    Fc = remap[F]
+    rec.log("world/sim/mesh", rr.Mesh3D.from_fields(triangle_indices=Fc, albedo_factor=[120, 200, 140]), static=True)
+    frames = np.arange(len(sim.times))
+    pos = sim.positions[:, used].astype(np.float32)
+    normals = np.stack([_normals(p.astype(np.float64), Fc) for p in pos]).astype(np.float32)
+    nv = len(used)
+    rec.send_columns(
+        "world/sim/mesh",
+        indexes=[rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("sim_time", duration=sim.times)],
+        columns=rr.Mesh3D.columns(vertex_positions=pos.reshape(-1, 3), vertex_normals=normals.reshape(-1, 3)).partition([nv] * len(frames)),
+    )
+    spec = res.experiment.simulation
+    if spec.floor_height is not None:
+        c = sim.positions[0].mean(0)
+        r = 3 * res.mesh.diagonal
+        y = spec.floor_height
+        quad = np.array([[c[0] - r, y, c[2] - r], [c[0] + r, y, c[2] - r], [c[0] + r, y, c[2] + r], [c[0] - r, y, c[2] + r]])
+        rec.log("world/sim/floor", rr.Mesh3D(vertex_positions=quad, triangle_indices=[[0, 2, 1], [0, 3, 2]], albedo_factor=[200, 200, 200, 120]), static=True)
+    names = ["rest"] + res.extras.get("example_names", [])
+    idx = [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("sim_time", duration=sim.times)]
+    for k, n in enumerate(names):
+        rec.log(f"metrics/weights/{n}", rr.SeriesLines(names=n), static=True)
+        rec.send_columns(f"metrics/weights/{n}", indexes=idx, columns=rr.Scalars.columns(scalars=sim.weights[:, k]))
+    for n, vals in (("kinetic", sim.kinetic), ("potential", sim.potential), ("elastic", sim.elastic)):
+        rec.log(f"metrics/energy/{n}", rr.SeriesLines(names=n), static=True)
+        rec.send_columns(f"metrics/energy/{n}", indexes=idx, columns=rr.Scalars.columns(scalars=vals))
+
+
+def _summary(res) -> str:
+    lines = [f"# {res.experiment.name}", "", f"method: **{res.metrics['method']}**, mesh: {res.mesh.n} vertices, {res.mesh.m} tets", ""]
+    if res.examples:
+        lines += ["| stroke | view | IoU | Hausdorff | folds | inverted tets |", "|---|---|---|---|---|---|"]
+        for n, ex in res.examples.items():
+            s = ex.stats
+            lines.append(f"| {n} | {ex.view} | {s['iou']:.4f} | {100 * s['hausdorff_rel']:.2f}% | {s['folds']} | {s['inverted_tets']} |")
+    if res.simulation is not None:
+        st = res.simulation.stats
+        lines += ["", f"simulation: {st['steps']} steps, max speed {st['max_speed']:.3f} m/s, min tet volume ratio {st['min_tet_volume_ratio']:.3f}"]
+    return "\n".join(lines)
+
+
+def blueprint(res) -> rrb.Blueprint:
+    """Each view's 2D stages side by side, the 3D scene, and the plots."""
+    rows = []
+    for name in res.views:
+        strokes = [s for s, ex in res.examples.items() if ex.view == name]
+        b = f"/views/{name}"
+        cols = [rrb.Spatial2DView(origin=b, contents=[f"{b}/rest/**", f"{b}/contour/**"], name=f"{name}: projection + contour")]
+        for s in strokes:
+            sb = f"{b}/strokes/{s}"
+            cols.append(rrb.Spatial2DView(origin=b, contents=[f"{b}/rest/front", f"{sb}/stroke", f"{sb}/line_hits", f"{sb}/fallbacks", f"{sb}/fitted", f"{b}/contour/points"], name=f"{s}: fit"))
+            cols.append(rrb.Spatial2DView(origin=b, contents=[f"{sb}/relaxed", f"{sb}/stroke"], name=f"{s}: relaxed 2D"))
+        rows.append(rrb.Horizontal(*cols))
+    three_d = [rrb.Spatial3DView(origin="/world", contents=["/world/rest", "/world/cameras/**", "/world/examples/**"], name="examples (3D)")]
+    plots = []
+    if res.simulation is not None:
+        three_d.append(rrb.Spatial3DView(origin="/world", contents=["/world/sim/**"], name="simulation"))
+        plots = [rrb.TimeSeriesView(origin="/metrics/weights", name="example weights"), rrb.TimeSeriesView(origin="/metrics/energy", name="energies")]
+    right = rrb.Vertical(rrb.Horizontal(*three_d), *( [rrb.Horizontal(*plots)] if plots else []), rrb.TextDocumentView(origin="/summary", name="summary"), row_shares=[3, 2, 1] if plots else [4, 1])
+    left = rrb.Vertical(*rows) if rows else None
+    layout = rrb.Horizontal(left, right, column_shares=[1, 1]) if left is not None else right
+    return rrb.Blueprint(layout, collapse_panels=True)
+
+
+def record_run(res, path) -> Path:
+    """Write ``path`` (.rrd) from a :class:`sketchex.runner.RunResult`."""
+    path = Path(path)
+    run_id = str(uuid.uuid5(uuid.NAMESPACE_URL, f"sketchex/{res.experiment.name}"))  # stable: equal runs, equal files
+    rec = rr.RecordingStream("sketchex", recording_id=run_id)
+    rec.set_log_time_enabled(False)
+    rec.save(path, default_blueprint=blueprint(res))
+    try:
+        mesh = res.mesh
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
+        rec.log("world/rest", _mesh(mesh.V, mesh.F, REST + [110]), static=True)
+        for name, vp in res.views.items():
+            _log_view(rec, name, vp, res.examples)
+            _log_camera(rec, name, vp.camera)
+        for v in res.experiment.views:  # cameras of views nobody drew in
+            if v.name not in res.views:
+                _log_camera(rec, v.name, v.camera())
+        for sname, ex in res.examples.items():
+            rec.log(f"world/examples/{sname}/backprojected", _mesh(ex.X_surface, mesh.F, FRONT + [140]), static=True)
+            rec.log(f"world/examples/{sname}/relaxed", _mesh(ex.X, mesh.F, EXAMPLE), static=True)
+        if res.simulation is not None:
+            _log_simulation(rec, res)
+        rec.log("summary", rr.TextDocument(_summary(res), media_type=rr.MediaType.MARKDOWN), static=True)
+    finally:
+        rec.disconnect()  # writes the footer
+    return path

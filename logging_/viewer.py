@@ -1,0 +1,122 @@
+"""Opening a recording in the real Rerun viewer: native window, web viewer, or a headless
+screenshot rendered in software (Mesa's lavapipe Vulkan driver)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+LAVAPIPE = Path("/usr/share/vulkan/icd.d/lvp_icd.x86_64.json")
+
+
+class ViewerError(RuntimeError):
+    """The viewer cannot be started here, with a one-line reason."""
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    bindir = str(Path(sys.executable).parent)  # the venv's `rerun` binary
+    env["PATH"] = bindir + os.pathsep + env.get("PATH", "")
+    env.setdefault("RUST_LOG", "error")  # the viewer's info logs are noise here
+    return env
+
+
+def _rerun() -> str:
+    exe = shutil.which("rerun", path=_env()["PATH"])
+    if exe is None:
+        raise ViewerError("the `rerun` viewer binary is not installed (pip install rerun-sdk)")
+    return exe
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _quiet_analytics() -> None:
+    subprocess.run([_rerun(), "analytics", "disable"], capture_output=True, env=_env(), timeout=30)
+
+
+def resolve(target) -> Path:
+    """A run folder or an .rrd file -> the recording's path."""
+    p = Path(target)
+    if p.is_dir():
+        p = p / "recording.rrd"
+    if not p.is_file():
+        raise ViewerError(f"{p}: no recording found (run `sketchex run` first, with recording on)")
+    return p
+
+
+def open_native(path: Path) -> int:
+    _quiet_analytics()
+    return subprocess.call([_rerun(), str(path)], env=_env())
+
+
+def serve_web(path: Path, port: int = 9090) -> int:
+    _quiet_analytics()
+    print(f"web viewer: http://127.0.0.1:{port} (Ctrl+C to stop)", flush=True)
+    return subprocess.call([_rerun(), str(path), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port", str(_free_port())], env=_env())
+
+
+def screenshot(path: Path, out: Path, size: str = "1920x1080", frame: int | None = None, timeout: float = 120.0) -> Path:
+    """Render the recording's layout with the real viewer, headless, into ``out`` (PNG).
+
+    ``frame`` pauses the ``frame`` timeline there first (default: the last frame).
+    """
+    env = _env()
+    if "VK_ICD_FILENAMES" not in env and LAVAPIPE.exists():
+        env["VK_ICD_FILENAMES"] = str(LAVAPIPE)
+    _quiet_analytics()
+    out = Path(out).resolve()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    w, h = (int(x) for x in size.lower().split("x"))
+    if frame is None:
+        frame = _last_frame(path)
+    if frame is None:  # nothing on the frame timeline: the plain command is enough
+        r = subprocess.run([_rerun(), str(path), "--headless", "--screenshot-to", str(out), "--window-size", f"{w}x{h}", "--port", str(_free_port())], env=env, capture_output=True, text=True, timeout=timeout)
+        if r.returncode != 0 or not out.exists():
+            raise ViewerError(_why(r.returncode, r.stderr))
+        return out
+    os.environ.update({k: env[k] for k in ("PATH", "VK_ICD_FILENAMES", "RUST_LOG") if k in env})
+    from rerun.experimental import ViewerClient
+
+    try:
+        v = ViewerClient.spawn(headless=True, port=_free_port(), hide_welcome_screen=True, detach_process=False)
+    except Exception as exc:  # the client raises several kinds when the viewer cannot start
+        raise ViewerError(f"the headless viewer did not start ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); on Linux without a GPU install mesa-vulkan-drivers") from None
+    try:
+        v.open(str(Path(path).resolve()))
+        time.sleep(1.0)  # let the file load before moving the time cursor
+        v.set_time("frame", sequence=int(frame), play_state="paused")
+        time.sleep(1.0)
+        v.save_screenshot(str(out))
+    finally:
+        v.quit()
+    if not out.exists():
+        raise ViewerError("the viewer wrote no screenshot")
+    return out
+
+
+def _last_frame(path: Path) -> int | None:
+    from rerun.chunk import RrdReader
+
+    last = None
+    for ch in RrdReader(str(path)).stream().to_chunks():
+        if "frame" in ch.timeline_names:
+            col = ch.to_record_batch().column("frame").to_pylist()
+            m = max(col)
+            last = m if last is None else max(last, m)
+    return last
+
+
+def _why(code: int, stderr: str) -> str:
+    if code == 102 or "render context" in (stderr or ""):
+        return "no Vulkan driver for the headless viewer (install mesa-vulkan-drivers libvulkan1)"
+    tail = [ln for ln in (stderr or "").strip().splitlines() if ln.strip()]
+    return f"the viewer failed (exit {code}): {tail[-1] if tail else 'no output'}"

@@ -1,0 +1,102 @@
+"""Recordings: every intermediate logged, readable back, reproducible, and viewable."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from test_cli import sx
+
+rerun = pytest.importorskip("rerun")
+from rerun.chunk import RrdReader  # noqa: E402
+
+RERUN = str(Path(sys.executable).parent / "rerun")
+EXPERIMENTS = sorted(p.stem for p in (ROOT / "experiments").glob("*.toml"))
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("rec")
+    out = {}
+    for name in EXPERIMENTS:
+        r = sx("run", ROOT / "experiments" / f"{name}.toml", "--out", base / name)
+        assert r.returncode == 0, (name, r.stderr)
+        out[name] = base / name
+    return out
+
+
+def entities(path):
+    return set(RrdReader(str(path)).store().schema().entity_paths())
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_recording_holds_every_stage(runs, name):
+    import json
+
+    from sketchex.experiment import load_experiment
+
+    run = runs[name]
+    rrd = run / "recording.rrd"
+    assert subprocess.run([RERUN, "rrd", "verify", str(rrd)], capture_output=True).returncode == 0
+    exp = load_experiment(ROOT / "experiments" / f"{name}.toml")
+    ent = entities(rrd)
+    assert {"/world/rest", "/summary"} <= ent
+    for v in exp.views:
+        assert f"/world/cameras/{v.name}" in ent
+    for s in exp.strokes:
+        b = f"/views/{s.view}"
+        assert {f"{b}/rest/front", f"{b}/rest/back", f"{b}/contour/points", f"{b}/contour/normals"} <= ent
+        for stage in ("stroke", "line_hits", "fallbacks", "fitted", "relaxed"):
+            assert f"{b}/strokes/{s.name}/{stage}" in ent
+        assert {f"/world/examples/{s.name}/backprojected", f"/world/examples/{s.name}/relaxed"} <= ent
+    if exp.simulation is not None:
+        sim = np.load(run / "simulation.npz")
+        assert {"/world/sim/mesh", "/metrics/energy/kinetic"} <= ent
+        for n in sim["examples"]:
+            assert f"/metrics/weights/{n}" in ent
+        if exp.simulation.floor_height is not None:
+            assert "/world/sim/floor" in ent
+        # the frame timeline has every recorded frame, and its positions are simulation.npz's
+        frames = {}
+        for ch in RrdReader(str(rrd)).stream().to_chunks():
+            if ch.entity_path == "/world/sim/mesh" and not ch.is_static:
+                b = ch.to_record_batch()
+                for f, pos in zip(b.column("frame").to_pylist(), b.column("Mesh3D:vertex_positions").to_pylist()):
+                    frames[f] = np.asarray(pos, float)
+        assert sorted(frames) == list(range(len(sim["times"])))
+        from sketchex import mesh as mesh_mod
+
+        m = mesh_mod.load_mesh(ROOT / "experiments" / exp.mesh.path) if exp.mesh.path else exp.load_mesh()
+        used = np.unique(m.F)
+        for f in (0, len(frames) // 2, len(frames) - 1):
+            np.testing.assert_allclose(frames[f], sim["positions"][f][used], rtol=1e-6, atol=1e-6)  # stored as float32
+        metrics = json.loads((run / "metrics.json").read_text())
+        assert metrics["simulation"]["frames"] == len(frames)
+
+
+def test_two_runs_give_equal_recordings(runs, tmp_path):
+    r = sx("run", ROOT / "experiments" / "paper_sphere_triangle.toml", "--out", tmp_path / "again")
+    assert r.returncode == 0
+    c = subprocess.run([RERUN, "rrd", "compare", str(runs["paper_sphere_triangle"] / "recording.rrd"), str(tmp_path / "again" / "recording.rrd")], capture_output=True, text=True)
+    assert c.returncode == 0, c.stdout + c.stderr
+
+
+def test_screenshot_of_the_real_viewer_is_not_blank(runs, tmp_path):
+    from PIL import Image
+
+    out = tmp_path / "shot.png"
+    r = sx("view", runs["paper_sphere_triangle"], "--screenshot", out, "--size", "1280x720")
+    assert r.returncode == 0, r.stderr
+    img = np.asarray(Image.open(out).convert("RGB")).astype(float)
+    assert img.shape[0] >= 700 and img.shape[1] >= 1200
+    assert img.std() > 10  # not a blank frame
+    assert len(np.unique((img[::4, ::4] // 16).reshape(-1, 3), axis=0)) > 20  # many colours: meshes, strokes, plots
+
+
+def test_view_errors_are_one_line(tmp_path):
+    r = sx("view", tmp_path / "missing")
+    assert r.returncode != 0 and "no recording found" in r.stderr and "Traceback" not in r.stderr
