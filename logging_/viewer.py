@@ -8,6 +8,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -23,6 +24,10 @@ def _env() -> dict:
     bindir = str(Path(sys.executable).parent)  # the venv's `rerun` binary
     env["PATH"] = bindir + os.pathsep + env.get("PATH", "")
     env.setdefault("RUST_LOG", "error")  # the viewer's info logs are noise here
+    if not env.get("XDG_RUNTIME_DIR"):
+        d = Path(tempfile.gettempdir()) / f"sketchex-xdg-{os.getuid()}"
+        d.mkdir(mode=0o700, exist_ok=True)
+        env["XDG_RUNTIME_DIR"] = str(d)
     return env
 
 
@@ -83,7 +88,7 @@ def screenshot(path: Path, out: Path, size: str = "1920x1080", frame: int | None
         if r.returncode != 0 or not out.exists():
             raise ViewerError(_why(r.returncode, r.stderr))
         return out
-    os.environ.update({k: env[k] for k in ("PATH", "VK_ICD_FILENAMES", "RUST_LOG") if k in env})
+    os.environ.update({k: env[k] for k in ("PATH", "VK_ICD_FILENAMES", "RUST_LOG", "XDG_RUNTIME_DIR") if k in env})
     from rerun.experimental import ViewerClient
 
     try:

@@ -141,6 +141,33 @@ def view(
 
 
 @app.command()
+def sweep(
+    sweep_file: Path = typer.Argument(..., help="sweep TOML: a base experiment and a [grid] or [[points]] of dotted keys"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="sweep folder (default: runs/sweeps/<name>); an existing one is resumed"),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="parallel local processes"),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="address of a Dask distributed scheduler to send the points to (needs the [dask] extra)"),
+    record: bool = typer.Option(False, "--record/--no-record", help="write a recording per point"),
+):
+    """Run a base experiment over a grid or list of parameter values; write summary.csv/json/png."""
+    from .sweep import load_sweep, run_sweep
+
+    try:
+        sw = load_sweep(sweep_file)
+        out = out or DEFAULT_OUT / "sweeps" / sw["name"]
+        with _Bar() as bar:
+            table = run_sweep(sw, out, jobs=jobs, scheduler=scheduler, record=record, progress=bar)
+    except _user_errors() as exc:
+        _fail(str(exc))
+    except ImportError as exc:
+        _fail(f"--scheduler needs dask.distributed (pip install -e '.[dask]'): {exc}")
+    ok = sum(r["status"] == "ok" for r in table)
+    typer.echo(f"{ok} of {len(table)} points ok, {sum(bool(r.get('resumed')) for r in table)} resumed; wrote {out}/summary.csv")
+    for r in table:
+        if r["status"] != "ok":
+            typer.echo(f"  {r['id']}: {r['error']}")
+
+
+@app.command()
 def schema():
     """Print the experiment file's JSON schema (for editor completion)."""
     from .experiment import Experiment

@@ -1,0 +1,216 @@
+"""Parameter sweeps: one base experiment over a grid or a list of points.
+
+A sweep file (TOML)::
+
+    name = "alpha"
+    base = "paper_sphere_triangle.toml"      # relative to the sweep file
+    [grid]                                   # every combination ...
+    "simulation.alpha" = [0.05, 0.1, 0.2]
+    "mesh.resolution" = [1, 2]
+    # ... or an explicit list:
+    # [[points]]
+    # "simulation.alpha" = 0.1
+
+Each point runs into ``OUT/points/<id>`` (the id names the values). A finished point (its
+folder exists: runs are written atomically) is not run again, so an interrupted sweep
+resumes. A point that fails is reported in the table with its error; the others go on.
+``OUT/summary.csv`` and ``summary.json`` hold one row per point, ``summary.png`` a plot.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import hashlib
+import itertools
+import json
+import multiprocessing
+import tomllib
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any, Callable
+
+from .experiment import ConfigError, experiment_from_dict
+
+FIGURES = ("iou_min", "hausdorff_rel_max", "inverted_tets", "folds", "example_seconds", "steps_per_second", "max_speed", "min_tet_volume_ratio", "weights_clamped")
+
+
+def load_sweep(path) -> dict:
+    """Read a sweep file: ``{"name", "base", "base_dir", "points": [ {key: value} ]}``."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: sweep file not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    unknown = set(data) - {"name", "base", "grid", "points"}
+    if unknown:
+        raise ConfigError(f"{path}: {sorted(unknown)[0]}: unknown key")
+    if "base" not in data:
+        raise ConfigError(f"{path}: base: the base experiment file is required")
+    base = (path.parent / data["base"]).resolve()
+    if not base.is_file():
+        raise ConfigError(f"{path}: base: {data['base']} not found")
+    if ("grid" in data) == ("points" in data):
+        raise ConfigError(f"{path}: give exactly one of [grid] or [[points]]")
+    if "grid" in data:
+        grid = data["grid"]
+        for k, v in grid.items():
+            if not isinstance(v, list) or not v:
+                raise ConfigError(f"{path}: grid.{k}: a non-empty list of values is needed")
+        keys = list(grid)
+        points = [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
+    else:
+        points = data["points"]
+    return {"name": data.get("name", path.stem), "base": base, "points": points}
+
+
+def apply(data: dict, point: dict) -> dict:
+    """The base experiment's data with dotted keys of ``point`` set (``simulation.alpha``,
+    ``views.0.fov_y_deg``); missing tables are created, so validation names bad keys."""
+    out = copy.deepcopy(data)
+    for key, value in point.items():
+        node: Any = out
+        parts = key.split(".")
+        for p in parts[:-1]:
+            if isinstance(node, list):
+                node = node[int(p)]
+            else:
+                node = node.setdefault(p, {})
+        if isinstance(node, list):
+            node[int(parts[-1])] = value
+        else:
+            node[parts[-1]] = value
+    return out
+
+
+def point_id(i: int, point: dict) -> str:
+    text = json.dumps(point, sort_keys=True)
+    return f"{i:03d}-" + hashlib.sha1(text.encode()).hexdigest()[:8]
+
+
+def run_point(base: str, point: dict, out: str, record: bool) -> dict:
+    """Run one point (in a worker process); returns its summary row (never raises)."""
+    from .runner import run
+
+    row: dict = {"status": "ok", "error": ""}
+    try:
+        data = tomllib.loads(Path(base).read_text())
+        exp = experiment_from_dict(apply(data, point), f"{Path(base).name} + {point}", Path(base).parent)
+        res = run(exp, out, force=False, record=record)
+        row.update(figures(res.metrics))
+    except Exception as exc:  # a failing point is a row of the table, not the end of the sweep
+        row.update(status="failed", error=f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+    return row
+
+
+def figures(metrics: dict) -> dict:
+    """The summary figures of one run's metrics."""
+    st = list(metrics.get("strokes", {}).values())
+    sim = metrics.get("simulation") or {}
+    return {
+        "iou_min": min((s["iou"] for s in st), default=None),
+        "hausdorff_rel_max": max((s["hausdorff_rel"] for s in st), default=None),
+        "inverted_tets": sum(s["inverted_tets"] for s in st) if st else None,
+        "folds": sum(s["folds"] for s in st) if st else None,
+        "example_seconds": sum(s["seconds"]["total"] for s in st) if st else None,
+        "steps_per_second": sim.get("steps_per_second"),
+        "max_speed": sim.get("max_speed"),
+        "min_tet_volume_ratio": sim.get("min_tet_volume_ratio"),
+        "weights_clamped": sim.get("weights_clamped"),
+    }
+
+
+def run_sweep(sweep: dict, out, jobs: int = 1, scheduler: str | None = None, record: bool = False, progress: Callable | None = None) -> list[dict]:
+    """Run every point not already finished; write the summary table and plot; return rows."""
+    out = Path(out)
+    (out / "points").mkdir(parents=True, exist_ok=True)
+    points = sweep["points"]
+    ids = [point_id(i, p) for i, p in enumerate(points)]
+    rows: dict[int, dict] = {}
+    todo = []
+    for i, (pid, p) in enumerate(zip(ids, points)):
+        folder = out / "points" / pid
+        if (folder / "metrics.json").exists():
+            rows[i] = {"status": "ok", "error": "", "resumed": True, **figures(json.loads((folder / "metrics.json").read_text()))}
+        else:
+            todo.append(i)
+    done = len(rows)
+    progress = progress or (lambda *a: None)
+    progress("sweep points", done, len(points))
+    args = [(str(sweep["base"]), points[i], str(out / "points" / ids[i]), record) for i in todo]
+    if scheduler:
+        from dask.distributed import Client, as_completed as dask_completed
+
+        from .runner import RunError
+
+        try:
+            client = Client(scheduler, timeout=30)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise RunError(f"--scheduler {scheduler}: cannot connect ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+        with client:
+            futures = {client.submit(run_point, *a, pure=False): i for i, a in zip(todo, args)}
+            for fut in dask_completed(futures):
+                rows[futures[fut]] = fut.result()
+                done += 1
+                progress("sweep points", done, len(points))
+    elif jobs > 1 and len(todo) > 1:
+        # spawn, not fork: a forked child would inherit numba's OpenMP threads mid-flight
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(run_point, *a): i for i, a in zip(todo, args)}
+            for fut in as_completed(futures):
+                rows[futures[fut]] = fut.result()
+                done += 1
+                progress("sweep points", done, len(points))
+    else:
+        for i, a in zip(todo, args):
+            rows[i] = run_point(*a)
+            done += 1
+            progress("sweep points", done, len(points))
+    table = []
+    keys = sorted({k for p in points for k in p})
+    for i, (pid, p) in enumerate(zip(ids, points)):
+        table.append({"id": pid, **{k: p.get(k) for k in keys}, **{k: rows[i].get(k) for k in ("status", "error", "resumed", *FIGURES)}})
+    write_summary(table, keys, out)
+    return table
+
+
+def write_summary(table: list[dict], keys: list[str], out: Path) -> None:
+    out = Path(out)
+    (out / "summary.json").write_text(json.dumps(table, indent=2))
+    cols = list(table[0]) if table else []
+    with open(out / "summary.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        w.writerows(table)
+    try:
+        _plot(table, keys, out / "summary.png")
+    except ImportError:  # matplotlib is optional for sweeps
+        pass
+
+
+def _plot(table: list[dict], keys: list[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = [r for r in table if r["status"] == "ok"]
+    shown = [f for f in ("iou_min", "hausdorff_rel_max", "example_seconds", "steps_per_second", "max_speed", "min_tet_volume_ratio") if any(r.get(f) is not None for r in ok)]
+    fig, axes = plt.subplots(1, max(1, len(shown)), figsize=(4 * max(1, len(shown)), 3.4), squeeze=False)
+    key = keys[0] if keys else None
+    for ax, f in zip(axes[0], shown):
+        xs = [r[key] for r in ok] if key else list(range(len(ok)))
+        numeric = all(isinstance(x, (int, float)) for x in xs)
+        xv = xs if numeric else list(range(len(xs)))
+        ax.plot(xv, [r[f] for r in ok], "o")
+        ax.set_xlabel(key or "point")
+        ax.set_title(f)
+        if not numeric:
+            ax.set_xticks(xv, [str(x) for x in xs], rotation=45)
+    failed = [r for r in table if r["status"] != "ok"]
+    fig.suptitle(f"{len(ok)} points ok, {len(failed)} failed")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
