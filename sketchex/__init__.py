@@ -1,0 +1,3 @@
+"""sketchex: sketched example shapes for example-based elastic simulation."""
+
+__version__ = "0.1.0"

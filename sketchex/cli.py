@@ -71,20 +71,23 @@ def run(
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="output folder (default: runs/<experiment name>)"),
     force: bool = typer.Option(False, "--force", help="replace an existing output folder"),
     record: bool = typer.Option(True, "--record/--no-record", help="write recording.rrd (Rerun)"),
+    cache: bool = typer.Option(True, "--cache/--no-cache", help="reuse examples cached by content hash (mesh, view, stroke, pipeline)"),
+    cache_dir: Optional[Path] = typer.Option(None, "--cache-dir", help="example cache folder (default: $SKETCHEX_CACHE or ~/.cache/sketchex)"),
 ):
-    """Generate the examples of an experiment and write them with metrics into a run folder."""
+    """Generate the examples of an experiment (and its simulation) into a run folder."""
+    from .cache import ExampleCache
     from .runner import run as run_experiment
 
     try:
         exp = _load(experiment)
         out = out or DEFAULT_OUT / exp.name
         with _Bar() as bar:
-            res = run_experiment(exp, out, force=force, progress=bar, record=record)
+            res = run_experiment(exp, out, force=force, progress=bar, record=record, cache=ExampleCache(cache_dir) if cache else None)
     except _user_errors() as exc:
         _fail(str(exc))
     for name, st in res.metrics["strokes"].items():
         typer.echo(
-            f"{name}: IoU {st['iou']:.4f}, Hausdorff {100 * st['hausdorff_rel']:.2f}% of stroke diagonal, "
+            f"{name}{' (cached)' if st['cache'] == 'hit' else ''}: IoU {st['iou']:.4f}, Hausdorff {100 * st['hausdorff_rel']:.2f}% of stroke diagonal, "
             f"{st['folds']} folded triangles, {st['inverted_tets']} inverted tets, {1000 * st['seconds']['total']:.1f} ms"
         )
     sim = res.metrics.get("simulation")

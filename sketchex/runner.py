@@ -20,6 +20,7 @@ import numpy as np
 
 from . import pipeline
 from .experiment import Experiment
+from .cache import ExampleCache, example_key, mesh_digest
 from .mesh import TetMesh, save_mesh
 
 log = logging.getLogger(__name__)
@@ -57,26 +58,53 @@ def _jsonable(x):
     return x
 
 
-def compute(exp: Experiment, progress: Progress | None = None) -> RunResult:
-    """Everything an experiment asks for, in memory (no files written)."""
+def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCache | None = None, need_views: bool = False) -> RunResult:
+    """Everything an experiment asks for, in memory (no files written).
+
+    With a ``cache``, examples found there are not regenerated; a view whose strokes are all
+    cached is not prepared unless ``need_views`` (the recording shows its projection).
+    """
     progress = progress or (lambda *a: None)
     opts = exp.pipeline.options()
     t0 = time.perf_counter()
     mesh = exp.load_mesh()
     t_load = time.perf_counter() - t0
-    mp = pipeline.prepare_mesh(mesh, opts)
-    views: dict[str, pipeline.ViewPrep] = {}
-    needed = [v for v in exp.views if any(s.view == v.name for s in exp.strokes)]
-    for v in needed:  # a view nobody draws in costs nothing
-        views[v.name] = pipeline.prepare_view(mesh, v.camera(), v.name, opts)
     examples: dict[str, pipeline.Example] = {}
+    keys: dict[str, str] = {}
+    if cache is not None and exp.strokes:
+        mh = mesh_digest(mesh.V, mesh.T)
+        pj = exp.pipeline.model_dump(mode="json")
+        for s in exp.strokes:
+            view = exp.view(s.view).model_dump(mode="json")
+            view.pop("name")  # a renamed view is the same camera
+            keys[s.name] = example_key(mh, view, s.points, pj)
+            hit = cache.get(keys[s.name])
+            if hit is not None:
+                examples[s.name] = hit
+    todo = [s for s in exp.strokes if s.name not in examples]
+    compile_seconds = None
+    if todo or exp.simulation is not None:
+        from . import kernels
+
+        compile_seconds = kernels.warm_up()  # compiled once per machine, then loaded from disk
+    mp = pipeline.prepare_mesh(mesh, opts) if todo else None
+    views: dict[str, pipeline.ViewPrep] = {}
+    for v in exp.views:  # a view nobody draws in (or whose strokes are all cached) costs nothing
+        if any(s.view == v.name for s in todo) or (need_views and any(s.view == v.name for s in exp.strokes)):
+            views[v.name] = pipeline.prepare_view(mesh, v.camera(), v.name, opts)
     total = len(exp.strokes)
-    for i, s in enumerate(exp.strokes):
-        progress("examples", i, total)
+    done = total - len(todo)
+    for s in todo:
+        progress("examples", done, total)
+        i = exp.strokes.index(s)
         try:
             examples[s.name] = pipeline.make_example(mp, views[s.view], s.points, s.name, opts)
         except ValueError as exc:
             raise RunError(f"strokes[{i}] ({s.name!r}): {exc}") from None
+        if cache is not None:
+            cache.put(keys[s.name], examples[s.name])
+        done += 1
+    examples = {s.name: examples[s.name] for s in exp.strokes}  # the file's order
     progress("examples", total, total)
     simulation = None
     sim_names: list[str] = []
@@ -85,15 +113,45 @@ def compute(exp: Experiment, progress: Progress | None = None) -> RunResult:
     metrics = {
         "experiment": exp.name,
         "method": opts.method,
-        "mesh": {"source": mesh.source, "vertices": mesh.n, "tets": mesh.m, "surface_vertices": int(len(mesh.surface_vertices)), "interior_vertices": int(len(mesh.interior_vertices)), "surface_triangles": int(len(mesh.F)), "reoriented_tets": mesh.reoriented, "load_seconds": t_load, "prepare_seconds": mp.seconds},
-        "views": {name: {"seconds": vp.seconds, "notes": vp.notes, "contour_loops": len(vp.front.loops), "handles": int(len(vp.handles)), "hidden_contour_vertices": vp.hidden, "strokes": [s.name for s in exp.strokes if s.view == name]} for name, vp in views.items()},
-        "strokes": {name: {"view": ex.view, "seconds": ex.seconds, **ex.stats} for name, ex in examples.items()},
+        "kernel_load_seconds": compile_seconds,
+        "mesh": {"source": mesh.source, "vertices": mesh.n, "tets": mesh.m, "surface_vertices": int(len(mesh.surface_vertices)), "interior_vertices": int(len(mesh.interior_vertices)), "surface_triangles": int(len(mesh.F)), "reoriented_tets": mesh.reoriented, "load_seconds": t_load, "prepare_seconds": mp.seconds if mp else None, "prepared": mp is not None},
+        "views": {v.name: _view_metrics(v.name, views.get(v.name), exp, todo) for v in exp.views},
+        "strokes": {},
     }
+    generated = {s.name for s in todo}
+    for name, ex in examples.items():
+        cached = name not in generated
+        state = "hit" if cached else ("miss" if cache is not None else "off")
+        metrics["strokes"][name] = {"view": ex.view, "cache": state, "stages": _stages(ex, cached, todo, mp), "seconds": ex.seconds, **ex.stats}
     if simulation is not None:
         metrics["simulation"] = {"examples": sim_names, **simulation.stats}
+    else:
+        metrics["simulation"] = None
     res = RunResult(exp, mesh, mp, views, examples, metrics, simulation)
     res.extras["example_names"] = sim_names
     return res
+
+
+def _view_metrics(name: str, vp, exp: Experiment, todo: list) -> dict:
+    ran = [s.name for s in todo if s.view == name]
+    m = {"prepared": vp is not None, "strokes": [s.name for s in exp.strokes if s.view == name], "strokes_generated": ran}
+    if vp is not None:
+        m.update(seconds=vp.seconds, notes=vp.notes, contour_loops=len(vp.front.loops), handles=int(len(vp.handles)), hidden_contour_vertices=vp.hidden)
+    return m
+
+
+def _stages(ex, cached: bool, todo: list, mp) -> dict:
+    """Per stage: "ran", "reused" (computed once per view or mesh and shared), "cached" or "skipped"."""
+    if cached:
+        return {k: "cached" for k in ("projection", "contours", "arap_factorization", "fit", "arap", "unproject", "interior")}
+    first = next(s.name for s in todo if s.view == ex.view) == ex.stroke_name
+    per_view = "ran" if first else "reused"
+    return {
+        "projection": per_view, "contours": per_view, "arap_factorization": per_view,
+        "fit": "ran", "arap": "ran", "unproject": "ran",
+        "interior_factorization": ("skipped" if mp.interior is None else ("ran" if todo[0].name == ex.stroke_name else "reused")),
+        "interior": "skipped" if ex.stats["interior"].startswith("skipped") else "ran",
+    }
 
 
 def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress):
@@ -151,12 +209,12 @@ def write_outputs(res: RunResult, folder: Path) -> None:
     (folder / "metrics.json").write_text(json.dumps(_jsonable(res.metrics), indent=2))
 
 
-def run(exp: Experiment, out, force: bool = False, progress: Progress | None = None, record: bool = True) -> RunResult:
+def run(exp: Experiment, out, force: bool = False, progress: Progress | None = None, record: bool = True, cache: ExampleCache | None = None) -> RunResult:
     """Compute the experiment and write ``out/`` atomically."""
     out = Path(out)
     if out.exists() and not force:
         raise RunError(f"{out}: output folder exists (use --force to replace it)")
-    res = compute(exp, progress)
+    res = compute(exp, progress, cache=cache, need_views=record)
     tmp = _prepare_out(out, force)
     try:
         write_outputs(res, tmp)

@@ -162,5 +162,10 @@ class Simulator:
             "step": "compiled" if self.fast else "numpy reference",
             "clusters": self.cl.C,
             "example_count": self.K - 1,
+            "stages": {
+                "weights": "ran" if self.K > 1 else "skipped: no examples",
+                "collisions": "ran" if self.p.floor_height is not None else "skipped: no floor",
+                "early_stop": ("stopped at rest" if done < steps else "ran to the end") if stop_at_rest is not None else "off",
+            },
         }
         return SimResult(np.array(times), np.array(frames), np.array(weights), E[:, 0], E[:, 1], E[:, 2], stats)

@@ -32,6 +32,15 @@ def example(m, cam, stroke, method="improved", **kw):
     return pipeline.make_example(mp, vp, stroke, "s", opt), vp
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _private_cache(tmp_path_factory):
+    """Tests never read or fill the user's example cache."""
+    import os
+
+    os.environ["SKETCHEX_CACHE"] = str(tmp_path_factory.mktemp("cache"))
+    yield
+
+
 @pytest.fixture(scope="session")
 def paper_sphere():
     return mesh.sphere(1)
