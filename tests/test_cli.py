@@ -37,7 +37,7 @@ def default_run(tmp_path_factory):
 
 def test_run_without_arguments_runs_the_paper_experiment(default_run):
     out, r = default_run
-    assert "triangle: IoU" in r.stdout
+    assert "triangle: IoU" in r.stdout or "triangle (cached): IoU" in r.stdout
     m = json.loads((out / "metrics.json").read_text())
     st = m["strokes"]["triangle"]
     assert m["method"] == "improved" and st["method"] == "improved"
@@ -182,7 +182,7 @@ def test_no_simulation_table_no_simulation(tmp_path):
     p = write(tmp_path, BASE)
     r = sx("run", p, "--no-record", "--out", tmp_path / "o")
     assert r.returncode == 0 and not (tmp_path / "o" / "simulation.npz").exists()
-    assert "simulation" not in json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert json.loads((tmp_path / "o" / "metrics.json").read_text())["simulation"] is None
 
 
 def test_bad_simulation_keys(tmp_path):
