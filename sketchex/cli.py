@@ -171,6 +171,25 @@ def sweep(
 
 
 @app.command()
+def bench(
+    out: Path = typer.Option(DEFAULT_OUT / "bench", "--out", "-o", help="folder for bench.csv, bench.json, PNG plots and bench.rrd"),
+    quick: bool = typer.Option(False, "--quick", help="a few minutes: smaller meshes, fewer settings (for CI)"),
+    koyama_box: Path = typer.Option(Path(__file__).resolve().parents[2] / "shared" / "data" / "koyama-box", "--koyama-box", help="folder with Koyama's box (box.ele, box_*.node)"),
+):
+    """Measure run time against error (examples, simulation, caching) on this machine."""
+    from .bench import record_bench, run_bench, write_bench
+
+    rows = run_bench(quick=quick, log=typer.echo, box_dir=koyama_box if koyama_box.exists() else None)
+    files = write_bench(rows, out)
+    try:
+        record_bench(rows, out / "bench.rrd")
+        files.append(out / "bench.rrd")
+    except ImportError:
+        pass
+    typer.echo("wrote " + ", ".join(str(f) for f in files))
+
+
+@app.command()
 def schema():
     """Print the experiment file's JSON schema (for editor completion)."""
     from .experiment import Experiment

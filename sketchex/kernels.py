@@ -675,22 +675,28 @@ def _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp):
     Vel[i, 2] = (Vel[i, 2] + alpha * (gz / cnt - X[i, 2]) / h) * lin_damp
 
 
-def _sm_step(X, Vel, vy0, mass, ptr, members, wn, mwq, q, Aqq, quat, vptr, vrows, K, U, D, normal_inv, residual_on, residual, clamp, beta, w, stretch, rot, centre, rhs, gm, alpha, h, gravity, lin_damp, k_damp, floor_on, floor_y, friction, restitution, resting, max_iter, tol):
-    """One fused shape-matching step (reference: ``shape_matching.step_reference``): clusters
-    and goals in parallel over clusters, the velocity update in parallel over vertices, the
-    weight solve and the rigid damping / floor serially. Returns (clamped, contacts, max speed)."""
+def _sm_step(n_steps, X, Vel, vy0, mass, ptr, members, wn, mwq, q, Aqq, quat, vptr, vrows, K, U, D, normal_inv, residual_on, residual, clamp, beta, w, stretch, rot, centre, rhs, gm, alpha, h, gravity, lin_damp, k_damp, floor_on, floor_y, friction, restitution, resting, max_iter, tol):
+    """``n_steps`` fused shape-matching steps (reference: ``shape_matching.step_reference``):
+    clusters and goals in parallel over clusters, the velocity update in parallel over
+    vertices, the weight solve and the rigid damping / floor serially. Several steps per call
+    spare the call's cost. Returns (clamped, contacts, max speed) summed / maxed over them."""
     C = ptr.shape[0] - 1
     n = X.shape[0]
-    for c in prange(C):
-        _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch, rot, centre, rhs, max_iter, tol)
     clamped = 0
-    if K > 1:
-        clamped = _weights(rhs, normal_inv, K, clamp, beta, w)
-    for c in prange(C):
-        _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm)
-    for i in prange(n):
-        _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp)
-    contacts, vmax = sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitution, resting)
+    contacts = 0
+    vmax = 0.0
+    for _ in range(n_steps):
+        for c in prange(C):
+            _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch, rot, centre, rhs, max_iter, tol)
+        if K > 1:
+            clamped += _weights(rhs, normal_inv, K, clamp, beta, w)
+        for c in prange(C):
+            _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm)
+        for i in prange(n):
+            _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp)
+        cn, vm = sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitution, resting)
+        contacts += cn
+        vmax = max(vmax, vm)
     return clamped, contacts, vmax
 
 
@@ -726,7 +732,7 @@ def warm_up() -> float:
     for n in (0, 10**9):  # both builds of the step
         s = Simulator(V, T, [V * 1.1], Params(floor_height=-1.0))
         s._step_kernel = sm_step if n == 0 else sm_step_serial
-        s.step()
+        s.advance(2)
     return time.perf_counter() - t
 
 

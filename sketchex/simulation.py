@@ -82,17 +82,22 @@ class Simulator:
 
     # ------------------------------------------------------------------ stepping
     def step(self) -> None:
+        self.advance(1)
+
+    def advance(self, n_steps: int) -> None:
+        """``n_steps`` time steps (the compiled step runs them in one call)."""
         if not self.fast:
-            self.state = sm.step_reference(self.state, self.V, self.mass, self.cl, self.ex, self.p)
-            self.clamped_total += self.state.clamped
-            Vel = self.state.Vel
-            self.vmax = max(self.vmax, float(np.sqrt((Vel**2).sum(1)).max()))
+            for _ in range(n_steps):
+                self.state = sm.step_reference(self.state, self.V, self.mass, self.cl, self.ex, self.p)
+                self.clamped_total += self.state.clamped
+                Vel = self.state.Vel
+                self.vmax = max(self.vmax, float(np.sqrt((Vel**2).sum(1)).max()))
             return
         p, cl, st = self.p, self.cl, self.state
         floor = p.floor_height is not None
         ex = self.ex
         clamped, contacts, vmax = self._step_kernel(
-            st.X, st.Vel, self._vy0, self.mass, cl.ptr, cl.members, self.wn, self.mwq, cl.q, cl.Aqq, self.quat, self.vptr, self.vrows,
+            n_steps, st.X, st.Vel, self._vy0, self.mass, cl.ptr, cl.members, self.wn, self.mwq, cl.q, cl.Aqq, self.quat, self.vptr, self.vrows,
             self.K, self._U, self._D, ex.normal_inv if ex is not None else np.zeros((1, 1)), p.example_residuals, self._res,
             p.clamp_weights, p.beta, st.w, self._stretch, self._rot, self._centre, self._rhs, self._gm,
             p.alpha, p.dt, p.gravity, max(0.0, 1 - p.linear_damping * p.dt), 1 - np.exp(-p.damping * p.dt),
@@ -132,19 +137,24 @@ class Simulator:
         t0 = time.perf_counter()
         record(0)
         done = steps
-        for k in range(1, steps + 1):
-            self.step()
+        stepping = 0.0
+        k = 0
+        while k < steps:
+            chunk = min(record_every, steps - k)
+            ts = time.perf_counter()
+            self.advance(chunk)
+            stepping += time.perf_counter() - ts
+            k += chunk
             if not np.isfinite(self.state.X).all():
-                raise FloatingPointError(f"simulation diverged at step {k}")
+                raise FloatingPointError(f"simulation diverged before step {k}")
             if self.p.floor_height is not None:
                 max_pen = max(max_pen, float(self.p.floor_height - self.state.X[:, 1].min()))
-            if k % record_every == 0 or k == steps:
-                record(k)
-                if progress:
-                    progress("simulation", k, steps)
-                if stop_at_rest is not None and k > 10 * record_every and float(np.sqrt((self.state.Vel**2).sum(1)).max()) < stop_at_rest:
-                    done = k
-                    break
+            record(k)
+            if progress:
+                progress("simulation", k, steps)
+            if stop_at_rest is not None and k > 10 * record_every and float(np.sqrt((self.state.Vel**2).sum(1)).max()) < stop_at_rest:
+                done = k
+                break
         wall = time.perf_counter() - t0
         E = np.array(energies)
         stats = {
@@ -152,7 +162,9 @@ class Simulator:
             "stopped_at_rest": done < steps,
             "frames": len(frames),
             "seconds": wall,
-            "steps_per_second": done / wall if wall > 0 else None,
+            "stepping_seconds": stepping,
+            "steps_per_second": done / stepping if stepping > 0 else None,  # stepping only; recording frames is apart
+
             "setup_seconds": self.setup_seconds,
             "max_speed": self.vmax,
             "min_tet_volume_ratio": min_vol_ratio,

@@ -1,0 +1,389 @@
+"""``sketchex bench``: run time against error, measured on this machine.
+
+Rows are dictionaries ``{"section", "setting", ..., "seconds" or "steps_per_second", error
+figures}``; ``run_bench`` returns them and ``write_bench`` stores CSV, JSON and PNG plots
+(time on one axis, error on the other, the Pareto front marked).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import mesh as mesh_mod
+from . import pipeline
+from . import shape_matching as sm
+from .camera import Camera
+from .simulation import Simulator
+
+FRONT = Camera(eye=(0.0, 0.0, 5.0), target=(0.0, 0.0, 0.0), fov_y_deg=40.0)
+TRIANGLE = [[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]]
+# Koyama's C++ (one thread, g++ -O3, profiler off, dt = 1/300), measured on this kind of machine
+PEER = {"box 225, 4 examples": 11913, "box 225, plain": 14755, "box 2,066, plain": 1213, "box 10,034, plain": 108}
+
+
+def _best(f: Callable, repeat: int) -> tuple[float, object]:
+    best, out = math.inf, None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = f()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+# ----------------------------------------------------------------------------- examples
+
+
+def bench_examples(quick: bool, log: Callable) -> list[dict]:
+    rows = []
+    resolutions = [1, 3, 5] if quick else [1, 3, 5, 8, 11, 14]
+    for res in resolutions:
+        m = mesh_mod.sphere(res)
+        for method in ("improved", "paper"):
+            if method == "paper" and res > (5 if quick else 8):
+                continue  # the literal mass-spring takes minutes per stroke at 100k tets
+            opt = pipeline.Options(method=method)
+            t = time.perf_counter()
+            mp = pipeline.prepare_mesh(m, opt)
+            vp = pipeline.prepare_view(m, FRONT, "front", opt)
+            prep = time.perf_counter() - t
+            ex = pipeline.make_example(mp, vp, TRIANGLE, "t", opt)  # evaluated once for the error figures
+            repeat = 5 if m.m < 10_000 else 2
+            sec, e2 = _best(lambda: pipeline.make_example(mp, vp, TRIANGLE, "t", opt, evaluate=False), repeat)
+            s = ex.stats
+            rows.append({"section": "examples", "knob": "resolution", "setting": f"{method}, {m.m} tets", "method": method, "tets": m.m, "vertices": m.n,
+                         "seconds": sec, "prepare_seconds": prep, **{f"stage_{k}": v for k, v in e2.seconds.items()},
+                         "iou": s["iou"], "hausdorff_rel": s["hausdorff_rel"], "inverted_tets": s["inverted_tets"], "folds": s["folds"],
+                         "interior_residual": s["interior_residual"], "error": 1 - s["iou"]})
+            log(f"examples {method:8s} {m.m:7d} tets: {1000 * sec:8.1f} ms per stroke (prepare {prep:.2f} s), IoU {s['iou']:.4f}, inverted {s['inverted_tets']}")
+    # baseline: a fresh view preparation (projection, contours, factorization) for every stroke
+    m = mesh_mod.sphere(5)
+    opt = pipeline.Options()
+    mp = pipeline.prepare_mesh(m, opt)
+    sec, _ = _best(lambda: pipeline.make_example(mp, pipeline.prepare_view(m, FRONT, "front", opt), TRIANGLE, "t", opt, evaluate=False), 3)
+    vp = pipeline.prepare_view(m, FRONT, "front", opt)
+    shared, _ = _best(lambda: pipeline.make_example(mp, vp, TRIANGLE, "t", opt, evaluate=False), 3)
+    rows.append({"section": "examples", "knob": "baseline", "setting": f"fresh factorization per stroke, {m.m} tets", "seconds": sec, "tets": m.m})
+    rows.append({"section": "examples", "knob": "baseline", "setting": f"view work shared, {m.m} tets", "seconds": shared, "tets": m.m})
+    log(f"examples baseline: fresh view work per stroke {1000 * sec:.1f} ms vs shared {1000 * shared:.1f} ms")
+    # knobs that trade time for accuracy
+    for tol in (1e-2, 1e-4, 1e-6):
+        o = pipeline.Options(method="paper", spring_tol=tol)
+        mpp = pipeline.prepare_mesh(m, o)
+        vpp = pipeline.prepare_view(m, FRONT, "front", o)
+        ex = pipeline.make_example(mpp, vpp, TRIANGLE, "t", o)
+        rows.append({"section": "examples", "knob": "spring_tol", "setting": f"paper, mass-spring tol {tol:g}", "seconds": ex.seconds["total"], "iou": ex.stats["iou"],
+                     "interior_residual": ex.stats["interior_residual"], "interior_iterations": ex.stats["interior_iterations"], "inverted_tets": ex.stats["inverted_tets"], "error": ex.stats["interior_residual"]})
+    for iters in (0, 5, 20, 200):
+        o = pipeline.Options(arap_iterations=iters)
+        ex = pipeline.make_example(mp, vp, TRIANGLE, "t", o)
+        rows.append({"section": "examples", "knob": "arap_iterations", "setting": f"improved, {iters} ARAP iterations", "seconds": ex.seconds["total"], "iou": ex.stats["iou"],
+                     "hausdorff_rel": ex.stats["hausdorff_rel"], "folds": ex.stats["folds"], "inverted_tets": ex.stats["inverted_tets"], "error": ex.stats["hausdorff_rel"]})
+    for interior in ("harmonic", "arap"):
+        o = pipeline.Options(interior=interior)
+        mpi = pipeline.prepare_mesh(m, o)
+        ex = pipeline.make_example(mpi, vp, TRIANGLE, "t", o)
+        rows.append({"section": "examples", "knob": "interior", "setting": f"improved, interior {interior}", "seconds": ex.seconds["total"], "iou": ex.stats["iou"], "inverted_tets": ex.stats["inverted_tets"], "error": ex.stats["hausdorff_rel"]})
+    # growth with mesh size
+    pts = [(r["tets"], r["seconds"]) for r in rows if r.get("knob") == "resolution" and r.get("method") == "improved"]
+    if len(pts) >= 2:
+        k = np.polyfit(np.log([p[0] for p in pts]), np.log([p[1] for p in pts]), 1)[0]
+        rows.append({"section": "examples", "knob": "growth", "setting": "per-stroke time ~ tets^k", "exponent": float(k)})
+        log(f"examples: per-stroke time grows like tets^{k:.2f}")
+    return rows
+
+
+# ----------------------------------------------------------------------------- simulation
+
+
+def _box_mesh(n_target: int) -> mesh_mod.TetMesh:
+    c = max(2, round(n_target ** (1 / 3)) - 1)
+    return mesh_mod.box(size=(1.0, 1.0, 1.0), cells=(c, c, c))
+
+
+def _steps_per_second(s: Simulator, steps: int, chunk: int = 5) -> float:
+    """Steps per second, advancing ``chunk`` steps per call (as a run recording every 5th does)."""
+    s.reset(s.V + [0, 0.3, 0])
+    s.advance(3)
+    t = time.perf_counter()
+    for _ in range(steps // chunk):
+        s.advance(chunk)
+    return (steps // chunk) * chunk / (time.perf_counter() - t)
+
+
+def _loop_step(V, T, examples) -> Callable:
+    """The straightforward way, for the baseline row: a Python loop over clusters, one SVD each."""
+    mass = sm.vertex_masses(V, T)
+    cl = sm.build_clusters(V, T, mass)
+    X = V.copy()
+    Vel = np.zeros_like(V)
+
+    def step():
+        nonlocal X, Vel
+        goal = np.zeros_like(X)
+        for c in range(cl.C):
+            idx = cl.members[cl.ptr[c] : cl.ptr[c + 1]]
+            w = cl.mw[cl.ptr[c] : cl.ptr[c + 1]]
+            xc = (w[:, None] * X[idx]).sum(0) / w.sum()
+            A = (w[:, None, None] * (X[idx] - xc)[:, :, None] * cl.q[cl.ptr[c] : cl.ptr[c + 1], None, :]).sum(0) @ cl.Aqq[c]
+            U_, _, Vt = np.linalg.svd(A)
+            if np.linalg.det(U_ @ Vt) < 0:
+                U_[:, 2] *= -1
+            goal[idx] += (U_ @ Vt @ cl.q[cl.ptr[c] : cl.ptr[c + 1]].T).T + xc
+        goal /= cl.count[:, None]
+        Vel = Vel + 0.2 * (goal - X) / (1 / 300)
+        X = X + Vel / 300
+
+    return step
+
+
+def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[dict]:
+    rows = []
+    cases = []
+    if box_dir is not None and (box_dir / "box.ele").exists():
+        box = mesh_mod.load_mesh(box_dir / "box.ele")
+        shapes = [mesh_mod.load_points(box_dir / f"box_{k}.node", box.n) for k in ("bend", "twist", "shear", "shrink")]
+        cases += [("box 225, 4 examples", box, shapes, PEER["box 225, 4 examples"]), ("box 225, 1 example", box, shapes[:1], None), ("box 225, plain", box, [], PEER["box 225, plain"])]
+    sizes = [2000, 10000] if quick else [2000, 10000, 50000]
+    peer_at = {2000: PEER["box 2,066, plain"], 10000: PEER["box 10,034, plain"]}
+    for n in sizes:
+        m = _box_mesh(n)
+        cases.append((f"box {m.n:,}, plain", m, [], peer_at.get(n)))
+    for name, m, shapes, peer in cases:
+        p = sm.Params(floor_height=-0.6)
+        for fast in (True, False):
+            s = Simulator(m.V, m.T, shapes, p, fast=fast)
+            steps = (3000 if m.n < 1000 else 300 if m.n < 20000 else 60) if fast else (300 if m.n < 1000 else 20 if m.n < 20000 else 5)
+            sps = _steps_per_second(s, steps)
+            rows.append({"section": "simulation", "knob": "speed", "setting": f"{name}, {'compiled' if fast else 'numpy reference'}", "vertices": m.n, "examples": len(shapes),
+                         "steps_per_second": sps, "seconds": 1 / sps, "peer_steps_per_second": peer})
+            log(f"simulation {name:22s} {'compiled' if fast else 'numpy':8s}: {sps:9.0f} steps/s" + (f" (peer C++ {peer})" if peer else ""))
+    for k, v in PEER.items():
+        rows.append({"section": "simulation", "knob": "peer", "setting": f"peer C++: {k}", "steps_per_second": v, "seconds": 1 / v})
+    if cases and cases[0][0].startswith("box 225"):
+        box, shapes = cases[0][1], cases[0][2]
+        sec, _ = _best(lambda: [_loop_step(box.V, box.T, shapes)() for _ in range(5)], 1)
+        rows.append({"section": "simulation", "knob": "baseline", "setting": "box 225, Python loop over clusters, SVD each", "steps_per_second": 5 / sec, "seconds": sec / 5})
+        log(f"simulation baseline (loop over clusters): {5 / sec:.0f} steps/s")
+        rows += _part_costs(box, shapes, log)
+        rows += _accuracy(box, shapes, quick, log)
+    # growth: steps/s against vertices for the compiled plain step
+    pts = [(r["vertices"], r["seconds"]) for r in rows if r.get("knob") == "speed" and "compiled" in r["setting"] and r["examples"] == 0]
+    if len(pts) >= 2:
+        k = np.polyfit(np.log([p[0] for p in pts]), np.log([p[1] for p in pts]), 1)[0]
+        rows.append({"section": "simulation", "knob": "growth", "setting": "step time ~ vertices^k", "exponent": float(k)})
+        log(f"simulation: step time grows like vertices^{k:.2f}")
+    return rows
+
+
+def _part_costs(box, shapes, log) -> list[dict]:
+    """Cost of each part of the step, on the numpy reference (microseconds per step)."""
+    from .rotations import polar_rotations
+
+    mass = sm.vertex_masses(box.V, box.T)
+    cl = sm.build_clusters(box.V, box.T, mass)
+    ex = sm.prepare_examples(shapes, cl)
+    X = shapes[0]
+    c, F = sm.cluster_deformation(X, cl)
+    R = polar_rotations(F)
+    U = np.swapaxes(R, 1, 2) @ F
+    w, _ = sm.estimate_weights(U, ex)
+    Ub = sm.blended_stretch(w, ex)
+    parts = {
+        "clusters (centres, A_pq A_qq)": lambda: sm.cluster_deformation(X, cl),
+        "polar decomposition (SVD)": lambda: polar_rotations(F),
+        "weights (least squares, clamp)": lambda: sm.estimate_weights(U, ex),
+        "goals (blend, rotate, average)": lambda: cl.Avg @ (np.einsum("mij,mj->mi", (R @ Ub)[cl.cid], cl.q) + c[cl.cid]),
+        "damping + floor": lambda: sm.collide_floor(X, sm.rigid_damping(X, X * 0, mass, 0.01), X[:, 1] * 0, -0.3, 0.5, 0.2, 0.06, 1 / 300),
+    }
+    rows = []
+    for name, f in parts.items():
+        sec, _ = _best(lambda: [f() for _ in range(50)], 3)
+        rows.append({"section": "simulation", "knob": "part", "setting": f"numpy part: {name}", "seconds": sec / 50})
+        log(f"  numpy part {name:34s} {1e6 * sec / 50:8.1f} us")
+    return rows
+
+
+def _accuracy(box, shapes, quick, log) -> list[dict]:
+    """Trajectory and weight error against a run with a very small time step (0.5 s of a drop
+    with the bend example)."""
+    T_end = 0.5
+    shapes = shapes[:1]  # one example: weight switching between four makes the drop chaotic
+
+    def traj(dt, rings=1, fast=True):
+        # Mueller's alpha is a per-step fraction: the stiffness is alpha / dt^2, so the same
+        # material at another dt has alpha scaled by dt^2 (0.2 at 1/300 s)
+        p = sm.Params(dt=dt, alpha=min(1.0, 0.2 * (dt * 300) ** 2), floor_height=-0.6)
+        s = Simulator(box.V, box.T, shapes, p, rings=rings, fast=fast)
+        s.reset(box.V + [0, 0.3, 0], np.tile([0.5, 0, 0], (box.n, 1)))
+        n = int(round(T_end / dt))
+        ws = []
+        t = time.perf_counter()
+        for k in range(n):
+            s.step()
+            if (k + 1) % max(1, n // 50) == 0:
+                ws.append(s.state.w.copy())
+        return s.state.X.copy(), np.array(ws), n / (time.perf_counter() - t)
+
+    ref_dt = 1 / 3000
+    Xr, Wr, _ = traj(ref_dt)
+    rows = []
+    diag = box.diagonal
+    for dt in ([1 / 1000, 1 / 300, 1 / 100] if quick else [1 / 1000, 1 / 600, 1 / 300, 1 / 150, 1 / 100, 1 / 60, 1 / 30]):
+        X, W, sps = traj(dt)
+        err = float(np.abs(X - Xr).max() / diag)
+        werr = float(np.abs(W[-1] - Wr[-1]).max())
+        rows.append({"section": "simulation", "knob": "dt", "setting": f"dt = 1/{round(1 / dt)}", "dt": dt, "steps_per_second": sps, "seconds": 1 / sps, "sim_seconds_per_second": sps * dt,
+                     "trajectory_error": err, "weight_error": werr, "error": err})
+        log(f"simulation dt 1/{round(1 / dt):4d}: {sps:8.0f} steps/s ({sps * dt:6.1f} x real time), trajectory error {100 * err:.2f}% of diagonal, weight error {werr:.3f}")
+    for rings in (1, 2):
+        X, W, sps = traj(1 / 300, rings=rings)
+        err = float(np.abs(X - Xr).max() / diag)
+        rows.append({"section": "simulation", "knob": "cluster_rings", "setting": f"{rings}-ring clusters, dt 1/300", "steps_per_second": sps, "seconds": 1 / sps, "trajectory_error": err, "error": err})
+    Xn, Wn, sps = traj(1 / 300, fast=False)
+    Xf, Wf, spf = traj(1 / 300, fast=True)
+    rows.append({"section": "simulation", "knob": "polar", "setting": "numpy step: SVD polar", "steps_per_second": sps, "seconds": 1 / sps, "error": float(np.abs(Xn - Xr).max() / diag)})
+    rows.append({"section": "simulation", "knob": "polar", "setting": "compiled step: Newton polar on SO(3)", "steps_per_second": spf, "seconds": 1 / spf, "error": float(np.abs(Xf - Xr).max() / diag),
+                 "difference_to_numpy": float(np.abs(Xf - Xn).max() / np.abs(Xn).max())})
+    return rows
+
+
+# ----------------------------------------------------------------------------- cache
+
+
+def bench_cache(log: Callable) -> list[dict]:
+    """Five strokes on one view against five separate runs; a re-run that only changes the simulation."""
+    import tempfile
+
+    from .cache import ExampleCache
+    from .experiment import PAPER_EXPERIMENT, experiment_from_dict
+    from .runner import compute
+
+    strokes = [{"name": f"s{i}", "view": "front", "points": (np.asarray(TRIANGLE) * (1 + 0.03 * i) - 9 * i).tolist()} for i in range(5)]
+    base = {**PAPER_EXPERIMENT, "mesh": {"primitive": "sphere", "resolution": 5}}
+    base.pop("simulation")
+    together = experiment_from_dict({**base, "strokes": strokes})
+    t_together, _ = _best(lambda: compute(together), 1)
+    t_apart = sum(_best(lambda s=s: compute(experiment_from_dict({**base, "strokes": [s]})), 1)[0] for s in strokes)
+    rows = [{"section": "cache", "knob": "views", "setting": "5 strokes, one run (view work shared)", "seconds": t_together},
+            {"section": "cache", "knob": "views", "setting": "5 strokes, 5 separate runs", "seconds": t_apart}]
+    log(f"cache: 5 strokes in one run {t_together:.2f} s, in 5 runs {t_apart:.2f} s")
+    with tempfile.TemporaryDirectory() as d:
+        cache = ExampleCache(Path(d))
+        sims = [experiment_from_dict({**base, "strokes": strokes[:2], "simulation": {"steps": 50, "alpha": a}}) for a in (0.1, 0.2, 0.3, 0.4)]
+        t_cold = sum(_best(lambda e=e: compute(e), 1)[0] for e in sims)
+        compute(sims[0], cache=cache)
+        t_warm = sum(_best(lambda e=e: compute(e, cache=cache), 1)[0] for e in sims)
+    rows += [{"section": "cache", "knob": "sweep", "setting": "alpha sweep (4 points), no cache", "seconds": t_cold},
+             {"section": "cache", "knob": "sweep", "setting": "alpha sweep (4 points), examples cached", "seconds": t_warm}]
+    log(f"cache: alpha sweep without cache {t_cold:.2f} s, with {t_warm:.2f} s")
+    return rows
+
+
+# ----------------------------------------------------------------------------- driver
+
+
+def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None = None) -> list[dict]:
+    from . import kernels
+
+    t = time.perf_counter()
+    load = kernels.warm_up()
+    rows = [{"section": "setup", "knob": "kernels", "setting": "numba kernels: compile or load from cache", "seconds": load}]
+    log(f"numba kernels ready in {load:.2f} s (compiled on first use, then loaded from the on-disk cache)")
+    rows += bench_examples(quick, log)
+    rows += bench_simulation(quick, log, box_dir)
+    rows += bench_cache(log)
+    rows.append({"section": "setup", "knob": "total", "setting": "benchmark wall time", "seconds": time.perf_counter() - t})
+    return rows
+
+
+def pareto(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of the points no other point beats on both time and error (lower is better)."""
+    idx = []
+    for i, (t, e) in enumerate(points):
+        if not any((t2 <= t and e2 <= e) and (t2 < t or e2 < e) for j, (t2, e2) in enumerate(points) if j != i):
+            idx.append(i)
+    return idx
+
+
+def write_bench(rows: list[dict], out: Path) -> list[Path]:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench.json").write_text(json.dumps(rows, indent=2, default=float))
+    cols = sorted({k for r in rows for k in r}, key=lambda k: (k not in ("section", "knob", "setting"), k))
+    with open(out / "bench.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = [out / "bench.csv", out / "bench.json"]
+    for section, err_key, title, time_key in (("examples", "error", "example generation: time per stroke vs error", "seconds"), ("simulation", "error", "simulation: time per step vs trajectory error", "seconds")):
+        pts = [r for r in rows if r["section"] == section and r.get(err_key) is not None and r.get(time_key)]
+        if not pts:
+            continue
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        xs = [r[time_key] for r in pts]
+        ys = [max(r[err_key], 1e-16) for r in pts]
+        front = set(pareto(list(zip(xs, ys))))
+        for i, r in enumerate(pts):
+            ax.scatter(xs[i], ys[i], s=40, c="tab:red" if i in front else "tab:blue", zorder=3)
+            ax.annotate(r["setting"], (xs[i], ys[i]), fontsize=6, xytext=(3, 3), textcoords="offset points")
+        order = sorted(front, key=lambda i: xs[i])
+        ax.plot([xs[i] for i in order], [ys[i] for i in order], "r--", lw=1, label="Pareto front")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("seconds (per stroke)" if section == "examples" else "seconds per step")
+        ax.set_ylabel("1 - IoU, residual or Hausdorff" if section == "examples" else "trajectory error (fraction of diagonal)")
+        ax.set_title(title)
+        ax.legend()
+        fig.tight_layout()
+        p = out / f"bench_{section}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    speed = [r for r in rows if r.get("knob") in ("speed", "peer", "baseline") and r["section"] == "simulation"]
+    if speed:
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        names = [r["setting"] for r in speed]
+        ax.barh(range(len(speed)), [r["steps_per_second"] for r in speed], color=["tab:gray" if "peer" in n else "tab:orange" if "numpy" in n or "loop" in n else "tab:green" for n in names])
+        ax.set_yticks(range(len(speed)), names, fontsize=7)
+        ax.set_xscale("log")
+        ax.set_xlabel("steps per second")
+        ax.set_title("simulation speed: compiled (green), numpy (orange), Koyama's C++ (grey)")
+        fig.tight_layout()
+        p = out / "bench_speed.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    return written
+
+
+def record_bench(rows: list[dict], path: Path) -> None:
+    """The benchmark's figures in a Rerun recording (one scalar series per knob)."""
+    import rerun as rr
+
+    rec = rr.RecordingStream("sketchex-bench", recording_id="sketchex-bench")
+    rec.set_log_time_enabled(False)
+    rec.save(str(path))
+    try:
+        lines = ["| section | setting | seconds | error |", "|---|---|---|---|"]
+        for i, r in enumerate(rows):
+            rec.set_time("row", sequence=i)
+            if r.get("seconds") is not None:
+                rec.log(f"bench/{r['section']}/{r['knob']}/seconds", rr.Scalars(float(r["seconds"])))
+            if r.get("error") is not None:
+                rec.log(f"bench/{r['section']}/{r['knob']}/error", rr.Scalars(float(r["error"])))
+            lines.append(f"| {r['section']} | {r['setting']} | {r.get('seconds', '')} | {r.get('error', '')} |")
+        rec.log("bench/table", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
+    finally:
+        rec.disconnect()

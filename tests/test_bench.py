@@ -1,0 +1,25 @@
+"""The benchmark runs and writes its figures (timings are printed, never asserted)."""
+
+import json
+
+from test_cli import sx
+
+
+def test_bench_quick_writes_tables_plots_and_recording(tmp_path):
+    r = sx("bench", "--quick", "--out", tmp_path / "b")
+    assert r.returncode == 0, r.stderr
+    for f in ("bench.csv", "bench.json", "bench_examples.png", "bench_simulation.png", "bench_speed.png", "bench.rrd"):
+        assert (tmp_path / "b" / f).stat().st_size > 0, f
+    rows = json.loads((tmp_path / "b" / "bench.json").read_text())
+    knobs = {(r["section"], r["knob"]) for r in rows}
+    assert {("examples", "resolution"), ("examples", "baseline"), ("examples", "growth"), ("examples", "spring_tol"), ("examples", "arap_iterations"),
+            ("simulation", "speed"), ("simulation", "peer"), ("simulation", "baseline"), ("simulation", "dt"), ("simulation", "part"), ("simulation", "polar"),
+            ("cache", "views"), ("cache", "sweep")} <= knobs
+    # accuracy figures are measured, and the default method keeps its structure on every resolution
+    for row in rows:
+        if row["knob"] == "resolution" and row["method"] == "improved":
+            assert row["iou"] > 0.99 and row["inverted_tets"] == 0
+    dt = sorted((r["dt"], r["trajectory_error"]) for r in rows if r["knob"] == "dt")
+    assert dt[0][1] < dt[-1][1]  # a smaller step is closer to the reference run
+    polar = next(r for r in rows if r["knob"] == "polar" and "compiled" in r["setting"])
+    assert polar["difference_to_numpy"] < 1e-9
