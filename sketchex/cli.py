@@ -190,6 +190,27 @@ def bench(
 
 
 @app.command()
+def stress(
+    cases: int = typer.Option(200, "--cases", help="random example-generation cases"),
+    seed: int = typer.Option(0, "--seed"),
+    quick: bool = typer.Option(False, "--quick", help="fewer meshes and shorter simulations (for CI)"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="write the counts as JSON here"),
+):
+    """Random and adversarial strokes, cameras, meshes and simulations; counts of valid,
+    rejected and crashed cases (exit 1 on any crash or broken invariant)."""
+    from .stress import run_stress
+
+    report = run_stress(cases=cases, seed=seed, quick=quick, log=typer.echo)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(report, indent=2, default=float))
+    bad = report["crashes"] + report["examples"]["invariant_broken"] + report["simulation"]["invariant_broken"]
+    for f in report["examples"]["failures"] + report["simulation"]["failures"]:
+        typer.echo(f"  {f}", err=True)
+    raise typer.Exit(1 if bad else 0)
+
+
+@app.command()
 def schema():
     """Print the experiment file's JSON schema (for editor completion)."""
     from .experiment import Experiment

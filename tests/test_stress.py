@@ -1,0 +1,106 @@
+"""Property-based tests (hypothesis) and the stress command: no input crashes the pipeline."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from conftest import FRONT
+from sketchex import mesh, pipeline
+from sketchex import shape_matching as sm
+from sketchex.camera import Camera, CameraError
+from sketchex.fitting import nearest_on_polygon
+from sketchex.simulation import Simulator
+from sketchex.stroke import StrokeError, close_stroke, polygon_area, self_crossings
+from test_cli import sx
+
+SETTINGS = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+coord = st.floats(-1e4, 1e4) | st.sampled_from([float("nan"), float("inf"), 0.0, 1e-7])
+
+
+@SETTINGS
+@given(st.lists(st.tuples(coord, coord), min_size=0, max_size=30))
+def test_any_point_list_is_a_valid_stroke_or_a_stroke_error(pts):
+    try:
+        S = close_stroke(pts if pts else np.zeros((0, 2)))
+    except StrokeError:
+        return
+    assert len(S) >= 3 and np.isfinite(S).all()
+    assert abs(polygon_area(S)) > 0 and self_crossings(S) == 0
+
+
+@st.composite
+def star_strokes(draw):
+    k = draw(st.integers(3, 40))
+    radii = np.array(draw(st.lists(st.floats(0.2, 1.6), min_size=k, max_size=k)))
+    phase = draw(st.floats(0, 2 * np.pi))
+    scale = draw(st.sampled_from([3.0, 60.0, 170.0, 900.0]))
+    dx, dy = draw(st.floats(-400, 400)), draw(st.floats(-400, 400))
+    t = phase + 2 * np.pi * np.arange(k) / k
+    P = np.column_stack([300 + dx + scale * radii * np.cos(t), 300 + dy + scale * radii * np.sin(t)])
+    return P[::-1] if draw(st.booleans()) else P
+
+
+@pytest.fixture(scope="module")
+def prepared(paper_sphere):
+    opt = pipeline.Options()
+    return pipeline.prepare_mesh(paper_sphere, opt), pipeline.prepare_view(paper_sphere, FRONT, "front", opt)
+
+
+@SETTINGS
+@given(star_strokes())
+def test_random_strokes_give_valid_examples(prepared, S):
+    mp, vp = prepared
+    try:
+        ex = pipeline.make_example(mp, vp, S, "s")
+    except StrokeError:
+        return
+    m = mp.mesh
+    assert np.isfinite(ex.X).all() and ex.X.shape == m.V.shape
+    _, d = vp.camera.project(ex.X, check=False)
+    sv = m.surface_vertices
+    np.testing.assert_allclose(d[sv], vp.depth[sv], rtol=1e-9)
+    # fitted points lie on the stroke; those flattened onto a chord (concave stretches) lie
+    # off it by at most that chord's sagitta
+    diag = float(np.linalg.norm(ex.stroke.max(0) - ex.stroke.min(0)))
+    tol = 0.05 * diag if ex.stats.get("flattened_contour_triangles") else 1e-6 * max(1.0, np.abs(ex.stroke).max())
+    assert nearest_on_polygon(ex.fitted, ex.stroke)[1].max() <= tol
+    assert ex.stats["fitted_contour_crossings"] == 0
+
+
+@SETTINGS
+@given(st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).filter(lambda v: np.linalg.norm(v) > 0.1), st.floats(1.2, 40), st.floats(1, 170))
+def test_random_cameras_prepare_or_refuse(paper_sphere, direction, distance, fov):
+    d = np.asarray(direction) / np.linalg.norm(direction)
+    up = (0.0, 1.0, 0.0) if abs(d[1]) < 0.99 else (1.0, 0.0, 0.0)
+    try:
+        cam = Camera(eye=tuple(distance * d), target=(0.0, 0.0, 0.0), up=up, fov_y_deg=fov)
+        vp = pipeline.prepare_view(paper_sphere, cam, "v")
+    except (CameraError, ValueError):
+        return
+    assert len(vp.handles) >= 3 and np.isfinite(vp.P).all()
+
+
+@SETTINGS
+@given(st.floats(1 / 1000, 1 / 20), st.floats(0.0, 1.0), st.floats(0.9, 1.0), st.sampled_from(["rest", "inverted", "collapsed"]))
+def test_random_simulation_parameters_stay_finite(paper_sphere, dt, alpha, beta, start):
+    m = paper_sphere
+    X0 = {"rest": m.V, "inverted": m.V * [1, 1, -1], "collapsed": np.zeros_like(m.V)}[start]
+    s = Simulator(m.V, m.T, [m.V * [1.4, 0.7, 1.0], m.V * [1.4, 0.7, 1.0]], sm.Params(dt=dt, alpha=alpha, beta=beta, floor_height=-1.5))
+    s.reset(X0)
+    r = s.run(400, record_every=100)
+    assert np.isfinite(r.positions).all() and np.isfinite(r.weights).all()
+    assert (r.weights >= -1e-12).all() and np.abs(r.weights.sum(1) - 1).max() < 1e-9
+    assert r.positions[:, :, 1].min() >= -1.5 - 1e-9
+    assert s.vmax * dt < 2 * m.diagonal
+
+
+def test_stress_command_reports_no_crash(tmp_path):
+    import json
+
+    r = sx("stress", "--quick", "--cases", "30", "--out", tmp_path / "s.json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    rep = json.loads((tmp_path / "s.json").read_text())
+    assert rep["crashes"] == 0 and rep["examples"]["tried"] == 30
+    assert rep["examples"]["valid"] + rep["examples"]["rejected"] == 30
+    assert rep["simulation"]["valid"] == rep["simulation"]["tried"]
