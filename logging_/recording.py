@@ -58,8 +58,8 @@ def _log_camera(rec, name: str, cam) -> None:
     else:
         f = cam.height / cam.ortho_height
         pin = rr.Pinhole(focal_length=f, width=cam.width, height=cam.height, camera_xyz=rr.ViewCoordinates.RUB, image_plane_distance=0.5)
-    rec.log(f"world/cameras/{name}", rr.Transform3D(translation=np.asarray(cam.eye, float), mat3x3=R.T), static=True)
-    rec.log(f"world/cameras/{name}", pin, static=True)
+    # one call per entity: two would let the batcher merge them or not, and the files differ
+    rec.log(f"world/cameras/{name}", rr.Transform3D(translation=np.asarray(cam.eye, float), mat3x3=R.T), pin, static=True)
 
 
 def _mesh(X: np.ndarray, F: np.ndarray, color) -> rr.Mesh3D:

@@ -99,6 +99,43 @@ def bench_examples(quick: bool, log: Callable) -> list[dict]:
     return rows
 
 
+def bench_methods(log: Callable) -> list[dict]:
+    """The literal and the improved method on the shipped experiments' strokes and on
+    non-convex meshes and strokes."""
+    from .experiment import load_experiment
+
+    root = Path(__file__).resolve().parents[1] / "experiments"
+    cases = []
+    for f in ("paper_sphere_triangle", "sphere_many_strokes", "sphere_two_views"):
+        if (root / f"{f}.toml").exists():
+            exp = load_experiment(root / f"{f}.toml")
+            m = exp.load_mesh()
+            for st in exp.strokes:
+                cases.append((f"{f}: {st.name}", m, exp.view(st.view).camera(), st.points))
+    ell = [[300 + 230 * np.cos(a), 300 + 140 * np.sin(a)] for a in 2 * np.pi * np.arange(40) / 40]
+    pea = [[300 + 250 * np.cos(a), 300 + 110 * np.sin(a)] for a in 2 * np.pi * np.arange(40) / 40]
+    L = [[170, 150], [430, 150], [430, 260], [290, 260], [290, 450], [170, 450]]
+    cases += [
+        ("torus, oblique view, ellipse", mesh_mod.torus(1.0, 0.4, 32, 4), Camera(eye=(0, 3.5, 3.5), target=(0, 0, 0), fov_y_deg=45), ell),
+        ("two fused spheres, ellipse", mesh_mod.peanut(4), Camera(eye=(0, 0, 6), target=(0, 0, 0), fov_y_deg=45), pea),
+        ("box, L-shaped stroke", mesh_mod.box(size=(1.6, 1.6, 1.6), cells=(6, 6, 6)), FRONT, L),
+        ("1k sphere, small circle", mesh_mod.sphere(5), FRONT, [[300 + 100 * np.cos(a), 300 + 100 * np.sin(a)] for a in 2 * np.pi * np.arange(40) / 40]),
+    ]
+    rows = []
+    for name, m, cam, pts in cases:
+        for method in ("paper", "improved"):
+            opt = pipeline.Options(method=method)
+            mp = pipeline.prepare_mesh(m, opt)
+            vp = pipeline.prepare_view(m, cam, "v", opt)
+            ex = pipeline.make_example(mp, vp, pts, "s", opt)
+            s = ex.stats
+            rows.append({"section": "methods", "knob": "method", "setting": f"{name} ({method})", "case": name, "method": method, "tets": m.m, "iou": s["iou"], "hausdorff_rel": s["hausdorff_rel"],
+                         "folds": s["folds"], "inverted_tets": s["inverted_tets"], "seconds": ex.seconds["total"]})
+        a, b = rows[-2], rows[-1]
+        log(f"methods {name:38s} paper IoU {a['iou']:.3f} HD {100 * a['hausdorff_rel']:.1f}% folds {a['folds']} inv {a['inverted_tets']} | improved IoU {b['iou']:.3f} HD {100 * b['hausdorff_rel']:.1f}% folds {b['folds']} inv {b['inverted_tets']} {1000 * b['seconds']:.0f} ms")
+    return rows
+
+
 # ----------------------------------------------------------------------------- simulation
 
 
@@ -297,6 +334,7 @@ def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None =
     rows = [{"section": "setup", "knob": "kernels", "setting": "numba kernels: compile or load from cache", "seconds": load}]
     log(f"numba kernels ready in {load:.2f} s (compiled on first use, then loaded from the on-disk cache)")
     rows += bench_examples(quick, log)
+    rows += bench_methods(log)
     rows += bench_simulation(quick, log, box_dir)
     rows += bench_cache(log)
     rows.append({"section": "setup", "knob": "total", "setting": "benchmark wall time", "seconds": time.perf_counter() - t})

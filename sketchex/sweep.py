@@ -146,7 +146,7 @@ def run_sweep(sweep: dict, out, jobs: int = 1, scheduler: str | None = None, rec
         from .runner import RunError
 
         try:
-            client = Client(scheduler, timeout=30)
+            client = Client(scheduler, timeout=10)
         except (OSError, TimeoutError, ValueError) as exc:
             raise RunError(f"--scheduler {scheduler}: cannot connect ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
         with client:
