@@ -253,13 +253,18 @@ def experiment_from_dict(data: dict, where: str = "experiment", base_dir: str | 
     return exp
 
 
+def read_toml(path, what: str = "experiment") -> dict:
+    """A TOML file's data, or a one-line ConfigError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: {what} file not found")
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+
+
 def load_experiment(path) -> Experiment:
     """Read and validate an experiment TOML file."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: experiment file not found")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    return experiment_from_dict(data, str(path), path.parent.resolve())
+    return experiment_from_dict(read_toml(path), str(path), path.parent.resolve())

@@ -522,7 +522,8 @@ def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat, max_iter, t
         nz = w * hz + x * hy - y * hx + z * hw
         nq = np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
         w, x, y, z = nw / nq, nx / nq, ny / nq, nz / nq
-        if o0 * o0 + o1 * o1 + o2 * o2 < tol * tol:
+        # quadratic convergence: after a step of size d the error is of order d^2
+        if o0 * o0 + o1 * o1 + o2 * o2 < tol:
             break
     quat[0], quat[1], quat[2], quat[3] = w, x, y, z
     return True, 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y), 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x), 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
@@ -532,16 +533,18 @@ def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat, max_iter, t
 def _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch_out, rot_out, centre_out, rhs_out, max_iter, tol):
     """Cluster c: centre, F = A_pq A_qq, its rotation, and with examples the stretch U_c and
     the least-squares right-hand side row ``D_c^T vec(U_c - I)``. ``mwq`` = m_i q_i."""
+    # one pass: since sum_i m_i q_i = 0, A_pq = sum m_i (x_i - c) q_i^T = sum m_i x_i q_i^T,
+    # taken relative to the first member for precision far from the origin
+    i0 = members[ptr[c]]
+    ox, oy, oz = X[i0, 0], X[i0, 1], X[i0, 2]
     cx = cy = cz = 0.0
-    for r in range(ptr[c], ptr[c + 1]):
-        i = members[r]
-        cx += wn[r] * X[i, 0]
-        cy += wn[r] * X[i, 1]
-        cz += wn[r] * X[i, 2]
     a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = 0.0
     for r in range(ptr[c], ptr[c + 1]):
         i = members[r]
-        px, py, pz = X[i, 0] - cx, X[i, 1] - cy, X[i, 2] - cz
+        px, py, pz = X[i, 0] - ox, X[i, 1] - oy, X[i, 2] - oz
+        cx += wn[r] * px
+        cy += wn[r] * py
+        cz += wn[r] * pz
         q0, q1, q2 = mwq[r, 0], mwq[r, 1], mwq[r, 2]
         a00 += px * q0
         a01 += px * q1
@@ -569,7 +572,7 @@ def _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch_out, rot_out,
     R[0, 0], R[0, 1], R[0, 2] = r00, r01, r02
     R[1, 0], R[1, 1], R[1, 2] = r10, r11, r12
     R[2, 0], R[2, 1], R[2, 2] = r20, r21, r22
-    centre_out[c, 0], centre_out[c, 1], centre_out[c, 2] = cx, cy, cz
+    centre_out[c, 0], centre_out[c, 1], centre_out[c, 2] = cx + ox, cy + oy, cz + oz
     if K > 1:
         # U = R^T F, symmetrised
         u00 = r00 * f00 + r10 * f10 + r20 * f20
@@ -613,10 +616,12 @@ def _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm):
         ly = u10 * q0 + u11 * q1 + u12 * q2
         lz = u20 * q0 + u21 * q1 + u22 * q2
         if residual_on and K > 1:
-            for k in range(1, K):  # the rest shape has no residual
-                lx += w[k] * residual[k, r, 0]
-                ly += w[k] * residual[k, r, 1]
-                lz += w[k] * residual[k, r, 2]
+            for k in range(1, K):  # the rest shape has no residual; residual is (M, K, 3)
+                wk = w[k]
+                if wk != 0.0:
+                    lx += wk * residual[r, k, 0]
+                    ly += wk * residual[r, k, 1]
+                    lz += wk * residual[r, k, 2]
         for a in range(3):
             gm[r, a] = rot[c, a, 0] * lx + rot[c, a, 1] * ly + rot[c, a, 2] * lz + centre[c, a]
 

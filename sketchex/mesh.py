@@ -190,7 +190,6 @@ def _meshio_read(path: Path):
 
 def load_mesh(path) -> TetMesh:
     """Read any tetrahedral mesh meshio reads (``.msh``, ``.vtu``, ``.vtk``, ``.mesh``, ``.ele``...)."""
-    import meshio
 
     path = Path(path)
     if not path.is_file():

@@ -23,8 +23,8 @@ import numpy as np
 
 from .arap2d import Arap2D, count_folds, folded
 from .camera import Camera
-from .contour import Loops, contour_loops, contour_normals, edge_on, front_facing, loop_areas, points_in_triangles, signed_areas_2d
-from .fitting import correspondence_crossings, fit_contour_along_stroke, normal_line_hits
+from .contour import Loops, contour_loops, contour_normals, front_facing, loop_areas, points_in_triangles, signed_areas_2d
+from .fitting import fit_contour_along_stroke, normal_line_hits
 from .interior import InteriorResult, MassSpring, TetArap
 from .mesh import TetMesh, tet_orientation
 from .metrics import silhouette_fidelity

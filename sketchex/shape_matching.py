@@ -183,7 +183,6 @@ def estimate_weights(U: np.ndarray, ex: Examples, per_cluster: bool = False, cla
     Least squares with sum 1 (rest weight = 1 - others), clamping, then blending by beta.
     Returns ``(w, clamped_count)``.
     """
-    K = ex.K
     b = (U - np.eye(3)).reshape(len(U), 9)
     if per_cluster:
         rhs = np.einsum("cik,ci->ck", ex.D, b)

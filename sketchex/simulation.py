@@ -63,7 +63,8 @@ class Simulator:
         self._vy0 = np.zeros(len(self.V))
         self._U = self.ex.U if self.ex is not None else np.zeros((1, C, 3, 3))
         self._D = self.ex.D if self.ex is not None else np.zeros((C, 9, 1))
-        self._res = self.ex.residual if self.ex is not None else np.zeros((1, len(cl.members), 3))
+        # member-major (M, K, 3): the goal kernel reads all examples of one member together
+        self._res = np.ascontiguousarray(np.swapaxes(self.ex.residual, 0, 1)) if self.ex is not None else np.zeros((len(cl.members), 1, 3))
         self.clamped_total = 0
         self.contacts = 0
         self.vmax = 0.0

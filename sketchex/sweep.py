@@ -30,7 +30,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any, Callable
 
-from .experiment import ConfigError, experiment_from_dict
+from .experiment import ConfigError, experiment_from_dict, read_toml
 
 FIGURES = ("iou_min", "hausdorff_rel_max", "inverted_tets", "folds", "example_seconds", "steps_per_second", "max_speed", "min_tet_volume_ratio", "weights_clamped")
 
@@ -38,12 +38,7 @@ FIGURES = ("iou_min", "hausdorff_rel_max", "inverted_tets", "folds", "example_se
 def load_sweep(path) -> dict:
     """Read a sweep file: ``{"name", "base", "base_dir", "points": [ {key: value} ]}``."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: sweep file not found")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "sweep")
     unknown = set(data) - {"name", "base", "grid", "points"}
     if unknown:
         raise ConfigError(f"{path}: {sorted(unknown)[0]}: unknown key")

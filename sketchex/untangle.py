@@ -78,6 +78,36 @@ def _kernel(d: int):
     return kernels.untangle_energy_3d if d == 3 else kernels.untangle_energy_2d
 
 
+def _placer(Y0: np.ndarray, lf: np.ndarray, sub: np.ndarray):
+    """``place(z)``: ``Y0`` with the free coordinates (rows ``lf``, mask ``sub``) set to ``z``."""
+
+    def place(z):
+        Y = Y0.copy()
+        Yf = Y[lf]
+        Yf[sub] = z
+        Y[lf] = Yf
+        return Y
+
+    return place
+
+
+def _minimise(energy, min_det, z: np.ndarray, max_rounds: int, min_rounds: int) -> tuple[np.ndarray, int]:
+    """Rounds of L-BFGS on ``energy(z, eps)`` with eps shrinking after each (Garanzha's
+    schedule) until ``min_det(z) > 0`` (after at least ``min_rounds``); at most ``max_rounds``."""
+    Dm = min_det(z)
+    eps = max(1e-3, 2 * abs(min(Dm, 0.0)))
+    rounds = 0
+    for rounds in range(1, max_rounds + 1):
+        res = minimize(energy, z, args=(eps,), jac=True, method="L-BFGS-B", options={"maxiter": 300, "gtol": 1e-10})
+        if np.isfinite(res.x).all():
+            z = res.x
+        Dm = min_det(z)
+        if Dm > 0 and rounds >= min_rounds:
+            break
+        eps = max(1e-12, 0.25 * (Dm + np.sqrt(eps * eps + Dm * Dm))) if Dm < 0 else eps * 0.5
+    return z, rounds
+
+
 class Untangler:
     """Everything about the elements ``S`` over rest positions ``X_rest`` that a run needs,
     computed once (inverse rest edge matrices, weights, incidence); ``run`` untangles.
@@ -152,12 +182,7 @@ class Untangler:
         kernel = _kernel(d) if compiled else None
         grad = np.zeros_like(Y0)
 
-        def place(z):
-            Y = Y0.copy()
-            Yf = Y[lf]
-            Yf[sub] = z
-            Y[lf] = Yf
-            return Y
+        place = _placer(Y0, lf, sub)
 
         def energy(z, eps):
             Y = place(z)
@@ -167,18 +192,7 @@ class Untangler:
         def min_det(z):
             return float((_det(_edges(place(z), Sa)) * rest_sign[act] / rest_measure[act]).min())
 
-        z = X[fidx][sub]
-        Dm = min_det(z)
-        eps = max(1e-3, 2 * abs(min(Dm, 0.0)))
-        rounds = 0
-        for rounds in range(1, max_rounds + 1):
-            res = minimize(energy, z, args=(eps,), jac=True, method="L-BFGS-B", options={"maxiter": 300, "gtol": 1e-10})
-            if np.isfinite(res.x).all():
-                z = res.x
-            Dm = min_det(z)
-            if Dm > 0 and rounds >= min_rounds:
-                break
-            eps = max(1e-12, 0.5 * 0.5 * (Dm + np.sqrt(eps * eps + Dm * Dm))) if Dm < 0 else eps * 0.5
+        z, rounds = _minimise(energy, min_det, X[fidx][sub], max_rounds, min_rounds)
         X[verts] = place(z)
         after = int(self.inverted(X).sum())
         return UntangleResult(X, before + stuck, after, rounds, len(fidx))
@@ -222,12 +236,7 @@ def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: 
     sub = dof[fidx]
     g3, g2 = np.zeros_like(Y0), np.zeros((len(verts), 2))
 
-    def place(z):
-        Y = Y0.copy()
-        Yf = Y[lf]
-        Yf[sub] = z
-        Y[lf] = Yf
-        return Y
+    place = _placer(Y0, lf, sub)
 
     def energy(z, eps):
         Y = place(z)
@@ -244,17 +253,6 @@ def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: 
         d2 = _det(_edges(P, Sf)) * tris.rest_sign[act_f] / tris.rest_measure[act_f]
         return float(min(d3.min(), d2.min() if len(d2) else np.inf))
 
-    z = X[fidx][sub]
-    Dm = min_det(z)
-    eps = max(1e-3, 2 * abs(min(Dm, 0.0)))
-    rounds = 0
-    for rounds in range(1, max_rounds + 1):
-        res = minimize(energy, z, args=(eps,), jac=True, method="L-BFGS-B", options={"maxiter": 300, "gtol": 1e-10})
-        if np.isfinite(res.x).all():
-            z = res.x
-        Dm = min_det(z)
-        if Dm > 0 and rounds >= 2:
-            break
-        eps = max(1e-12, 0.25 * (Dm + np.sqrt(eps * eps + Dm * Dm))) if Dm < 0 else eps * 0.5
+    z, rounds = _minimise(energy, min_det, X[fidx][sub], max_rounds, 2)
     X[verts] = place(z)
     return UntangleResult(X, int(bad_t.sum()), int(tets.inverted(X).sum()), rounds, len(fidx))

@@ -6,7 +6,6 @@ import pytest
 from conftest import FRONT, FRONT_ORTHO, SQUARE, TRIANGLE, circle, ellipse, example
 from sketchex import mesh, pipeline
 from sketchex.camera import Camera
-from sketchex.contour import signed_areas_2d
 from sketchex.stroke import StrokeError
 
 L_STROKE = [[170, 150], [430, 150], [430, 260], [290, 260], [290, 450], [170, 450]]

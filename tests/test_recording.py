@@ -1,6 +1,5 @@
 """Recordings: every intermediate logged, readable back, reproducible, and viewable."""
 
-import shutil
 import subprocess
 import sys
 from pathlib import Path

@@ -6,7 +6,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import FRONT
-from sketchex import mesh, pipeline
+from sketchex import pipeline
 from sketchex import shape_matching as sm
 from sketchex.camera import Camera, CameraError
 from sketchex.fitting import nearest_on_polygon
