@@ -158,7 +158,7 @@ def _pin_corners(tau: np.ndarray, tc: np.ndarray, affinity: np.ndarray | None = 
     return pinned
 
 
-def fit_contour_along_stroke(C: np.ndarray, S: np.ndarray, corner_deg: float = CORNER_ANGLE_DEG, offsets: int = 256) -> AlongStroke:
+def fit_contour_along_stroke(C: np.ndarray, S: np.ndarray, corner_deg: float = CORNER_ANGLE_DEG, offsets: int = 96) -> AlongStroke:
     """Order-preserving correspondence of the contour loop ``C (k, 2)`` with the stroke ``S``.
 
     1. Orient the stroke like the loop; parametrise both by arc-length fraction.
