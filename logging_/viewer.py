@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -58,15 +59,36 @@ def resolve(target) -> Path:
     return p
 
 
+def _call(cmd: list[str], env: dict) -> int:
+    """Run the viewer and wait; if we are stopped (Ctrl+C or SIGTERM) the viewer stops too."""
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True)  # its own group: the wrapper's child too
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        return proc.wait()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)  # `rerun` is a wrapper that starts the real viewer
+            proc.wait(timeout=10)
+        except ProcessLookupError:
+            pass
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
 def open_native(path: Path) -> int:
     _quiet_analytics()
-    return subprocess.call([_rerun(), str(path)], env=_env())
+    return _call([_rerun(), str(path)], _env())
 
 
 def serve_web(path: Path, port: int = 9090) -> int:
     _quiet_analytics()
     print(f"web viewer: http://127.0.0.1:{port} (Ctrl+C to stop)", flush=True)
-    return subprocess.call([_rerun(), str(path), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port", str(_free_port())], env=_env())
+    return _call([_rerun(), str(path), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port", str(_free_port())], _env())
 
 
 def screenshot(path: Path, out: Path, size: str = "1920x1080", frame: int | None = None, timeout: float = 120.0) -> Path:

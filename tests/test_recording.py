@@ -99,3 +99,28 @@ def test_screenshot_of_the_real_viewer_is_not_blank(runs, tmp_path):
 def test_view_errors_are_one_line(tmp_path):
     r = sx("view", tmp_path / "missing")
     assert r.returncode != 0 and "no recording found" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_web_viewer_serves_on_localhost(runs):
+    import socket
+    import time
+    import urllib.request
+
+    from test_cli import EXE
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen(EXE + ["view", str(runs["paper_sphere_triangle"]), "--web", "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        code = None
+        for _ in range(60):
+            try:
+                code = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2).status
+                break
+            except OSError:
+                time.sleep(0.5)
+        assert code == 200
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
