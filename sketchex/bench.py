@@ -404,24 +404,3 @@ def write_bench(rows: list[dict], out: Path) -> list[Path]:
         plt.close(fig)
         written.append(p)
     return written
-
-
-def record_bench(rows: list[dict], path: Path) -> None:
-    """The benchmark's figures in a Rerun recording (one scalar series per knob)."""
-    import rerun as rr
-
-    rec = rr.RecordingStream("sketchex-bench", recording_id="sketchex-bench")
-    rec.set_log_time_enabled(False)
-    rec.save(str(path))
-    try:
-        lines = ["| section | setting | seconds | error |", "|---|---|---|---|"]
-        for i, r in enumerate(rows):
-            rec.set_time("row", sequence=i)
-            if r.get("seconds") is not None:
-                rec.log(f"bench/{r['section']}/{r['knob']}/seconds", rr.Scalars(float(r["seconds"])))
-            if r.get("error") is not None:
-                rec.log(f"bench/{r['section']}/{r['knob']}/error", rr.Scalars(float(r["error"])))
-            lines.append(f"| {r['section']} | {r['setting']} | {r.get('seconds', '')} | {r.get('error', '')} |")
-        rec.log("bench/table", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
-    finally:
-        rec.disconnect()

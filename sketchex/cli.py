@@ -177,15 +177,17 @@ def bench(
     koyama_box: Path = typer.Option(Path(__file__).resolve().parents[2] / "shared" / "data" / "koyama-box", "--koyama-box", help="folder with Koyama's box (box.ele, box_*.node)"),
 ):
     """Measure run time against error (examples, simulation, caching) on this machine."""
-    from .bench import record_bench, run_bench, write_bench
+    from .bench import run_bench, write_bench
 
     rows = run_bench(quick=quick, log=typer.echo, box_dir=koyama_box if koyama_box.exists() else None)
     files = write_bench(rows, out)
     try:
+        from logging_.bench import record_bench
+    except ImportError:  # the recording needs rerun-sdk
+        pass
+    else:
         record_bench(rows, out / "bench.rrd")
         files.append(out / "bench.rrd")
-    except ImportError:
-        pass
     typer.echo("wrote " + ", ".join(str(f) for f in files))
 
 

@@ -264,74 +264,6 @@ def extract_rotation(A, q, R, max_iter, tol):
 
 
 @njit(cache=True, error_model="numpy")
-def polar_rotation(F, quat, R, Ci, max_iter, tol):
-    """Rotation factor of ``F (3, 3)`` into ``R``.
-
-    det F > 0 (the usual case): Higham's scaled Newton iteration
-    ``X <- (zeta X + (zeta X)^-T) / 2``, quadratically convergent to the polar factor, at most
-    ``max_iter`` steps. Otherwise (flat, collapsed or inverted) Mueller et al. 2016's
-    iteration warm-started from ``quat``, which always yields a proper rotation. ``quat`` is
-    refreshed from the result either way, so the fallback starts warm. ``Ci`` is scratch. Reference:
-    ``rotations.polar_rotations`` (SVD with the reflection removed).
-    """
-    det = F[0, 0] * (F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1]) - F[0, 1] * (F[1, 0] * F[2, 2] - F[1, 2] * F[2, 0]) + F[0, 2] * (F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0])
-    nf = 0.0
-    for a in range(3):
-        for b in range(3):
-            nf += F[a, b] * F[a, b]
-    if not (det > 1e-9 * nf * np.sqrt(nf)):
-        extract_rotation(F, quat, R, max_iter, 1e-12)
-        return
-    for a in range(3):
-        for b in range(3):
-            R[a, b] = F[a, b]
-    for _ in range(max_iter):
-        # inverse transpose = cofactor / det
-        c00 = R[1, 1] * R[2, 2] - R[1, 2] * R[2, 1]
-        c01 = R[1, 2] * R[2, 0] - R[1, 0] * R[2, 2]
-        c02 = R[1, 0] * R[2, 1] - R[1, 1] * R[2, 0]
-        c10 = R[0, 2] * R[2, 1] - R[0, 1] * R[2, 2]
-        c11 = R[0, 0] * R[2, 2] - R[0, 2] * R[2, 0]
-        c12 = R[0, 1] * R[2, 0] - R[0, 0] * R[2, 1]
-        c20 = R[0, 1] * R[1, 2] - R[0, 2] * R[1, 1]
-        c21 = R[0, 2] * R[1, 0] - R[0, 0] * R[1, 2]
-        c22 = R[0, 0] * R[1, 1] - R[0, 1] * R[1, 0]
-        d = R[0, 0] * c00 + R[0, 1] * c01 + R[0, 2] * c02
-        Ci[0, 0], Ci[0, 1], Ci[0, 2] = c00 / d, c01 / d, c02 / d
-        Ci[1, 0], Ci[1, 1], Ci[1, 2] = c10 / d, c11 / d, c12 / d
-        Ci[2, 0], Ci[2, 1], Ci[2, 2] = c20 / d, c21 / d, c22 / d
-        nx = 0.0
-        ni = 0.0
-        for a in range(3):
-            for b in range(3):
-                nx += R[a, b] * R[a, b]
-                ni += Ci[a, b] * Ci[a, b]
-        zeta = np.sqrt(np.sqrt(ni / nx))
-        change = 0.0
-        for a in range(3):
-            for b in range(3):
-                v = 0.5 * (zeta * R[a, b] + Ci[a, b] / zeta)
-                change += (v - R[a, b]) ** 2
-                R[a, b] = v
-        if change < tol * tol:
-            break
-    # keep the quaternion in step for a warm fallback (Shepperd's method)
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0:
-        s = 0.5 / np.sqrt(tr + 1.0)
-        quat[0], quat[1], quat[2], quat[3] = 0.25 / s, (R[2, 1] - R[1, 2]) * s, (R[0, 2] - R[2, 0]) * s, (R[1, 0] - R[0, 1]) * s
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        quat[0], quat[1], quat[2], quat[3] = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        quat[0], quat[1], quat[2], quat[3] = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
-    else:
-        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        quat[0], quat[1], quat[2], quat[3] = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
-
-
-@njit(cache=True, error_model="numpy")
 def sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitution, resting):
     """Rigid-motion-preserving damping (Mueller 2007), position update and the floor plane,
     serial (fixed summation order: runs are bit-reproducible). ``vy0`` is each point's
@@ -418,7 +350,14 @@ def sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitu
 
 @njit(cache=True, error_model="numpy")
 def _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat, max_iter, tol):
-    """Scalar-register version of :func:`polar_rotation` (same iterations); returns R row-major."""
+    """Rotation factor of F (row-major scalars), returned row-major.
+
+    det F > 0 (the usual case): Higham's scaled Newton iteration
+    ``X <- (zeta X + (zeta X)^-T) / 2``, quadratically convergent to the polar factor, at most
+    ``max_iter`` steps. Otherwise (flat, collapsed or inverted) Mueller et al. 2016's
+    iteration warm-started from ``quat``, which always yields a proper rotation. ``quat`` is
+    refreshed from the result either way. Reference: ``rotations.polar_rotations``.
+    """
     det = f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
     nf = f00 * f00 + f01 * f01 + f02 * f02 + f10 * f10 + f11 * f11 + f12 * f12 + f20 * f20 + f21 * f21 + f22 * f22
     if not (det > 1e-9 * nf * np.sqrt(nf)):
@@ -741,4 +680,4 @@ def warm_up() -> float:
     return time.perf_counter() - t
 
 
-__all__ = ["untangle_energy_3d", "untangle_energy_2d", "arap2d_edge_targets", "flip_safe_step", "extract_rotation", "polar_rotation", "sm_step", "sm_step_serial", "sm_finish", "warm_up"]
+__all__ = ["untangle_energy_3d", "untangle_energy_2d", "arap2d_edge_targets", "flip_safe_step", "extract_rotation", "sm_step", "sm_step_serial", "sm_finish", "warm_up"]
