@@ -156,6 +156,7 @@ class SimulationSpec(_Model):
     example_residuals: bool = Field(True, description="goals reproduce each example exactly (false: Koyama's linear goals)")
     clamp_weights: bool = True
     density: float = Field(1.0, gt=0)
+    max_step: float = Field(0.25, gt=0, description="stability guard: a point moves at most this many rest diagonals per step (counted in metrics as speed_capped)")
     compiled: bool = Field(True, description="fused numba step (false: the numpy reference step)")
     stop_at_rest: Optional[float] = Field(None, gt=0, description="stop early once every speed is below this (m/s)")
 
@@ -164,7 +165,7 @@ class SimulationSpec(_Model):
 
         return Params(dt=self.dt, alpha=self.alpha, beta=self.beta, gravity=self.gravity, damping=self.damping, linear_damping=self.linear_damping,
                       floor_height=self.floor_height, friction=self.friction, restitution=self.restitution, per_cluster_weights=self.per_cluster_weights,
-                      clamp_weights=self.clamp_weights, example_residuals=self.example_residuals)
+                      clamp_weights=self.clamp_weights, example_residuals=self.example_residuals, max_step=self.max_step)
 
 
 class Experiment(_Model):

@@ -264,12 +264,13 @@ def extract_rotation(A, q, R, max_iter, tol):
 
 
 @njit(cache=True, error_model="numpy")
-def sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitution, resting):
+def sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitution, resting, vcap):
     """Rigid-motion-preserving damping (Mueller 2007), position update and the floor plane,
     serial (fixed summation order: runs are bit-reproducible). ``vy0`` is each point's
     vertical velocity at the start of the step (before the goal pull), which tells an impact
     from a resting contact. Reference: ``shape_matching.rigid_damping`` and
-    ``collide_floor``. Returns (contacts, max speed)."""
+    ``collide_floor``. Speeds above ``vcap`` are scaled down to it first. Returns (contacts,
+    capped points, max speed)."""
     n = X.shape[0]
     if k_damp > 0:
         M = 0.0
@@ -326,8 +327,16 @@ def sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitu
             Vel[i, 1] += k_damp * (ty - Vel[i, 1])
             Vel[i, 2] += k_damp * (tz - Vel[i, 2])
     contacts = 0
+    capped = 0
     vmax = 0.0
     for i in range(n):
+        sp2 = Vel[i, 0] ** 2 + Vel[i, 1] ** 2 + Vel[i, 2] ** 2
+        if sp2 > vcap * vcap:  # stability guard: no point moves more than the cap in one step
+            f = vcap / np.sqrt(sp2)
+            Vel[i, 0] *= f
+            Vel[i, 1] *= f
+            Vel[i, 2] *= f
+            capped += 1
         if floor_on and X[i, 1] + h * Vel[i, 1] < floor_y:
             # contact (velocity level): an impact (already falling fast before this step's goal
             # pull) bounces, a resting contact lands on the plane
@@ -345,7 +354,7 @@ def sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitu
         sp2 = Vel[i, 0] ** 2 + Vel[i, 1] ** 2 + Vel[i, 2] ** 2
         if sp2 > vmax:
             vmax = sp2
-    return contacts, np.sqrt(vmax)
+    return contacts, capped, np.sqrt(vmax)
 
 
 @njit(cache=True, error_model="numpy")
@@ -619,15 +628,16 @@ def _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp):
     Vel[i, 2] = (Vel[i, 2] + alpha * (gz / cnt - X[i, 2]) / h) * lin_damp
 
 
-def _sm_step(n_steps, X, Vel, vy0, mass, ptr, members, wn, mwq, q, Aqq, quat, vptr, vrows, K, U, D, normal_inv, residual_on, residual, clamp, beta, w, stretch, rot, centre, rhs, gm, alpha, h, gravity, lin_damp, k_damp, floor_on, floor_y, friction, restitution, resting, max_iter, tol):
+def _sm_step(n_steps, X, Vel, vy0, mass, ptr, members, wn, mwq, q, Aqq, quat, vptr, vrows, K, U, D, normal_inv, residual_on, residual, clamp, beta, w, stretch, rot, centre, rhs, gm, alpha, h, gravity, lin_damp, k_damp, floor_on, floor_y, friction, restitution, resting, vcap, max_iter, tol):
     """``n_steps`` fused shape-matching steps (reference: ``shape_matching.step_reference``):
     clusters and goals in parallel over clusters, the velocity update in parallel over
     vertices, the weight solve and the rigid damping / floor serially. Several steps per call
-    spare the call's cost. Returns (clamped, contacts, max speed) summed / maxed over them."""
+    spare the call's cost. Returns (clamped, contacts, capped, max speed) summed / maxed."""
     C = ptr.shape[0] - 1
     n = X.shape[0]
     clamped = 0
     contacts = 0
+    capped = 0
     vmax = 0.0
     for _ in range(n_steps):
         for c in prange(C):
@@ -638,10 +648,11 @@ def _sm_step(n_steps, X, Vel, vy0, mass, ptr, members, wn, mwq, q, Aqq, quat, vp
             _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm)
         for i in prange(n):
             _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp)
-        cn, vm = sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitution, resting)
+        cn, cp, vm = sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitution, resting, vcap)
         contacts += cn
+        capped += cp
         vmax = max(vmax, vm)
-    return clamped, contacts, vmax
+    return clamped, contacts, capped, vmax
 
 
 # two builds: threaded (prange over both cores) for large meshes, serial for small ones,

@@ -36,7 +36,7 @@ class Clusters:
     """CSR cluster membership: cluster c holds ``members[ptr[c]:ptr[c+1]]``.
 
     cid : (M,) cluster of each membership row; q : (M, 3) rest offsets from the cluster
-    centre; mw : (M,) member mass; Aqq : (C, 3, 3) inverse rest moment; count : (n,) clusters
+    centre; mw : (M,) member mass (the point's mass over its number of clusters); Aqq : (C, 3, 3) inverse rest moment; count : (n,) clusters
     per vertex.
     """
 
@@ -75,7 +75,11 @@ def build_clusters(V: np.ndarray, T: np.ndarray, mass: np.ndarray, rings: int = 
     R.sort_indices()
     ptr, members = R.indptr.astype(np.int64), R.indices.astype(np.int64)
     cid = np.repeat(np.arange(n), np.diff(ptr))
-    mw = mass[members]
+    count = np.bincount(members, minlength=n)
+    # each point's mass is shared among its clusters (as in FastLSM, Rivers and James 2007):
+    # every cluster's goal pull then has zero net momentum, so averaging goals over
+    # overlapping clusters conserves the body's momentum (it otherwise drifts or flies off)
+    mw = mass[members] / count[members]
     M = np.bincount(cid, weights=mw, minlength=n)
     c0 = np.stack([np.bincount(cid, weights=mw * V[members, k], minlength=n) for k in range(3)], 1) / M[:, None]
     q = V[members] - c0[cid]
@@ -87,7 +91,6 @@ def build_clusters(V: np.ndarray, T: np.ndarray, mass: np.ndarray, rings: int = 
     flat = lam[:, 0] <= 1e-9 * lam[:, 2]
     reg = np.where(flat, 1e-9 * lam[:, 2], 0.0)[:, None, None] * np.eye(3)
     Aqq = np.linalg.inv(Aqq_inv + reg)
-    count = np.bincount(members, minlength=n)
     W = sp.csr_matrix((mw / M[cid], (cid, members)), shape=(n, n))
     Avg = sp.csr_matrix((1.0 / count[members], (members, np.arange(len(members)))), shape=(n, len(members)))
     return Clusters(ptr, members, cid, mw, q, Aqq, count, W, Avg)
@@ -132,7 +135,7 @@ class Examples:
         return len(self.U)
 
 
-def prepare_examples(shapes: list[np.ndarray], cl: Clusters, regularisation: float = 1e-6) -> Examples:
+def prepare_examples(shapes: list[np.ndarray], cl: Clusters, regularisation: float = 1e-10) -> Examples:
     """Stretch tensors of each example shape (rest shape first is implied) and the normal
     matrix ``N = sum_c D_c^T D_c + lambda I``, with ``lambda`` a small fraction of its trace so
     that coinciding examples do not make it singular."""
@@ -233,6 +236,7 @@ class Params:
     per_cluster_weights: bool = False
     clamp_weights: bool = True
     example_residuals: bool = True  # goals reproduce each example exactly (False: Koyama's linear goals)
+    max_step: float = 0.25  # stability guard: a point moves at most this many rest diagonals per step
 
 
 @dataclass
@@ -268,7 +272,7 @@ def goals(X: np.ndarray, cl: Clusters, Ub: np.ndarray) -> np.ndarray:
     return cl.Avg @ (np.einsum("mij,mj->mi", G[cl.cid], cl.q) + c[cl.cid])
 
 
-def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters, ex: Examples | None, p: Params) -> State:
+def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters, ex: Examples | None, p: Params, speed_cap: float = np.inf) -> State:
     """One time step, plain numpy (the readable reference for the compiled step)."""
     X, Vel = state.X, state.Vel
     vy0 = Vel[:, 1].copy()
@@ -294,11 +298,16 @@ def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters,
     if p.linear_damping > 0:
         Vel = Vel * max(0.0, 1 - p.linear_damping * h)
     Vel = rigid_damping(X, Vel, mass, 1 - np.exp(-p.damping * h))
+    speed = np.sqrt((Vel**2).sum(1))
+    fast = speed > speed_cap  # stability guard (counted): Mueller's alpha = 1 is only marginally stable
+    if fast.any():
+        Vel = Vel.copy()
+        Vel[fast] *= (speed_cap / speed[fast])[:, None]
     if p.floor_height is not None:
         Xn, Vel = collide_floor(X, Vel, vy0, p.floor_height, p.friction, p.restitution, resting_speed(p), h)
     else:
         Xn = X + h * Vel
-    return State(Xn, Vel, w, clamped)
+    return State(Xn, Vel, w, clamped, {"capped": int(fast.sum())})
 
 
 def resting_speed(p: "Params") -> float:

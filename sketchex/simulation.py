@@ -66,6 +66,9 @@ class Simulator:
         # member-major (M, K, 3): the goal kernel reads all examples of one member together
         self._res = np.ascontiguousarray(np.swapaxes(self.ex.residual, 0, 1)) if self.ex is not None else np.zeros((len(cl.members), 1, 3))
         self.clamped_total = 0
+        self.capped = 0
+        # stability guard: no point moves more than max_step body diagonals in one step
+        self.speed_cap = params.max_step * float(np.linalg.norm(self.V.max(0) - self.V.min(0))) / params.dt
         self.contacts = 0
         self.vmax = 0.0
         from . import kernels
@@ -89,21 +92,23 @@ class Simulator:
         """``n_steps`` time steps (the compiled step runs them in one call)."""
         if not self.fast:
             for _ in range(n_steps):
-                self.state = sm.step_reference(self.state, self.V, self.mass, self.cl, self.ex, self.p)
+                self.state = sm.step_reference(self.state, self.V, self.mass, self.cl, self.ex, self.p, self.speed_cap)
                 self.clamped_total += self.state.clamped
+                self.capped += self.state.extras.get("capped", 0)
                 Vel = self.state.Vel
                 self.vmax = max(self.vmax, float(np.sqrt((Vel**2).sum(1)).max()))
             return
         p, cl, st = self.p, self.cl, self.state
         floor = p.floor_height is not None
         ex = self.ex
-        clamped, contacts, vmax = self._step_kernel(
+        clamped, contacts, capped, vmax = self._step_kernel(
             n_steps, st.X, st.Vel, self._vy0, self.mass, cl.ptr, cl.members, self.wn, self.mwq, cl.q, cl.Aqq, self.quat, self.vptr, self.vrows,
             self.K, self._U, self._D, ex.normal_inv if ex is not None else np.zeros((1, 1)), p.example_residuals, self._res,
             p.clamp_weights, p.beta, st.w, self._stretch, self._rot, self._centre, self._rhs, self._gm,
             p.alpha, p.dt, p.gravity, max(0.0, 1 - p.linear_damping * p.dt), 1 - np.exp(-p.damping * p.dt),
-            floor, p.floor_height if floor else 0.0, p.friction, p.restitution, sm.resting_speed(p), ROTATION_MAX_ITER, ROTATION_TOL,
+            floor, p.floor_height if floor else 0.0, p.friction, p.restitution, sm.resting_speed(p), self.speed_cap, ROTATION_MAX_ITER, ROTATION_TOL,
         )
+        self.capped += capped
         self.clamped_total += clamped
         self.contacts += contacts
         self.vmax = max(self.vmax, vmax)
@@ -172,6 +177,7 @@ class Simulator:
             "floor_penetration": max(0.0, max_pen) if self.p.floor_height is not None else None,
             "floor_contacts": self.contacts,
             "weights_clamped": self.clamped_total,
+            "speed_capped": self.capped,
             "step": "compiled" if self.fast else "numpy reference",
             "clusters": self.cl.C,
             "example_count": self.K - 1,

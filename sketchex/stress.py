@@ -213,8 +213,11 @@ def stress_simulation(rng: np.random.Generator, quick: bool, log) -> Tally:
                 broken = []
                 if not (np.isfinite(r.positions).all() and np.isfinite(r.weights).all()):
                     broken.append("non-finite")
-                if np.abs(r.positions).max() > 20 * diag:
-                    broken.append("flew away")
+                extent = np.linalg.norm(r.positions - r.positions.mean(axis=1, keepdims=True), axis=2).max()
+                if extent > 10 * diag:
+                    broken.append(f"blew up: a point {extent / diag:.0f} diagonals from the centre")
+                travel = float(np.linalg.norm(r.positions.mean(axis=1) - r.positions[0].mean(axis=0), axis=1).max())
+                tally.notes["max_travel_diagonals"] = max(tally.notes.get("max_travel_diagonals", 0.0), travel / diag)
                 if s.vmax * dt > 2 * diag:
                     broken.append(f"a step moved a point {s.vmax * dt / diag:.1f} diagonals")
                 if r.positions[:, :, 1].min() < -1.5 - 1e-9:
@@ -236,7 +239,8 @@ def stress_simulation(rng: np.random.Generator, quick: bool, log) -> Tally:
         tally.add("crash", f"long run, {n_long} steps", f"{type(exc).__name__}: {exc}")
     tally.notes["long_run_steps"] = n_long
     tally.notes["long_run_seconds"] = time.perf_counter() - t
-    log(f"simulation: {tally.tried} tried, {tally.valid} valid, {tally.invariant} invariant broken, {tally.crash} crashes (long run: {n_long} steps in {tally.notes['long_run_seconds']:.1f} s)")
+    log(f"simulation: {tally.tried} tried, {tally.valid} valid, {tally.invariant} invariant broken, {tally.crash} crashes (long run: {n_long} steps in {tally.notes['long_run_seconds']:.1f} s; "
+        f"furthest the body's centre travelled: {tally.notes.get('max_travel_diagonals', 0):.0f} diagonals)")
     return tally
 
 
