@@ -198,8 +198,7 @@ def stress(
     quick: bool = typer.Option(False, "--quick", help="fewer meshes and shorter simulations (for CI)"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="write the counts as JSON here"),
 ):
-    """Random and adversarial strokes, cameras, meshes and simulations; counts of valid,
-    rejected and crashed cases (exit 1 on any crash or broken invariant)."""
+    """Random and adversarial inputs: counts of valid, rejected and crashed cases (exit 1 on any crash or broken invariant)."""
     from .stress import run_stress
 
     report = run_stress(cases=cases, seed=seed, quick=quick, log=typer.echo)
