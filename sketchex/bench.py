@@ -231,12 +231,11 @@ def _part_costs(box, shapes, log) -> list[dict]:
     R = polar_rotations(F)
     U = np.swapaxes(R, 1, 2) @ F
     w, _ = sm.estimate_weights(U, ex)
-    Ub = sm.blended_stretch(w, ex)
     parts = {
         "clusters (centres, A_pq A_qq)": lambda: sm.cluster_deformation(X, cl),
         "polar decomposition (SVD)": lambda: polar_rotations(F),
         "weights (least squares, clamp)": lambda: sm.estimate_weights(U, ex),
-        "goals (blend, rotate, average)": lambda: cl.Avg @ (np.einsum("mij,mj->mi", (R @ Ub)[cl.cid], cl.q) + c[cl.cid]),
+        "goals (blend, rotate, average)": lambda: cl.Avg @ sm.member_goals(c, R, cl, w, ex),
         "damping + floor": lambda: sm.collide_floor(X, sm.rigid_damping(X, X * 0, mass, 0.01), X[:, 1] * 0, -0.3, 0.5, 0.2, 0.06, 1 / 300),
     }
     rows = []

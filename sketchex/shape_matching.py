@@ -104,12 +104,18 @@ def cluster_deformation(X: np.ndarray, cl: Clusters) -> tuple[np.ndarray, np.nda
     return c, Apq @ cl.Aqq
 
 
-def stretch_tensors(X: np.ndarray, cl: Clusters) -> np.ndarray:
-    """Right stretch tensors ``U = R^T F (C, 3, 3)`` of every cluster at positions ``X``."""
-    _, F = cluster_deformation(X, cl)
+def cluster_frames(X: np.ndarray, cl: Clusters) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Centres ``c (C, 3)``, best-fit maps ``F``, their rotations ``R`` and symmetric right
+    stretches ``U = R^T F`` (each ``(C, 3, 3)``) at positions ``X``."""
+    c, F = cluster_deformation(X, cl)
     R = polar_rotations(F)
     U = np.swapaxes(R, 1, 2) @ F
-    return 0.5 * (U + np.swapaxes(U, 1, 2))
+    return c, F, R, 0.5 * (U + np.swapaxes(U, 1, 2))
+
+
+def stretch_tensors(X: np.ndarray, cl: Clusters) -> np.ndarray:
+    """Right stretch tensors ``U = R^T F (C, 3, 3)`` of every cluster at positions ``X``."""
+    return cluster_frames(X, cl)[3]
 
 
 @dataclass(frozen=True)
@@ -144,10 +150,8 @@ def prepare_examples(shapes: list[np.ndarray], cl: Clusters, regularisation: flo
     res = [np.zeros((len(cl.members), 3))]
     for S in shapes:
         S = np.asarray(S, float)
-        c, F = cluster_deformation(S, cl)
-        R = polar_rotations(F)
-        Uk = np.swapaxes(R, 1, 2) @ F
-        U.append(0.5 * (Uk + np.swapaxes(Uk, 1, 2)))
+        c, F, R, Uk = cluster_frames(S, cl)
+        U.append(Uk)
         r = S[cl.members] - (np.einsum("mij,mj->mi", F[cl.cid], cl.q) + c[cl.cid])
         res.append(np.einsum("mji,mj->mi", R[cl.cid], r))
     U = np.stack(U)
@@ -264,12 +268,23 @@ def rigid_damping(X: np.ndarray, Vel: np.ndarray, mass: np.ndarray, k: float) ->
     return Vel + k * dv
 
 
-def goals(X: np.ndarray, cl: Clusters, Ub: np.ndarray) -> np.ndarray:
-    """Per-point goals ``(n, 3)``: the mean over each point's clusters of ``R_c Ub_c q_i + c``."""
-    c, F = cluster_deformation(X, cl)
-    R = polar_rotations(F)
-    G = R @ Ub
-    return cl.Avg @ (np.einsum("mij,mj->mi", G[cl.cid], cl.q) + c[cl.cid])
+def member_goals(c: np.ndarray, R: np.ndarray, cl: Clusters, w: np.ndarray | None = None, ex: Examples | None = None, residuals: bool = True) -> np.ndarray:
+    """Goals of every membership row ``(M, 3)``: ``R_c (Ub_c q_i + sum_k w_k s_cki) + c`` with
+    ``Ub = sum_k w_k U_ck``; without examples (or ``w``) plain shape matching ``R_c q_i + c``."""
+    if ex is None or ex.K <= 1 or w is None:
+        local = cl.q
+    else:
+        local = np.einsum("mij,mj->mi", blended_stretch(w, ex)[cl.cid], cl.q)
+        if residuals:
+            local = local + (np.einsum("k,kmi->mi", w, ex.residual) if w.ndim == 1 else np.einsum("mk,kmi->mi", w[cl.cid], ex.residual))
+    return np.einsum("mij,mj->mi", R[cl.cid], local) + c[cl.cid]
+
+
+def goals(X: np.ndarray, cl: Clusters, w: np.ndarray | None = None, ex: Examples | None = None, residuals: bool = True) -> np.ndarray:
+    """Per-point goals ``(n, 3)`` at positions ``X``: the mean over each point's clusters of
+    :func:`member_goals` (what the step pulls toward)."""
+    c, _, R, _ = cluster_frames(X, cl)
+    return cl.Avg @ member_goals(c, R, cl, w, ex, residuals)
 
 
 def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters, ex: Examples | None, p: Params, speed_cap: float = np.inf) -> State:
@@ -278,21 +293,12 @@ def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters,
     vy0 = Vel[:, 1].copy()
     h = p.dt
     clamped = 0
-    c, F = cluster_deformation(X, cl)
-    R = polar_rotations(F)
+    c, _, R, U = cluster_frames(X, cl)
     if ex is not None and ex.K > 1:
-        U = np.swapaxes(R, 1, 2) @ F
-        U = 0.5 * (U + np.swapaxes(U, 1, 2))
         w, clamped = estimate_weights(U, ex, p.per_cluster_weights, p.clamp_weights, p.beta)
-        Ub = blended_stretch(w, ex)
-        local = np.einsum("mij,mj->mi", Ub[cl.cid], cl.q)
-        if p.example_residuals:
-            local += np.einsum("k,kmi->mi", w, ex.residual) if w.ndim == 1 else np.einsum("mk,kmi->mi", w[cl.cid], ex.residual)
-        g = np.einsum("mij,mj->mi", R[cl.cid], local) + c[cl.cid]
     else:
         w = state.w
-        g = np.einsum("mij,mj->mi", R[cl.cid], cl.q) + c[cl.cid]
-    goal = cl.Avg @ g
+    goal = cl.Avg @ member_goals(c, R, cl, w, ex, p.example_residuals)
     Vel = Vel + p.alpha * (goal - X) / h
     Vel[:, 1] -= h * p.gravity
     if p.linear_damping > 0:

@@ -120,8 +120,7 @@ class Simulator:
         kin = 0.5 * float(np.sum(self.mass * (st.Vel**2).sum(1)))
         floor = self.p.floor_height or 0.0
         pot = float(np.sum(self.mass * self.p.gravity * (st.X[:, 1] - floor)))
-        Ub = sm.blended_stretch(st.w, self.ex) if self.ex is not None and self.K > 1 else np.broadcast_to(np.eye(3), (self.cl.C, 3, 3))
-        g = sm.goals(st.X, self.cl, Ub)
+        g = sm.goals(st.X, self.cl, st.w, self.ex, self.p.example_residuals)  # the goals the step uses
         el = 0.5 * self.p.alpha / self.p.dt**2 * float(np.sum(self.mass * ((g - st.X) ** 2).sum(1)))
         return kin, pot, el
 

@@ -43,7 +43,7 @@ def test_rigidly_moved_rest_shape_goals_equal_positions(box):
     cl = sm.build_clusters(m.V, m.T, mass)
     R = rot(np.random.default_rng(1))
     X = m.V @ R.T + [0.3, -1.0, 2.0]
-    g = sm.goals(X, cl, np.broadcast_to(np.eye(3), (cl.C, 3, 3)))
+    g = sm.goals(X, cl)
     np.testing.assert_allclose(g, X, atol=1e-12)
 
 
