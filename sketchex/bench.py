@@ -220,7 +220,8 @@ def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[d
 
 
 def _part_costs(box, shapes, log) -> list[dict]:
-    """Cost of each part of the step, on the numpy reference (microseconds per step)."""
+    """Cost of each part of the step, for the numpy reference and for the compiled step (run
+    serially, part by part)."""
     from .rotations import polar_rotations
 
     mass = sm.vertex_masses(box.V, box.T)
@@ -243,6 +244,13 @@ def _part_costs(box, shapes, log) -> list[dict]:
         sec, _ = _best(lambda: [f() for _ in range(50)], 3)
         rows.append({"section": "simulation", "knob": "part", "setting": f"numpy part: {name}", "seconds": sec / 50})
         log(f"  numpy part {name:34s} {1e6 * sec / 50:8.1f} us")
+    # the compiled step's parts, each run serially on a falling, deforming box
+    s = Simulator(box.V, box.T, shapes, sm.Params(floor_height=-0.6))
+    s.reset(shapes[0] + [0, 0.3, 0])
+    s.advance(50)
+    for name, sec in s.part_costs().items():
+        rows.append({"section": "simulation", "knob": "part", "setting": f"compiled part: {name}", "seconds": sec})
+        log(f"  compiled part {name:40s} {1e6 * sec:8.1f} us")
     return rows
 
 

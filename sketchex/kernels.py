@@ -416,7 +416,7 @@ def _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat, max_iter, t
     return r00, r01, r02, r10, r11, r12, r20, r21, r22
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat, max_iter, tol):
     """Rotation of F (row-major scalars) by Newton's method on SO(3), warm-started from the
     unit quaternion ``quat`` (last step's rotation; updated in place).
@@ -477,7 +477,7 @@ def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat, max_iter, t
     return True, 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y), 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x), 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch_out, rot_out, centre_out, rhs_out, max_iter, tol):
     """Cluster c: centre, F = A_pq A_qq, its rotation, and with examples the stretch U_c and
     the least-squares right-hand side row ``D_c^T vec(U_c - I)``. ``mwq`` = m_i q_i."""
@@ -540,7 +540,7 @@ def _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch_out, rot_out,
                              + Dc[6, k] * u02 + Dc[7, k] * u12 + Dc[8, k] * e22)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm):
     """Member goals of cluster c: ``R (sum_k w_k U_ck q + sum_k w_k s_cki) + c``."""
     u00 = u01 = u02 = u10 = u11 = u12 = u20 = u21 = u22 = 0.0
@@ -558,20 +558,26 @@ def _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm):
             u22 += wk * U[k, c, 2, 2]
     else:
         u00 = u11 = u22 = 1.0
+    # rotation and centre in registers: the stores to gm could alias them otherwise
+    r00, r01, r02 = rot[c, 0, 0], rot[c, 0, 1], rot[c, 0, 2]
+    r10, r11, r12 = rot[c, 1, 0], rot[c, 1, 1], rot[c, 1, 2]
+    r20, r21, r22 = rot[c, 2, 0], rot[c, 2, 1], rot[c, 2, 2]
+    cx, cy, cz = centre[c, 0], centre[c, 1], centre[c, 2]
+    blend = residual_on and K > 1
     for r in range(ptr[c], ptr[c + 1]):
         q0, q1, q2 = q[r, 0], q[r, 1], q[r, 2]
         lx = u00 * q0 + u01 * q1 + u02 * q2
         ly = u10 * q0 + u11 * q1 + u12 * q2
         lz = u20 * q0 + u21 * q1 + u22 * q2
-        if residual_on and K > 1:
+        if blend:
             for k in range(1, K):  # the rest shape has no residual; residual is (M, K, 3)
                 wk = w[k]
-                if wk != 0.0:
-                    lx += wk * residual[r, k, 0]
-                    ly += wk * residual[r, k, 1]
-                    lz += wk * residual[r, k, 2]
-        for a in range(3):
-            gm[r, a] = rot[c, a, 0] * lx + rot[c, a, 1] * ly + rot[c, a, 2] * lz + centre[c, a]
+                lx += wk * residual[r, k, 0]
+                ly += wk * residual[r, k, 1]
+                lz += wk * residual[r, k, 2]
+        gm[r, 0] = r00 * lx + r01 * ly + r02 * lz + cx
+        gm[r, 1] = r10 * lx + r11 * ly + r12 * lz + cy
+        gm[r, 2] = r20 * lx + r21 * ly + r22 * lz + cz
 
 
 @njit(cache=True, error_model="numpy")
@@ -613,7 +619,7 @@ def _weights(rhs, normal_inv, K, clamp, beta, w):
     return clamped
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp):
     vy0[i] = Vel[i, 1]
     gx = gy = gz = 0.0
@@ -655,6 +661,32 @@ def _sm_step(n_steps, X, Vel, vy0, mass, ptr, members, wn, mwq, q, Aqq, quat, vp
     return clamped, contacts, capped, vmax
 
 
+PARTS = ("clusters (centres, A_pq, polar, stretch)", "weights (least squares, clamp)", "goals (blend, rotate)", "velocity update (average goals)", "damping, floor, positions")
+
+
+@njit(cache=True, error_model="numpy")
+def sm_part(part, reps, X, Vel, vy0, mass, ptr, members, wn, mwq, q, Aqq, quat, vptr, vrows, K, U, D, normal_inv, residual_on, residual, clamp, beta, w, stretch, rot, centre, rhs, gm, alpha, h, gravity, lin_damp, k_damp, floor_on, floor_y, friction, restitution, resting, vcap, max_iter, tol):
+    """One part of the fused step (``PARTS[part]``), serially, ``reps`` times: the benchmark's
+    per-part costs of the compiled step. The state moves on as the parts run."""
+    C = ptr.shape[0] - 1
+    n = X.shape[0]
+    for _ in range(reps):
+        if part == 0:
+            for c in range(C):
+                _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch, rot, centre, rhs, max_iter, tol)
+        elif part == 1:
+            if K > 1:
+                _weights(rhs, normal_inv, K, clamp, beta, w)
+        elif part == 2:
+            for c in range(C):
+                _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm)
+        elif part == 3:
+            for i in range(n):
+                _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp)
+        else:
+            sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitution, resting, vcap)
+
+
 # two builds: threaded (prange over both cores) for large meshes, serial for small ones,
 # where starting threads costs more than the work
 def _clone(fn, name):
@@ -691,4 +723,4 @@ def warm_up() -> float:
     return time.perf_counter() - t
 
 
-__all__ = ["untangle_energy_3d", "untangle_energy_2d", "arap2d_edge_targets", "flip_safe_step", "extract_rotation", "sm_step", "sm_step_serial", "sm_finish", "warm_up"]
+__all__ = ["PARTS", "sm_part", "untangle_energy_3d", "untangle_energy_2d", "arap2d_edge_targets", "flip_safe_step", "extract_rotation", "sm_step", "sm_step_serial", "sm_finish", "warm_up"]

@@ -62,7 +62,7 @@ class Simulator:
         self._gm = np.zeros((len(cl.members), 3))
         self._vy0 = np.zeros(len(self.V))
         self._U = self.ex.U if self.ex is not None else np.zeros((1, C, 3, 3))
-        self._D = self.ex.D if self.ex is not None else np.zeros((C, 9, 1))
+        self._D = np.ascontiguousarray(self.ex.D) if self.ex is not None else np.zeros((C, 9, 1))  # contiguous: numba compiles a faster C-layout build
         # member-major (M, K, 3): the goal kernel reads all examples of one member together
         self._res = np.ascontiguousarray(np.swapaxes(self.ex.residual, 0, 1)) if self.ex is not None else np.zeros((len(cl.members), 1, 3))
         self.clamped_total = 0
@@ -98,20 +98,40 @@ class Simulator:
                 Vel = self.state.Vel
                 self.vmax = max(self.vmax, float(np.sqrt((Vel**2).sum(1)).max()))
             return
-        p, cl, st = self.p, self.cl, self.state
+        clamped, contacts, capped, vmax = self._step_kernel(n_steps, *self._kernel_args())
+        self.capped += capped
+        self.clamped_total += clamped
+        self.contacts += contacts
+        self.vmax = max(self.vmax, vmax)
+
+    def _kernel_args(self) -> tuple:
+        """The compiled step's arguments after the step count (``kernels.sm_step``)."""
+        p, cl, st, ex = self.p, self.cl, self.state, self.ex
         floor = p.floor_height is not None
-        ex = self.ex
-        clamped, contacts, capped, vmax = self._step_kernel(
-            n_steps, st.X, st.Vel, self._vy0, self.mass, cl.ptr, cl.members, self.wn, self.mwq, cl.q, cl.Aqq, self.quat, self.vptr, self.vrows,
+        return (
+            st.X, st.Vel, self._vy0, self.mass, cl.ptr, cl.members, self.wn, self.mwq, cl.q, cl.Aqq, self.quat, self.vptr, self.vrows,
             self.K, self._U, self._D, ex.normal_inv if ex is not None else np.zeros((1, 1)), p.example_residuals, self._res,
             p.clamp_weights, p.beta, st.w, self._stretch, self._rot, self._centre, self._rhs, self._gm,
             p.alpha, p.dt, p.gravity, max(0.0, 1 - p.linear_damping * p.dt), 1 - np.exp(-p.damping * p.dt),
             floor, p.floor_height if floor else 0.0, p.friction, p.restitution, sm.resting_speed(p), self.speed_cap, ROTATION_MAX_ITER, ROTATION_TOL,
         )
-        self.capped += capped
-        self.clamped_total += clamped
-        self.contacts += contacts
-        self.vmax = max(self.vmax, vmax)
+
+    def part_costs(self, reps: int = 1000, repeat: int = 3) -> dict[str, float]:
+        """Seconds per step of each part of the compiled step, run serially (best of
+        ``repeat``); moves the state on, so call it on a simulator kept for measuring."""
+        from . import kernels
+
+        args = self._kernel_args()
+        costs = {}
+        for k, name in enumerate(kernels.PARTS):
+            kernels.sm_part(k, 2, *args)
+            best = np.inf
+            for _ in range(repeat):
+                t = time.perf_counter()
+                kernels.sm_part(k, reps, *args)
+                best = min(best, time.perf_counter() - t)
+            costs[name] = best / reps
+        return costs
 
     # ------------------------------------------------------------------ figures
     def energies(self) -> tuple[float, float, float]:

@@ -182,6 +182,27 @@ def test_compiled_step_matches_reference(box):
     np.testing.assert_allclose(sims[0].state.w, sims[1].state.w, atol=1e-9)
 
 
+def test_benchmark_parts_make_up_the_compiled_step(box):
+    """The per-part costs time the step's own parts: run once each, in order, they advance the
+    state exactly as one fused step does."""
+    from sketchex import kernels
+
+    m, shapes = box
+    sims = []
+    for _ in range(2):
+        s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.3))
+        s.reset(shapes[1] + [0, 0.5, 0], np.tile([0.5, -2.0, 0.3], (m.n, 1)))
+        sims.append(s)
+    sims[0]._step_kernel = kernels.sm_step_serial
+    for _ in range(20):
+        sims[0].step()
+        for k in range(len(kernels.PARTS)):
+            kernels.sm_part(k, 1, *sims[1]._kernel_args())
+    assert not np.allclose(sims[0].state.X, shapes[1] + [0, 0.5, 0])  # it moved
+    np.testing.assert_array_equal(sims[0].state.X, sims[1].state.X)
+    np.testing.assert_array_equal(sims[0].state.w, sims[1].state.w)
+
+
 @pytest.mark.parametrize("k", [2, 3, 4, 8])
 def test_clamping_terminates_with_many_and_coinciding_examples(box, k):
     m, shapes = box
