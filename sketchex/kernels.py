@@ -119,6 +119,104 @@ def untangle_energy_2d(Y, S, Rinv, vol, eps, theta, grad):
     return E
 
 
+@njit(cache=True)
+def _untangle_energy(Y, S, Rinv, vol, eps, theta, grad):
+    if Y.shape[1] == 3:
+        return untangle_energy_3d(Y, S, Rinv, vol, eps, theta, grad)
+    return untangle_energy_2d(Y, S, Rinv, vol, eps, theta, grad)
+
+
+@njit(cache=True)
+def untangle_lbfgs(Y, S, Rinv, vol, rows, cols, eps, theta, max_iter, ftol, gtol):
+    """Minimise the untangling energy over the coordinates ``Y[rows[j], cols[j]]`` (in place)
+    by L-BFGS (8 pairs) with a backtracking Armijo line search; a compiled stand-in for
+    SciPy's L-BFGS-B on the small problems untangling poses, whose set-up costs more than
+    the solve. Stops like L-BFGS-B: relative decrease below ``ftol``, largest gradient entry
+    below ``gtol``, or ``max_iter`` iterations. Returns (energy, iterations)."""
+    k = rows.shape[0]
+    m = 8
+    grad = np.zeros_like(Y)
+    if k == 0:
+        return _untangle_energy(Y, S, Rinv, vol, eps, theta, grad), 0
+    f = _untangle_energy(Y, S, Rinv, vol, eps, theta, grad)
+    g = np.empty(k)
+    for j in range(k):
+        g[j] = grad[rows[j], cols[j]]
+    z = np.empty(k)
+    for j in range(k):
+        z[j] = Y[rows[j], cols[j]]
+    Sh = np.zeros((m, k))
+    Yh = np.zeros((m, k))
+    rho = np.zeros(m)
+    al = np.zeros(m)
+    d = np.empty(k)
+    zn = np.empty(k)
+    gn = np.empty(k)
+    stored = 0
+    newest = -1
+    it = 0
+    for it in range(1, max_iter + 1):
+        if np.abs(g).max() <= gtol:
+            it -= 1
+            break
+        # two-loop recursion: d = -H g
+        for j in range(k):
+            d[j] = -g[j]
+        for c in range(stored):
+            i = (newest - c) % m
+            al[i] = rho[i] * np.dot(Sh[i], d)
+            d -= al[i] * Yh[i]
+        if stored > 0:
+            d *= np.dot(Sh[newest], Yh[newest]) / np.dot(Yh[newest], Yh[newest])
+        for c in range(stored - 1, -1, -1):
+            i = (newest - c) % m
+            b = rho[i] * np.dot(Yh[i], d)
+            d += (al[i] - b) * Sh[i]
+        gd = np.dot(g, d)
+        if not gd < 0:  # not a descent direction: restart from steepest descent
+            stored = 0
+            d[:] = -g
+            gd = -np.dot(g, g)
+        t = 1.0 if stored > 0 else min(1.0, 1.0 / np.sqrt(np.dot(d, d)))
+        fn = f
+        ok = False
+        for _ in range(60):
+            zn[:] = z + t * d
+            for j in range(k):
+                Y[rows[j], cols[j]] = zn[j]
+            fn = _untangle_energy(Y, S, Rinv, vol, eps, theta, grad)
+            if np.isfinite(fn) and fn <= f + 1e-4 * t * gd:
+                ok = True
+                break
+            t *= 0.5
+        if not ok:  # no decrease along d: keep z (Y is restored below)
+            it -= 1
+            break
+        for j in range(k):
+            gn[j] = grad[rows[j], cols[j]]
+        sy = 0.0
+        yy = 0.0
+        for j in range(k):
+            sy += (zn[j] - z[j]) * (gn[j] - g[j])
+            yy += (gn[j] - g[j]) ** 2
+        if sy > 1e-12 * yy:  # curvature condition: keep the pair
+            newest = (newest + 1) % m
+            for j in range(k):
+                Sh[newest, j] = zn[j] - z[j]
+                Yh[newest, j] = gn[j] - g[j]
+            rho[newest] = 1.0 / sy
+            stored = min(stored + 1, m)
+        done = (f - fn) <= ftol * max(abs(f), abs(fn), 1.0)
+        z[:] = zn
+        g[:] = gn
+        f = fn
+        if done:
+            break
+    for j in range(k):
+        Y[rows[j], cols[j]] = z[j]
+    return f, it
+
+
 # ----------------------------------------------------------------------------- 2D ARAP
 
 
@@ -723,4 +821,4 @@ def warm_up() -> float:
     return time.perf_counter() - t
 
 
-__all__ = ["PARTS", "sm_part", "untangle_energy_3d", "untangle_energy_2d", "arap2d_edge_targets", "flip_safe_step", "extract_rotation", "sm_step", "sm_step_serial", "sm_finish", "warm_up"]
+__all__ = ["PARTS", "sm_part", "untangle_lbfgs", "untangle_energy_3d", "untangle_energy_2d", "arap2d_edge_targets", "flip_safe_step", "extract_rotation", "sm_step", "sm_step_serial", "sm_finish", "warm_up"]

@@ -97,8 +97,15 @@ class TetMesh:
 
 def signed_volumes(V: np.ndarray, T: np.ndarray) -> np.ndarray:
     """Signed volume of every tet, ``(m,) float`` (positive = right-handed)."""
-    a, b, c, d = (V[T[:, i]] for i in range(4))
-    return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) / 6.0
+    a = V[T[:, 0]]
+    return triple_products(V[T[:, 1]] - a, V[T[:, 2]] - a, V[T[:, 3]] - a) / 6.0
+
+
+def triple_products(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Row-wise ``(a x b) . c`` of ``(m, 3)`` arrays, written out (``np.cross`` costs more in
+    overhead than the work on the small meshes strokes are drawn on)."""
+    return ((a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]) * c[:, 0] + (a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]) * c[:, 1]
+            + (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]) * c[:, 2])
 
 
 def tet_orientation(X: np.ndarray, T: np.ndarray, rest_volumes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

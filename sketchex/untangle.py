@@ -18,6 +18,12 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import minimize
 
+from .mesh import triple_products
+
+LBFGS_MAX_ITER = 300  # per round
+LBFGS_GTOL = 1e-10  # largest gradient entry
+LBFGS_FTOL = 1e7 * np.finfo(float).eps  # relative decrease (L-BFGS-B's default factr)
+
 
 @dataclass(frozen=True)
 class UntangleResult:
@@ -36,7 +42,7 @@ def _edges(X: np.ndarray, S: np.ndarray) -> np.ndarray:
 def _det(M: np.ndarray) -> np.ndarray:
     if M.shape[-1] == 2:
         return M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0]
-    return np.einsum("mi,mi->m", M[:, :, 0], np.cross(M[:, :, 1], M[:, :, 2]))
+    return triple_products(M[:, :, 1], M[:, :, 2], M[:, :, 0])
 
 
 def _cof(J: np.ndarray) -> np.ndarray:
@@ -72,12 +78,6 @@ def _energy(Y, S, Rinv, vol, eps, theta, grad):
     return float(E)
 
 
-def _kernel(d: int):
-    from . import kernels
-
-    return kernels.untangle_energy_3d if d == 3 else kernels.untangle_energy_2d
-
-
 def _placer(Y0: np.ndarray, lf: np.ndarray, sub: np.ndarray):
     """``place(z)``: ``Y0`` with the free coordinates (rows ``lf``, mask ``sub``) set to ``z``."""
 
@@ -91,16 +91,26 @@ def _placer(Y0: np.ndarray, lf: np.ndarray, sub: np.ndarray):
     return place
 
 
-def _minimise(energy, min_det, z: np.ndarray, max_rounds: int, min_rounds: int) -> tuple[np.ndarray, int]:
-    """Rounds of L-BFGS on ``energy(z, eps)`` with eps shrinking after each (Garanzha's
-    schedule) until ``min_det(z) > 0`` (after at least ``min_rounds``); at most ``max_rounds``."""
+def _scipy_round(energy):
+    """One round by SciPy's L-BFGS-B on ``energy(z, eps) -> (E, grad)``."""
+
+    def solve(z, eps):
+        return minimize(energy, z, args=(eps,), jac=True, method="L-BFGS-B", options={"maxiter": LBFGS_MAX_ITER, "gtol": LBFGS_GTOL}).x
+
+    return solve
+
+
+def _minimise(solve, min_det, z: np.ndarray, max_rounds: int, min_rounds: int) -> tuple[np.ndarray, int]:
+    """Rounds of ``solve(z, eps) -> z`` (a minimisation of the energy at ``eps``) with eps
+    shrinking after each (Garanzha's schedule) until ``min_det(z) > 0`` (after at least
+    ``min_rounds``); at most ``max_rounds``."""
     Dm = min_det(z)
     eps = max(1e-3, 2 * abs(min(Dm, 0.0)))
     rounds = 0
     for rounds in range(1, max_rounds + 1):
-        res = minimize(energy, z, args=(eps,), jac=True, method="L-BFGS-B", options={"maxiter": 300, "gtol": 1e-10})
-        if np.isfinite(res.x).all():
-            z = res.x
+        x = solve(z, eps)
+        if np.isfinite(x).all():
+            z = x
         Dm = min_det(z)
         if Dm > 0 and rounds >= min_rounds:
             break
@@ -142,7 +152,8 @@ class Untangler:
         rings : how many element rings around the inverted elements are freed
         min_rounds : rounds (each a minimisation with a smaller eps) run even when untangled
             sooner; later rounds relax the result toward the rest shapes
-        compiled : use the numba kernel for the energy (False: the numpy reference)
+        compiled : one compiled L-BFGS per round (``kernels.untangle_lbfgs``); False: SciPy's
+            L-BFGS-B on the numpy energy (the reference)
         """
         X = np.asarray(X, float).copy()
         d, n = self.d, self.n
@@ -179,20 +190,31 @@ class Untangler:
         Y0 = X[verts].copy()
         lf = local[fidx]
         sub = dof[fidx]  # free coordinates of the free vertices
-        kernel = _kernel(d) if compiled else None
         grad = np.zeros_like(Y0)
-
         place = _placer(Y0, lf, sub)
 
-        def energy(z, eps):
-            Y = place(z)
-            E = kernel(Y, Sa, Ria, va, eps, theta, grad) if kernel else _energy(Y, Sa, Ria, va, eps, theta, grad)
-            return E, grad[lf][sub]
+        if compiled:  # the whole round in one compiled call
+            from . import kernels
+
+            i, cols = np.nonzero(sub)  # free coordinates, in z's order
+            rows = lf[i]
+
+            def solve(z, eps):
+                Y = place(z)
+                kernels.untangle_lbfgs(Y, Sa, Ria, va, rows, cols, eps, theta, LBFGS_MAX_ITER, LBFGS_FTOL, LBFGS_GTOL)
+                return Y[rows, cols]
+        else:
+
+            def energy(z, eps):
+                E = _energy(place(z), Sa, Ria, va, eps, theta, grad)
+                return E, grad[lf][sub]
+
+            solve = _scipy_round(energy)
 
         def min_det(z):
             return float((_det(_edges(place(z), Sa)) * rest_sign[act] / rest_measure[act]).min())
 
-        z, rounds = _minimise(energy, min_det, X[fidx][sub], max_rounds, min_rounds)
+        z, rounds = _minimise(solve, min_det, X[fidx][sub], max_rounds, min_rounds)
         X[verts] = place(z)
         after = int(self.inverted(X).sum())
         return UntangleResult(X, before + stuck, after, rounds, len(fidx))
@@ -253,6 +275,6 @@ def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: 
         d2 = _det(_edges(P, Sf)) * tris.rest_sign[act_f] / tris.rest_measure[act_f]
         return float(min(d3.min(), d2.min() if len(d2) else np.inf))
 
-    z, rounds = _minimise(energy, min_det, X[fidx][sub], max_rounds, 2)
+    z, rounds = _minimise(_scipy_round(energy), min_det, X[fidx][sub], max_rounds, 2)
     X[verts] = place(z)
     return UntangleResult(X, int(bad_t.sum()), int(tets.inverted(X).sum()), rounds, len(fidx))

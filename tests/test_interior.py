@@ -73,6 +73,43 @@ def test_untangle_3d_fixes_a_pushed_vertex():
     np.testing.assert_array_equal(r.X[~movable], X[~movable])
 
 
+@pytest.mark.parametrize("compiled", [True, False])
+def test_untangle_compiled_and_reference_minimisers_agree(compiled):
+    """The compiled L-BFGS round reaches the minimum SciPy's L-BFGS-B reaches, and either
+    untangles; one coordinate of one vertex is held, which both must respect."""
+    from scipy.optimize import minimize
+
+    from sketchex import kernels
+    from sketchex.untangle import Untangler, _energy
+
+    m = mesh.sphere(2)
+    X = m.V.copy()
+    v = m.interior_vertices[:2]
+    X[v] += np.array([0.6, 0.1, 0.0])
+    dof = np.zeros((m.n, 3), bool)
+    dof[m.interior_vertices] = True
+    dof[m.interior_vertices[3], 1] = False
+    r = Untangler(m.T, m.V).run(X, dof, compiled=compiled)
+    assert r.before > 0 and r.after == 0
+    np.testing.assert_array_equal(r.X[~dof], X[~dof])
+    # one round at a fixed eps from the same start: the same minimum energy
+    ut = Untangler(m.T, m.V)
+    rows, cols = np.nonzero(dof)
+    Y = X.copy()
+    g = np.zeros_like(Y)
+
+    def energy(z):
+        Yz = X.copy()
+        Yz[rows, cols] = z
+        return _energy(Yz, ut.S, ut.Rinv, ut.vol, 1e-2, 1 / 128, g), g[rows, cols]
+
+    ref = minimize(energy, X[rows, cols], jac=True, method="L-BFGS-B", options={"maxiter": 2000, "gtol": 1e-10})
+    E, its = kernels.untangle_lbfgs(Y, ut.S, ut.Rinv, ut.vol, rows, cols, 1e-2, 1 / 128, 2000, 1e-15, 1e-10)
+    assert its > 5
+    np.testing.assert_allclose(E, ref.fun, rtol=1e-6)
+    np.testing.assert_array_equal(Y[~dof], X[~dof])
+
+
 @pytest.mark.parametrize("d", [2, 3])
 def test_untangle_kernel_matches_numpy_reference(d):
     from sketchex import kernels
