@@ -18,6 +18,8 @@ from .contour import signed_areas_2d
 from .sparse import Factor
 from .tolerances import EDGE_ON_REL_AREA
 
+FLIP_SHRINK = 0.9  # a refine step goes this fraction of the way to the first triangle flip
+
 
 @dataclass(frozen=True)
 class Arap2DResult:
@@ -138,6 +140,8 @@ class Arap2D:
         self._L_uq = L[self.free][:, self.fixed_idx].tocsr()
         self._L = Factor(L[self.free][:, self.free])
         self._Dt_free = D.T.tocsr()[self.free]
+        self._Dt_free.sort_indices()
+        self._R = None  # rest triangles (f, 3, 2), on first refine
 
     # ------------------------------------------------------------------ steps
     def _step1(self, Q: np.ndarray) -> np.ndarray:
@@ -205,13 +209,14 @@ class Arap2D:
                 break
         return Arap2DResult(U=U, U1=U1, folds_step1=folds1, folds=count_folds(U, self.F, self.rest_area, self.eps_area), iterations=it)
 
-    def refine(self, U0: np.ndarray, Q: np.ndarray, iterations: int = 200, tol: float = 1e-5) -> Arap2DResult:
+    def refine(self, U0: np.ndarray, Q: np.ndarray, iterations: int = 200, tol: float = 1e-5, compiled: bool = True) -> Arap2DResult:
         """Local/global ARAP iterations from ``U0`` that never fold a triangle that is not folded.
 
         Each global step is taken only as far as keeps every correctly oriented triangle
         correctly oriented (the largest safe step along the update, from the quadratic
         signed area in the step length, Smith and Schaefer 2015), so a fold-free start stays
-        fold-free while the ARAP energy decreases.
+        fold-free while the ARAP energy decreases. ``compiled``: the whole loop in one
+        compiled call (``kernels.arap2d_refine``); False: the numpy reference loop.
         """
         Qf = self.P.copy()
         Qf[self.handles] = np.asarray(Q, float)[self.handles]
@@ -220,20 +225,28 @@ class Arap2D:
         size = max(float(np.linalg.norm(self.P.max(0) - self.P.min(0))), 1e-300)
         oriented = np.abs(self.rest_area) > self.eps_area
         sign = np.sign(self.rest_area)
-        it = 0
-        R = np.ascontiguousarray(self.P[self.F])
-        edge_t = np.empty((3 * len(self.F), 2))
         fixed_rhs = self._L_uq @ Qf[self.fixed_idx]
-        for it in range(1, iterations + 1):
-            kernels.arap2d_edge_targets(R, U, self.F, edge_t)
-            target = self._solve_edges(edge_t, Qf, fixed_rhs)
-            d = target - U
-            good = oriented & (np.sign(signed_areas_2d(U, self.F)) == sign)
-            alpha = kernels.flip_safe_step(U, d, self.F, good, 0.9)
-            U = U + alpha * d
-            if alpha * float(np.abs(d).max()) < tol * size:
-                break
-        return Arap2DResult(U=U, U1=np.asarray(U0, float), folds_step1=count_folds(np.asarray(U0, float), self.F, self.rest_area, self.eps_area), folds=count_folds(U, self.F, self.rest_area, self.eps_area), iterations=it)
+        if self._R is None:
+            self._R = np.ascontiguousarray(self.P[self.F])
+        R = self._R
+        if compiled:
+            Dt = self._Dt_free
+            it = kernels.arap2d_refine(R, U, self.F, self.free, Dt.indptr.astype(np.int64), Dt.indices.astype(np.int64), Dt.data, np.ascontiguousarray(fixed_rhs),
+                                       *self._L.triangular(), oriented, sign, iterations, tol * size, FLIP_SHRINK)
+        else:
+            it = 0
+            edge_t = np.empty((3 * len(self.F), 2))
+            for it in range(1, iterations + 1):
+                kernels.arap2d_edge_targets(R, U, self.F, edge_t)
+                target = self._solve_edges(edge_t, Qf, fixed_rhs)
+                d = target - U
+                good = oriented & (np.sign(signed_areas_2d(U, self.F)) == sign)
+                alpha = kernels.flip_safe_step(U, d, self.F, good, FLIP_SHRINK)
+                U = U + alpha * d
+                if alpha * float(np.abs(d).max()) < tol * size:
+                    break
+        U0 = np.asarray(U0, float)
+        return Arap2DResult(U=U, U1=U0, folds_step1=count_folds(U0, self.F, self.rest_area, self.eps_area), folds=count_folds(U, self.F, self.rest_area, self.eps_area), iterations=it)
 
 
 def triangle_flip_steps(U: np.ndarray, d: np.ndarray, F: np.ndarray) -> np.ndarray:

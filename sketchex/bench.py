@@ -333,6 +333,19 @@ def bench_cache(log: Callable) -> list[dict]:
 # ----------------------------------------------------------------------------- driver
 
 
+def _cold_compile_seconds() -> float:
+    """Seconds ``kernels.warm_up`` takes in a fresh process with an empty numba cache."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        r = subprocess.run([sys.executable, "-c", "from sketchex import kernels; print(kernels.warm_up())"], env={**os.environ, "NUMBA_CACHE_DIR": d},
+                           capture_output=True, text=True, check=True)
+    return float(r.stdout.split()[-1])
+
+
 def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None = None) -> list[dict]:
     from . import kernels
 
@@ -340,6 +353,10 @@ def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None =
     load = kernels.warm_up()
     rows = [{"section": "setup", "knob": "kernels", "setting": "numba kernels: compile or load from cache", "seconds": load}]
     log(f"numba kernels ready in {load:.2f} s (compiled on first use, then loaded from the on-disk cache)")
+    if not quick:
+        cold = _cold_compile_seconds()
+        rows.append({"section": "setup", "knob": "compile", "setting": "numba kernels: first compile (empty cache)", "seconds": cold})
+        log(f"numba kernels: first compile with an empty cache {cold:.1f} s")
     rows += bench_examples(quick, log)
     rows += bench_methods(log)
     rows += bench_simulation(quick, log, box_dir)
@@ -357,10 +374,94 @@ def pareto(points: list[tuple[float, float]]) -> list[int]:
     return idx
 
 
+def _n(x: float) -> str:
+    return f"{x:,.0f}"
+
+
+def bench_markdown(rows: list[dict]) -> str:
+    """The README's tables (method comparison, speed and accuracy) from benchmark rows."""
+    by = lambda section, knob: [r for r in rows if r["section"] == section and r.get("knob") == knob]  # noqa: E731
+    out = []
+    meth = by("methods", "method")
+    if meth:
+        out += ["| case | tets | paper: IoU / Hausdorff / folds / inverted | improved: IoU / Hausdorff / folds / inverted | improved, ms per stroke |", "|---|---|---|---|---|"]
+        for case in dict.fromkeys(r["case"] for r in meth):
+            a = next(r for r in meth if r["case"] == case and r["method"] == "paper")
+            b = next(r for r in meth if r["case"] == case and r["method"] == "improved")
+            cell = lambda r: f"{r['iou']:.3f} / {100 * r['hausdorff_rel']:.1f}% / {r['folds']} / {r['inverted_tets']}"  # noqa: E731
+            out.append(f"| {case} | {_n(a['tets'])} | {cell(a)} | {cell(b)} | {1000 * b['seconds']:.0f} |")
+        out.append("")
+    res = by("examples", "resolution")
+    if res:
+        out += ["**Example generation** (triangle stroke, front view, after the per-view preparation):", "",
+                "| mesh | method | ms per stroke | per-view + per-mesh preparation, s | IoU | inverted tets |", "|---|---|---|---|---|---|"]
+        out += [f"| sphere, {_n(r['tets'])} tets | {r['method']} | {1000 * r['seconds']:.1f} | {r['prepare_seconds']:.2f} | {r['iou']:.4f} | {r['inverted_tets']} |" for r in res]
+        line = []
+        g = by("examples", "growth")
+        if g:
+            line.append(f"Per-stroke time grows like tets^{g[0]['exponent']:.2f}.")
+        base = by("examples", "baseline")
+        if len(base) == 2:
+            line.append(f"Baseline: a fresh view preparation per stroke costs {1000 * base[0]['seconds']:.0f} ms against {1000 * base[1]['seconds']:.0f} ms shared ({_n(base[0]['tets'])} tets).")
+        out += ["", " ".join(line), ""]
+    speed = by("simulation", "speed")
+    if speed:
+        out += ["**Simulation** (steps per second, dt = 1/300 s, a drop onto a floor; the compiled step advances 5 steps per call as a run does):", "",
+                "| mesh | compiled | numpy reference | Koyama's C++ |", "|---|---|---|---|"]
+        for r in speed:
+            if "compiled" not in r["setting"]:
+                continue
+            name = r["setting"].rsplit(", compiled", 1)[0]
+            ref = next((x for x in speed if x["setting"] == f"{name}, numpy reference"), None)
+            peer = r.get("peer_steps_per_second")
+            out.append(f"| {name} | {_n(r['steps_per_second'])} | {_n(ref['steps_per_second']) if ref else ''} | {_n(peer) if peer else ''} |")
+        line = []
+        loop = by("simulation", "baseline")
+        if loop:
+            line.append(f"Baseline, a Python loop over clusters with one SVD each: {_n(loop[0]['steps_per_second'])} steps/s on the box.")
+        g = by("simulation", "growth")
+        comp = {r["examples"]: r["seconds"] for r in speed if "compiled" in r["setting"] and r.get("vertices") == speed[0].get("vertices")}
+        if g:
+            per_ex = f", and by about {100 * (comp[max(comp)] / comp[0] - 1) / max(comp):.0f}% per example" if 0 in comp and max(comp) > 0 else ""
+            line.append(f"Step time grows like vertices^{g[0]['exponent']:.2f}{per_ex}.")
+        out += ["", " ".join(line), ""]
+    parts = by("simulation", "part")
+    if parts:
+        num = [r for r in parts if r["setting"].startswith("numpy part: ")]
+        com = [r for r in parts if r["setting"].startswith("compiled part: ")]
+        out += ["Cost of each part of one step on the box with its four examples, microseconds (the compiled parts run serially here; the step runs clusters, goals and the velocity update on both cores):", "",
+                "| numpy reference part | us | compiled part | us |", "|---|---|---|---|"]
+        us = lambda r: f"{1e6 * r['seconds']:.1f}" if r else ""  # noqa: E731
+        for i in range(max(len(num), len(com))):
+            a = num[i] if i < len(num) else None
+            b = com[i] if i < len(com) else None
+            out.append(f"| {a['setting'][12:] if a else ''} | {us(a)} | {b['setting'][15:] if b else ''} | {us(b)} |")
+        out.append("")
+    dts = by("simulation", "dt")
+    if dts:
+        out += ["Trajectory error against a run at dt = 1/3000 s (0.5 s of a drop with the bend example; `alpha` scaled with dt^2 so the material is the same):", "",
+                "| dt | steps/s | x real time | trajectory error (of the diagonal) | weight error |", "|---|---|---|---|---|"]
+        out += [f"| {r['setting'][5:]} | {_n(r['steps_per_second'])} | {r['sim_seconds_per_second']:.0f} | {100 * r['trajectory_error']:.2f}% | {r['weight_error']:.3f} |" for r in dts]
+        out.append("")
+    polar = [r for r in by("simulation", "polar") if "difference_to_numpy" in r]
+    if polar:
+        out += [f"The compiled step's Newton polar decomposition differs from the numpy step's SVD by {polar[0]['difference_to_numpy']:.1e} (relative positions after 0.5 s).", ""]
+    kern, cold = by("setup", "kernels"), by("setup", "compile")
+    if kern:
+        first = f"; the first compile, with an empty cache, took {cold[0]['seconds']:.1f} s" if cold else ""
+        out += [f"Numba kernels: compiled on first use and cached on disk; loading them from the cache took {kern[0]['seconds']:.2f} s in this run{first}.", ""]
+    v, sw = by("cache", "views"), by("cache", "sweep")
+    if len(v) == 2 and len(sw) == 2:
+        out += [f"**Work a scene does not need:** five strokes in one run {v[0]['seconds']:.2f} s against five runs {v[1]['seconds']:.2f} s; a four-point `simulation.alpha` sweep "
+                f"{sw[0]['seconds']:.2f} s without the example cache, {sw[1]['seconds']:.2f} s with it.", ""]
+    return "\n".join(out)
+
+
 def write_bench(rows: list[dict], out: Path) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps(rows, indent=2, default=float))
+    (out / "bench.md").write_text(bench_markdown(rows) + "\n")
     cols = sorted({k for r in rows for k in r}, key=lambda k: (k not in ("section", "knob", "setting"), k))
     with open(out / "bench.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols)
@@ -371,7 +472,7 @@ def write_bench(rows: list[dict], out: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    written = [out / "bench.csv", out / "bench.json"]
+    written = [out / "bench.csv", out / "bench.json", out / "bench.md"]
     for section, err_key, title, time_key in (("examples", "error", "example generation: time per stroke vs error", "seconds"), ("simulation", "error", "simulation: time per step vs trajectory error", "seconds")):
         pts = [r for r in rows if r["section"] == section and r.get(err_key) is not None and r.get(time_key)]
         if not pts:

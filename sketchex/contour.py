@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .stroke import roll1
 from .tolerances import EDGE_ON_REL_AREA, STRAIGHT_CONTOUR_DEG
 
 
@@ -134,7 +135,7 @@ def contour_loops(P: np.ndarray, F: np.ndarray) -> Loops:
     perp[flip] *= -1
     perp /= np.maximum(np.linalg.norm(perp, axis=1, keepdims=True), 1e-300)
     # vertex i of a loop is the start of edge i and the end of edge i-1
-    prev_edge = np.concatenate([np.roll(np.arange(offsets[i], offsets[i + 1]), 1) for i in range(len(lengths))])
+    prev_edge = np.concatenate([roll1(np.arange(offsets[i], offsets[i + 1]), 1) for i in range(len(lengths))])
     outward = perp + perp[prev_edge]
     norm = np.linalg.norm(outward, axis=1, keepdims=True)
     outward = np.where(norm > 1e-12, outward / np.maximum(norm, 1e-300), perp)

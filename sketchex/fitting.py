@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .stroke import arc_lengths, point_at, polygon_area, segments_cross, turning_angles
+from .stroke import arc_lengths, point_at, polygon_area, roll1, segments_cross, turning_angles
 from .tolerances import CORNER_ANGLE_DEG, CORNER_ATTRACTION
 
 
@@ -34,7 +34,7 @@ class LineHits:
 
 def nearest_on_polygon(Q: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Nearest points on the closed polygon ``S`` to ``Q (k, 2)`` and their distances."""
-    A, B = S, np.roll(S, -1, axis=0)
+    A, B = S, roll1(S, -1)
     d = B - A
     t = np.einsum("ksj,sj->ks", Q[:, None, :] - A[None], d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300)
     t = np.clip(t, 0, 1)
@@ -63,7 +63,7 @@ def normal_line_hits(C: np.ndarray, N: np.ndarray, S: np.ndarray) -> LineHits:
     ----------
     C : (k, 2) contour points, N : (k, 2) unit normals, S : (s, 2) closed stroke polygon
     """
-    A, B = S, np.roll(S, -1, axis=0)
+    A, B = S, roll1(S, -1)
     d = B - A  # (s, 2)
     denom = N[:, None, 0] * d[None, :, 1] - N[:, None, 1] * d[None, :, 0]  # cross(N, d)
     w = A[None] - C[:, None]  # (k, s, 2)
@@ -102,8 +102,8 @@ class AlongStroke:
 
 def _signed_turn(S: np.ndarray) -> np.ndarray:
     """Signed turning angle (degrees) at each vertex of a closed polygon."""
-    d_in = S - np.roll(S, 1, axis=0)
-    d_out = np.roll(S, -1, axis=0) - S
+    d_in = S - roll1(S, 1)
+    d_out = roll1(S, -1) - S
     cross = d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0]
     return np.degrees(np.arctan2(cross, np.einsum("ij,ij->i", d_in, d_out)))
 

@@ -253,6 +253,29 @@ def arap2d_edge_targets(R, U, F, out):
 
 
 @njit(cache=True)
+def lu_solve(perm_r, perm_c, Lp, Li, Lx, Up, Ui, Ux, Ud, b, x, work):
+    """``x = A^-1 b`` for ``b, x (n, c)`` from SuperLU's factors ``Pr A Pc = L U`` (reference:
+    ``sparse.Factor.solve``; arrays from ``Factor.triangular``). ``work (n,)``."""
+    n = b.shape[0]
+    for col in range(b.shape[1]):
+        for i in range(n):
+            work[perm_r[i]] = b[i, col]
+        for j in range(n):  # L y = Pr b, column by column (unit diagonal)
+            yj = work[j]
+            for p in range(Lp[j], Lp[j + 1]):
+                if Li[p] > j:
+                    work[Li[p]] -= Lx[p] * yj
+        for j in range(n - 1, -1, -1):  # U z = y
+            zj = work[j] / Ud[j]
+            work[j] = zj
+            for p in range(Up[j], Up[j + 1]):
+                if Ui[p] < j:
+                    work[Ui[p]] -= Ux[p] * zj
+        for i in range(n):
+            x[i, col] = work[perm_c[i]]
+
+
+@njit(cache=True)
 def _flip_root(U, d, a, b, c):
     e1x, e1y = U[b, 0] - U[a, 0], U[b, 1] - U[a, 1]
     e2x, e2y = U[c, 0] - U[a, 0], U[c, 1] - U[a, 1]
@@ -306,6 +329,51 @@ def flip_safe_step(U, d, F, good, shrink):
             if r < first:
                 first = r
     return min(1.0, shrink * first)
+
+
+@njit(cache=True)
+def arap2d_refine(R, U, F, free, Dp, Di, Dx, fixed_rhs, perm_r, perm_c, Lp, Li, Lx, Up, Ui, Ux, Ud, oriented, sign, iterations, stop, shrink):
+    """The loop of ``Arap2D.refine`` in one call (reference: ``refine(compiled=False)``):
+    local step, global solve ``L u = D^T t - L_uq q`` on the free rows (``Dp, Di, Dx``: CSR
+    of D^T's free rows), a step along the update as far as keeps every ``good`` triangle
+    oriented, until the step moves no vertex more than ``stop``. ``U`` is updated in place;
+    returns the iterations run."""
+    nf = free.shape[0]
+    edge_t = np.empty((3 * F.shape[0], 2))
+    rhs = np.empty((nf, 2))
+    sol = np.empty((nf, 2))
+    work = np.empty(nf)
+    d = np.zeros_like(U)
+    good = np.empty(F.shape[0], np.bool_)
+    it = 0
+    for it in range(1, iterations + 1):
+        arap2d_edge_targets(R, U, F, edge_t)
+        for r in range(nf):
+            ax = 0.0
+            ay = 0.0
+            for p in range(Dp[r], Dp[r + 1]):
+                ax += Dx[p] * edge_t[Di[p], 0]
+                ay += Dx[p] * edge_t[Di[p], 1]
+            rhs[r, 0] = ax - fixed_rhs[r, 0]
+            rhs[r, 1] = ay - fixed_rhs[r, 1]
+        lu_solve(perm_r, perm_c, Lp, Li, Lx, Up, Ui, Ux, Ud, rhs, sol, work)
+        for r in range(nf):
+            d[free[r], 0] = sol[r, 0] - U[free[r], 0]
+            d[free[r], 1] = sol[r, 1] - U[free[r], 1]
+        for t in range(F.shape[0]):
+            a, b, c = F[t, 0], F[t, 1], F[t, 2]
+            area = (U[b, 0] - U[a, 0]) * (U[c, 1] - U[a, 1]) - (U[b, 1] - U[a, 1]) * (U[c, 0] - U[a, 0])
+            good[t] = oriented[t] and ((area > 0 and sign[t] > 0) or (area < 0 and sign[t] < 0))
+        alpha = flip_safe_step(U, d, F, good, shrink)
+        dmax = 0.0
+        for r in range(nf):
+            i = free[r]
+            dmax = max(dmax, abs(d[i, 0]), abs(d[i, 1]))
+            U[i, 0] += alpha * d[i, 0]
+            U[i, 1] += alpha * d[i, 1]
+        if alpha * dmax < stop:
+            break
+    return it
 
 
 # ----------------------------------------------------------------------------- shape matching
@@ -821,4 +889,4 @@ def warm_up() -> float:
     return time.perf_counter() - t
 
 
-__all__ = ["PARTS", "sm_part", "untangle_lbfgs", "untangle_energy_3d", "untangle_energy_2d", "arap2d_edge_targets", "flip_safe_step", "extract_rotation", "sm_step", "sm_step_serial", "sm_finish", "warm_up"]
+__all__ = ["PARTS", "sm_part", "untangle_lbfgs", "lu_solve", "arap2d_refine", "untangle_energy_3d", "untangle_energy_2d", "arap2d_edge_targets", "flip_safe_step", "extract_rotation", "sm_step", "sm_step_serial", "sm_finish", "warm_up"]

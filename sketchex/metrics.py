@@ -13,6 +13,7 @@ from scipy.ndimage import binary_fill_holes
 from scipy.spatial import cKDTree
 
 from .fitting import nearest_on_polygon
+from .stroke import roll1
 
 
 @dataclass(frozen=True)
@@ -63,7 +64,7 @@ def winding(A: np.ndarray, B: np.ndarray, weight: np.ndarray, g: Grid) -> np.nda
 
 def polygon_mask(S: np.ndarray, g: Grid) -> np.ndarray:
     """Samples inside the closed polygon ``S`` (non-zero winding)."""
-    w = winding(S, np.roll(S, -1, axis=0), np.ones(len(S)), g)
+    w = winding(S, roll1(S, -1), np.ones(len(S)), g)
     return np.abs(w) > 0.5
 
 
@@ -86,7 +87,7 @@ def _boundary_samples(M: np.ndarray, g: Grid) -> np.ndarray:
 
 
 def _densify(S: np.ndarray, h: float) -> np.ndarray:
-    A, B = S, np.roll(S, -1, axis=0)
+    A, B = S, roll1(S, -1)
     k = np.maximum(1, np.ceil(np.linalg.norm(B - A, axis=1) / h).astype(int))
     e = np.repeat(np.arange(len(S)), k)
     t = (np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k)) / k[e]

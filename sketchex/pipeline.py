@@ -383,7 +383,7 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
             movable[mesh.interior_vertices] = True
             ut = mp.untangler.run(ir.X, movable, rings=0)
             if ut.after:  # the inverted tets' own vertices were not enough: two rings more
-                ut = mp.untangler.run(ir.X, movable, rings=0)
+                ut = mp.untangler.run(ir.X, movable, rings=2)
             stats["untangled_3d"] = {"inverted_before": ut.before, "vertices_moved": ut.free, "rounds": ut.rounds}
             if tet_orientation(ut.X, mesh.T, mesh.volumes)[0].any():
                 # tets the interior cannot mend (all four vertices on the surface, say): let

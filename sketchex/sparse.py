@@ -26,6 +26,22 @@ class Factor:
     def nnz(self) -> int:
         return 0 if self._lu is None else int(self._lu.L.nnz + self._lu.U.nnz)
 
+    def triangular(self) -> tuple:
+        """The factors as plain arrays for ``kernels.lu_solve``: ``(perm_r, perm_c, L.indptr,
+        L.indices, L.data, U.indptr, U.indices, U.data, diag(U))`` with ``Pr A Pc = L U``
+        (L unit lower, U upper, both CSC). Built on first use."""
+        if getattr(self, "_tri", None) is None:
+            lu = self._lu
+            if lu is None:
+                z = np.zeros(0, np.int64)
+                self._tri = (z, z, np.zeros(1, np.int64), z, np.zeros(0), np.zeros(1, np.int64), z, np.zeros(0), np.zeros(0))
+            else:
+                L, U = lu.L.tocsc(), lu.U.tocsc()
+                i64 = lambda a: np.ascontiguousarray(a, np.int64)  # noqa: E731
+                self._tri = (i64(lu.perm_r), i64(lu.perm_c), i64(L.indptr), i64(L.indices), np.ascontiguousarray(L.data), i64(U.indptr), i64(U.indices),
+                             np.ascontiguousarray(U.data), np.ascontiguousarray(U.diagonal()))
+        return self._tri
+
     def solve(self, b: np.ndarray) -> np.ndarray:
         b = np.asarray(b, float)
         if self._lu is None:

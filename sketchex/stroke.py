@@ -11,10 +11,23 @@ class StrokeError(ValueError):
     """A stroke that cannot define an outline."""
 
 
+def roll1(a: np.ndarray, step: int, axis: int = 0) -> np.ndarray:
+    """``np.roll(a, step, axis)`` for ``step`` = +1 or -1, at a fraction of its overhead (it is
+    called a few dozen times per stroke on arrays of a few dozen rows)."""
+    a = np.asarray(a)
+    if a.shape[axis] == 0:
+        return a.copy()
+    head, tail = (slice(-1, None), slice(None, -1)) if step == 1 else (slice(1, None), slice(None, 1))
+    idx = [slice(None)] * a.ndim
+    first, second = list(idx), list(idx)
+    first[axis], second[axis] = head, tail
+    return np.concatenate([a[tuple(first)], a[tuple(second)]], axis=axis)
+
+
 def polygon_area(S: np.ndarray) -> float:
     """Signed shoelace area of the closed polygon ``S (s, 2)``."""
     x, y = S[:, 0], S[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+    return 0.5 * float(np.sum(x * roll1(y, -1) - roll1(x, -1) * y))
 
 
 def segments_cross(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> np.ndarray:
@@ -32,16 +45,19 @@ def self_crossings(S: np.ndarray, closed: bool = True, chunk: int = 512) -> int:
     """Number of pairs of non-adjacent segments of the polyline ``S`` that cross."""
     S = np.asarray(S, float)
     A = S
-    B = np.roll(S, -1, axis=0) if closed else S[1:]
+    B = roll1(S, -1) if closed else S[1:]
     A = A[: len(B)]
     s = len(A)
+    if s < (4 if closed else 3):  # every pair of segments is adjacent
+        return 0
     total = 0
     for i0 in range(0, s, chunk):
         i = np.arange(i0, min(s, i0 + chunk))[:, None]
-        j = np.arange(s)[None, :]
-        hit = segments_cross(A[i], B[i], A[j], B[j])
-        adjacent = (np.abs(i - j) <= 1) | (closed & (np.abs(i - j) == s - 1))
-        total += int(np.sum(hit & ~adjacent & (j > i)))
+        j = np.arange(i0 + 2, s)[None, :]  # j > i + 1: each non-adjacent pair once
+        hit = segments_cross(A[i], B[i], A[j], B[j]) & (j > i + 1)
+        if closed and i0 == 0:
+            hit[0, -1] = False  # the last segment meets the first
+        total += int(np.sum(hit))
     return total
 
 
@@ -64,7 +80,7 @@ def close_stroke(points) -> np.ndarray:
     if len(np.unique(np.round(S / STROKE_DUPLICATE_PX), axis=0)) < 3:
         raise StrokeError(f"stroke needs at least 3 distinct points, got {len(S)}")
     # drop collinear interior points of straight runs (they carry no shape)
-    prev, nxt = np.roll(S, 1, axis=0), np.roll(S, -1, axis=0)
+    prev, nxt = roll1(S, 1), roll1(S, -1)
     cross = (S[:, 0] - prev[:, 0]) * (nxt[:, 1] - prev[:, 1]) - (S[:, 1] - prev[:, 1]) * (nxt[:, 0] - prev[:, 0])
     span = np.linalg.norm(nxt - prev, axis=1)
     between = np.einsum("ij,ij->i", S - prev, nxt - S) > 0
@@ -83,7 +99,7 @@ def close_stroke(points) -> np.ndarray:
 
 def arc_lengths(S: np.ndarray) -> np.ndarray:
     """Cumulative arc length at each vertex of the closed polygon ``S`` and the total, ``(s + 1,)``."""
-    seg = np.linalg.norm(np.roll(S, -1, axis=0) - S, axis=1)
+    seg = np.linalg.norm(roll1(S, -1) - S, axis=1)
     return np.concatenate([[0.0], np.cumsum(seg)])
 
 
@@ -99,8 +115,8 @@ def point_at(S: np.ndarray, cum: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 def turning_angles(S: np.ndarray) -> np.ndarray:
     """Absolute turning angle (degrees) at each vertex of the closed polygon."""
-    d_in = S - np.roll(S, 1, axis=0)
-    d_out = np.roll(S, -1, axis=0) - S
+    d_in = S - roll1(S, 1)
+    d_out = roll1(S, -1) - S
     cross = d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0]
     dot = np.einsum("ij,ij->i", d_in, d_out)
     return np.degrees(np.abs(np.arctan2(cross, dot)))

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .stroke import roll1
+
 
 def mean_value_coordinates(Q: np.ndarray, C: np.ndarray, chunk: int = 4_000_000) -> np.ndarray:
     """Mean value coordinates ``(k, c)`` of points ``Q (k, 2)`` w.r.t. the closed polygon ``C (c, 2)``.
@@ -29,14 +31,14 @@ def mean_value_coordinates(Q: np.ndarray, C: np.ndarray, chunk: int = 4_000_000)
     for s in range(0, k, step):
         d = C[None, :, :] - Q[s : s + step, None, :]  # (b, c, 2)
         r = np.linalg.norm(d, axis=2)
-        dn = np.roll(d, -1, axis=1)
-        rn = np.roll(r, -1, axis=1)
+        dn = roll1(d, -1, axis=1)
+        rn = roll1(r, -1, axis=1)
         cross = d[..., 0] * dn[..., 1] - d[..., 1] * dn[..., 0]
         dot = np.einsum("bcj,bcj->bc", d, dn)
         denom = r * rn + dot
         on_edge = (np.abs(cross) <= eps * np.maximum(r + rn, eps)) & (dot <= 0)
         tan_half = np.where(np.abs(denom) > 1e-300, cross / np.where(np.abs(denom) > 1e-300, denom, 1), 0.0)
-        w = (np.roll(tan_half, 1, axis=1) + tan_half) / np.maximum(r, 1e-300)
+        w = (roll1(tan_half, 1, axis=1) + tan_half) / np.maximum(r, 1e-300)
         lam = w / np.where(np.abs(w.sum(1, keepdims=True)) > 1e-300, w.sum(1, keepdims=True), 1.0)
         # degenerate cases: exactly on a vertex, or on an edge
         at_vertex = r <= eps

@@ -93,3 +93,24 @@ def test_kernels_match_numpy_reference(grid):
     assert triangle_flip_steps(U, dd, F).min() * 0.9 >= alpha - 1e-12  # no triangle flips within the step
     if roots.min() >= 1 / 0.9:
         assert not frozen.any() and alpha == 1.0
+
+
+def test_compiled_refine_and_solve_match_the_reference(grid):
+    """The compiled refine loop (triangular solves on SuperLU's factors) takes the steps the
+    numpy loop takes, on a start with folds and handles pulled apart."""
+    from sketchex import kernels
+
+    P, F, h = grid
+    a = Arap2D(P, F, h)
+    rng = np.random.default_rng(3)
+    Q = similarity(P, 0.4, 1.3, [2.0, 1.0]) + rng.normal(scale=0.5, size=P.shape)
+    start = a.solve(Q).U + rng.normal(scale=0.3, size=P.shape)
+    start[h] = Q[h]
+    fast, ref = a.refine(start, Q, iterations=60, tol=1e-9), a.refine(start, Q, iterations=60, tol=1e-9, compiled=False)
+    assert fast.iterations == ref.iterations > 3
+    np.testing.assert_allclose(fast.U, ref.U, atol=1e-9 * np.abs(ref.U).max())
+    assert fast.folds == ref.folds
+    b = rng.normal(size=(len(a.free), 2))
+    x = np.empty_like(b)
+    kernels.lu_solve(*a._L.triangular(), b, x, np.empty(len(b)))
+    np.testing.assert_allclose(x, a._L.solve(b), rtol=1e-10, atol=1e-12)

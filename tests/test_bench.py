@@ -8,7 +8,7 @@ from test_cli import sx
 def test_bench_quick_writes_tables_plots_and_recording(tmp_path):
     r = sx("bench", "--quick", "--out", tmp_path / "b")
     assert r.returncode == 0, r.stderr
-    for f in ("bench.csv", "bench.json", "bench_examples.png", "bench_simulation.png", "bench_speed.png", "bench.rrd"):
+    for f in ("bench.csv", "bench.json", "bench.md", "bench_examples.png", "bench_simulation.png", "bench_speed.png", "bench.rrd"):
         assert (tmp_path / "b" / f).stat().st_size > 0, f
     rows = json.loads((tmp_path / "b" / "bench.json").read_text())
     knobs = {(r["section"], r["knob"]) for r in rows}
@@ -23,3 +23,10 @@ def test_bench_quick_writes_tables_plots_and_recording(tmp_path):
     assert dt[0][1] < dt[-1][1]  # a smaller step is closer to the reference run
     polar = next(r for r in rows if r["knob"] == "polar" and "compiled" in r["setting"])
     assert polar["difference_to_numpy"] < 1e-9
+    # the README's tables, from the same rows: every measured speed is in them
+    md = (tmp_path / "b" / "bench.md").read_text()
+    for r in rows:
+        if r["knob"] == "speed":
+            assert f"{r['steps_per_second']:,.0f}" in md
+    compiled_parts = [r["setting"][len("compiled part: "):] for r in rows if r["setting"].startswith("compiled part: ")]
+    assert len(compiled_parts) == 5 and all(f"| {p} |" in md for p in compiled_parts)

@@ -37,3 +37,19 @@ def test_arc_length_parametrisation():
     np.testing.assert_allclose(cum, [0, 4, 8, 12, 16])
     np.testing.assert_allclose(point_at(S, cum, np.array([0.125, 0.5, 1.25])), [[2, 0], [4, 4], [4, 0]])
     np.testing.assert_allclose(turning_angles(S), 90)
+
+
+@pytest.mark.parametrize("closed", [True, False])
+def test_self_crossings_count_every_non_adjacent_pair_once(closed):
+    from sketchex.stroke import segments_cross
+
+    def brute(S):
+        B = np.roll(S, -1, 0) if closed else S[1:]
+        A, s = S[: len(B)], len(B)
+        return sum(bool(segments_cross(A[i], B[i], A[j], B[j])) for i in range(s) for j in range(i + 2, s) if not (closed and i == 0 and j == s - 1))
+
+    rng = np.random.default_rng(0)
+    for n in (2, 3, 4, 5, 7, 20):
+        for _ in range(10):
+            S = rng.random((n, 2))
+            assert self_crossings(S, closed) == self_crossings(S, closed, chunk=3) == brute(S)
