@@ -524,22 +524,25 @@ def sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitu
 
 
 @njit(cache=True, error_model="numpy")
-def _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat, max_iter, tol):
-    """Rotation factor of F (row-major scalars), returned row-major.
+def _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, qw, qx, qy, qz, max_iter, tol):
+    """Rotation factor of F (row-major scalars): returns its quaternion and the rotation,
+    row-major. Scalars in and out, so a call site that rarely takes this route pays nothing
+    for it.
 
     det F > 0 (the usual case): Higham's scaled Newton iteration
     ``X <- (zeta X + (zeta X)^-T) / 2``, quadratically convergent to the polar factor, at most
     ``max_iter`` steps. Otherwise (flat, collapsed or inverted) Mueller et al. 2016's
-    iteration warm-started from ``quat``, which always yields a proper rotation. ``quat`` is
-    refreshed from the result either way. Reference: ``rotations.polar_rotations``.
+    iteration warm-started from the quaternion ``q``, which always yields a proper rotation.
+    Reference: ``rotations.polar_rotations``.
     """
     det = f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
     nf = f00 * f00 + f01 * f01 + f02 * f02 + f10 * f10 + f11 * f11 + f12 * f12 + f20 * f20 + f21 * f21 + f22 * f22
     if not (det > 1e-9 * nf * np.sqrt(nf)):
         F = np.array([[f00, f01, f02], [f10, f11, f12], [f20, f21, f22]])
         R = np.empty((3, 3))
+        quat = np.array([qw, qx, qy, qz])
         extract_rotation(F, quat, R, max_iter, 1e-12)
-        return R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2]
+        return quat[0], quat[1], quat[2], quat[3], R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2]
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = f00, f01, f02, f10, f11, f12, f20, f21, f22
     for _ in range(max_iter):
         c00 = r11 * r22 - r12 * r21
@@ -569,30 +572,30 @@ def _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat, max_iter, t
     tr = r00 + r11 + r22
     if tr > 0:
         s = 0.5 / np.sqrt(tr + 1.0)
-        quat[0], quat[1], quat[2], quat[3] = 0.25 / s, (r21 - r12) * s, (r02 - r20) * s, (r10 - r01) * s
+        qw, qx, qy, qz = 0.25 / s, (r21 - r12) * s, (r02 - r20) * s, (r10 - r01) * s
     elif r00 > r11 and r00 > r22:
         s = 2.0 * np.sqrt(1.0 + r00 - r11 - r22)
-        quat[0], quat[1], quat[2], quat[3] = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
+        qw, qx, qy, qz = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
     elif r11 > r22:
         s = 2.0 * np.sqrt(1.0 + r11 - r00 - r22)
-        quat[0], quat[1], quat[2], quat[3] = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
+        qw, qx, qy, qz = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
     else:
         s = 2.0 * np.sqrt(1.0 + r22 - r00 - r11)
-        quat[0], quat[1], quat[2], quat[3] = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
-    return r00, r01, r02, r10, r11, r12, r20, r21, r22
+        qw, qx, qy, qz = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
+    return qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat, max_iter, tol):
+def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z, max_iter, tol):
     """Rotation of F (row-major scalars) by Newton's method on SO(3), warm-started from the
-    unit quaternion ``quat`` (last step's rotation; updated in place).
+    unit quaternion ``(w, x, y, z)`` (last step's rotation).
 
     Maximises tr(R^T F): with M = R^T F, gradient g = (M32 - M23, M13 - M31, M21 - M12) and
     Hessian H = tr(M) I - sym(M), the step w = H^-1 g converges quadratically (two or three
     steps from a warm start). Where H is not positive definite (far from the optimum, or an
-    inverted cluster) it returns None-equivalent flag False so the caller can fall back.
+    inverted cluster) it returns the flag False so the caller can fall back. Returns (ok,
+    quaternion, rotation row-major).
     """
-    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
     for _ in range(max_iter):
         r00 = 1 - 2 * (y * y + z * z)
         r01 = 2 * (x * y - w * z)
@@ -621,26 +624,26 @@ def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat, max_iter, t
         c02 = h01 * h12 - h02 * h11
         det = h00 * c00 + h01 * c01 + h02 * c02
         if not (h00 > 0 and c00 > 0 and det > 1e-12 * t * t * t):
-            return False, r00, r01, r02, r10, r11, r12, r20, r21, r22
+            return False, w, x, y, z, r00, r01, r02, r10, r11, r12, r20, r21, r22
         c11 = h00 * h22 - h02 * h02
         c12 = h01 * h02 - h00 * h12
         c22 = h00 * h11 - h01 * h01
-        o0 = (c00 * g0 + c01 * g1 + c02 * g2) / det
-        o1 = (c01 * g0 + c11 * g1 + c12 * g2) / det
-        o2 = (c02 * g0 + c12 * g1 + c22 * g2) / det
+        idet = 1.0 / det
+        o0 = (c00 * g0 + c01 * g1 + c02 * g2) * idet
+        o1 = (c01 * g0 + c11 * g1 + c12 * g2) * idet
+        o2 = (c02 * g0 + c12 * g1 + c22 * g2) * idet
         # q <- q * (1, o / 2), normalised: an exact rotation whatever the step
         hw, hx, hy, hz = 1.0, 0.5 * o0, 0.5 * o1, 0.5 * o2
         nw = w * hw - x * hx - y * hy - z * hz
         nx = w * hx + x * hw + y * hz - z * hy
         ny = w * hy - x * hz + y * hw + z * hx
         nz = w * hz + x * hy - y * hx + z * hw
-        nq = np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        w, x, y, z = nw / nq, nx / nq, ny / nq, nz / nq
+        inq = 1.0 / np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        w, x, y, z = nw * inq, nx * inq, ny * inq, nz * inq
         # quadratic convergence: after a step of size d the error is of order d^2
         if o0 * o0 + o1 * o1 + o2 * o2 < tol:
             break
-    quat[0], quat[1], quat[2], quat[3] = w, x, y, z
-    return True, 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y), 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x), 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    return True, w, x, y, z, 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y), 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x), 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -679,9 +682,11 @@ def _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch_out, rot_out,
     f20 = a20 * B[0, 0] + a21 * B[1, 0] + a22 * B[2, 0]
     f21 = a20 * B[0, 1] + a21 * B[1, 1] + a22 * B[2, 1]
     f22 = a20 * B[0, 2] + a21 * B[1, 2] + a22 * B[2, 2]
-    ok, r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat[c], max_iter, tol)
+    qw, qx, qy, qz = quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3]
+    ok, qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, qw, qx, qy, qz, max_iter, tol)
     if not ok:  # far from last step's rotation, or inverted: the robust route
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, quat[c], max_iter, tol)
+        qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, qw, qx, qy, qz, max_iter, tol)
+    quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3] = qw, qx, qy, qz
     R = rot_out[c]
     R[0, 0], R[0, 1], R[0, 2] = r00, r01, r02
     R[1, 0], R[1, 1], R[1, 2] = r10, r11, r12
