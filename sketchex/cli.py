@@ -172,11 +172,11 @@ def sweep(
 
 @app.command()
 def bench(
-    out: Path = typer.Option(DEFAULT_OUT / "bench", "--out", "-o", help="folder for bench.csv, bench.json, PNG plots and bench.rrd"),
-    quick: bool = typer.Option(False, "--quick", help="a few minutes: smaller meshes, fewer settings (for CI)"),
+    out: Path = typer.Option(DEFAULT_OUT / "bench", "--out", "-o", help="folder for bench.csv, bench.json, bench.md (the README tables), PNG plots and bench.rrd"),
+    quick: bool = typer.Option(False, "--quick", help="about half a minute: smaller meshes, fewer settings, no cold-compile measurement"),
     koyama_box: Path = typer.Option(Path(__file__).resolve().parents[2] / "shared" / "data" / "koyama-box", "--koyama-box", help="folder with Koyama's box (box.ele, box_*.node)"),
 ):
-    """Measure run time against error (examples, simulation, caching) on this machine."""
+    """Measure run time against error (examples, simulation, caching) on this machine (about 80 s)."""
     from .bench import run_bench, write_bench
 
     rows = run_bench(quick=quick, log=typer.echo, box_dir=koyama_box if koyama_box.exists() else None)
