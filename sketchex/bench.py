@@ -378,24 +378,28 @@ def _n(x: float) -> str:
     return f"{x:,.0f}"
 
 
+def _table(intro: str | None, header: list[str], body: list[str]) -> list[str]:
+    """Markdown lines of one table (``body`` rows already formatted), with an intro line."""
+    return ([intro, ""] if intro else []) + ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + body + [""]
+
+
 def bench_markdown(rows: list[dict]) -> str:
     """The README's tables (method comparison, speed and accuracy) from benchmark rows."""
     by = lambda section, knob: [r for r in rows if r["section"] == section and r.get("knob") == knob]  # noqa: E731
     out = []
     meth = by("methods", "method")
     if meth:
-        out += ["| case | tets | paper: IoU / Hausdorff / folds / inverted | improved: IoU / Hausdorff / folds / inverted | improved, ms per stroke |", "|---|---|---|---|---|"]
+        cell = lambda r: f"{r['iou']:.3f} / {100 * r['hausdorff_rel']:.1f}% / {r['folds']} / {r['inverted_tets']}"  # noqa: E731
+        body = []
         for case in dict.fromkeys(r["case"] for r in meth):
-            a = next(r for r in meth if r["case"] == case and r["method"] == "paper")
-            b = next(r for r in meth if r["case"] == case and r["method"] == "improved")
-            cell = lambda r: f"{r['iou']:.3f} / {100 * r['hausdorff_rel']:.1f}% / {r['folds']} / {r['inverted_tets']}"  # noqa: E731
-            out.append(f"| {case} | {_n(a['tets'])} | {cell(a)} | {cell(b)} | {1000 * b['seconds']:.0f} |")
-        out.append("")
+            a, b = (next(r for r in meth if r["case"] == case and r["method"] == m) for m in ("paper", "improved"))
+            body.append(f"| {case} | {_n(a['tets'])} | {cell(a)} | {cell(b)} | {1000 * b['seconds']:.0f} |")
+        out += _table(None, ["case", "tets", "paper: IoU / Hausdorff / folds / inverted", "improved: IoU / Hausdorff / folds / inverted", "improved, ms per stroke"], body)
     res = by("examples", "resolution")
     if res:
-        out += ["**Example generation** (triangle stroke, front view, after the per-view preparation):", "",
-                "| mesh | method | ms per stroke | per-view + per-mesh preparation, s | IoU | inverted tets |", "|---|---|---|---|---|---|"]
-        out += [f"| sphere, {_n(r['tets'])} tets | {r['method']} | {1000 * r['seconds']:.1f} | {r['prepare_seconds']:.2f} | {r['iou']:.4f} | {r['inverted_tets']} |" for r in res]
+        out += _table("**Example generation** (triangle stroke, front view, after the per-view preparation):",
+                      ["mesh", "method", "ms per stroke", "per-view + per-mesh preparation, s", "IoU", "inverted tets"],
+                      [f"| sphere, {_n(r['tets'])} tets | {r['method']} | {1000 * r['seconds']:.1f} | {r['prepare_seconds']:.2f} | {r['iou']:.4f} | {r['inverted_tets']} |" for r in res])
         line = []
         g = by("examples", "growth")
         if g:
@@ -403,18 +407,19 @@ def bench_markdown(rows: list[dict]) -> str:
         base = by("examples", "baseline")
         if len(base) == 2:
             line.append(f"Baseline: a fresh view preparation per stroke costs {1000 * base[0]['seconds']:.0f} ms against {1000 * base[1]['seconds']:.0f} ms shared ({_n(base[0]['tets'])} tets).")
-        out += ["", " ".join(line), ""]
+        out += [" ".join(line), ""]
     speed = by("simulation", "speed")
     if speed:
-        out += ["**Simulation** (steps per second, dt = 1/300 s, a drop onto a floor; the compiled step advances 5 steps per call as a run does):", "",
-                "| mesh | compiled | numpy reference | Koyama's C++ |", "|---|---|---|---|"]
+        body = []
         for r in speed:
             if "compiled" not in r["setting"]:
                 continue
             name = r["setting"].rsplit(", compiled", 1)[0]
             ref = next((x for x in speed if x["setting"] == f"{name}, numpy reference"), None)
             peer = r.get("peer_steps_per_second")
-            out.append(f"| {name} | {_n(r['steps_per_second'])} | {_n(ref['steps_per_second']) if ref else ''} | {_n(peer) if peer else ''} |")
+            body.append(f"| {name} | {_n(r['steps_per_second'])} | {_n(ref['steps_per_second']) if ref else ''} | {_n(peer) if peer else ''} |")
+        out += _table("**Simulation** (steps per second, dt = 1/300 s, a drop onto a floor; the compiled step advances 5 steps per call as a run does):",
+                      ["mesh", "compiled", "numpy reference", "Koyama's C++"], body)
         line = []
         loop = by("simulation", "baseline")
         if loop:
@@ -424,25 +429,21 @@ def bench_markdown(rows: list[dict]) -> str:
         if g:
             per_ex = f", and by about {100 * (comp[max(comp)] / comp[0] - 1) / max(comp):.0f}% per example" if 0 in comp and max(comp) > 0 else ""
             line.append(f"Step time grows like vertices^{g[0]['exponent']:.2f}{per_ex}.")
-        out += ["", " ".join(line), ""]
+        out += [" ".join(line), ""]
     parts = by("simulation", "part")
     if parts:
         num = [r for r in parts if r["setting"].startswith("numpy part: ")]
         com = [r for r in parts if r["setting"].startswith("compiled part: ")]
-        out += ["Cost of each part of one step on the box with its four examples, microseconds (the compiled parts run serially here; the step runs clusters, goals and the velocity update on both cores):", "",
-                "| numpy reference part | us | compiled part | us |", "|---|---|---|---|"]
         us = lambda r: f"{1e6 * r['seconds']:.1f}" if r else ""  # noqa: E731
-        for i in range(max(len(num), len(com))):
-            a = num[i] if i < len(num) else None
-            b = com[i] if i < len(com) else None
-            out.append(f"| {a['setting'][12:] if a else ''} | {us(a)} | {b['setting'][15:] if b else ''} | {us(b)} |")
-        out.append("")
+        label = lambda r, k: r["setting"][k:] if r else ""  # noqa: E731
+        pairs = [(num[i] if i < len(num) else None, com[i] if i < len(com) else None) for i in range(max(len(num), len(com)))]
+        out += _table("Cost of each part of one step on the box with its four examples, microseconds (the compiled parts run serially here; the step runs clusters, goals and the velocity update on both cores):",
+                      ["numpy reference part", "us", "compiled part", "us"], [f"| {label(a, 12)} | {us(a)} | {label(b, 15)} | {us(b)} |" for a, b in pairs])
     dts = by("simulation", "dt")
     if dts:
-        out += ["Trajectory error against a run at dt = 1/3000 s (0.5 s of a drop with the bend example; `alpha` scaled with dt^2 so the material is the same):", "",
-                "| dt | steps/s | x real time | trajectory error (of the diagonal) | weight error |", "|---|---|---|---|---|"]
-        out += [f"| {r['setting'][5:]} | {_n(r['steps_per_second'])} | {r['sim_seconds_per_second']:.0f} | {100 * r['trajectory_error']:.2f}% | {r['weight_error']:.3f} |" for r in dts]
-        out.append("")
+        out += _table("Trajectory error against a run at dt = 1/3000 s (0.5 s of a drop with the bend example; `alpha` scaled with dt^2 so the material is the same):",
+                      ["dt", "steps/s", "x real time", "trajectory error (of the diagonal)", "weight error"],
+                      [f"| {r['setting'][5:]} | {_n(r['steps_per_second'])} | {r['sim_seconds_per_second']:.0f} | {100 * r['trajectory_error']:.2f}% | {r['weight_error']:.3f} |" for r in dts])
     polar = [r for r in by("simulation", "polar") if "difference_to_numpy" in r]
     if polar:
         out += [f"The compiled step's Newton polar decomposition differs from the numpy step's SVD by {polar[0]['difference_to_numpy']:.1e} (relative positions after 0.5 s).", ""]
