@@ -61,7 +61,8 @@ def bench_examples(quick: bool, log: Callable) -> list[dict]:
                          "seconds": sec, "prepare_seconds": prep, **{f"stage_{k}": v for k, v in e2.seconds.items()},
                          "iou": s["iou"], "hausdorff_rel": s["hausdorff_rel"], "inverted_tets": s["inverted_tets"], "folds": s["folds"],
                          "interior_residual": s["interior_residual"], "error": 1 - s["iou"]})
-            log(f"examples {method:8s} {m.m:7d} tets: {1000 * sec:8.1f} ms per stroke (prepare {prep:.2f} s), IoU {s['iou']:.4f}, inverted {s['inverted_tets']}")
+            stages = ", ".join(f"{k} {1000 * v:.2f}" for k, v in e2.seconds.items() if k != "total")
+            log(f"examples {method:8s} {m.m:7d} tets: {1000 * sec:8.1f} ms per stroke (prepare {prep:.2f} s), IoU {s['iou']:.4f}, inverted {s['inverted_tets']}; ms per stage: {stages}")
     # baseline: a fresh view preparation (projection, contours, factorization) for every stroke
     m = mesh_mod.sphere(5)
     opt = pipeline.Options()
@@ -400,6 +401,9 @@ def bench_markdown(rows: list[dict]) -> str:
         out += _table("**Example generation** (triangle stroke, front view, after the per-view preparation):",
                       ["mesh", "method", "ms per stroke", "per-view + per-mesh preparation, s", "IoU", "inverted tets"],
                       [f"| sphere, {_n(r['tets'])} tets | {r['method']} | {1000 * r['seconds']:.1f} | {r['prepare_seconds']:.2f} | {r['iou']:.4f} | {r['inverted_tets']} |" for r in res])
+        stages = [k[6:] for k in res[0] if k.startswith("stage_") and k != "stage_total"]
+        out += _table("Per stage, improved method (ms per stroke; the same runs):", ["mesh", *stages],
+                      [f"| sphere, {_n(r['tets'])} tets | " + " | ".join(f"{1000 * r['stage_' + k]:.2f}" for k in stages) + " |" for r in res if r["method"] == "improved"])
         line = []
         g = by("examples", "growth")
         if g:
