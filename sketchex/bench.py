@@ -187,7 +187,9 @@ def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[d
     if box_dir is not None and (box_dir / "box.ele").exists():
         box = mesh_mod.load_mesh(box_dir / "box.ele")
         shapes = [mesh_mod.load_points(box_dir / f"box_{k}.node", box.n) for k in ("bend", "twist", "shear", "shrink")]
-        cases += [("box 225, 4 examples", box, shapes, PEER["box 225, 4 examples"]), ("box 225, 1 example", box, shapes[:1], None), ("box 225, plain", box, [], PEER["box 225, plain"])]
+        more = [0.5 * (box.V + x) for x in shapes]  # four more: halfway to each example
+        cases += [("box 225, 4 examples", box, shapes, PEER["box 225, 4 examples"]), ("box 225, 1 example", box, shapes[:1], None), ("box 225, 2 examples", box, shapes[:2], None),
+                  ("box 225, 8 examples", box, shapes + more, None), ("box 225, plain", box, [], PEER["box 225, plain"])]
     sizes = [2000, 10000] if quick else [2000, 10000, 50000]
     peer_at = {2000: PEER["box 2,066, plain"], 10000: PEER["box 10,034, plain"]}
     for n in sizes:
@@ -217,6 +219,14 @@ def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[d
         k = np.polyfit(np.log([p[0] for p in pts]), np.log([p[1] for p in pts]), 1)[0]
         rows.append({"section": "simulation", "knob": "growth", "setting": "step time ~ vertices^k", "exponent": float(k)})
         log(f"simulation: step time grows like vertices^{k:.2f}")
+    # growth with examples (box, compiled): the exponent over 1..8 examples and the cost of one more
+    ex = sorted((r["examples"], r["seconds"]) for r in rows if r.get("knob") == "speed" and "compiled" in r["setting"] and r["setting"].startswith("box 225") and r["examples"] > 0)
+    if len(ex) >= 2:
+        k = np.polyfit(np.log([e[0] for e in ex]), np.log([e[1] for e in ex]), 1)[0]
+        slope, icpt = np.polyfit([e[0] for e in ex], [e[1] for e in ex], 1)
+        rows.append({"section": "simulation", "knob": "growth_examples", "setting": "step time ~ examples^k (box, 1 to 8 examples)", "exponent": float(k),
+                     "seconds_per_example": float(slope), "seconds_at_zero": float(icpt)})
+        log(f"simulation: step time grows like examples^{k:.2f} ({1e6 * slope:.1f} us per example on {1e6 * icpt:.1f} us)")
     return rows
 
 
@@ -428,11 +438,12 @@ def bench_markdown(rows: list[dict]) -> str:
         loop = by("simulation", "baseline")
         if loop:
             line.append(f"Baseline, a Python loop over clusters with one SVD each: {_n(loop[0]['steps_per_second'])} steps/s on the box.")
-        g = by("simulation", "growth")
-        comp = {r["examples"]: r["seconds"] for r in speed if "compiled" in r["setting"] and r.get("vertices") == speed[0].get("vertices")}
+        g, ge = by("simulation", "growth"), by("simulation", "growth_examples")
         if g:
-            per_ex = f", and by about {100 * (comp[max(comp)] / comp[0] - 1) / max(comp):.0f}% per example" if 0 in comp and max(comp) > 0 else ""
-            line.append(f"Step time grows like vertices^{g[0]['exponent']:.2f}{per_ex}.")
+            line.append(f"Step time grows like vertices^{g[0]['exponent']:.2f}.")
+        if ge:
+            e = ge[0]
+            line.append(f"With examples it grows like examples^{e['exponent']:.2f} (1 to 8 on the box: {1e6 * e['seconds_per_example']:.1f} us per example on {1e6 * e['seconds_at_zero']:.1f} us).")
         out += [" ".join(line), ""]
     parts = by("simulation", "part")
     if parts:

@@ -13,7 +13,7 @@ def test_bench_quick_writes_tables_plots_and_recording(tmp_path):
     rows = json.loads((tmp_path / "b" / "bench.json").read_text())
     knobs = {(r["section"], r["knob"]) for r in rows}
     assert {("examples", "resolution"), ("examples", "baseline"), ("examples", "growth"), ("examples", "spring_tol"), ("examples", "arap_iterations"),
-            ("simulation", "speed"), ("simulation", "peer"), ("simulation", "baseline"), ("simulation", "dt"), ("simulation", "part"), ("simulation", "polar"),
+            ("simulation", "speed"), ("simulation", "growth"), ("simulation", "growth_examples"), ("simulation", "peer"), ("simulation", "baseline"), ("simulation", "dt"), ("simulation", "part"), ("simulation", "polar"),
             ("cache", "views"), ("cache", "sweep")} <= knobs
     # accuracy figures are measured, and the default method keeps its structure on every resolution
     for row in rows:
