@@ -141,7 +141,9 @@ class Arap2D:
         self._L = Factor(L[self.free][:, self.free])
         self._Dt_free = D.T.tocsr()[self.free]
         self._Dt_free.sort_indices()
-        self._R = None  # rest triangles (f, 3, 2), on first refine
+        Dt = self._Dt_free
+        self._Dt_arrays = (Dt.indptr.astype(np.int64), Dt.indices.astype(np.int64), Dt.data)  # for kernels.arap2d_refine
+        self._R = np.ascontiguousarray(P[F])  # rest triangles (f, 3, 2)
 
     # ------------------------------------------------------------------ steps
     def _step1(self, Q: np.ndarray) -> np.ndarray:
@@ -226,13 +228,9 @@ class Arap2D:
         oriented = np.abs(self.rest_area) > self.eps_area
         sign = np.sign(self.rest_area)
         fixed_rhs = self._L_uq @ Qf[self.fixed_idx]
-        if self._R is None:
-            self._R = np.ascontiguousarray(self.P[self.F])
         R = self._R
         if compiled:
-            Dt = self._Dt_free
-            it = kernels.arap2d_refine(R, U, self.F, self.free, Dt.indptr.astype(np.int64), Dt.indices.astype(np.int64), Dt.data, np.ascontiguousarray(fixed_rhs),
-                                       *self._L.triangular(), oriented, sign, iterations, tol * size, FLIP_SHRINK)
+            it = kernels.arap2d_refine(R, U, self.F, self.free, *self._Dt_arrays, np.ascontiguousarray(fixed_rhs), *self._L.triangular(), oriented, sign, iterations, tol * size, FLIP_SHRINK)
         else:
             it = 0
             edge_t = np.empty((3 * len(self.F), 2))

@@ -526,13 +526,13 @@ def sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitu
 @njit(cache=True, error_model="numpy")
 def _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, qw, qx, qy, qz, max_iter, tol):
     """Rotation factor of F (row-major scalars): returns its quaternion and the rotation,
-    row-major. Scalars in and out, so a call site that rarely takes this route pays nothing
-    for it.
+    row-major. Scalars in and out: the caller passes no array view per cluster.
 
     det F > 0 (the usual case): Higham's scaled Newton iteration
     ``X <- (zeta X + (zeta X)^-T) / 2``, quadratically convergent to the polar factor, at most
     ``max_iter`` steps. Otherwise (flat, collapsed or inverted) Mueller et al. 2016's
-    iteration warm-started from the quaternion ``q``, which always yields a proper rotation.
+    iteration warm-started from the quaternion ``(qw, qx, qy, qz)``, which always yields a
+    proper rotation.
     Reference: ``rotations.polar_rotations``.
     """
     det = f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)

@@ -17,6 +17,7 @@ class Factor:
     def __init__(self, A: sp.spmatrix):
         A = sp.csc_matrix(A)
         self.shape = A.shape
+        self._tri = None  # triangular factors as arrays, on first use
         if A.shape[0] == 0:
             self._lu = None
             return
@@ -30,7 +31,7 @@ class Factor:
         """The factors as plain arrays for ``kernels.lu_solve``: ``(perm_r, perm_c, L.indptr,
         L.indices, L.data, U.indptr, U.indices, U.data, diag(U))`` with ``Pr A Pc = L U``
         (L unit lower, U upper, both CSC). Built on first use."""
-        if getattr(self, "_tri", None) is None:
+        if self._tri is None:
             lu = self._lu
             if lu is None:
                 z = np.zeros(0, np.int64)

@@ -12,16 +12,11 @@ class StrokeError(ValueError):
 
 
 def roll1(a: np.ndarray, step: int, axis: int = 0) -> np.ndarray:
-    """``np.roll(a, step, axis)`` for ``step`` = +1 or -1, at a fraction of its overhead (it is
-    called a few dozen times per stroke on arrays of a few dozen rows)."""
+    """``np.roll(a, step, axis)`` along one axis, at a fraction of its overhead (it is called a
+    few dozen times per stroke on arrays of a few dozen rows)."""
     a = np.asarray(a)
-    if a.shape[axis] == 0:
-        return a.copy()
-    head, tail = (slice(-1, None), slice(None, -1)) if step == 1 else (slice(1, None), slice(None, 1))
-    idx = [slice(None)] * a.ndim
-    first, second = list(idx), list(idx)
-    first[axis], second[axis] = head, tail
-    return np.concatenate([a[tuple(first)], a[tuple(second)]], axis=axis)
+    n = a.shape[axis]
+    return a.take((np.arange(n) - step) % n if n else np.arange(0), axis=axis)
 
 
 def polygon_area(S: np.ndarray) -> float:
