@@ -139,6 +139,7 @@ class Arap2D:
         L = (D.T @ D).tocsr()
         self._L_uq = L[self.free][:, self.fixed_idx].tocsr()
         self._L = Factor(L[self.free][:, self.free])
+        self._L.triangular()  # the compiled refine's solves read these: per-view work, done here
         self._Dt_free = D.T.tocsr()[self.free]
         self._Dt_free.sort_indices()
         Dt = self._Dt_free

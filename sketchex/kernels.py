@@ -882,11 +882,24 @@ def warm_up() -> float:
     U = Y[:3, :2].copy()
     arap2d_edge_targets(U[None].copy(), U, F, np.zeros((3, 2)))
     flip_safe_step(U, np.zeros_like(U), F, np.ones(1, np.bool_), 0.9)
-    from .simulation import Simulator
+    # the compiled ARAP refine and the L-BFGS untangling rounds, through the code that calls them
+    from .arap2d import Arap2D
     from .shape_matching import Params
+    from .simulation import Simulator
+    from .untangle import Untangler
+
+    P = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], float)
+    F = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
+    Arap2D(P, F, np.arange(4)).refine(P + [0.1, 0], P * 1.2, iterations=3)
+    bent = P.copy()
+    bent[4] = [1.5, 0.5]  # folds two triangles
+    Untangler(F, P).run(bent, np.arange(5) == 4)
 
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]], float)
     T = np.array([[0, 1, 2, 3], [1, 2, 3, 4]])
+    pushed = V.copy()
+    pushed[4] = [-1, -1, -1]  # inverts the second tet
+    Untangler(T, V).run(pushed, np.arange(5) == 4)
     for n in (0, 10**9):  # both builds of the step
         s = Simulator(V, T, [V * 1.1], Params(floor_height=-1.0))
         s._step_kernel = sm_step if n == 0 else sm_step_serial
