@@ -120,25 +120,40 @@ def untangle_energy_2d(Y, S, Rinv, vol, eps, theta, grad):
 
 
 @njit(cache=True)
-def _untangle_energy(Y, S, Rinv, vol, eps, theta, grad):
+def _untangle_energy(Y, S, Rinv, vol, eps, theta, grad, Sf, Rf, vf, scale, offset, P, g2):
+    """The elements' energy over ``Y`` plus, when ``Sf`` has rows, the screen triangles'
+    over ``P = offset + scale * Y[:, :2]`` (reference: ``untangle_with_screen``)."""
     if Y.shape[1] == 3:
-        return untangle_energy_3d(Y, S, Rinv, vol, eps, theta, grad)
-    return untangle_energy_2d(Y, S, Rinv, vol, eps, theta, grad)
+        E = untangle_energy_3d(Y, S, Rinv, vol, eps, theta, grad)
+    else:
+        E = untangle_energy_2d(Y, S, Rinv, vol, eps, theta, grad)
+    if Sf.shape[0] > 0:
+        for i in range(Y.shape[0]):
+            P[i, 0] = offset[i, 0] + scale[i, 0] * Y[i, 0]
+            P[i, 1] = offset[i, 1] + scale[i, 1] * Y[i, 1]
+        E += untangle_energy_2d(P, Sf, Rf, vf, eps, theta, g2)
+        for i in range(Y.shape[0]):
+            grad[i, 0] += scale[i, 0] * g2[i, 0]
+            grad[i, 1] += scale[i, 1] * g2[i, 1]
+    return E
 
 
 @njit(cache=True)
-def untangle_lbfgs(Y, S, Rinv, vol, rows, cols, eps, theta, max_iter, ftol, gtol):
-    """Minimise the untangling energy over the coordinates ``Y[rows[j], cols[j]]`` (in place)
-    by L-BFGS (8 pairs) with a backtracking Armijo line search; a compiled stand-in for
-    SciPy's L-BFGS-B on the small problems untangling poses, whose set-up costs more than
-    the solve. Stops like L-BFGS-B: relative decrease below ``ftol``, largest gradient entry
-    below ``gtol``, or ``max_iter`` iterations. Returns (energy, iterations)."""
+def untangle_lbfgs(Y, S, Rinv, vol, rows, cols, eps, theta, max_iter, ftol, gtol, Sf, Rf, vf, scale, offset):
+    """Minimise the untangling energy (with the screen term of ``_untangle_energy`` when
+    ``Sf`` has rows) over the coordinates ``Y[rows[j], cols[j]]`` (in place) by L-BFGS (8
+    pairs) with a backtracking Armijo line search; a compiled stand-in for SciPy's L-BFGS-B
+    on the small problems untangling poses, whose set-up costs more than the solve. Stops
+    like L-BFGS-B: relative decrease below ``ftol``, largest gradient entry below ``gtol``,
+    or ``max_iter`` iterations. Returns (energy, iterations)."""
     k = rows.shape[0]
     m = 8
     grad = np.zeros_like(Y)
+    P = np.zeros((Y.shape[0], 2))
+    g2 = np.zeros((Y.shape[0], 2))
     if k == 0:
-        return _untangle_energy(Y, S, Rinv, vol, eps, theta, grad), 0
-    f = _untangle_energy(Y, S, Rinv, vol, eps, theta, grad)
+        return _untangle_energy(Y, S, Rinv, vol, eps, theta, grad, Sf, Rf, vf, scale, offset, P, g2), 0
+    f = _untangle_energy(Y, S, Rinv, vol, eps, theta, grad, Sf, Rf, vf, scale, offset, P, g2)
     g = np.empty(k)
     for j in range(k):
         g[j] = grad[rows[j], cols[j]]
@@ -184,7 +199,7 @@ def untangle_lbfgs(Y, S, Rinv, vol, rows, cols, eps, theta, max_iter, ftol, gtol
             zn[:] = z + t * d
             for j in range(k):
                 Y[rows[j], cols[j]] = zn[j]
-            fn = _untangle_energy(Y, S, Rinv, vol, eps, theta, grad)
+            fn = _untangle_energy(Y, S, Rinv, vol, eps, theta, grad, Sf, Rf, vf, scale, offset, P, g2)
             if np.isfinite(fn) and fn <= f + 1e-4 * t * gd:
                 ok = True
                 break

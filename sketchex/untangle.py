@@ -100,6 +100,21 @@ def _scipy_round(energy):
     return solve
 
 
+def _compiled_round(place, rows: np.ndarray, cols: np.ndarray, S, Rinv, vol, theta: float, screen: tuple | None = None):
+    """One round as one compiled L-BFGS call over the coordinates ``(rows, cols)`` of the
+    placed positions; ``screen = (Sf, Rf, vf, scale, offset)`` adds the screen triangles."""
+    from . import kernels
+
+    Sf, Rf, vf, scale, offset = screen if screen is not None else (np.zeros((0, 3), np.int64), np.zeros((0, 2, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))
+
+    def solve(z, eps):
+        Y = place(z)
+        kernels.untangle_lbfgs(Y, S, Rinv, vol, rows, cols, eps, theta, LBFGS_MAX_ITER, LBFGS_FTOL, LBFGS_GTOL, Sf, Rf, vf, scale, offset)
+        return Y[rows, cols]
+
+    return solve
+
+
 def _minimise(solve, min_det, z: np.ndarray, max_rounds: int, min_rounds: int) -> tuple[np.ndarray, int]:
     """Rounds of ``solve(z, eps) -> z`` (a minimisation of the energy at ``eps``) with eps
     shrinking after each (Garanzha's schedule) until ``min_det(z) > 0`` (after at least
@@ -194,15 +209,8 @@ class Untangler:
         place = _placer(Y0, lf, sub)
 
         if compiled:  # the whole round in one compiled call
-            from . import kernels
-
             i, cols = np.nonzero(sub)  # free coordinates, in z's order
-            rows = lf[i]
-
-            def solve(z, eps):
-                Y = place(z)
-                kernels.untangle_lbfgs(Y, Sa, Ria, va, rows, cols, eps, theta, LBFGS_MAX_ITER, LBFGS_FTOL, LBFGS_GTOL)
-                return Y[rows, cols]
+            solve = _compiled_round(place, lf[i], cols, Sa, Ria, va, theta)
         else:
 
             def energy(z, eps):
@@ -225,13 +233,15 @@ def untangle(X: np.ndarray, S: np.ndarray, X_rest: np.ndarray, movable: np.ndarr
     return Untangler(S, X_rest, ignore).run(X, movable, **kw)
 
 
-def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: np.ndarray, screen_scale: np.ndarray, screen_offset: np.ndarray, theta: float = 1 / 128, max_rounds: int = 30) -> UntangleResult:
+def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: np.ndarray, screen_scale: np.ndarray, screen_offset: np.ndarray, theta: float = 1 / 128, max_rounds: int = 30,
+                         compiled: bool = True) -> UntangleResult:
     """Untangle tets in view coordinates while keeping the projected surface triangles unfolded.
 
     The energy is the tets' (over view positions ``Xv``) plus the surface triangles' (over
     screen positions ``P = screen_offset + screen_scale * Xv[:, :2]``, the projection at each
     vertex's fixed depth), so a surface vertex sliding in its depth plane can neither invert
-    a tet nor cross the outline. ``dof (n, 3)``: free coordinates.
+    a tet nor cross the outline. ``dof (n, 3)``: free coordinates. ``compiled``: each round
+    one compiled L-BFGS call; False: SciPy's L-BFGS-B on the same energy (the reference).
     """
     from . import kernels
 
@@ -275,6 +285,11 @@ def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: 
         d2 = _det(_edges(P, Sf)) * tris.rest_sign[act_f] / tris.rest_measure[act_f]
         return float(min(d3.min(), d2.min() if len(d2) else np.inf))
 
-    z, rounds = _minimise(_scipy_round(energy), min_det, X[fidx][sub], max_rounds, 2)
+    if compiled:
+        i, cols = np.nonzero(sub)
+        solve = _compiled_round(place, lf[i], cols, St, Rt, vt, theta, (Sf, Rf, vf, np.ascontiguousarray(scale), np.ascontiguousarray(offset)))
+    else:
+        solve = _scipy_round(energy)
+    z, rounds = _minimise(solve, min_det, X[fidx][sub], max_rounds, 2)
     X[verts] = place(z)
     return UntangleResult(X, int(bad_t.sum()), int(tets.inverted(X).sum()), rounds, len(fidx))

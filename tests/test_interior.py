@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from sketchex import mesh
+from sketchex.contour import signed_areas_2d
 from sketchex.interior import MassSpring, TetArap
 from sketchex.rotations import polar_rotations
 from sketchex.untangle import untangle
@@ -103,11 +104,31 @@ def test_untangle_compiled_and_reference_minimisers_agree(compiled):
         Yz[rows, cols] = z
         return _energy(Yz, ut.S, ut.Rinv, ut.vol, 1e-2, 1 / 128, g), g[rows, cols]
 
+    no_screen = (np.zeros((0, 3), np.int64), np.zeros((0, 2, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))
     ref = minimize(energy, X[rows, cols], jac=True, method="L-BFGS-B", options={"maxiter": 2000, "gtol": 1e-10})
-    E, its = kernels.untangle_lbfgs(Y, ut.S, ut.Rinv, ut.vol, rows, cols, 1e-2, 1 / 128, 2000, 1e-15, 1e-10)
+    E, its = kernels.untangle_lbfgs(Y, ut.S, ut.Rinv, ut.vol, rows, cols, 1e-2, 1 / 128, 2000, 1e-15, 1e-10, *no_screen)
     assert its > 5
     np.testing.assert_allclose(E, ref.fun, rtol=1e-6)
     np.testing.assert_array_equal(Y[~dof], X[~dof])
+    # with the screen term (surface triangles over P = offset + scale * Y[:, :2]), as untangle_with_screen
+    tris = Untangler(m.F, m.V[:, :2], ignore=np.abs(signed_areas_2d(m.V[:, :2], m.F)) < 1e-9)
+    rng = np.random.default_rng(5)
+    scale, offset = rng.uniform(0.5, 2, (m.n, 2)), rng.normal(size=(m.n, 2))
+    g2 = np.zeros((m.n, 2))
+
+    def energy_screen(z):
+        Yz = X.copy()
+        Yz[rows, cols] = z
+        E = _energy(Yz, ut.S, ut.Rinv, ut.vol, 1e-2, 1 / 128, g) + _energy(offset + scale * Yz[:, :2], tris.S, tris.Rinv, tris.vol, 1e-2, 1 / 128, g2)
+        G = g.copy()
+        G[:, :2] += scale * g2
+        return E, G[rows, cols]
+
+    ref = minimize(energy_screen, X[rows, cols], jac=True, method="L-BFGS-B", options={"maxiter": 2000, "gtol": 1e-10})
+    Y = X.copy()
+    E, its = kernels.untangle_lbfgs(Y, ut.S, ut.Rinv, ut.vol, rows, cols, 1e-2, 1 / 128, 2000, 1e-15, 1e-10, tris.S, tris.Rinv, tris.vol, scale, offset)
+    assert its > 5
+    np.testing.assert_allclose(E, ref.fun, rtol=1e-6)
 
 
 @pytest.mark.parametrize("d", [2, 3])
