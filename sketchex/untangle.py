@@ -23,6 +23,7 @@ from .mesh import triple_products
 LBFGS_MAX_ITER = 300  # per round
 LBFGS_GTOL = 1e-10  # largest gradient entry
 LBFGS_FTOL = 1e7 * np.finfo(float).eps  # relative decrease (L-BFGS-B's default factr)
+STALL_ROUNDS = 3  # rounds without progress after which an untangling run is stuck
 
 
 @dataclass(frozen=True)
@@ -118,8 +119,12 @@ def _compiled_round(place, rows: np.ndarray, cols: np.ndarray, S, Rinv, vol, the
 def _minimise(solve, min_det, z: np.ndarray, max_rounds: int, min_rounds: int) -> tuple[np.ndarray, int]:
     """Rounds of ``solve(z, eps) -> z`` (a minimisation of the energy at ``eps``) with eps
     shrinking after each (Garanzha's schedule) until ``min_det(z) > 0`` (after at least
-    ``min_rounds``); at most ``max_rounds``."""
+    ``min_rounds``); at most ``max_rounds``. A run that has never untangled and whose
+    smallest determinant stops rising for ``STALL_ROUNDS`` rounds is stuck (elements held by
+    vertices that may not move): it stops, so the caller can free more."""
     Dm = min_det(z)
+    best = Dm
+    stalled = 0
     eps = max(1e-3, 2 * abs(min(Dm, 0.0)))
     rounds = 0
     for rounds in range(1, max_rounds + 1):
@@ -129,6 +134,11 @@ def _minimise(solve, min_det, z: np.ndarray, max_rounds: int, min_rounds: int) -
         Dm = min_det(z)
         if Dm > 0 and rounds >= min_rounds:
             break
+        if best <= 0:
+            stalled = 0 if Dm > best + 1e-6 * abs(best) else stalled + 1
+            best = max(best, Dm)
+            if stalled >= STALL_ROUNDS:
+                break
         eps = max(1e-12, 0.25 * (Dm + np.sqrt(eps * eps + Dm * Dm))) if Dm < 0 else eps * 0.5
     return z, rounds
 

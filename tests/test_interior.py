@@ -159,3 +159,21 @@ def test_untangle_kernel_matches_numpy_reference(d):
         Ym[i, j] -= h
         num = (_energy(Yp, S, Rinv, vol, 1e-1, 1 / 128, np.zeros_like(Y)) - _energy(Ym, S, Rinv, vol, 1e-1, 1 / 128, np.zeros_like(Y))) / (2 * h)
         assert num == pytest.approx(g[i, j], rel=1e-4, abs=1e-6 * abs(E0))
+
+
+def test_stuck_untangling_stops_early():
+    """A tet that only a forbidden move could mend (its free vertex may slide along x only,
+    and it is inverted through z): the run reports it still inverted after a few rounds
+    instead of spending all of them."""
+    from sketchex.untangle import STALL_ROUNDS, Untangler
+
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.2, 0.2, 1.0]])
+    T = np.array([[0, 1, 2, 3]])
+    X = V.copy()
+    X[3, 2] = -1.0  # through the base plane
+    dof = np.zeros((4, 3), bool)
+    dof[3, 0] = True
+    r = Untangler(T, V).run(X, dof, max_rounds=30)
+    assert r.before == 1 and r.after == 1
+    assert r.rounds <= STALL_ROUNDS + 3
+    np.testing.assert_array_equal(r.X[:, 1:], X[:, 1:])
