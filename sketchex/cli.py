@@ -176,7 +176,7 @@ def bench(
     quick: bool = typer.Option(False, "--quick", help="about half a minute: smaller meshes, fewer settings, no cold-compile measurement"),
     koyama_box: Path = typer.Option(Path(__file__).resolve().parents[2] / "shared" / "data" / "koyama-box", "--koyama-box", help="folder with Koyama's box (box.ele, box_*.node)"),
 ):
-    """Measure run time against error (examples, simulation, caching) on this machine (about 80 s)."""
+    """Measure run time against error (examples, simulation, caching) on this machine (about 90 s)."""
     from .bench import run_bench, write_bench
 
     rows = run_bench(quick=quick, log=typer.echo, box_dir=koyama_box if koyama_box.exists() else None)
