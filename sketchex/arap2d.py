@@ -145,6 +145,7 @@ class Arap2D:
         Dt = self._Dt_free
         self._Dt_arrays = (Dt.indptr.astype(np.int64), Dt.indices.astype(np.int64), Dt.data)  # for kernels.arap2d_refine
         self._R = np.ascontiguousarray(P[F])  # rest triangles (f, 3, 2)
+        self._oriented = np.abs(self.rest_area) > self.eps_area  # triangles refine keeps oriented
 
     # ------------------------------------------------------------------ steps
     def _step1(self, Q: np.ndarray) -> np.ndarray:
@@ -226,8 +227,7 @@ class Arap2D:
         U = np.asarray(U0, float).copy()
         U[self.fixed_idx] = Qf[self.fixed_idx]
         size = max(float(np.linalg.norm(self.P.max(0) - self.P.min(0))), 1e-300)
-        oriented = np.abs(self.rest_area) > self.eps_area
-        sign = np.sign(self.rest_area)
+        oriented, sign = self._oriented, np.sign(self.rest_area)
         fixed_rhs = self._L_uq @ Qf[self.fixed_idx]
         R = self._R
         if compiled:

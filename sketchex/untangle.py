@@ -215,13 +215,13 @@ class Untangler:
         Y0 = X[verts].copy()
         lf = local[fidx]
         sub = dof[fidx]  # free coordinates of the free vertices
-        grad = np.zeros_like(Y0)
         place = _placer(Y0, lf, sub)
 
         if compiled:  # the whole round in one compiled call
             i, cols = np.nonzero(sub)  # free coordinates, in z's order
             solve = _compiled_round(place, lf[i], cols, Sa, Ria, va, theta)
         else:
+            grad = np.zeros_like(Y0)
 
             def energy(z, eps):
                 E = _energy(place(z), Sa, Ria, va, eps, theta, grad)
