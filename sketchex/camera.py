@@ -92,8 +92,11 @@ class Camera:
         return np.asarray(Xv, float) @ self.rotation + np.asarray(self.eye, float)
 
     # --------------------------------------------------------------- projection
-    def project(self, X: np.ndarray, check: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    def project(self, X: np.ndarray, check: bool | np.ndarray = True) -> tuple[np.ndarray, np.ndarray]:
         """Project world points to window coordinates.
+
+        ``check``: raise :class:`CameraError` if a point is at or behind a perspective camera's
+        eye (an ``(n,) bool`` mask: only those points are checked).
 
         Returns
         -------
@@ -104,8 +107,9 @@ class Camera:
         depth = -Xv[:, 2]
         if self.projection == "perspective":
             near = NEAR_REL * np.linalg.norm(np.subtract(self.target, self.eye))
-            if check and np.any(depth <= near):
-                raise CameraError(f"{int(np.sum(depth <= near))} mesh vertices are at or behind the perspective camera's eye")
+            behind = (depth <= near) & (np.asarray(check, bool) if not isinstance(check, bool) else check)
+            if np.any(behind):
+                raise CameraError(f"{int(np.sum(behind))} mesh vertices are at or behind the perspective camera's eye")
             scale = 1.0 / (np.maximum(depth, near) * self._half_extent)
         else:
             scale = np.full(len(Xv), 1.0 / self._half_extent)

@@ -134,12 +134,60 @@ def boundary_faces(T: np.ndarray) -> np.ndarray:
     return faces[counts[inverse.ravel()] == 1]
 
 
+def non_manifold(T: np.ndarray) -> tuple[int, int, int]:
+    """``(faces, edges, vertices)`` that make the tet mesh ``T`` non-manifold: faces shared by
+    more than two tets, and edges and vertices of the boundary surface where it is not a
+    surface (an edge with other than two boundary faces, a vertex whose boundary faces form
+    more than one fan: two pieces touching at an edge or at a point)."""
+    faces, edges, vertices = _non_manifold(T)
+    return faces, len(edges), len(vertices)
+
+
+def _non_manifold(T: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """Faces shared by more than two tets (a count), non-manifold surface edges ``(e, 2)``
+    and vertices ``(v,)`` (see :func:`non_manifold`)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    key = np.sort(T[:, TET_FACES].reshape(-1, 3), axis=1)
+    _, counts = np.unique(key, axis=0, return_counts=True)
+    faces = int(np.sum(counts > 2))
+    F = np.sort(boundary_faces(T), axis=1)
+    if len(F) == 0:
+        return faces, np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [0, 2]]])
+    fid = np.tile(np.arange(len(F)), 3)
+    uniq, inv, ecount = np.unique(E, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    # corners (face, vertex) joined across each edge shared by exactly two faces; a manifold
+    # vertex has all its corners in one component
+    order = np.argsort(inv, kind="stable")
+    pair = ecount[inv[order]] == 2
+    first, second = order[pair][0::2], order[pair][1::2]
+    nc = 3 * len(F)
+    cid = np.arange(nc).reshape(3, -1).T  # corner id of (face f, position k): k * len(F) + f
+
+    def corner_of(h, end):
+        f = fid[h]
+        k = np.argmax(F[f] == E[h, end][:, None], axis=1)
+        return cid[f, k]
+
+    a0, a1, b0, b1 = corner_of(first, 0), corner_of(second, 0), corner_of(first, 1), corner_of(second, 1)
+    A = sp.coo_matrix((np.ones(2 * len(a0)), (np.concatenate([a0, b0]), np.concatenate([a1, b1]))), shape=(nc, nc))
+    _, comp = connected_components(A, directed=False)
+    vert = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])  # the vertex of each corner id
+    pairs = np.unique(np.column_stack([vert, comp]), axis=0)
+    fans = np.bincount(pairs[:, 0])
+    return faces, uniq[ecount != 2], np.flatnonzero(fans > 1)
+
+
 def make_mesh(V, T, source: str = "") -> TetMesh:
     """Validate ``V``, ``T`` and return a positively oriented :class:`TetMesh`.
 
     Raises :class:`MeshError` on non-finite coordinates, bad shapes, out-of-range indices,
-    repeated vertices in a tet, or degenerate (zero-volume) tets. Negatively oriented tets
-    are flipped and counted in ``reoriented``.
+    repeated vertices in a tet, the same tet listed twice, degenerate (zero-volume) tets, or a
+    non-manifold mesh (:func:`non_manifold`). Negatively oriented tets are flipped and
+    counted in ``reoriented``. Vertices no tet uses are kept (and carried unchanged).
     """
     where = f"{source}: " if source else ""
     V = np.asarray(V, dtype=np.float64)
@@ -163,6 +211,10 @@ def make_mesh(V, T, source: str = "") -> TetMesh:
     if rep.any():
         i = int(np.flatnonzero(rep)[0])
         raise MeshError(f"{where}{rep.sum()} tets repeat a vertex (first: tet {i} = {T[i].tolist()})")
+    _, first, count = np.unique(s, axis=0, return_index=True, return_counts=True)
+    if (count > 1).any():
+        i = int(first[np.argmax(count > 1)])
+        raise MeshError(f"{where}{int(np.sum(count - 1))} tets are listed more than once (first: tet {i} = {T[i].tolist()})")
     vol = signed_volumes(V, T)
     scale = float(np.linalg.norm(V.max(0) - V.min(0)))
     degenerate = np.abs(vol) <= DEGENERATE_TET_REL_VOLUME * max(scale, 1e-300) ** 3
@@ -173,6 +225,11 @@ def make_mesh(V, T, source: str = "") -> TetMesh:
     if neg.any():
         T = T.copy()
         T[neg] = T[neg][:, [0, 1, 3, 2]]
+    nf, ne, nv = non_manifold(T)
+    if nf or ne or nv:
+        what = ", ".join(f"{k} {w}" for k, w in ((nf, "faces shared by more than two tets"), (ne, "surface edges not shared by exactly two surface triangles"),
+                                                  (nv, "vertices where pieces touch at a point")) if k)
+        raise MeshError(f"{where}the mesh is not manifold ({what})")
         log.info("%sre-oriented %d negatively oriented tets", where, neg.sum())
     return TetMesh(V=V, T=T, reoriented=int(neg.sum()), source=source)
 
@@ -335,4 +392,97 @@ def peanut(resolution: int = 3, waist: float = 0.45) -> TetMesh:
     return make_mesh(V, base.T, source=f"peanut(resolution={resolution})")
 
 
-PRIMITIVES = {"sphere": sphere, "box": box, "torus": torus, "peanut": peanut}
+# The creature: (centre, radii) of fused ellipsoids -- a body, a head in front of it (+z,
+# toward the default front camera), four legs, two ears and a tail.
+CREATURE_PARTS = (
+    ((0.0, 0.0, 0.0), (0.85, 0.42, 0.42)),  # body
+    ((0.0, 0.30, 0.62), (0.30, 0.28, 0.28)),  # head, in front of the body
+    ((-0.17, 0.58, 0.66), (0.07, 0.16, 0.07)),  # ears
+    ((0.17, 0.58, 0.66), (0.07, 0.16, 0.07)),
+    ((-0.55, -0.48, 0.22), (0.11, 0.30, 0.11)),  # legs
+    ((0.55, -0.48, 0.22), (0.11, 0.30, 0.11)),
+    ((-0.55, -0.48, -0.22), (0.11, 0.30, 0.11)),
+    ((0.55, -0.48, -0.22), (0.11, 0.30, 0.11)),
+    ((0.95, 0.12, 0.0), (0.28, 0.06, 0.06)),  # tail
+)
+
+
+def _creature_field(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed field of the fused ellipsoids (negative inside; the union is their minimum)
+    and its gradient, ``(n,)`` and ``(n, 3)``."""
+    best = np.full(len(X), np.inf)
+    grad = np.zeros_like(X)
+    for c, r in CREATURE_PARTS:
+        r = np.asarray(r)
+        q = (X - np.asarray(c)) / r
+        rho = np.linalg.norm(q, axis=1)
+        f = (rho - 1.0) * r.min()  # about a distance near the surface
+        g = q / np.maximum(rho, 1e-12)[:, None] / r * r.min()
+        take = f < best
+        best[take], grad[take] = f[take], g[take]
+    return best, grad
+
+
+def creature(resolution: int = 24) -> TetMesh:
+    """A self-occluding creature of fused ellipsoids (:data:`CREATURE_PARTS`): seen from the
+    front its head is in front of its body, its ears and legs stick out of the outline.
+
+    Built on the box primitive's lattice (``resolution`` cubes across the longest side): the cubes whose
+    centre is inside are kept (and the cubes around any point where two of them would touch
+    only at an edge or a corner, so that the surface is manifold), then the surface vertices
+    are moved onto the implicit surface by Newton steps, each halved where a tet would turn.
+    """
+    if resolution < 8:
+        raise MeshError(f"creature resolution must be >= 8, got {resolution}")
+    lo, hi = np.array([-1.05, -0.82, -0.45]), np.array([1.25, 0.78, 0.92])
+    h = float((hi - lo).max()) / resolution
+    nx, ny, nz = (int(np.ceil(e / h)) for e in hi - lo)
+    idx, T_all = _kuhn_grid(nx, ny, nz)  # tet t belongs to cube t % (nx ny nz)
+    g = np.stack(np.meshgrid(*(lo[k] + h * np.arange(n + 1) for k, n in enumerate((nx, ny, nz))), indexing="ij"), -1)
+    P = g.reshape(-1, 3)
+    ncube = nx * ny * nz
+    centres = P[T_all[:ncube * 6]].mean(axis=1).reshape(6, ncube, 3).mean(axis=0)
+    occupied = _creature_field(centres)[0] < 0
+    cube_of = np.tile(np.arange(ncube), 6)
+    for _ in range(20):  # fill around where pieces touch until the surface is manifold
+        T = T_all[occupied[cube_of]]
+        _, edges, verts = _non_manifold(T)
+        bad = np.union1d(edges.ravel(), verts)
+        if len(bad) == 0:
+            break
+        vi, vj, vk = np.unravel_index(bad, (nx + 1, ny + 1, nz + 1))
+        for di in (-1, 0):
+            for dj in (-1, 0):
+                for dk in (-1, 0):
+                    a, b, c = vi + di, vj + dj, vk + dk
+                    ok = (a >= 0) & (a < nx) & (b >= 0) & (b < ny) & (c >= 0) & (c < nz)
+                    occupied[np.ravel_multi_index((a[ok], b[ok], c[ok]), (nx, ny, nz))] = True
+    else:
+        raise MeshError("creature: could not make the lattice surface manifold")
+    used = np.unique(T)
+    remap = np.full(len(P), -1)
+    remap[used] = np.arange(len(used))
+    P, T = P[used], remap[T]
+    neg = signed_volumes(P, T) < 0
+    T[neg] = T[neg][:, [0, 1, 3, 2]]
+    surface = np.unique(boundary_faces(T))
+    for _ in range(8):  # Newton steps onto f = 0, halved per vertex where a tet would turn
+        f, gr = _creature_field(P[surface])
+        step = -(f / np.maximum(np.einsum("ij,ij->i", gr, gr), 1e-12))[:, None] * gr
+        step = np.clip(step, -0.5 * h, 0.5 * h)
+        for _ in range(8):
+            Q = P.copy()
+            Q[surface] += step
+            bad = signed_volumes(Q, T) <= 0.05 * h**3 / 6
+            if not bad.any():
+                break
+            step[np.isin(surface, T[bad])] *= 0.5
+        else:
+            step[np.isin(surface, T[bad])] = 0.0
+            Q = P.copy()
+            Q[surface] += step
+        P = Q
+    return make_mesh(P, T, source=f"creature(resolution={resolution})")
+
+
+PRIMITIVES = {"sphere": sphere, "box": box, "torus": torus, "peanut": peanut, "creature": creature}

@@ -38,6 +38,12 @@ def test_negative_tets_are_reoriented_and_reported():
         (np.eye(4, 3), np.array([[0, 1, 2, 7]]), "out of range"),
         (np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0]], float), np.array([[0, 1, 2, 3]]), "degenerate"),
         (np.eye(4, 3), np.array([[0, 1, 1, 2]]), "repeat a vertex"),
+        (np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float), np.array([[0, 1, 2, 3], [1, 0, 2, 3]]), "listed more than once"),
+        # two tets touching along an edge only, and at a vertex only
+        (np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0, -1, 0], [0, 0, -1]], float), np.array([[0, 1, 2, 3], [0, 1, 4, 5]]), "not manifold"),
+        (np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [-1, 0, 0], [0, -1, 0], [0, 0, -1]], float), np.array([[0, 1, 2, 3], [0, 4, 5, 6]]), "pieces touch at a point"),
+        # three tets on one face
+        (np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.2, 0.2, 1], [0.2, 0.2, -1], [0.3, 0.3, 2]], float), np.array([[0, 1, 2, 3], [0, 1, 2, 4], [0, 1, 2, 5]]), "shared by more than two tets"),
     ],
 )
 def test_bad_meshes_are_rejected(V, T, msg):
@@ -56,7 +62,7 @@ def _check_closed_outward(m):
     np.testing.assert_allclose(enclosed, mesh.signed_volumes(m.V, m.T).sum(), rtol=1e-10)
 
 
-@pytest.mark.parametrize("make", [lambda: mesh.sphere(1), lambda: mesh.sphere(3), lambda: mesh.box(cells=(3, 2, 4)), lambda: mesh.torus(), lambda: mesh.peanut(2)])
+@pytest.mark.parametrize("make", [lambda: mesh.sphere(1), lambda: mesh.sphere(3), lambda: mesh.box(cells=(3, 2, 4)), lambda: mesh.torus(), lambda: mesh.peanut(2), lambda: mesh.creature(16)])
 def test_primitives_are_valid_closed_meshes(make):
     m = make()
     assert (mesh.signed_volumes(m.V, m.T) > 0).all()
@@ -107,3 +113,21 @@ def test_spot_meshes(shared):
     assert m.n == 7392 and len(m.interior_vertices) > 0
     c = mesh.load_mesh(shared / "spot" / "spot_coarse.vtu")
     assert len(c.interior_vertices) == 0
+
+
+def test_creature_is_a_valid_creature():
+    m = mesh.creature(24)
+    assert mesh.non_manifold(m.T) == (0, 0, 0)
+    assert len(m.interior_vertices) > 100 and m.reoriented == 0
+    # its surface lies on the fused ellipsoids (to the lattice's resolution)
+    f, _ = mesh._creature_field(m.V[m.surface_vertices])
+    h = 2.3 / 24  # the lattice spacing
+    assert np.quantile(np.abs(f), 0.9) < 0.05 * h and np.abs(f).max() < 1.5 * h
+    # parts stick out: legs below the body, a head in front of it, ears above the head
+    assert m.V[:, 1].min() < -0.7 and m.V[:, 2].max() > 0.85 and m.V[:, 1].max() > 0.7
+
+
+def test_unused_vertices_are_kept():
+    V, T = one_tet()
+    m = mesh.make_mesh(np.vstack([V, [[9.0, 9.0, 9.0]]]), T)
+    assert m.n == 5 and len(m.interior_vertices) == 0 and 4 not in m.surface_vertices
