@@ -118,13 +118,14 @@ def _circ(x: np.ndarray) -> np.ndarray:
     return (x + 0.5) % 1.0 - 0.5
 
 
-def _pin_corners(tau: np.ndarray, tc: np.ndarray, affinity: np.ndarray | None = None) -> np.ndarray:
+def _pin_corners(tau: np.ndarray, tc: np.ndarray, affinity: np.ndarray | None = None, allowed: np.ndarray | None = None) -> np.ndarray:
     """Assign each corner param ``tc (q,)`` (sorted, in [0,1)) to a distinct contour point so
     that the cyclic order is kept and ``sum (tau_p - tc_j)^2`` (circular) is minimal.
 
     Dynamic programming over the loop cut in the largest gap between corners.
     ``affinity (q, k)``, if given, is subtracted from the cost (corners of the contour that
-    turn the same way as a stroke corner attract it).
+    turn the same way as a stroke corner attract it); ``allowed (k,) bool``, if given, are
+    the only points a corner may take.
     """
     k, q = len(tau), len(tc)
     gaps = np.diff(np.concatenate([tc, [tc[0] + 1]]))
@@ -138,6 +139,8 @@ def _pin_corners(tau: np.ndarray, tc: np.ndarray, affinity: np.ndarray | None = 
     cost = _circ(taus[None, :] - tcr[:, None]) ** 2  # (q, k)
     if affinity is not None:  # (q, k) bonus for a stroke corner landing on a like contour corner
         cost = cost - affinity[cidx][:, order]
+    if allowed is not None and allowed.sum() >= q:
+        cost = np.where(allowed[order][None, :], cost, np.inf)
     D = np.full((q, k), np.inf)
     arg = np.zeros((q, k), np.int64)
     D[0] = cost[0]
@@ -158,7 +161,47 @@ def _pin_corners(tau: np.ndarray, tc: np.ndarray, affinity: np.ndarray | None = 
     return pinned
 
 
-def fit_contour_along_stroke(C: np.ndarray, S: np.ndarray, corner_deg: float = CORNER_ANGLE_DEG, offsets: int = 96) -> AlongStroke:
+def _snap(C: np.ndarray, S: np.ndarray, cum: np.ndarray, params: np.ndarray, pinned: np.ndarray, reach: float) -> np.ndarray:
+    """Arc-length fractions moved toward each contour point's nearest stroke point, fully for
+    points on the stroke and not at all for points ``reach`` or farther from it; the order is
+    kept (each gap at least a fifth of what arc length gave it) and pinned corners stay."""
+    k = len(C)
+    near = np.empty(k)
+    dist = np.empty(k)
+    A, D = S, roll1(S, -1) - S
+    L = np.einsum("ij,ij->i", D, D)
+    for s0 in range(0, k, 2048):
+        Q = C[s0 : s0 + 2048]
+        t = np.clip(np.einsum("ksj,sj->ks", Q[:, None, :] - A[None], D) / np.maximum(L, 1e-300), 0, 1)
+        d = np.linalg.norm(A[None] + t[..., None] * D[None] - Q[:, None, :], axis=2)
+        j = np.argmin(d, axis=1)
+        r = np.arange(len(Q))
+        dist[s0 : s0 + 2048] = d[r, j]
+        near[s0 : s0 + 2048] = (cum[j] + t[r, j] * np.sqrt(L[j])) / cum[-1]
+    w = np.clip(1.0 - dist / max(reach, 1e-300), 0.0, 1.0)
+    w[pinned[pinned >= 0]] = 0.0
+    shift = _circ(near - params)
+    w[np.abs(shift) > 0.1] = 0.0  # a nearest point far along the stroke is another part's
+    base = np.unwrap(params * 2 * np.pi) / (2 * np.pi)  # increasing, from params[0]
+    gap0 = np.diff(np.concatenate([base, [base[0] + 1.0]]))
+    target = base + w * shift
+    gap = np.maximum(np.diff(np.concatenate([target, [target[0] + 1.0]])), 0.2 * gap0)  # the order is kept
+    # between pinned corners (or around the whole loop) the gaps add up to what they did
+    anchors = np.sort(pinned[pinned >= 0])
+    if len(anchors) == 0:
+        gap *= 1.0 / gap.sum()
+        out = target[0] + np.concatenate([[0.0], np.cumsum(gap[:-1])])
+    else:
+        out = base.copy()
+        for a, b in zip(anchors, np.roll(anchors, -1)):
+            idx = (a + np.arange((b - a) % k or k)) % k  # gaps a -> a+1 ... b-1 -> b
+            g = gap[idx] * (gap0[idx].sum() / gap[idx].sum())
+            out[(idx[1:])] = base[a] + np.cumsum(g[:-1])
+    return out % 1.0
+
+
+def fit_contour_along_stroke(C: np.ndarray, S: np.ndarray, corner_deg: float = CORNER_ANGLE_DEG, offsets: int = 96, snap: float = 0.0,
+                             pinnable: np.ndarray | None = None, weights: np.ndarray | None = None) -> AlongStroke:
     """Order-preserving correspondence of the contour loop ``C (k, 2)`` with the stroke ``S``.
 
     1. Orient the stroke like the loop; parametrise both by arc-length fraction.
@@ -168,6 +211,14 @@ def fit_contour_along_stroke(C: np.ndarray, S: np.ndarray, corner_deg: float = C
        point by an order-preserving assignment (dynamic programming).
     4. Between pinned points, contour points are spread along the stroke in proportion to
        their contour arc length. Targets lie on the stroke, in the loop's order.
+    5. ``snap > 0``: contour points within ``snap`` (of the stroke's diagonal) of the stroke
+       move toward their nearest stroke point (:func:`_snap`), so a stroke drawn along the
+       outline leaves the outline where it is.
+
+    ``pinnable (k,) bool``: the only contour points corners may take (mesh vertices, so a
+    corner is reached by the mesh). ``weights (k,)``: each contour edge ``i -> i + 1`` counts
+    that many times its length in the arc-length parametrisation (a bridge between pieces
+    counts little, so it takes little of the stroke).
     """
     C = np.asarray(C, float)
     S = np.asarray(S, float)
@@ -175,7 +226,7 @@ def fit_contour_along_stroke(C: np.ndarray, S: np.ndarray, corner_deg: float = C
     reversed_ = np.sign(polygon_area(S)) != np.sign(polygon_area(C))
     Sx = S[::-1].copy() if reversed_ else S
     cum_s = arc_lengths(Sx)
-    cum_c = arc_lengths(C)
+    cum_c = arc_lengths(C) if weights is None else np.concatenate([[0.0], np.cumsum(np.linalg.norm(roll1(C, -1) - C, axis=1) * np.asarray(weights, float))])
     u = cum_c[:-1] / cum_c[-1]
     Cn, Sn = _normalised(C), _normalised(Sx)
 
@@ -202,7 +253,7 @@ def fit_contour_along_stroke(C: np.ndarray, S: np.ndarray, corner_deg: float = C
         tcn = _signed_turn(C)
         like = (np.abs(tcn) > corner_deg)[None, :] & (np.sign(tcn)[None, :] == np.sign(ts)[:, None])
         near = np.abs(_circ(tau[None, :] - tc[:, None])) < CORNER_ATTRACTION
-        pinned = _pin_corners(tau, tc, np.where(like & near, CORNER_ATTRACTION**2, 0.0))
+        pinned = _pin_corners(tau, tc, np.where(like & near, CORNER_ATTRACTION**2, 0.0), None if pinnable is None else np.asarray(pinnable, bool))
         # piecewise-linear reparametrisation between pinned points, along contour arc length
         order = np.argsort(pinned)
         anchors, anchor_t = pinned[order], tc[order]
@@ -216,6 +267,8 @@ def fit_contour_along_stroke(C: np.ndarray, S: np.ndarray, corner_deg: float = C
             ell = (cum_c[idx] - cum_c[i0]) % cum_c[-1]
             total = (cum_c[i1] - cum_c[i0]) % cum_c[-1] or cum_c[-1]
             params[idx] = (t0 + dt * ell / total) % 1.0
+    if snap > 0:
+        params = _snap(C, Sx, cum_s, params, pinned, snap * float(np.linalg.norm(Sx.max(0) - Sx.min(0))))
     targets = point_at(Sx, cum_s, params)
     corners = (len(S) - 1 - corners_x) % len(S) if reversed_ else corners_x
     return AlongStroke(targets=targets, params=params, corners=corners, corner_vertices=pinned, offset=best)

@@ -12,7 +12,6 @@ import numpy as np
 from scipy.ndimage import binary_fill_holes
 from scipy.spatial import cKDTree
 
-from .fitting import nearest_on_polygon
 from .stroke import roll1
 
 
@@ -119,9 +118,9 @@ def silhouette_fidelity(P: np.ndarray, F: np.ndarray, S: np.ndarray, samples: in
     diag = float(np.linalg.norm(S.max(0) - S.min(0)))
     if len(B) == 0:
         return Silhouette(iou, np.inf, np.inf)
-    d1 = 0.0
-    for s in range(0, len(B), 4096):
-        d1 = max(d1, float(nearest_on_polygon(B[s : s + 4096], S)[1].max()))
+    # outline samples to the stroke: to its points half a cell apart, which overestimates the
+    # distance to the polygon by at most a quarter cell (never under)
+    d1 = float(cKDTree(_densify(S, g.h / 2)).query(B)[0].max())
     d2 = float(cKDTree(B).query(_densify(S, g.h))[0].max())
     hd = max(d1, d2)
     return Silhouette(iou, hd, hd / diag)

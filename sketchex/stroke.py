@@ -115,3 +115,24 @@ def turning_angles(S: np.ndarray) -> np.ndarray:
     cross = d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0]
     dot = np.einsum("ij,ij->i", d_in, d_out)
     return np.degrees(np.abs(np.arctan2(cross, dot)))
+
+
+def outline_strokes(B: np.ndarray, points: int = 160) -> dict[str, np.ndarray]:
+    """Strokes made from a view's outline ``B (b, 2)`` (the benchmark's and tests' strokes):
+    the outline itself resampled to ``points`` points, inflated by 1.1, squashed to 0.7 of its
+    height, sheared by 0.3, and an ellipse and a square around it."""
+    B = np.asarray(B, float)
+    R = point_at(B, arc_lengths(B), np.arange(points) / points)
+    c = R.mean(0)
+    lo, hi = B.min(0), B.max(0)
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    t = 2 * np.pi * np.arange(96) / 96
+    s = 1.1 * float(half.max())
+    return {
+        "outline": R,
+        "inflated": c + 1.1 * (R - c),
+        "squashed": np.column_stack([R[:, 0], c[1] + 0.7 * (R[:, 1] - c[1])]),
+        "sheared": np.column_stack([R[:, 0] + 0.3 * (R[:, 1] - c[1]), R[:, 1]]),
+        "ellipse": np.column_stack([mid[0] + 1.2 * half[0] * np.cos(t), mid[1] + 1.2 * half[1] * np.sin(t)]),
+        "square": mid + s * np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]),
+    }

@@ -28,3 +28,31 @@ NEAR_REL = 1e-6
 # A stroke corner is drawn to a contour corner turning the same way within this arc-length
 # fraction of where the alignment puts it.
 CORNER_ATTRACTION = 0.08
+
+# Improved method: the repair may move outline vertices inward from the stroke by at most
+# this fraction of the stroke's bounding-box diagonal (the silhouette stays within it).
+OUTLINE_REACH_REL = 0.0025
+
+# Improved method: another fit round (the example's own outline re-traced) runs while the
+# re-projected silhouette is farther from the stroke than this.
+REFIT_IOU = 0.98
+REFIT_HAUSDORFF_REL = 0.025
+
+# Improved method's refit rounds: outline nodes move toward their nearest stroke point, the
+# more the nearer, fully on the stroke and not at all this fraction of the stroke's diagonal
+# away (a refit closes the notches the last round left without reshuffling the rest).
+SNAP_REL = 0.1
+
+# Repair (sketchex.repair): elements below REPAIR_MARGIN relative measure are repaired and
+# lifted to REPAIR_TARGET where they can be; a vertex moves at most REPAIR_RADIUS mean
+# incident edge lengths per move (four times that in all); a vertex that cannot mend its
+# elements alone waits REPAIR_PATIENCE sweeps before taking its best move anyway; sweeping
+# stops after REPAIR_STALL_SWEEPS sweeps without fewer bad elements, joint moves of an element's
+# vertices run for REPAIR_CLUSTER_ROUNDS rounds.
+REPAIR_MARGIN = 1e-4
+REPAIR_TARGET = 0.05
+REPAIR_RADIUS = 0.5
+REPAIR_SWEEPS = 60
+REPAIR_PATIENCE = 3
+REPAIR_STALL_SWEEPS = 6
+REPAIR_CLUSTER_ROUNDS = 6

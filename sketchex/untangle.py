@@ -260,7 +260,7 @@ def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: 
     dof = np.asarray(dof, bool)
     movable = dof.any(axis=1)
     bad_t = tets.inverted(X)
-    if not bad_t.any():
+    if not bad_t.any() and not tris.inverted(screen_offset + screen_scale * X[:, :2]).any():
         return UntangleResult(X, 0, 0, 0, 0)
     fidx = np.flatnonzero(movable)
     act_t = np.flatnonzero((tets.inc @ movable.astype(float)) > 0)

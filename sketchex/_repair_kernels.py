@@ -1,0 +1,593 @@
+"""Compiled twin of :mod:`sketchex.repair` (numba): the per-vertex max-min step and the sweeps.
+
+``vertex_rows`` builds the linear program of one vertex (the same rows as
+``repair.vertex_rows_reference``), ``barrier_lp`` solves it (``repair.solve_lp_reference``
+is SciPy's HiGHS on the same rows), ``repair_sweeps`` runs the sweeps of
+``repair.repair_sweeps_reference``. Each is tested against its twin.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from .tolerances import REPAIR_CLUSTER_ROUNDS as CLUSTER_ROUNDS
+from .tolerances import REPAIR_PATIENCE as PATIENCE
+from .tolerances import REPAIR_STALL_SWEEPS as STALL_SWEEPS
+
+MAX_ROWS = 512  # rows of one vertex's program (its tets, triangles, stroke and box rows)
+
+
+@nb.njit(cache=True, inline="always")
+def _det3(ax, ay, az, bx, by, bz, cx, cy, cz):
+    return ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx) + az * (bx * cy - by * cx)
+
+
+@nb.njit(cache=True)
+def tet_volume(X, T, e):
+    a, b, c, d = T[e, 0], T[e, 1], T[e, 2], T[e, 3]
+    return _det3(X[b, 0] - X[a, 0], X[b, 1] - X[a, 1], X[b, 2] - X[a, 2], X[c, 0] - X[a, 0], X[c, 1] - X[a, 1], X[c, 2] - X[a, 2],
+                 X[d, 0] - X[a, 0], X[d, 1] - X[a, 1], X[d, 2] - X[a, 2]) / 6.0
+
+
+@nb.njit(cache=True)
+def tri_area(U, F, e):
+    a, b, c = F[e, 0], F[e, 1], F[e, 2]
+    return 0.5 * ((U[b, 0] - U[a, 0]) * (U[c, 1] - U[a, 1]) - (U[b, 1] - U[a, 1]) * (U[c, 0] - U[a, 0]))
+
+
+@nb.njit(cache=True)
+def _solve_dense(H, g, k):
+    """``H[:k, :k] x = g[:k]`` by Gaussian elimination with partial pivoting; ok flag."""
+    A = H[:k, :k].copy()
+    b = g[:k].copy()
+    for i in range(k):
+        p = i
+        for r in range(i + 1, k):
+            if abs(A[r, i]) > abs(A[p, i]):
+                p = r
+        if abs(A[p, i]) < 1e-300:
+            return np.zeros(k), False
+        if p != i:
+            for c in range(k):
+                A[i, c], A[p, c] = A[p, c], A[i, c]
+            b[i], b[p] = b[p], b[i]
+        for r in range(i + 1, k):
+            f = A[r, i] / A[i, i]
+            for c in range(i, k):
+                A[r, c] -= f * A[i, c]
+            b[r] -= f * b[i]
+    x = np.zeros(k)
+    for i in range(k - 1, -1, -1):
+        s = b[i]
+        for c in range(i + 1, k):
+            s -= A[i, c] * x[c]
+        x[i] = s / A[i, i]
+    return x, True
+
+
+@nb.njit(cache=True)
+def barrier_lp(A, b, y0, outer=9, newton=40):
+    """Maximise ``y[-1]`` subject to ``A y <= b`` from the strictly feasible ``y0``.
+
+    Log-barrier Newton iterations (``-y[-1] - mu sum log(b - A y)``, ``mu`` divided by 10
+    per outer round from 1): the result is within ``m * 1e-8`` of the optimum in ``y[-1]``
+    for bounded programs, and strictly feasible.
+    """
+    m, k = A.shape
+    y = y0.copy()
+    H = np.zeros((k, k))
+    g = np.zeros(k)
+    s = np.zeros(m)
+    mu = 1.0
+    for _ in range(outer):
+        for _ in range(newton):
+            for i in range(m):
+                acc = b[i]
+                for j in range(k):
+                    acc -= A[i, j] * y[j]
+                s[i] = acc
+            H[:, :] = 0.0
+            g[:] = 0.0
+            g[k - 1] = -1.0
+            for i in range(m):
+                inv = 1.0 / s[i]
+                for j in range(k):
+                    aj = A[i, j] * inv
+                    g[j] += mu * aj
+                    for l in range(k):
+                        H[j, l] += mu * aj * A[i, l] * inv
+            for j in range(k):
+                H[j, j] += 1e-14 * (1.0 + H[j, j])
+            d, ok = _solve_dense(H, -g, k)
+            if not ok:
+                break
+            dec = 0.0
+            for j in range(k):
+                dec -= g[j] * d[j]
+            if dec < 1e-13:
+                break
+            amax = 1.0
+            for i in range(m):
+                ad = 0.0
+                for j in range(k):
+                    ad += A[i, j] * d[j]
+                if ad > 0 and 0.95 * s[i] / ad < amax:
+                    amax = 0.95 * s[i] / ad
+            f0 = -y[k - 1]
+            for i in range(m):
+                f0 -= mu * np.log(s[i])
+            alpha = amax
+            for _ in range(40):  # backtracking on the barrier objective
+                f1 = -(y[k - 1] + alpha * d[k - 1])
+                feasible = True
+                for i in range(m):
+                    acc = b[i]
+                    for j in range(k):
+                        acc -= A[i, j] * (y[j] + alpha * d[j])
+                    if acc <= 0:
+                        feasible = False
+                        break
+                    f1 -= mu * np.log(acc)
+                if feasible and f1 <= f0 - 1e-4 * alpha * dec:
+                    break
+                alpha *= 0.5
+            for j in range(k):
+                y[j] += alpha * d[j]
+        mu *= 0.1
+    return y
+
+
+@nb.njit(cache=True)
+def _place(Xv, U, off, scale, v, kind, x):
+    """Put vertex ``v`` at ``x``: a screen position (kinds 1 and 3, depth fixed) or a view
+    position (kind 2)."""
+    if kind == 2:
+        Xv[v, 0], Xv[v, 1], Xv[v, 2] = x[0], x[1], x[2]
+    else:
+        U[v, 0], U[v, 1] = x[0], x[1]
+        Xv[v, 0] = (x[0] - off[v, 0]) / scale[v, 0]
+        Xv[v, 1] = (x[1] - off[v, 1]) / scale[v, 1]
+
+
+@nb.njit(cache=True)
+def _position(v, kind, U, Xv, d, x):
+    """The position of vertex ``v`` moved by ``d``, into ``x``: screen (kinds 1, 3) or view (kind 2)."""
+    if kind == 2:
+        x[0] = Xv[v, 0] + d[0]
+        x[1] = Xv[v, 1] + d[1]
+        x[2] = Xv[v, 2] + d[2]
+    else:
+        x[0] = U[v, 0] + d[0]
+        x[1] = U[v, 1] + d[1]
+
+
+@nb.njit(cache=True)
+def vertex_rows(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, A, b, soft):
+    """The rows of vertex ``v``'s program ``A [d, t] <= b`` over its move ``d`` and the
+    quality bound ``t``; returns (rows, unknowns in d, worst element measure).
+
+    Element rows (soft, carry ``t``): the relative measure ``q_e(d) / w_e >= t`` of each
+    incident tet (signed volume over rest volume) and, for surface vertices, of each incident
+    oriented surface triangle (signed screen area over rest area); both are affine in ``d``.
+    Hard rows: at most ``radius`` per coordinate from where it is and ``4 radius`` from
+    ``home`` (outline vertices, kind 3: ``radius`` from ``home``, their place on the stroke);
+    surface and outline vertices stay on the inner side of their nearest stroke segment.
+    """
+    kv = kind[v]
+    k = 3 if kv == 2 else 2
+    screen = kv != 2
+    m = 0
+    worst = 1e300
+    h = radius[v]
+    x0 = np.empty(3)
+    x = np.empty(3)
+    d = np.zeros(3)
+    _position(v, kv, U, Xv, d, x0)
+    keep = np.empty(5)  # the vertex's own values, restored exactly after each probe
+    keep[0], keep[1], keep[2], keep[3], keep[4] = Xv[v, 0], Xv[v, 1], Xv[v, 2], U[v, 0], U[v, 1]
+    for p in range(vt_ptr[v], vt_ptr[v + 1]):
+        e = vt_idx[p]
+        q0 = tet_volume(Xv, T, e)
+        for j in range(k):
+            d[j] = h
+            _position(v, kv, U, Xv, d, x)
+            _place(Xv, U, off, scale, v, kv, x)
+            A[m, j] = -(tet_volume(Xv, T, e) - q0) / (h * wt[e])
+            Xv[v, 0], Xv[v, 1], Xv[v, 2], U[v, 0], U[v, 1] = keep[0], keep[1], keep[2], keep[3], keep[4]
+            d[j] = 0.0
+        A[m, k] = 1.0
+        b[m] = q0 / wt[e]
+        soft[m] = True
+        worst = min(worst, b[m])
+        m += 1
+        if m >= A.shape[0] - 2 * k - 2:
+            break
+    if screen:
+        for p in range(vf_ptr[v], vf_ptr[v + 1]):
+            e = vf_idx[p]
+            if wf[e] == 0.0:  # edge-on at rest: no orientation to keep
+                continue
+            q0 = tri_area(U, F, e)
+            for j in range(k):
+                d[j] = h
+                _position(v, kv, U, Xv, d, x)
+                U[v, 0], U[v, 1] = x[0], x[1]
+                A[m, j] = -(tri_area(U, F, e) - q0) / (h * wf[e])
+                U[v, 0], U[v, 1] = x0[0], x0[1]
+                d[j] = 0.0
+            A[m, k] = 1.0
+            b[m] = q0 / wf[e]
+            soft[m] = True
+            worst = min(worst, b[m])
+            m += 1
+            if m >= A.shape[0] - 2 * k - 2:
+                break
+    if screen and S.shape[0] >= 3:
+        # stay on the inner side of the nearest stroke segment (S has positive shoelace
+        # area: inside is where dx (y - ay) - dy (x - ax) > 0)
+        best, bj, bt = 1e300, -1, 0.0
+        ns = S.shape[0]
+        for j in range(ns):
+            ax, ay = S[j, 0], S[j, 1]
+            dx, dy = S[(j + 1) % ns, 0] - ax, S[(j + 1) % ns, 1] - ay
+            ll = dx * dx + dy * dy
+            t = ((x0[0] - ax) * dx + (x0[1] - ay) * dy) / ll if ll > 0 else 0.0
+            t = min(1.0, max(0.0, t))
+            ex, ey = ax + t * dx - x0[0], ay + t * dy - x0[1]
+            if ex * ex + ey * ey < best:
+                best, bj, bt = ex * ex + ey * ey, j, t
+        if 0.0 < bt < 1.0 and best < 4 * h * h:
+            ax, ay = S[bj, 0], S[bj, 1]
+            nx, ny = S[(bj + 1) % ns, 1] - ay, -(S[(bj + 1) % ns, 0] - ax)
+            slack = -(nx * (x0[0] - ax) + ny * (x0[1] - ay))
+            if kv == 3:  # on the stroke: may move inward (round-off outward)
+                slack = max(slack, 1e-9 * h * np.sqrt(nx * nx + ny * ny))
+            if slack > 0:
+                A[m, 0], A[m, 1], A[m, 2] = nx, ny, 0.0
+                b[m] = slack
+                soft[m] = False
+                m += 1
+    for j in range(k):
+        for l in range(k + 1):
+            A[m, l] = 0.0
+            A[m + 1, l] = 0.0
+        reach = h if kv == 3 else 4 * h
+        up = min(h, home[v, j] + reach - x0[j])
+        down = min(h, x0[j] - home[v, j] + reach)
+        A[m, j] = 1.0
+        b[m] = max(up, 1e-12 * h)
+        A[m + 1, j] = -1.0
+        b[m + 1] = max(down, 1e-12 * h)
+        soft[m] = False
+        soft[m + 1] = False
+        m += 2
+    return m, k, worst
+
+
+@nb.njit(cache=True)
+def _queue_star(v, kind, T, vt_ptr, vt_idx, F, vf_ptr, vf_idx, inq, nq):
+    for p in range(vt_ptr[v], vt_ptr[v + 1]):
+        e = vt_idx[p]
+        for c in range(4):
+            u = T[e, c]
+            if kind[u] != 0 and not inq[u]:
+                inq[u] = True
+                nq.append(u)
+    if kind[v] != 2:
+        for p in range(vf_ptr[v], vf_ptr[v + 1]):
+            e = vf_idx[p]
+            for c in range(3):
+                u = F[e, c]
+                if kind[u] != 0 and not inq[u]:
+                    inq[u] = True
+                    nq.append(u)
+
+
+@nb.njit(cache=True)
+def count_bad(Xv, U, T, wt, F, wf, margin):
+    """Tets and oriented triangles whose relative measure is at most ``margin``, and the smallest measure."""
+    c, low = 0, 1e300
+    for e in range(T.shape[0]):
+        r = tet_volume(Xv, T, e) / wt[e]
+        low = min(low, r)
+        c += r <= margin
+    for e in range(F.shape[0]):
+        if wf[e] != 0.0:
+            r = tri_area(U, F, e) / wf[e]
+            low = min(low, r)
+            c += r <= margin
+    return c, low
+
+
+@nb.njit(cache=True)
+def _sweeps(q, inq, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, max_sweeps, margin, target, A, b, soft):
+    """Sweeps of single-vertex max-min moves from the queue ``q``, until it is empty, or the
+    number of bad elements has not fallen for ``STALL_SWEEPS`` sweeps; returns (sweeps, moves)."""
+    sweeps, moves = 0, 0
+    best, _ = count_bad(Xv, U, T, wt, F, wf, margin)
+    stale = 0
+    while len(q) > 0 and sweeps < max_sweeps and stale < STALL_SWEEPS:
+        sweeps += 1
+        nq = nb.typed.List.empty_list(nb.int64)
+        for v in q:
+            inq[v] = False
+        for v in q:
+            m, k, worst = vertex_rows(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, A, b, soft)
+            if worst > margin:
+                continue
+            y0 = np.zeros(k + 1)
+            y0[k] = worst - 1e-3 * (1.0 + abs(worst))
+            y = barrier_lp(A[:m, : k + 1], b[:m], y0)
+            tstar = y[k]
+            # the smallest blend toward the optimum that mends the elements (all of it when
+            # they cannot be mended)
+            goal = min(target, 0.5 * tstar) if tstar > margin else tstar
+            lam = 0.0
+            for i in range(m):
+                if not soft[i] or b[i] >= goal:
+                    continue
+                r1 = b[i]
+                for j in range(k):
+                    r1 -= A[i, j] * y[j]
+                if r1 > b[i]:
+                    lam = max(lam, (goal - b[i]) / (r1 - b[i]))
+            lam = min(lam, 1.0)
+            # a vertex that cannot mend its elements alone waits a few sweeps: a neighbour
+            # may mend them with a small move where its own best move would be large
+            if tstar > worst and (tstar > margin or sweeps > PATIENCE):
+                dd = np.zeros(3)
+                for j in range(k):
+                    dd[j] = lam * y[j]
+                x = np.empty(3)
+                _position(v, kind[v], U, Xv, dd, x)
+                _place(Xv, U, off, scale, v, kind[v], x)
+                moves += 1
+            if tstar <= margin:
+                _queue_star(v, kind, T, vt_ptr, vt_idx, F, vf_ptr, vf_idx, inq, nq)
+        q = nq
+        c, _ = count_bad(Xv, U, T, wt, F, wf, margin)
+        if c < best:
+            best, stale = c, 0
+        else:
+            stale += 1
+    for v in q:
+        inq[v] = False
+    return sweeps, moves
+
+
+@nb.njit(cache=True)
+def cluster_step(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, margin, frac, A, b, soft, et, ef, mark_t, mark_f):
+    """One joint move of the vertices ``cl`` (those of an element no single vertex mends).
+
+    The measures of every element around them, linearised in the moves (exact in each
+    vertex alone, bilinear jointly), give one program as in :func:`vertex_rows` with boxes
+    of ``frac`` times each vertex's radius; the move is kept if the exact measures show a
+    better minimum and no more bad elements. Returns True when kept.
+    """
+    c = len(cl)
+    col = np.zeros(c + 1, np.int64)
+    for a in range(c):
+        col[a + 1] = col[a] + (3 if kind[cl[a]] == 2 else 2)
+    nv = col[c]
+    # the elements around the cluster
+    nt, nf = 0, 0
+    for a in range(c):
+        v = cl[a]
+        for p in range(vt_ptr[v], vt_ptr[v + 1]):
+            e = vt_idx[p]
+            if not mark_t[e] and nt < et.shape[0]:
+                mark_t[e] = True
+                et[nt] = e
+                nt += 1
+        if kind[v] != 2:
+            for p in range(vf_ptr[v], vf_ptr[v + 1]):
+                e = vf_idx[p]
+                if wf[e] != 0.0 and not mark_f[e] and nf < ef.shape[0]:
+                    mark_f[e] = True
+                    ef[nf] = e
+                    nf += 1
+    for i in range(nt):
+        mark_t[et[i]] = False
+    for i in range(nf):
+        mark_f[ef[i]] = False
+    ne = nt + nf
+    if ne + 2 * nv + c > A.shape[0]:
+        return False
+    worst, bad0 = 1e300, 0
+    x0 = np.empty(3)
+    x = np.empty(3)
+    d = np.zeros(3)
+    for r in range(ne):
+        for j in range(nv + 1):
+            A[r, j] = 0.0
+        tet = r < nt
+        e = et[r] if tet else ef[r - nt]
+        q0 = tet_volume(Xv, T, e) if tet else tri_area(U, F, e)
+        w = wt[e] if tet else wf[e]
+        for a in range(c):
+            v = cl[a]
+            inside = False
+            if tet:
+                for cc in range(4):
+                    inside = inside or T[e, cc] == v
+            else:
+                for cc in range(3):
+                    inside = inside or F[e, cc] == v
+            if not inside:
+                continue
+            k = col[a + 1] - col[a]
+            h = radius[v]
+            _position(v, kind[v], U, Xv, d, x0)
+            k0, k1, k2, k3, k4 = Xv[v, 0], Xv[v, 1], Xv[v, 2], U[v, 0], U[v, 1]
+            for j in range(k):
+                d[j] = h
+                _position(v, kind[v], U, Xv, d, x)
+                _place(Xv, U, off, scale, v, kind[v], x)
+                q1 = tet_volume(Xv, T, e) if tet else tri_area(U, F, e)
+                A[r, col[a] + j] = -(q1 - q0) / (h * w)
+                Xv[v, 0], Xv[v, 1], Xv[v, 2], U[v, 0], U[v, 1] = k0, k1, k2, k3, k4
+                d[j] = 0.0
+        A[r, nv] = 1.0
+        b[r] = q0 / w
+        soft[r] = True
+        worst = min(worst, b[r])
+        bad0 += b[r] <= margin
+    m = ne
+    for a in range(c):
+        v = cl[a]
+        k = col[a + 1] - col[a]
+        h = frac * radius[v]
+        _position(v, kind[v], U, Xv, d, x0)
+        reach = radius[v] if kind[v] == 3 else 4 * radius[v]
+        for j in range(k):
+            for l in range(nv + 1):
+                A[m, l] = 0.0
+                A[m + 1, l] = 0.0
+            A[m, col[a] + j] = 1.0
+            b[m] = max(min(h, home[v, j] + reach - x0[j]), 1e-12 * h)
+            A[m + 1, col[a] + j] = -1.0
+            b[m + 1] = max(min(h, x0[j] - home[v, j] + reach), 1e-12 * h)
+            soft[m] = False
+            soft[m + 1] = False
+            m += 2
+        if kind[v] != 2 and S.shape[0] >= 3:  # inside the stroke, as in vertex_rows
+            best, bj, bt = 1e300, -1, 0.0
+            ns = S.shape[0]
+            for j in range(ns):
+                ax, ay = S[j, 0], S[j, 1]
+                dx, dy = S[(j + 1) % ns, 0] - ax, S[(j + 1) % ns, 1] - ay
+                ll = dx * dx + dy * dy
+                t = ((x0[0] - ax) * dx + (x0[1] - ay) * dy) / ll if ll > 0 else 0.0
+                t = min(1.0, max(0.0, t))
+                ex, ey = ax + t * dx - x0[0], ay + t * dy - x0[1]
+                if ex * ex + ey * ey < best:
+                    best, bj, bt = ex * ex + ey * ey, j, t
+            if 0.0 < bt < 1.0 and best < 4 * radius[v] ** 2:
+                ax, ay = S[bj, 0], S[bj, 1]
+                nx, ny = S[(bj + 1) % ns, 1] - ay, -(S[(bj + 1) % ns, 0] - ax)
+                slack = -(nx * (x0[0] - ax) + ny * (x0[1] - ay))
+                if kind[v] == 3:
+                    slack = max(slack, 1e-9 * radius[v] * np.sqrt(nx * nx + ny * ny))
+                if slack > 0:
+                    for l in range(nv + 1):
+                        A[m, l] = 0.0
+                    A[m, col[a]], A[m, col[a] + 1] = nx, ny
+                    b[m] = slack
+                    soft[m] = False
+                    m += 1
+    if worst > margin:
+        return False
+    y0 = np.zeros(nv + 1)
+    y0[nv] = worst - 1e-3 * (1.0 + abs(worst))
+    y = barrier_lp(A[:m, : nv + 1], b[:m], y0)
+    if y[nv] <= worst:
+        return False
+    # apply, then judge by the exact measures
+    old = np.empty((c, 5))
+    for a in range(c):
+        v = cl[a]
+        old[a, 0], old[a, 1], old[a, 2], old[a, 3], old[a, 4] = Xv[v, 0], Xv[v, 1], Xv[v, 2], U[v, 0], U[v, 1]
+        for j in range(3):
+            d[j] = 0.0
+        for j in range(col[a + 1] - col[a]):
+            d[j] = y[col[a] + j]
+        _position(v, kind[v], U, Xv, d, x)
+        _place(Xv, U, off, scale, v, kind[v], x)
+        for j in range(3):
+            d[j] = 0.0
+    low, bad1 = 1e300, 0
+    for r in range(ne):
+        tet = r < nt
+        e = et[r] if tet else ef[r - nt]
+        q = tet_volume(Xv, T, e) / wt[e] if tet else tri_area(U, F, e) / wf[e]
+        low = min(low, q)
+        bad1 += q <= margin
+    if low > worst and bad1 <= bad0:
+        return True
+    for a in range(c):  # revert, exactly
+        v = cl[a]
+        Xv[v, 0], Xv[v, 1], Xv[v, 2], U[v, 0], U[v, 1] = old[a, 0], old[a, 1], old[a, 2], old[a, 3], old[a, 4]
+    return False
+
+
+@nb.njit(cache=True)
+def repair_sweeps(Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, queue, max_sweeps, margin, target):
+    """Single-vertex max-min sweeps, then joint moves of the vertices of what is left.
+
+    Single-vertex moves (see ``_sweeps``): a vertex whose incident elements are all above
+    ``margin`` is left alone; otherwise it moves to the point that maximises the smallest
+    relative measure of its elements (within ``radius`` of where it is and ``4 radius`` of
+    ``home``), blended back toward where it was as far as keeps that minimum at
+    ``min(target, t*/2)``. The move is taken when it lifts the vertex's minimum, so the
+    smallest measure over the mesh never decreases. A vertex that cannot lift its minimum
+    above ``margin`` queues its neighbours. Elements still bad after that get joint moves of
+    their vertices (``cluster_step``), each followed by sweeps again. The state with the
+    fewest bad elements is returned in ``Xv``, ``U``; returns (sweeps, moves).
+    """
+    n = Xv.shape[0]
+    A = np.zeros((MAX_ROWS, 13))
+    b = np.zeros(MAX_ROWS)
+    soft = np.zeros(MAX_ROWS, np.bool_)
+    et = np.zeros(MAX_ROWS, np.int64)
+    ef = np.zeros(MAX_ROWS, np.int64)
+    mark_t = np.zeros(T.shape[0], np.bool_)
+    mark_f = np.zeros(F.shape[0], np.bool_)
+    inq = np.zeros(n, np.bool_)
+    q = nb.typed.List.empty_list(nb.int64)
+    for v in queue:
+        if not inq[v] and kind[v] != 0:
+            inq[v] = True
+            q.append(v)
+    best, _ = count_bad(Xv, U, T, wt, F, wf, margin)
+    bestX, bestU = Xv.copy(), U.copy()
+    sweeps, moves = _sweeps(q, inq, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, max_sweeps, margin, target, A, b, soft)
+    for _ in range(CLUSTER_ROUNDS):
+        c, _ = count_bad(Xv, U, T, wt, F, wf, margin)
+        if c < best:
+            best = c
+            bestX[:, :] = Xv
+            bestU[:, :] = U
+        if c == 0:
+            break
+        q = nb.typed.List.empty_list(nb.int64)
+        joint = 0
+        for tet in (True, False):
+            for e in range(T.shape[0] if tet else F.shape[0]):
+                if tet:
+                    r = tet_volume(Xv, T, e) / wt[e]
+                else:
+                    if wf[e] == 0.0:
+                        continue
+                    r = tri_area(U, F, e) / wf[e]
+                if r > margin:
+                    continue
+                cl = nb.typed.List.empty_list(nb.int64)
+                for cc in range(4 if tet else 3):
+                    v = T[e, cc] if tet else F[e, cc]
+                    if kind[v] != 0:
+                        cl.append(v)
+                if len(cl) == 0:
+                    continue
+                cla = np.empty(len(cl), np.int64)
+                for a in range(len(cl)):
+                    cla[a] = cl[a]
+                for frac in (1.0, 0.3, 0.1):
+                    if cluster_step(cla, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, margin, frac, A, b, soft, et, ef, mark_t, mark_f):
+                        joint += 1
+                        for v in cla:
+                            if not inq[v]:
+                                inq[v] = True
+                                q.append(v)
+                        break
+        if joint == 0:
+            break
+        moves += joint
+        s2, m2 = _sweeps(q, inq, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, max_sweeps, margin, target, A, b, soft)
+        sweeps += s2
+        moves += m2
+    c, _ = count_bad(Xv, U, T, wt, F, wf, margin)
+    if c > best:
+        Xv[:, :] = bestX
+        U[:, :] = bestU
+    return sweeps, moves

@@ -1,0 +1,414 @@
+"""Bounded repair of the few elements the picture-plane map turns over.
+
+The map carrying the outline onto the stroke is a bijection of the plane, but the mesh's
+triangles and tets are straight: one spanning a bend of the map can turn over (thin
+triangles near the silhouette, tets seen edge-on). Those are a few dozen among thousands,
+so they are repaired locally, vertex by vertex (Freitag and Plassmann 2000's max-min
+untangling): each vertex of a bad element moves, within a box around where the map put
+it, to the point that maximises the smallest relative measure of its elements
+
+    max_{d, t}  t   s.t.  q_e(x + d) / w_e >= t  for its elements e,  |x + d - home| <= r,
+
+a linear program in 3 or 4 unknowns because a tet's volume and a triangle's area are
+affine in one vertex's position. Surface vertices move in the screen at their own depth
+(the depth is kept) and stay on the inner side of the stroke; interior vertices move in 3D.
+Outline vertices do not move. A move is kept only if it leaves fewer bad elements around
+the vertex, so repairs never spread.
+
+``repair_sweeps_reference`` (numpy, SciPy's HiGHS for each program) is the reference of the
+compiled sweeps in :mod:`sketchex._repair_kernels`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .camera import Camera
+from .contour import signed_areas_2d
+from .mesh import TetMesh, signed_volumes
+from .stroke import polygon_area
+from .tolerances import (EDGE_ON_REL_AREA, REPAIR_CLUSTER_ROUNDS, REPAIR_MARGIN, REPAIR_PATIENCE, REPAIR_RADIUS, REPAIR_STALL_SWEEPS, REPAIR_SWEEPS,
+                         REPAIR_TARGET)
+
+
+
+@dataclass(frozen=True)
+class RepairResult:
+    """Xv : (n, 3) view positions; U : (n, 2) screen positions (surface rows meaningful);
+    tets_before, triangles_before, tets_after, triangles_after : elements below the
+    repair margin; sweeps, moves."""
+
+    Xv: np.ndarray
+    U: np.ndarray
+    tets_before: int
+    triangles_before: int
+    tets_after: int
+    triangles_after: int
+    sweeps: int
+    moves: int
+
+
+def _compiled_sweeps(*args):
+    from ._repair_kernels import repair_sweeps
+
+    return repair_sweeps(*args)
+
+
+def _incidence(S: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    m, k = S.shape
+    A = sp.csr_matrix((np.ones(S.size), (S.ravel(), np.repeat(np.arange(m), k))), shape=(n, m))
+    A.sort_indices()
+    return A.indptr.astype(np.int64), A.indices.astype(np.int64)
+
+
+class Repair:
+    """What the repair of one view needs, computed once per view.
+
+    Parameters
+    ----------
+    mesh : the rest mesh; camera : the view; P : (n, 2) rest window positions;
+    depth : (n,) view depths
+    """
+
+    def __init__(self, mesh: TetMesh, camera: Camera, P: np.ndarray, depth: np.ndarray):
+        n = mesh.n
+        self.camera = camera
+        self.T = np.ascontiguousarray(mesh.T, np.int64)
+        self.F = np.ascontiguousarray(mesh.F, np.int64)
+        Xv = camera.to_view(mesh.V)
+        self.wt = signed_volumes(Xv, self.T)  # a rotation keeps orientation: all positive
+        ra = signed_areas_2d(P, self.F)
+        diag = float(np.linalg.norm(P[mesh.surface_vertices].max(0) - P[mesh.surface_vertices].min(0))) or 1.0
+        self.wf = np.where(np.abs(ra) > EDGE_ON_REL_AREA * diag**2, ra, 0.0)
+        self.vt = _incidence(self.T, n)
+        self.vf = _incidence(self.F, n)
+        surface = np.zeros(n, bool)
+        surface[mesh.surface_vertices] = True
+        used = np.zeros(n, bool)
+        used[self.T.ravel()] = True
+        self.kind = np.where(surface, 1, 2).astype(np.int64)  # 1: slides at its depth, 2: moves in 3D
+        self.kind[~used] = 0  # no tet uses it: carried unchanged
+        # screen position at fixed depth is affine in view x, y: P = offset + scale * xy
+        zero = np.column_stack([np.zeros((n, 2)), -depth])
+        self.offset = camera.project(camera.from_view(zero), check=False)[0]
+        self.scale = camera.project(camera.from_view(zero + [1.0, 1.0, 0.0]), check=False)[0] - self.offset
+        E = mesh.edges
+        count = np.maximum(np.bincount(E.ravel(), minlength=n), 1)
+        screen = np.bincount(E.ravel(), np.repeat(np.linalg.norm(P[E[:, 0]] - P[E[:, 1]], axis=1), 2), minlength=n) / count
+        view = np.bincount(E.ravel(), np.repeat(np.linalg.norm(Xv[E[:, 0]] - Xv[E[:, 1]], axis=1), 2), minlength=n) / count
+        self.radius = REPAIR_RADIUS * np.where(surface, screen, view)
+        self.radius = np.where(self.radius > 0, self.radius, 1.0)
+        self.rest_view, self.rest_screen = Xv, np.asarray(P, float)
+        self._untanglers = None  # Garanzha untangling data, built on first need
+
+    def bad(self, Xv: np.ndarray, U: np.ndarray, margin: float = REPAIR_MARGIN) -> tuple[np.ndarray, np.ndarray]:
+        """Masks of tets and oriented surface triangles whose relative measure is at most ``margin``."""
+        tets = signed_volumes(Xv, self.T) / self.wt <= margin
+        oriented = self.wf != 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tris = oriented & (signed_areas_2d(U, self.F) / np.where(oriented, self.wf, 1.0) <= margin)
+        return tets, tris
+
+    def run(self, Xv: np.ndarray, U: np.ndarray, stroke: np.ndarray, outline: np.ndarray, outline_reach: float = 0.0,
+            compiled: bool = True, margin: float = REPAIR_MARGIN, max_sweeps: int = REPAIR_SWEEPS) -> RepairResult:
+        """Repair the elements of ``Xv (n, 3)`` (view positions) and ``U (n, 2)`` (screen
+        positions of the same shape) below ``margin``; the boxes are around these positions.
+
+        ``outline (n,) bool``: vertices on the outline, on the stroke; they stay on it or move
+        inward by at most ``outline_reach`` pixels (0: they do not move).
+        """
+        Xv = np.ascontiguousarray(Xv, float).copy()
+        U = np.ascontiguousarray(U, float).copy()
+        S = np.asarray(stroke, float)
+        if polygon_area(S) < 0:
+            S = S[::-1]
+        S = np.ascontiguousarray(S)
+        kind = self.kind.copy()
+        on = np.asarray(outline, bool) & (kind != 0)
+        kind[on] = 3 if outline_reach > 0 else 0
+        radius = np.where(kind == 3, np.minimum(self.radius, max(outline_reach, 0.0)), self.radius)
+        bt, bf = self.bad(Xv, U, margin)
+        queue = np.unique(np.concatenate([self.T[bt].ravel(), self.F[bf].ravel()])).astype(np.int64)
+        queue = queue[kind[queue] != 0]
+        home = np.where((kind == 2)[:, None], Xv, np.column_stack([U, np.zeros(len(U))]))
+        args = (Xv, U, kind, self.offset, self.scale, self.T, self.wt, *self.vt, self.F, self.wf, *self.vf, home, radius, S, queue, max_sweeps, margin, REPAIR_TARGET)
+        sweep = _compiled_sweeps if compiled else repair_sweeps_reference
+        sweeps, moves = sweep(*args)
+        at, af = self.bad(Xv, U, margin)
+        if (at.any() or af.any()) and compiled:
+            # what single and joint moves leave: Garanzha's untangling of its neighbourhood
+            # (outline vertices held), then the sweeps again from there
+            Xv, U = self._untangle(Xv, U, kind, at, af)
+            queue = np.unique(np.concatenate([self.T[at].ravel(), self.F[af].ravel()])).astype(np.int64)
+            queue = queue[kind[queue] != 0]
+            s2, m2 = sweep(Xv, U, *args[2:16], queue, *args[17:])
+            sweeps, moves = sweeps + s2, moves + m2
+            at, af = self.bad(Xv, U, margin)
+        return RepairResult(Xv, U, int(bt.sum()), int(bf.sum()), int(at.sum()), int(af.sum()), int(sweeps), int(moves))
+
+    def _untangle(self, Xv, U, kind, bad_tets, bad_tris):
+        """Garanzha et al.'s untangling of the bad elements' neighbourhood (one tet ring)."""
+        from .untangle import Untangler, untangle_with_screen
+
+        if self._untanglers is None:
+            self._untanglers = (Untangler(self.T, self.rest_view), Untangler(self.F, self.rest_screen, ignore=self.wf == 0))
+        tets, tris = self._untanglers
+        n = len(Xv)
+        free = np.zeros(n, bool)
+        free[self.T[bad_tets].ravel()] = True
+        free[self.F[bad_tris].ravel()] = True
+        free |= (tets.incT @ ((tets.inc @ free.astype(float)) > 0).astype(float)) > 0
+        dof = np.zeros((n, 3), bool)
+        dof[free & (kind == 2)] = True
+        dof[free & (kind == 1), :2] = True
+        if not dof.any():
+            return Xv, U
+        r = untangle_with_screen(Xv, tets, tris, dof, self.scale, self.offset)
+        Xv = np.ascontiguousarray(r.X)
+        U = U.copy()
+        screen = kind != 2
+        U[screen] = self.offset[screen] + self.scale[screen] * Xv[screen, :2]
+        return Xv, U
+
+
+# ----------------------------------------------------------------------------- reference
+
+
+def _moved(v, kind, U, Xv, d) -> np.ndarray:
+    """Vertex ``v``'s position (screen for kinds 1 and 3, view for kind 2) moved by ``d``."""
+    return (Xv[v] if kind == 2 else U[v]) + d
+
+
+def _placed(v, kind, U, Xv, off, scale, x) -> tuple[np.ndarray, np.ndarray]:
+    """Copies of ``U``, ``Xv`` with vertex ``v`` at ``x``."""
+    U, Xv = U.copy(), Xv.copy()
+    if kind == 2:
+        Xv[v] = x
+    else:
+        U[v] = x
+        Xv[v, :2] = (x - off[v]) / scale[v]
+    return U, Xv
+
+
+def vertex_rows_reference(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S):
+    """The program of vertex ``v`` (see ``_repair_kernels.vertex_rows``): ``A, b, soft, k, worst``."""
+    kv = int(kind[v])
+    k = 3 if kv == 2 else 2
+    h = radius[v]
+    one = np.array([[0, 1, 2, 3]])
+
+    def measures(d):
+        Uc, Xc = _placed(v, kv, U, Xv, off, scale, _moved(v, kv, U, Xv, d))
+        tets = vt_idx[vt_ptr[v] : vt_ptr[v + 1]]
+        out = [signed_volumes(Xc[T[e]], one)[0] / wt[e] for e in tets]
+        if kv != 2:
+            out += [signed_areas_2d(Uc[F[e]], np.array([[0, 1, 2]]))[0] / wf[e] for e in vf_idx[vf_ptr[v] : vf_ptr[v + 1]] if wf[e] != 0.0]
+        return np.array(out)
+
+    q0 = measures(np.zeros(k))
+    G = np.column_stack([(measures(h * np.eye(k)[j]) - q0) / h for j in range(k)]) if len(q0) else np.zeros((0, k))
+    rows = [np.concatenate([-g, [1.0]]) for g in G]
+    rhs = list(q0)
+    soft = [True] * len(q0)
+    x0 = _moved(v, kv, U, Xv, np.zeros(k))
+    if kv != 2 and len(S) >= 3:
+        A_, D = S, np.roll(S, -1, axis=0) - S
+        t = np.clip(np.einsum("ij,ij->i", x0 - A_, D) / np.maximum(np.einsum("ij,ij->i", D, D), 1e-300), 0, 1)
+        dist = np.linalg.norm(A_ + t[:, None] * D - x0, axis=1)
+        j = int(np.argmin(dist))
+        if 0 < t[j] < 1 and dist[j] ** 2 < 4 * h * h:
+            nrm = np.array([D[j, 1], -D[j, 0]])
+            slack = -float(nrm @ (x0 - A_[j]))
+            if kv == 3:
+                slack = max(slack, 1e-9 * h * float(np.linalg.norm(nrm)))
+            if slack > 0:
+                rows.append(np.concatenate([nrm, [0.0]]))
+                rhs.append(slack)
+                soft.append(False)
+    worst = float(q0.min()) if len(q0) else np.inf
+    for j in range(k):
+        e = np.zeros(k + 1)
+        e[j] = 1.0
+        reach = h if kv == 3 else 4 * h
+        up, down = min(h, home[v, j] + reach - x0[j]), min(h, x0[j] - home[v, j] + reach)
+        rows += [e, -e]
+        rhs += [max(up, 1e-12 * h), max(down, 1e-12 * h)]
+        soft += [False, False]
+    return np.array(rows), np.array(rhs), np.array(soft), k, worst
+
+
+def solve_lp_reference(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``max y[-1] s.t. A y <= b`` by SciPy's HiGHS (the reference of ``barrier_lp``)."""
+    from scipy.optimize import linprog
+
+    c = np.zeros(A.shape[1])
+    c[-1] = -1.0
+    res = linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * A.shape[1], method="highs")
+    if not res.success:
+        raise RuntimeError(f"reference LP failed: {res.message}")
+    return res.x
+
+
+def _count_bad(Xv, U, T, wt, F, wf, margin) -> int:
+    o = wf != 0
+    return int(np.sum(signed_volumes(Xv, T) / wt <= margin) + np.sum(signed_areas_2d(U[:, :2], F)[o] / wf[o] <= margin))
+
+
+def _star(v, kind, T, vt_ptr, vt_idx, F, vf_ptr, vf_idx) -> list[int]:
+    """Movable vertices of ``v``'s elements, in the kernel's order (tets, then triangles)."""
+    out = T[vt_idx[vt_ptr[v] : vt_ptr[v + 1]]].ravel().tolist()
+    if kind[v] != 2:
+        out += F[vf_idx[vf_ptr[v] : vf_ptr[v + 1]]].ravel().tolist()
+    return [u for u in out if kind[u] != 0]
+
+
+def _sweeps_reference(q, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, max_sweeps, margin, target):
+    """Python twin of ``_repair_kernels._sweeps``."""
+    sweeps = moves = stale = 0
+    best = _count_bad(Xv, U, T, wt, F, wf, margin)
+    while q and sweeps < max_sweeps and stale < REPAIR_STALL_SWEEPS:
+        sweeps += 1
+        nq: list[int] = []
+        for v in q:
+            A, b, soft, k, worst = vertex_rows_reference(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S)
+            if worst > margin:
+                continue
+            y = solve_lp_reference(A, b)
+            tstar = y[k]
+            goal = min(target, 0.5 * tstar) if tstar > margin else tstar
+            r1 = b - A[:, :k] @ y[:k]
+            need = soft & (b < goal) & (r1 > b)
+            lam = float(min(1.0, np.max((goal - b[need]) / (r1[need] - b[need]), initial=0.0)))
+            if tstar > worst and (tstar > margin or sweeps > REPAIR_PATIENCE):
+                U[:], Xv[:] = _placed(v, kind[v], U, Xv, off, scale, _moved(v, kind[v], U, Xv, lam * y[:k]))
+                moves += 1
+            if tstar <= margin:
+                nq += [u for u in _star(v, kind, T, vt_ptr, vt_idx, F, vf_ptr, vf_idx) if u not in nq]
+        q = nq
+        c = _count_bad(Xv, U, T, wt, F, wf, margin)
+        best, stale = (c, 0) if c < best else (best, stale + 1)
+    return sweeps, moves
+
+
+def cluster_rows_reference(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, frac):
+    """The joint program of the vertices ``cl`` (see ``_repair_kernels.cluster_step``):
+    ``A, b, soft, columns, elements`` (elements: ``(tets, triangles)`` index lists)."""
+    cols = np.cumsum([0] + [3 if kind[v] == 2 else 2 for v in cl])
+    nv = int(cols[-1])
+    tets = list(dict.fromkeys(e for v in cl for e in vt_idx[vt_ptr[v] : vt_ptr[v + 1]].tolist()))
+    tris = list(dict.fromkeys(e for v in cl if kind[v] != 2 for e in vf_idx[vf_ptr[v] : vf_ptr[v + 1]].tolist() if wf[e] != 0.0))
+    one = np.array([[0, 1, 2, 3]])
+    rows, rhs, soft = [], [], []
+
+    def measure(e, tet, Uc, Xc):
+        return signed_volumes(Xc[T[e]], one)[0] / wt[e] if tet else signed_areas_2d(Uc[F[e]], np.array([[0, 1, 2]]))[0] / wf[e]
+
+    for tet, elems in ((True, tets), (False, tris)):
+        for e in elems:
+            q0 = measure(e, tet, U, Xv)
+            row = np.zeros(nv + 1)
+            for a, v in enumerate(cl):
+                if v not in (T[e] if tet else F[e]):
+                    continue
+                h = radius[v]
+                for j in range(cols[a + 1] - cols[a]):
+                    d = np.zeros(cols[a + 1] - cols[a])
+                    d[j] = h
+                    Uc, Xc = _placed(v, kind[v], U, Xv, off, scale, _moved(v, kind[v], U, Xv, d))
+                    row[cols[a] + j] = -(measure(e, tet, Uc, Xc) - q0) / h
+            row[nv] = 1.0
+            rows.append(row)
+            rhs.append(q0)
+            soft.append(True)
+    for a, v in enumerate(cl):
+        k = cols[a + 1] - cols[a]
+        h = frac * radius[v]
+        x0 = _moved(v, kind[v], U, Xv, np.zeros(k))
+        reach = radius[v] if kind[v] == 3 else 4 * radius[v]
+        for j in range(k):
+            e = np.zeros(nv + 1)
+            e[cols[a] + j] = 1.0
+            rows += [e, -e]
+            rhs += [max(min(h, home[v, j] + reach - x0[j]), 1e-12 * h), max(min(h, x0[j] - home[v, j] + reach), 1e-12 * h)]
+            soft += [False, False]
+        if kind[v] != 2 and len(S) >= 3:
+            A_, D = S, np.roll(S, -1, axis=0) - S
+            t = np.clip(np.einsum("ij,ij->i", x0 - A_, D) / np.maximum(np.einsum("ij,ij->i", D, D), 1e-300), 0, 1)
+            dist = np.linalg.norm(A_ + t[:, None] * D - x0, axis=1)
+            j = int(np.argmin(dist))
+            if 0 < t[j] < 1 and dist[j] ** 2 < 4 * radius[v] ** 2:
+                nrm = np.array([D[j, 1], -D[j, 0]])
+                slack = -float(nrm @ (x0 - A_[j]))
+                if kind[v] == 3:
+                    slack = max(slack, 1e-9 * radius[v] * float(np.linalg.norm(nrm)))
+                if slack > 0:
+                    row = np.zeros(nv + 1)
+                    row[cols[a] : cols[a] + 2] = nrm
+                    rows.append(row)
+                    rhs.append(slack)
+                    soft.append(False)
+    return np.array(rows), np.array(rhs), np.array(soft), cols, (tets, tris)
+
+
+def _cluster_step_reference(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, margin, frac) -> bool:
+    """Python twin of ``_repair_kernels.cluster_step``."""
+    A, b, soft, cols, (tets, tris) = cluster_rows_reference(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, frac)
+    worst = b[soft].min()
+    if worst > margin:
+        return False
+    y = solve_lp_reference(A, b)
+    if y[-1] <= worst:
+        return False
+    U2, X2 = U.copy(), Xv.copy()
+    for a, v in enumerate(cl):
+        U2, X2 = _placed(v, kind[v], U2, X2, off, scale, _moved(v, kind[v], U2, X2, y[cols[a] : cols[a + 1]]))
+    q = np.concatenate([signed_volumes(X2, T[tets]) / wt[tets] if tets else np.zeros(0), signed_areas_2d(U2, F[tris]) / wf[tris] if tris else np.zeros(0)])
+    if q.min() > worst and np.sum(q <= margin) <= np.sum(b[soft] <= margin):
+        U[:], Xv[:] = U2, X2
+        return True
+    return False
+
+
+def repair_sweeps_reference(Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, queue, max_sweeps, margin, target):
+    """Python twin of ``_repair_kernels.repair_sweeps`` (same rules, SciPy's LP): sweeps,
+    then rounds of joint moves each followed by sweeps; the state with fewest bad elements."""
+    common = (kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S)
+    q = [int(v) for v in dict.fromkeys(queue.tolist()) if kind[v] != 0]
+    best = _count_bad(Xv, U, T, wt, F, wf, margin)
+    bestX, bestU = Xv.copy(), U.copy()
+    sweeps, moves = _sweeps_reference(q, Xv, U, *common, max_sweeps, margin, target)
+    for _ in range(REPAIR_CLUSTER_ROUNDS):
+        c = _count_bad(Xv, U, T, wt, F, wf, margin)
+        if c < best:
+            best, bestX, bestU = c, Xv.copy(), U.copy()
+        if c == 0:
+            break
+        q, joint = [], 0
+        for tet in (True, False):
+            for e in range(len(T) if tet else len(F)):
+                if tet:
+                    r = signed_volumes(Xv[T[e]], np.array([[0, 1, 2, 3]]))[0] / wt[e]
+                elif wf[e] == 0.0:
+                    continue
+                else:
+                    r = signed_areas_2d(U[F[e]], np.array([[0, 1, 2]]))[0] / wf[e]
+                if r > margin:
+                    continue
+                cl = [int(v) for v in (T[e] if tet else F[e]) if kind[v] != 0]
+                if not cl:
+                    continue
+                for frac in (1.0, 0.3, 0.1):
+                    if _cluster_step_reference(cl, Xv, U, *common, margin, frac):
+                        joint += 1
+                        q += [v for v in cl if v not in q]
+                        break
+        if joint == 0:
+            break
+        s2, m2 = _sweeps_reference(q, Xv, U, *common, max_sweeps, margin, target)
+        sweeps, moves = sweeps + s2, moves + joint + m2
+    if _count_bad(Xv, U, T, wt, F, wf, margin) > best:
+        Xv[:], U[:] = bestX, bestU
+    return sweeps, moves

@@ -1,0 +1,80 @@
+"""The visible outline: the boundary of the union of the projected surface, holes filled."""
+
+import numpy as np
+import pytest
+from scipy.spatial import ConvexHull
+
+from conftest import FRONT
+from meshes import two_apart_spheres, two_overlapping_spheres
+from sketchex import mesh
+from sketchex.camera import Camera
+from sketchex.contour import front_facing
+from sketchex.outline import visible_outline
+from sketchex.stroke import polygon_area, self_crossings
+
+
+def union_area(P, F):
+    import shapely
+
+    tri = P[F[front_facing(P, F)]]
+    u = shapely.union_all(shapely.polygons(np.concatenate([tri, tri[:, :1]], 1)))
+    return u.area
+
+
+def on_projected_edges(Q, P, F, tol=1e-7):
+    """Distance of each point of Q to the nearest projected surface edge."""
+    E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), 1), axis=0)
+    A, B = P[E[:, 0]], P[E[:, 1]]
+    d = B - A
+    t = np.clip(np.einsum("kej,ej->ke", Q[:, None] - A[None], d) / np.einsum("ij,ij->i", d, d), 0, 1)
+    return np.linalg.norm(A[None] + t[..., None] * d[None] - Q[:, None], axis=2).min(1)
+
+
+def test_convex_mesh_outline_is_the_hull_of_its_vertices(sphere_1k):
+    P, _ = FRONT.project(sphere_1k.V)
+    ol = visible_outline(P, sphere_1k.F)
+    assert ol.pieces == 1 and ol.junctions == 0  # one loop, every point a mesh vertex
+    assert polygon_area(ol.points) > 0 and self_crossings(ol.points) == 0
+    np.testing.assert_allclose(P[ol.vertex], ol.points, atol=1e-9)
+    np.testing.assert_allclose(polygon_area(ol.points), ConvexHull(P).volume, rtol=1e-9)
+
+
+def test_self_occluding_outline_passes_through_t_junctions():
+    m = two_overlapping_spheres()
+    P, _ = FRONT.project(m.V)
+    ol = visible_outline(P, m.F)
+    assert ol.pieces == 1
+    # where one ball passes in front of the other the outline turns at points on no vertex
+    assert ol.junctions >= 2
+    assert np.isin(ol.vertex[ol.vertex >= 0], np.arange(m.n // 2)).any() and np.isin(ol.vertex[ol.vertex >= 0], np.arange(m.n // 2, m.n)).any()
+    # it is the boundary of the union: the same area, every point on a projected edge
+    np.testing.assert_allclose(polygon_area(ol.points), union_area(P, m.F), rtol=1e-9)
+    assert on_projected_edges(ol.points, P, m.F).max() < 1e-7
+
+
+def test_holes_are_filled():
+    m = mesh.torus(1.0, 0.4, 32, 4)
+    top = Camera(eye=(0.0, 4.0, 0.001), target=(0.0, 0.0, 0.0), projection="orthographic", ortho_height=3.0)
+    P, _ = top.project(m.V)
+    ol = visible_outline(P, m.F)
+    # from above the torus is a ring (inner radius 0.6, outer 1.4); the outline is its outer circle only
+    assert polygon_area(ol.points) > 1.15 * union_area(P, m.F)
+    np.testing.assert_allclose(polygon_area(ol.points), ConvexHull(P).volume, rtol=1e-3)
+
+
+def test_pieces_apart_on_screen_are_bridged_into_one_outline():
+    m = two_apart_spheres()
+    P, _ = FRONT.project(m.V)
+    ol = visible_outline(P, m.F)
+    assert ol.pieces == 2
+    assert self_crossings(ol.points) == 0 and polygon_area(ol.points) > union_area(P, m.F)
+    import shapely
+
+    poly = shapely.Polygon(ol.points).buffer(1e-6)
+    assert shapely.contains_xy(poly, P[:, 0], P[:, 1]).all()  # every vertex is inside it
+
+
+def test_no_area_on_screen_is_refused():
+    m = mesh.sphere(1)
+    with pytest.raises(ValueError, match="no area"):
+        visible_outline(np.zeros((m.n, 2)), m.F)

@@ -1,0 +1,107 @@
+"""The local repair: max-min vertex moves (compiled) against their numpy/SciPy twins."""
+
+import numpy as np
+import pytest
+
+from conftest import FRONT
+from sketchex import mesh
+from sketchex._repair_kernels import MAX_ROWS, barrier_lp, vertex_rows
+from sketchex.repair import Repair, solve_lp_reference, vertex_rows_reference
+
+STROKE = np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    m = mesh.sphere(3)
+    P, d = FRONT.project(m.V)
+    return m, P, d, Repair(m, FRONT, P, d)
+
+
+def tangled(m, P, d, seed=0):
+    """One interior vertex pushed through the surface's far side and a few surface vertices
+    shoved sideways: inverted tets and folded triangles."""
+    rng = np.random.default_rng(seed)
+    U = P.copy()
+    sv = m.surface_vertices
+    front = sv[d[sv] < np.median(d[sv])]
+    pick = rng.choice(front, 4, replace=False)
+    U[pick] += rng.normal(scale=12.0, size=(4, 2))
+    X = FRONT.unproject(U, d)
+    X[m.interior_vertices[0]] = m.V[m.interior_vertices[0]] + [0.0, 0.0, 0.9]
+    return FRONT.to_view(X), U
+
+
+def args(rp, Xv, U, kind):
+    home = np.where((kind == 2)[:, None], Xv, np.column_stack([U, np.zeros(len(U))]))
+    return (Xv, U, kind, rp.offset, rp.scale, rp.T, rp.wt, *rp.vt, rp.F, rp.wf, *rp.vf, home, rp.radius, STROKE)
+
+
+def test_vertex_programs_match_their_reference(setup):
+    m, P, d, rp = setup
+    Xv, U = tangled(m, P, d)
+    A = np.zeros((MAX_ROWS, 13))
+    b = np.zeros(MAX_ROWS)
+    soft = np.zeros(MAX_ROWS, bool)
+    checked = 0
+    for v in np.concatenate([m.interior_vertices[:5], m.surface_vertices[:20]]):
+        rows, k, worst = vertex_rows(v, *args(rp, Xv.copy(), U.copy(), rp.kind), A, b, soft)
+        Ar, br, sr, kr, wr = vertex_rows_reference(v, *args(rp, Xv.copy(), U.copy(), rp.kind))
+        assert k == kr and rows == len(br)
+        np.testing.assert_allclose(A[:rows, : k + 1], Ar, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(b[:rows], br, rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(soft[:rows], sr)
+        assert worst == pytest.approx(wr)
+        # the barrier solver reaches HiGHS's optimum
+        y0 = np.zeros(k + 1)
+        y0[k] = wr - 1e-3 * (1 + abs(wr))
+        y = barrier_lp(Ar, br, y0)
+        yr = solve_lp_reference(Ar, br)
+        assert (Ar @ y <= br + 1e-12).all()
+        assert y[k] == pytest.approx(yr[k], rel=1e-6, abs=1e-7)
+        checked += 1
+    assert checked == 25
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "reference"])
+def test_repair_mends_a_tangle_and_keeps_depth(setup, compiled):
+    m, P, d, rp = setup
+    Xv, U = tangled(m, P, d, seed=3)
+    outline = np.zeros(m.n, bool)
+    outline[m.surface_vertices[np.argsort(-np.linalg.norm(P[m.surface_vertices] - P.mean(0), axis=1))[:10]]] = True
+    r = rp.run(Xv, U, STROKE, outline, outline_reach=0.5, compiled=compiled)
+    assert r.tets_before > 0 and r.triangles_before > 0
+    assert r.tets_after == 0 and r.triangles_after == 0
+    tets, tris = rp.bad(r.Xv, r.U)
+    assert not tets.any() and not tris.any()
+    sv = m.surface_vertices
+    np.testing.assert_allclose(r.Xv[sv, 2], Xv[sv, 2], rtol=1e-15)  # surface vertices keep their depth
+    np.testing.assert_allclose(rp.offset[sv] + rp.scale[sv] * r.Xv[sv, :2], r.U[sv], atol=1e-9)  # screen and view agree
+    assert np.abs(r.U[outline] - U[outline]).max() <= 0.5 + 1e-9  # outline vertices stay within their reach
+
+
+def test_compiled_and_reference_sweeps_agree(setup):
+    """One interior vertex pushed out of its star: both sweeps make the same single move
+    (after that the paths of a larger tangle part by round-off and are compared above by
+    what they reach)."""
+    m, P, d, rp = setup
+    Xv = FRONT.to_view(m.V)
+    v = m.interior_vertices[len(m.interior_vertices) // 2]
+    star = np.unique(m.T[rp.vt[1][rp.vt[0][v] : rp.vt[0][v + 1]]])
+    Xv[v] += 0.5 * (Xv[star].max(0) - Xv[star].min(0)) * np.array([1.0, 0.5, 0.3])
+    none = np.zeros(m.n, bool)
+    a = rp.run(Xv, P, STROKE, none, compiled=True)
+    b = rp.run(Xv, P, STROKE, none, compiled=False)
+    assert a.tets_before > 0 and (a.tets_after, a.triangles_after) == (b.tets_after, b.triangles_after) == (0, 0)
+    assert (a.tets_before, a.triangles_before, a.sweeps, a.moves) == (b.tets_before, b.triangles_before, b.sweeps, b.moves)
+    moved = np.flatnonzero(np.abs(a.Xv - Xv).max(1) > 0)
+    np.testing.assert_array_equal(moved, np.flatnonzero(np.abs(b.Xv - Xv).max(1) > 0))
+    np.testing.assert_allclose(a.Xv, b.Xv, atol=1e-6 * m.diagonal)
+
+
+def test_nothing_to_repair_moves_nothing(setup):
+    m, P, d, rp = setup
+    Xv = FRONT.to_view(m.V)
+    r = rp.run(Xv, P, STROKE, np.zeros(m.n, bool))
+    assert r.moves == 0 and r.sweeps == 0
+    np.testing.assert_array_equal(r.Xv, Xv)
