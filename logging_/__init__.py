@@ -5,10 +5,12 @@ Entity hierarchy (pixel coordinates in ``views/``, world coordinates in ``world/
 
     views/<view>/rest/front, rest/back        projected surface triangles of each side (edges)
     views/<view>/contour/points, normals      contour points and the paper's normals (arrows)
+    views/<view>/outline                      the visible outline (improved method)
     views/<view>/strokes/<stroke>/stroke      the stroke, closed
-    views/<view>/strokes/<stroke>/line_hits   where the normal lines cross the stroke
+    views/<view>/strokes/<stroke>/line_hits   where the normal lines cross the stroke (paper)
     views/<view>/strokes/<stroke>/fallbacks   points whose line missed (nearest stroke point)
-    views/<view>/strokes/<stroke>/fitted      the fitted contour (handles, in loop order)
+    views/<view>/strokes/<stroke>/fitted      the fitted contour (in outline or loop order)
+    views/<view>/strokes/<stroke>/planar      the outline region's mesh, mapped onto the stroke (improved)
     views/<view>/strokes/<stroke>/relaxed     the relaxed 2D mesh (both sides)
     world/rest                                rest surface
     world/cameras/<view>                      each view's camera (pinhole frustum)

@@ -40,14 +40,19 @@ def _log_view(rec, name: str, vp, examples: dict) -> None:
     rec.log(f"{base}/contour/points", rr.Points2D(vp.P[L.vertices], colors=[20, 20, 20], radii=2.0), static=True)
     scale = 0.04 * float(np.linalg.norm(vp.P[L.vertices].max(0) - vp.P[L.vertices].min(0)) or 1.0)
     rec.log(f"{base}/contour/normals", rr.Arrows2D(origins=vp.P[L.vertices], vectors=scale * vp.front.normals, colors=[90, 90, 90]), static=True)
+    if vp.outline is not None:
+        rec.log(f"{base}/outline", rr.LineStrips2D([_closed(vp.outline.points)], colors=[20, 20, 20], radii=1.2), static=True)
     for sname, ex in examples.items():
         if ex.view != name:
             continue
         b = f"{base}/strokes/{sname}"
         rec.log(f"{b}/stroke", rr.LineStrips2D([_closed(ex.stroke)], colors=STROKE, radii=1.5), static=True)
-        rec.log(f"{b}/line_hits", rr.Points2D(ex.line_hits[ex.line_hit], colors=[200, 60, 200], radii=2.0), static=True)
-        rec.log(f"{b}/fallbacks", rr.Points2D(ex.line_hits[~ex.line_hit], colors=[255, 140, 0], radii=3.0), static=True)
+        if len(ex.line_hits):
+            rec.log(f"{b}/line_hits", rr.Points2D(ex.line_hits[ex.line_hit], colors=[200, 60, 200], radii=2.0), static=True)
+            rec.log(f"{b}/fallbacks", rr.Points2D(ex.line_hits[~ex.line_hit], colors=[255, 140, 0], radii=3.0), static=True)
         rec.log(f"{b}/fitted", rr.LineStrips2D([_closed(ex.fitted)], colors=FITTED, radii=1.0), static=True)
+        if ex.planar is not None:
+            rec.log(f"{b}/planar", rr.LineStrips2D(_segments(ex.planar, ex.planar_T), colors=[150, 150, 150], radii=0.3), static=True)
         rec.log(f"{b}/relaxed", rr.LineStrips2D(_segments(ex.U2d, vp.F), colors=[60, 60, 200], radii=0.4), static=True)
 
 
@@ -130,8 +135,8 @@ def blueprint(res) -> rrb.Blueprint:
         cols = [rrb.Spatial2DView(origin=b, contents=[f"{b}/rest/**", f"{b}/contour/**"], name=f"{name}: projection + contour")]
         for s in strokes:
             sb = f"{b}/strokes/{s}"
-            cols.append(rrb.Spatial2DView(origin=b, contents=[f"{b}/rest/front", f"{sb}/stroke", f"{sb}/line_hits", f"{sb}/fallbacks", f"{sb}/fitted", f"{b}/contour/points"], name=f"{s}: fit"))
-            cols.append(rrb.Spatial2DView(origin=b, contents=[f"{sb}/relaxed", f"{sb}/stroke"], name=f"{s}: relaxed 2D"))
+            cols.append(rrb.Spatial2DView(origin=b, contents=[f"{b}/rest/front", f"{b}/outline", f"{sb}/stroke", f"{sb}/line_hits", f"{sb}/fallbacks", f"{sb}/fitted", f"{b}/contour/points"], name=f"{s}: fit"))
+            cols.append(rrb.Spatial2DView(origin=b, contents=[f"{sb}/planar", f"{sb}/relaxed", f"{sb}/stroke"], name=f"{s}: relaxed 2D"))
         rows.append(rrb.Horizontal(*cols))
     three_d = [rrb.Spatial3DView(origin="/world", contents=["/world/rest", "/world/cameras/**", "/world/examples/**"], name="examples (3D)")]
     plots = []

@@ -103,7 +103,8 @@ class Arap2D:
         self.fixed = fixed
         self.free = np.flatnonzero(~fixed)
         self.fixed_idx = np.flatnonzero(fixed)
-        diag = float(np.linalg.norm(P.max(0) - P.min(0))) if n else 1.0
+        Pu = P[used] if used.any() else P
+        diag = float(np.linalg.norm(Pu.max(0) - Pu.min(0))) if n else 1.0  # of the mesh's own points
         self.eps_area = EDGE_ON_REL_AREA * diag**2
         self.rest_area = signed_areas_2d(P, F)
 

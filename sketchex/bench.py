@@ -86,11 +86,12 @@ def bench_examples(quick: bool, log: Callable) -> list[dict]:
         ex = pipeline.make_example(mp, vp, TRIANGLE, "t", o)
         rows.append({"section": "examples", "knob": "arap_iterations", "setting": f"improved, {iters} ARAP iterations", "seconds": ex.seconds["total"], "iou": ex.stats["iou"],
                      "hausdorff_rel": ex.stats["hausdorff_rel"], "folds": ex.stats["folds"], "inverted_tets": ex.stats["inverted_tets"], "error": ex.stats["hausdorff_rel"]})
-    for interior in ("harmonic", "arap"):
-        o = pipeline.Options(interior=interior)
-        mpi = pipeline.prepare_mesh(m, o)
-        ex = pipeline.make_example(mpi, vp, TRIANGLE, "t", o)
-        rows.append({"section": "examples", "knob": "interior", "setting": f"improved, interior {interior}", "seconds": ex.seconds["total"], "iou": ex.stats["iou"], "inverted_tets": ex.stats["inverted_tets"], "error": ex.stats["hausdorff_rel"]})
+    for nodes in (300, 800, 1500, 3000):
+        o = pipeline.Options(planar_nodes=nodes)
+        vpn = pipeline.prepare_view(m, FRONT, "front", o)
+        ex = pipeline.make_example(mp, vpn, TRIANGLE, "t", o)
+        rows.append({"section": "examples", "knob": "planar_nodes", "setting": f"improved, planar mesh of {len(vpn.picture.Q)} nodes", "seconds": ex.seconds["total"], "iou": ex.stats["iou"],
+                     "hausdorff_rel": ex.stats["hausdorff_rel"], "inverted_tets": ex.stats["inverted_tets"], "error": ex.stats["hausdorff_rel"]})
     # growth with mesh size
     pts = [(r["tets"], r["seconds"]) for r in rows if r.get("knob") == "resolution" and r.get("method") == "improved"]
     if len(pts) >= 2:
@@ -134,6 +135,57 @@ def bench_methods(log: Callable) -> list[dict]:
                          "folds": s["folds"], "inverted_tets": s["inverted_tets"], "seconds": ex.seconds["total"]})
         a, b = rows[-2], rows[-1]
         log(f"methods {name:38s} paper IoU {a['iou']:.3f} HD {100 * a['hausdorff_rel']:.1f}% folds {a['folds']} inv {a['inverted_tets']} | improved IoU {b['iou']:.3f} HD {100 * b['hausdorff_rel']:.1f}% folds {b['folds']} inv {b['inverted_tets']} {1000 * b['seconds']:.0f} ms")
+    return rows
+
+
+# ----------------------------------------------------------------------------- real meshes
+
+REAL_MESHES = {"cow": "real/cow.vtu", "fandisk": "real/fandisk.vtu", "spot": "spot/spot.vtu", "spot (no interior vertex)": "spot/spot_coarse.vtu"}
+REAL_VIEWS = {
+    "front": Camera(eye=(0.0, 0.0, 5.0), target=(0.0, 0.0, 0.0), fov_y_deg=40.0),
+    "side": Camera(eye=(5.0, 0.0, 0.0), target=(0.0, 0.0, 0.0), projection="orthographic", ortho_height=3.0),
+}
+
+
+def bench_real(quick: bool, log: Callable, data_dir: Path | None) -> list[dict]:
+    """Both methods on meshes with self-occluding parts (the project's creature; cow, fandisk
+    and Spot when ``data_dir`` holds them), a front perspective and a side orthographic view,
+    strokes made from each view's outline (``stroke.outline_strokes``), per stage."""
+    from .stroke import outline_strokes
+
+    meshes = {"creature": mesh_mod.creature(24)}
+    if data_dir is not None:
+        for name, rel in REAL_MESHES.items():
+            if quick and name != "cow":
+                continue
+            if (Path(data_dir) / rel).exists():
+                meshes[name] = mesh_mod.load_mesh(Path(data_dir) / rel)
+    rows = []
+    for name, m in meshes.items():
+        for view, cam in REAL_VIEWS.items():
+            improved = pipeline.Options()
+            t = time.perf_counter()
+            vp = pipeline.prepare_view(m, cam, view, improved)
+            prep = time.perf_counter() - t
+            strokes = outline_strokes(vp.outline.points)
+            for method in ("improved", "paper"):
+                opt = pipeline.Options(method=method)
+                t = time.perf_counter()
+                mp = pipeline.prepare_mesh(m, opt)
+                vpm = vp if method == "improved" else pipeline.prepare_view(m, cam, view, opt)
+                prep_m = time.perf_counter() - t + (prep if method == "improved" else 0.0)  # per-mesh + per-view work
+                for sname, S in strokes.items():
+                    ex = pipeline.make_example(mp, vpm, S, sname, opt)
+                    s = ex.stats
+                    rows.append({"section": "real", "knob": "stroke", "setting": f"{name}, {view}, {sname} ({method})", "mesh": name, "view": view, "stroke": sname,
+                                 "method": method, "vertices": m.n, "tets": m.m, "prepare_seconds": prep_m, "seconds": ex.seconds["total"],
+                                 "evaluate_seconds": ex.seconds.get("evaluate", 0.0), **{f"stage_{k}": v for k, v in ex.seconds.items()},
+                                 "iou": s["iou"], "hausdorff_rel": s["hausdorff_rel"], "folds": s["folds"], "inverted_tets": s["inverted_tets"],
+                                 "rounds": len(s.get("rounds", [1])), "failed": "; ".join(ex.failures), "error": s["hausdorff_rel"]})
+                got = [r for r in rows if r["mesh"] == name and r["view"] == view and r["method"] == method]
+                log(f"real {name:26s} {view:5s} {method:8s} IoU >= {min(r['iou'] for r in got):.4f}, Hausdorff <= {100 * max(r['hausdorff_rel'] for r in got):.2f}%, "
+                    f"folds {sum(r['folds'] for r in got)}, inverted {sum(r['inverted_tets'] for r in got)}, ms per stroke median {1000 * np.median([r['seconds'] for r in got]):.0f} "
+                    f"max {1000 * max(r['seconds'] for r in got):.0f}, failed {sum(bool(r['failed']) for r in got)} of {len(got)}, preparation {prep_m:.2f} s")
     return rows
 
 
@@ -357,7 +409,7 @@ def _cold_compile_seconds() -> float:
     return float(r.stdout.split()[-1])
 
 
-def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None = None) -> list[dict]:
+def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None = None, data_dir: Path | None = None) -> list[dict]:
     from . import kernels
 
     t = time.perf_counter()
@@ -370,6 +422,7 @@ def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None =
         log(f"numba kernels: first compile with an empty cache {cold:.1f} s")
     rows += bench_examples(quick, log)
     rows += bench_methods(log)
+    rows += bench_real(quick, log, data_dir)
     rows += bench_simulation(quick, log, box_dir)
     rows += bench_cache(log)
     rows.append({"section": "setup", "knob": "total", "setting": "benchmark wall time", "seconds": time.perf_counter() - t})
@@ -406,6 +459,30 @@ def bench_markdown(rows: list[dict]) -> str:
             a, b = (next(r for r in meth if r["case"] == case and r["method"] == m) for m in ("paper", "improved"))
             body.append(f"| {case} | {_n(a['tets'])} | {cell(a)} | {cell(b)} | {1000 * b['seconds']:.0f} |")
         out += _table(None, ["case", "tets", "paper: IoU / Hausdorff / folds / inverted", "improved: IoU / Hausdorff / folds / inverted", "improved, ms per stroke"], body)
+    real = by("real", "stroke")
+    if real:
+        body, stage_body = [], []
+        stages = ["fit", "arap", "unproject", "repair", "outline"]
+        for name in dict.fromkeys(r["mesh"] for r in real):
+            for view in dict.fromkeys(r["view"] for r in real if r["mesh"] == name):
+                cells = []
+                for method in ("paper", "improved"):
+                    g = [r for r in real if r["mesh"] == name and r["view"] == view and r["method"] == method]
+                    if not g:
+                        cells.append("")
+                        continue
+                    ms = [1000 * r["seconds"] for r in g]
+                    cells.append(f"{min(r['iou'] for r in g):.3f} / {100 * max(r['hausdorff_rel'] for r in g):.1f}% / {sum(r['folds'] for r in g)} / {sum(r['inverted_tets'] for r in g)} / "
+                                 f"{np.median(ms):.0f} ({max(ms):.0f}) / {sum(bool(r['failed']) for r in g)}")
+                imp = [r for r in real if r["mesh"] == name and r["view"] == view and r["method"] == "improved"]
+                body.append(f"| {name} | {_n(imp[0]['vertices'])} / {_n(imp[0]['tets'])} | {view} | {cells[0]} | {cells[1]} | {imp[0]['prepare_seconds']:.2f} |")
+                stage_body.append(f"| {name}, {view} | " + " | ".join(f"{np.median([1000 * r.get('stage_' + k, 0.0) for r in imp]):.1f}" for k in stages)
+                                  + f" | {np.median([1000 * r['evaluate_seconds'] for r in imp]):.0f} | {max(r['rounds'] for r in imp)} |")
+        out += _table("**Real meshes** (strokes made from each view's outline: itself, inflated 1.1, squashed 0.7, sheared, an ellipse and a square around it; "
+                      "worst of the six strokes, ms per stroke as median (max), failed = strokes whose example fails its checks):",
+                      ["mesh", "vertices / tets", "view", "paper: IoU / Hausdorff / folds / inverted / ms / failed", "improved: IoU / Hausdorff / folds / inverted / ms / failed", "improved per-view preparation, s"], body)
+        out += _table("Per stage, improved method, median ms per stroke (outline: the refit rounds' re-tracing; evaluation, the silhouette measured for the checks and the rounds, apart):",
+                      ["mesh, view", *stages, "evaluation", "most rounds"], stage_body)
     res = by("examples", "resolution")
     if res:
         out += _table("**Example generation** (triangle stroke, front view, after the per-view preparation):",

@@ -73,16 +73,30 @@ def run(
     record: bool = typer.Option(True, "--record/--no-record", help="write recording.rrd (Rerun)"),
     cache: bool = typer.Option(True, "--cache/--no-cache", help="reuse examples cached by content hash (mesh, view, stroke, pipeline)"),
     cache_dir: Optional[Path] = typer.Option(None, "--cache-dir", help="example cache folder (default: $SKETCHEX_CACHE or ~/.cache/sketchex)"),
+    keep_failed: bool = typer.Option(False, "--keep-failed", help="write examples that fail their checks (marked failed in metrics.json and a FAILED file) instead of writing nothing; still exits 1"),
 ):
-    """Generate the examples of an experiment (and its simulation) into a run folder."""
+    """Generate the examples of an experiment (and its simulation) into a run folder.
+
+    Every example is checked (finite, no inverted tet, no folded triangle, IoU at least
+    pipeline.min_iou); one that fails ends the run with one line per stroke, exit 1.
+    """
     from .cache import ExampleCache
+    from .runner import CheckError
     from .runner import run as run_experiment
 
     try:
         exp = _load(experiment)
         out = out or DEFAULT_OUT / exp.name
         with _Bar() as bar:
-            res = run_experiment(exp, out, force=force, progress=bar, record=record, cache=ExampleCache(cache_dir) if cache else None)
+            res = run_experiment(exp, out, force=force, progress=bar, record=record, cache=ExampleCache(cache_dir) if cache else None, keep_failed=keep_failed)
+    except CheckError as exc:
+        for line in exc.lines:
+            typer.echo(f"error: {line}", err=True)
+        if exc.kept is not None:
+            typer.echo(f"wrote {exc.kept} (failed examples kept for inspection)", err=True)
+        else:
+            typer.echo("error: nothing written (--keep-failed writes the failed examples for inspection)", err=True)
+        raise typer.Exit(1)
     except _user_errors() as exc:
         _fail(str(exc))
     for name, st in res.metrics["strokes"].items():
@@ -102,6 +116,8 @@ def run(
 @app.command()
 def validate(experiment: Path = typer.Argument(..., help="experiment TOML to check")):
     """Check an experiment file (schema, views, strokes, mesh) without running it."""
+    import numpy as np
+
     from .stroke import close_stroke
 
     try:
@@ -112,8 +128,10 @@ def validate(experiment: Path = typer.Argument(..., help="experiment TOML to che
                 close_stroke(s.points)
             except ValueError as exc:
                 raise _user_errors()[0](f"{experiment}: strokes[{i}] ({s.name!r}): {exc}") from None
+        active = np.zeros(mesh.n, bool)
+        active[mesh.T.ravel()] = True
         for v in exp.views:
-            v.camera().project(mesh.V)
+            v.camera().project(mesh.V, check=active)
     except _user_errors() as exc:
         _fail(str(exc))
     typer.echo(f"{experiment}: ok ({mesh.n} vertices, {mesh.m} tets, {len(exp.views)} views, {len(exp.strokes)} strokes)")
@@ -175,11 +193,12 @@ def bench(
     out: Path = typer.Option(DEFAULT_OUT / "bench", "--out", "-o", help="folder for bench.csv, bench.json, bench.md (the README tables), PNG plots and bench.rrd"),
     quick: bool = typer.Option(False, "--quick", help="about half a minute: smaller meshes, fewer settings, no cold-compile measurement"),
     koyama_box: Path = typer.Option(Path(__file__).resolve().parents[2] / "shared" / "data" / "koyama-box", "--koyama-box", help="folder with Koyama's box (box.ele, box_*.node)"),
+    data: Path = typer.Option(Path(__file__).resolve().parents[2] / "shared" / "data", "--data", help="folder with the real meshes (real/cow.vtu, real/fandisk.vtu, spot/spot.vtu); absent: the project's creature only"),
 ):
-    """Measure run time against error (examples, simulation, caching) on this machine (about 90 s)."""
+    """Measure run time against error (examples, real meshes, simulation, caching) on this machine (a few minutes)."""
     from .bench import run_bench, write_bench
 
-    rows = run_bench(quick=quick, log=typer.echo, box_dir=koyama_box if koyama_box.exists() else None)
+    rows = run_bench(quick=quick, log=typer.echo, box_dir=koyama_box if koyama_box.exists() else None, data_dir=data if data.exists() else None)
     files = write_bench(rows, out)
     try:
         from logging_.bench import record_bench

@@ -32,6 +32,7 @@ PRIMITIVE_KEYS = {
     "peanut": {"resolution", "waist"},
     "box": {"size", "cells"},
     "torus": {"major", "minor", "segments", "cross"},
+    "creature": {"resolution"},
 }
 
 
@@ -39,8 +40,8 @@ class MeshSpec(_Model):
     """The rest mesh: a file meshio reads (``path``) or a built-in ``primitive``."""
 
     path: Optional[str] = Field(None, description="tetrahedral mesh file, relative to the experiment file")
-    primitive: Optional[Literal["sphere", "box", "torus", "peanut"]] = Field(None, description="built-in mesh")
-    resolution: Optional[int] = Field(None, ge=1, le=40, description="sphere/peanut: number of point shells (1 = the paper's ~220-tet sphere)")
+    primitive: Optional[Literal["sphere", "box", "torus", "peanut", "creature"]] = Field(None, description="built-in mesh")
+    resolution: Optional[int] = Field(None, ge=1, le=40, description="sphere/peanut: number of point shells (1 = the paper's ~220-tet sphere); creature: lattice cubes across (>= 8)")
     radius: Optional[float] = Field(None, gt=0)
     waist: Optional[float] = Field(None, ge=0, lt=1)
     size: Optional[Vec3] = None
@@ -121,13 +122,14 @@ class PipelineSpec(_Model):
     method: Literal["improved", "paper"] = Field("improved", description="'paper': the method of the paper taken literally")
     straight_deg: float = Field(Options.straight_deg, gt=0, lt=90, description="contour normals: below this deviation from straight, use the edge perpendicular")
     corner_deg: float = Field(Options.corner_deg, gt=0, lt=180, description="stroke vertices turning more than this are corners the contour must reach")
-    arap_iterations: int = Field(Options.arap_iterations, ge=0)
+    arap_iterations: int = Field(Options.arap_iterations, ge=0, description="flip-safe ARAP iterations (improved: of the outline region's mesh)")
     arap_tol: float = Field(Options.arap_tol, gt=0)
-    interior: Literal["harmonic", "arap"] = Field(Options.interior, description="improved method: interior start; 'arap' adds volumetric ARAP iterations. Both end with untangling of any inverted tet")
-    interior_tol: float = Field(Options.interior_tol, gt=0)
-    interior_max_iter: int = Field(Options.interior_max_iter, ge=1)
-    spring_tol: float = Field(Options.spring_tol, gt=0)
+    spring_tol: float = Field(Options.spring_tol, gt=0, description="paper: mass-spring tolerance")
     spring_max_iter: int = Field(Options.spring_max_iter, ge=1)
+    planar_nodes: int = Field(Options.planar_nodes, ge=50, le=20000, description="improved: most nodes of the outline region's mesh")
+    outline_reach: float = Field(Options.outline_reach, ge=0, le=0.05, description="improved: how far (fraction of the stroke's diagonal) the repair may move outline vertices inward")
+    max_rounds: int = Field(Options.max_rounds, ge=1, le=10, description="improved: fit rounds, re-tracing the example's own outline while it misses the stroke")
+    min_iou: float = Field(Options.min_iou, ge=0, le=1, description="an example whose silhouette IoU is below this fails its checks (so do non-finite positions, inverted tets and folded triangles)")
 
     def options(self) -> Options:
         return Options(**self.model_dump())

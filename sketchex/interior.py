@@ -1,15 +1,10 @@
-"""Interior tet vertices with the surface fixed (paper 2.6 and a successor).
+"""Interior tet vertices with the surface fixed (paper 2.6), for the paper's method.
 
-Both solvers are local/global iterations on a Laplacian that depends only on the mesh and
-which vertices are fixed, factored once and reused for every stroke:
-
-- ``MassSpring``: the paper's springs on every tet edge, rest length = input edge length,
-  ``E = sum_e (|x_i - x_j| - l_e)^2``; local step projects each spring to its rest length,
-  global step solves the edge-graph Laplacian (Liu et al. 2013's fast mass-spring scheme).
-- ``TetArap``: volumetric as-rigid-as-possible energy
-  ``E = sum_t sum_{(i,j) in t} |(x_i - x_j) - R_t (X_i - X_j)|^2``, started from the harmonic
-  extension of the surface displacement (same matrix). Rotations resist inversion where
-  springs do not.
+``MassSpring``: the paper's springs on every tet edge, rest length = input edge length,
+``E = sum_e (|x_i - x_j| - l_e)^2``; local step projects each spring to its rest length,
+global step solves the edge-graph Laplacian (Liu et al. 2013's fast mass-spring scheme),
+factored once and reused for every stroke. (The improved method carries interior vertices
+with the picture-plane map instead, see :mod:`sketchex.planar`.)
 
 Convergence: the largest vertex move of one iteration, relative to the mesh diagonal, is
 the residual; iterations stop when it falls below ``tol``.
@@ -22,8 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .mesh import TET_EDGES, signed_volumes, tet_orientation
-from .rotations import polar_rotations
+from .mesh import signed_volumes, tet_orientation
 from .sparse import Factor
 
 
@@ -105,43 +99,4 @@ class MassSpring:
                     break
         else:
             res = 0.0
-        return InteriorResult.of(X, X0, self.T, self.rest_volumes, it, res, res < tol)
-
-
-class TetArap:
-    """Harmonic start + volumetric ARAP with the ``fixed`` vertices held; see module docstring."""
-
-    def __init__(self, V: np.ndarray, T: np.ndarray, fixed: np.ndarray):
-        self.V, self.T = np.asarray(V, float), np.asarray(T, np.int64)
-        self.rest_volumes = signed_volumes(self.V, self.T)
-        m = len(T)
-        self.E = T[:, TET_EDGES].reshape(-1, 2)  # 6 edges per tet, tet-major
-        self.D = _incidence(self.E, len(V))
-        self.rest_edges = (self.D @ self.V).reshape(m, 6, 3)
-        self.lap = _LaplacianSolve(self.D, fixed, len(V))
-
-    def harmonic(self, X_surface: np.ndarray) -> np.ndarray:
-        """Free vertices moved by the harmonic extension of the fixed vertices' displacement."""
-        disp = np.zeros_like(self.V)
-        disp[self.lap.fixed] = X_surface[self.lap.fixed] - self.V[self.lap.fixed]
-        return self.V + self.lap.solve(None, disp)
-
-    def solve(self, X_surface: np.ndarray, tol: float = 1e-5, max_iter: int = 200) -> InteriorResult:
-        """Harmonic start, then up to ``max_iter`` ARAP iterations (0: the harmonic extension)."""
-        X = self.harmonic(X_surface)
-        X0 = X.copy()
-        diag = max(float(np.linalg.norm(self.V.max(0) - self.V.min(0))), 1e-300)
-        it, res = 0, 0.0
-        if len(self.lap.free) and max_iter > 0:
-            res = np.inf
-            for it in range(1, max_iter + 1):
-                cur = (self.D @ X).reshape(-1, 6, 3)
-                S = np.einsum("tei,tej->tij", cur, self.rest_edges)
-                R = polar_rotations(S)
-                target = np.einsum("tij,tej->tei", R, self.rest_edges).reshape(-1, 3)
-                Xn = self.lap.solve(target, X)
-                res = float(np.abs(Xn - X).max()) / diag
-                X = Xn
-                if res < tol:
-                    break
         return InteriorResult.of(X, X0, self.T, self.rest_volumes, it, res, res < tol)

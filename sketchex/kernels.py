@@ -915,6 +915,17 @@ def warm_up() -> float:
     pushed = V.copy()
     pushed[4] = [-1, -1, -1]  # inverts the second tet
     Untangler(T, V).run(pushed, np.arange(5) == 4)
+    from .camera import Camera
+    from .mesh import make_mesh
+    from .repair import Repair
+
+    m = make_mesh(V, T)
+    cam = Camera(eye=(0.5, 0.5, 5.0), target=(0.5, 0.5, 0.0))
+    P, d = cam.project(V)
+    moved = P.copy()
+    moved[4] = P[0]  # squeezes the second tet and its triangles
+    Xv = cam.to_view(cam.unproject(moved, d))
+    Repair(m, cam, P, d).run(Xv, moved, np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float), np.arange(5) == 0, 1.0)
     for n in (0, 10**9):  # both builds of the step
         s = Simulator(V, T, [V * 1.1], Params(floor_height=-1.0))
         s._step_kernel = sm_step if n == 0 else sm_step_serial

@@ -1,17 +1,28 @@
 """The example-generation pipeline: per-mesh and per-view preparation, then one example per stroke.
 
-Two methods share every stage that they can:
+Two methods, chosen once:
 
 ``"paper"`` (METHOD.md section 2, literally): every contour point of each side moves along
 its normal line to the stroke; Igarashi's two-step ARAP runs on the front and on the back
 triangles separately, merged through the shared contour vertices; surface vertices are
 un-projected at their own depth; mass-springs relax the interior with the surface fixed.
 
-``"improved"`` (default): only the outer silhouette loop is fitted, by an order-preserving
-correspondence that pins the stroke's corners; one ARAP system holds both sides (so shared
-vertices agree by construction) and is iterated local/global until no triangle is folded;
-the interior starts from the harmonic extension of the surface displacement and is
-relaxed by volumetric ARAP.
+``"improved"`` (default), one mechanism for every mesh:
+
+1. **Outline** (per view): the visible outline, the boundary of the union of the projected
+   surface with holes filled, through any number of contour loops and pieces
+   (:mod:`sketchex.outline`); its region is meshed and factored (:mod:`sketchex.planar`).
+2. **Fit**: the outline's nodes go onto the stroke by an order-preserving correspondence
+   that pins the stroke's corners (:func:`sketchex.fitting.fit_contour_along_stroke`).
+3. **Map**: the outline's region follows onto the stroke's without folding (two-step ARAP,
+   untangling, flip-safe ARAP), and carries every vertex -- front, back, hidden, interior --
+   at its own depth: what is inside the outline ends inside the stroke.
+4. **Repair**: the few triangles and tets the straight elements turn over are mended
+   locally (:mod:`sketchex.repair`): surface vertices slide at their depth, interior ones
+   move freely, the outline stays on (or a hair inside) the stroke.
+5. **Refit**: if the re-projected silhouette still misses the stroke (parts that moved onto
+   the outline, T-junctions), the example's own outline is traced and fitted again, for a
+   bounded number of rounds.
 """
 
 from __future__ import annotations
@@ -23,15 +34,18 @@ import numpy as np
 
 from .arap2d import Arap2D, count_folds, folded
 from .camera import Camera
-from .contour import Loops, contour_loops, contour_normals, front_facing, loop_areas, points_in_triangles, signed_areas_2d
+from .contour import Loops, contour_loops, contour_normals, front_facing, loop_areas, signed_areas_2d
 from .fitting import fit_contour_along_stroke, normal_line_hits
-from .interior import InteriorResult, MassSpring, TetArap
+from .interior import InteriorResult, MassSpring
 from .mesh import TetMesh, tet_orientation
 from .metrics import silhouette_fidelity
+from .outline import Outline, visible_outline
+from .planar import PictureMap
+from .repair import Repair
 from .stroke import close_stroke, self_crossings
-from .tolerances import CORNER_ANGLE_DEG, EDGE_ON_REL_AREA, STRAIGHT_CONTOUR_DEG
-from .untangle import Untangler, untangle_with_screen
-from .warp2d import warp_points
+from .tolerances import CORNER_ANGLE_DEG, EDGE_ON_REL_AREA, OUTLINE_REACH_REL, REFIT_HAUSDORFF_REL, REFIT_IOU, SNAP_REL, STRAIGHT_CONTOUR_DEG
+
+BRIDGE_ARC_WEIGHT = 0.02  # a bridge between pieces counts this much of its length along the stroke
 
 METHODS = ("improved", "paper")
 
@@ -45,17 +59,18 @@ class Options:
     corner_deg: float = CORNER_ANGLE_DEG
     arap_iterations: int = 200
     arap_tol: float = 1e-5
-    interior: str = "harmonic"  # improved method: "harmonic" or "arap" (volumetric ARAP after it)
-    interior_tol: float = 1e-5
-    interior_max_iter: int = 500
     spring_tol: float = 1e-6
     spring_max_iter: int = 2000
+    planar_nodes: int = 1500  # improved: nodes of the outline region's mesh, at most
+    outline_reach: float = OUTLINE_REACH_REL  # improved: how far (of the stroke's diagonal) the repair may move the outline inward
+    max_rounds: int = 3  # improved: fit rounds, re-tracing the example's own outline
+    min_iou: float = 0.95  # an example below this IoU fails its checks
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
-        if self.interior not in ("harmonic", "arap"):
-            raise ValueError(f"interior must be 'harmonic' or 'arap', got {self.interior!r}")
+
+
 
 
 # ----------------------------------------------------------------------------- per mesh
@@ -63,28 +78,25 @@ class Options:
 
 @dataclass
 class MeshPrep:
-    """Work that depends only on the mesh (and the method): the interior solver's factorization."""
+    """Work that depends only on the mesh (and the method): the paper's interior factorization."""
 
     mesh: TetMesh
-    interior: MassSpring | TetArap | None
+    interior: MassSpring | None
     seconds: float
-    _untangler: Untangler | None = None
-
-    @property
-    def untangler(self) -> Untangler:
-        """Tet untangling data, built on first need."""
-        if self._untangler is None:
-            self._untangler = Untangler(self.mesh.T, self.mesh.V)
-        return self._untangler
+    active: np.ndarray  # (n,) bool, vertices some tet uses (the others are carried unchanged)
 
 
 def prepare_mesh(mesh: TetMesh, options: Options = Options()) -> MeshPrep:
     t0 = time.perf_counter()
     interior = None
-    if len(mesh.interior_vertices):
-        fixed = mesh.surface_vertices
-        interior = MassSpring(mesh.V, mesh.T, mesh.edges, fixed) if options.method == "paper" else TetArap(mesh.V, mesh.T, fixed)
-    return MeshPrep(mesh, interior, time.perf_counter() - t0)
+    if options.method == "paper" and len(mesh.interior_vertices):
+        used = np.zeros(mesh.n, bool)
+        used[mesh.T.ravel()] = True
+        fixed = np.union1d(mesh.surface_vertices, np.flatnonzero(~used))  # unused vertices stay put
+        interior = MassSpring(mesh.V, mesh.T, mesh.edges, fixed)
+    active = np.zeros(mesh.n, bool)
+    active[mesh.T.ravel()] = True
+    return MeshPrep(mesh, interior, time.perf_counter() - t0, active)
 
 
 # ----------------------------------------------------------------------------- per view
@@ -112,25 +124,18 @@ class ViewPrep:
     F: np.ndarray  # (f, 3) surface
     front: Side
     back: Side
-    outer_loop: int  # index into front.loops of the fitted outer silhouette loop
-    handles: np.ndarray  # (k,) vertices fitted to the stroke, in loop order (improved)
-    hidden: int  # contour vertices of the outer loop hidden behind the surface (left free)
-    arap: Arap2D | None  # improved method: both sides in one system
+    outline: Outline | None = None  # improved: the visible outline
+    picture: PictureMap | None = None  # improved: its region, meshed and factored
+    repair: Repair | None = None  # improved: what the repair of this view needs
     notes: list = field(default_factory=list)
     seconds: dict = field(default_factory=dict)
-    _lazy: dict = field(default_factory=dict, repr=False)
 
-    def untangler_2d(self) -> Untangler:
-        """Triangle untangling data for the joint 2D system, built on first need."""
-        if "2d" not in self._lazy:
-            self._lazy["2d"] = Untangler(self.F, self.P, ignore=np.abs(self.arap.rest_area) <= self.arap.eps_area)
-        return self._lazy["2d"]
-
-    def untangler_view(self, mesh: TetMesh) -> Untangler:
-        """Tet untangling data in this camera's view coordinates, built on first need."""
-        if "view" not in self._lazy:
-            self._lazy["view"] = Untangler(mesh.T, self.camera.to_view(mesh.V))
-        return self._lazy["view"]
+    @property
+    def handles(self) -> np.ndarray:
+        """Vertices fitted to the stroke: the outline's (improved) or every contour vertex (paper)."""
+        if self.picture is not None:
+            return np.flatnonzero(self.picture.pinned)
+        return np.unique(np.concatenate([self.front.loops.vertices, self.back.loops.vertices]))
 
 
 def _side(name: str, P: np.ndarray, F: np.ndarray, straight_deg: float, paper: bool) -> Side:
@@ -140,11 +145,18 @@ def _side(name: str, P: np.ndarray, F: np.ndarray, straight_deg: float, paper: b
     return Side(name, F, loops, normals, arap)
 
 
+def planar_nodes(outline: Outline, options: Options) -> int:
+    """Nodes of the outline region's mesh: eight per outline point, within [200, planar_nodes]."""
+    return int(np.clip(8 * len(outline.points), min(200, options.planar_nodes), options.planar_nodes))
+
+
 def prepare_view(mesh: TetMesh, camera: Camera, name: str = "view", options: Options = Options()) -> ViewPrep:
-    """Project the surface, split it into front and back, find contours and factor the 2D ARAP."""
+    """Project the surface, find its contours and outline, and factor what the strokes share."""
     sec = {}
     t = time.perf_counter()
-    P, depth = camera.project(mesh.V)
+    active = np.zeros(mesh.n, bool)
+    active[mesh.T.ravel()] = True
+    P, depth = camera.project(mesh.V, check=active)  # vertices no tet uses may be anywhere
     F = mesh.F
     sec["project"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -152,31 +164,29 @@ def prepare_view(mesh: TetMesh, camera: Camera, name: str = "view", options: Opt
     paper = options.method == "paper"
     front = _side("front", P, F[front_mask], options.straight_deg, paper)
     back = _side("back", P, F[~front_mask], options.straight_deg, paper)
-    notes = []
     if len(front.loops) == 0:
         raise ValueError(f"view {name!r}: the mesh shows no contour from this camera")
-    # the outer silhouette loop: the front loop enclosing the largest area
-    areas = np.abs(loop_areas(P, front.loops))
-    outer = int(np.argmax(areas))
-    loop = front.loops.loop(outer)
-    sl = front.loops.slice(outer)
-    diag2 = float(np.linalg.norm(P[mesh.surface_vertices].max(0) - P[mesh.surface_vertices].min(0)))
-    # a contour vertex is on the silhouette when a point just outside it is not covered
-    probe = P[loop] + 1e-4 * diag2 * front.loops.outward[sl]
-    covered = points_in_triangles(probe, P, F)
-    visible = ~covered
-    if visible.sum() < 3:  # degenerate visibility: fit the whole loop
-        visible[:] = True
-    handles = loop[visible]
-    if len(front.loops) > 1:
-        notes.append(f"front region has {len(front.loops)} contour loops; only the outer one ({len(loop)} vertices) is fitted, the others follow the 2D deformation")
-    if covered.any() and visible.sum() < len(loop):
-        notes.append(f"{int((~visible).sum())} vertices of the outer loop are hidden behind the surface and left free")
     sec["contours"] = time.perf_counter() - t
+    vp = ViewPrep(name, camera, P, depth, F, front, back, seconds=sec)
+    if paper:
+        return vp
     t = time.perf_counter()
-    arap = None if paper else Arap2D(P, F, handles)
-    sec["arap_factor"] = time.perf_counter() - t
-    return ViewPrep(name, camera, P, depth, F, front, back, outer, handles, int((~visible).sum()), arap, notes, sec)
+    try:
+        vp.outline = visible_outline(P, F)
+    except ValueError as exc:
+        raise ValueError(f"view {name!r}: {exc}") from None
+    sec["outline"] = time.perf_counter() - t
+    t = time.perf_counter()
+    vp.picture = PictureMap(vp.outline.points, P, active, nodes=planar_nodes(vp.outline, options))
+    sec["planar_factor"] = time.perf_counter() - t
+    t = time.perf_counter()
+    vp.repair = Repair(mesh, camera, P, depth)
+    sec["repair_setup"] = time.perf_counter() - t
+    if len(front.loops) > 1:
+        vp.notes.append(f"{len(front.loops)} contour loops on the front side; the visible outline ({len(vp.outline.points)} points, {vp.outline.junctions} at T-junctions) is fitted")
+    if vp.outline.pieces > 1:
+        vp.notes.append(f"the projected surface is {vp.outline.pieces} pieces that do not touch on screen; they are bridged into one outline")
+    return vp
 
 
 # ----------------------------------------------------------------------------- per stroke
@@ -190,20 +200,29 @@ class Example:
     view: str
     method: str
     stroke: np.ndarray  # (s, 2) closed polygon, as validated
-    contour_vertices: np.ndarray  # (c,) vertices whose normal lines are drawn (all contour points of both sides)
+    contour_vertices: np.ndarray  # (c,) contour vertices (paper: of both sides, whose normal lines are used; improved: the front's)
     contour_points: np.ndarray  # (c, 2)
-    contour_normals: np.ndarray  # (c, 2)
-    line_hits: np.ndarray  # (c, 2) the paper's normal-line positions (fallbacks included)
+    contour_normals: np.ndarray  # (c, 2) the paper's contour normals
+    line_hits: np.ndarray  # (c, 2) paper: the normal-line positions (fallbacks included); improved: none
     line_hit: np.ndarray  # (c,) bool, False where the fallback was used
-    handles: np.ndarray  # (k,) vertices fixed in the 2D deformation
-    fitted: np.ndarray  # (k, 2) their fitted positions
-    U2d: np.ndarray  # (n, 2) relaxed 2D positions (surface rows meaningful)
-    U2d_step1: np.ndarray  # (n, 2) after Igarashi step 1
-    X_surface: np.ndarray  # (n, 3) back-projected surface, interior at rest
+    handles: np.ndarray  # (k,) vertices fixed in the 2D deformation (improved: on the outline)
+    fitted: np.ndarray  # (b, 2) the fitted contour (improved: the outline's nodes on the stroke, in order)
+    U2d: np.ndarray  # (n, 2) final 2D positions (surface rows meaningful)
+    U2d_step1: np.ndarray  # (n, 2) paper: after Igarashi step 1; improved: as the map carried them, before repair
+    X_surface: np.ndarray  # (n, 3) back-projected surface (improved: every vertex as the map carried it)
     X_interior_init: np.ndarray  # (n, 3) start of the interior relaxation
     X: np.ndarray  # (n, 3) the example
     stats: dict
     seconds: dict
+    outline: np.ndarray | None = None  # improved: (b, 2) the rest outline's nodes, in order
+    planar_T: np.ndarray | None = None  # improved: (t, 3) the outline region's triangles
+    planar_rest: np.ndarray | None = None  # improved: (p, 2) their rest nodes
+    planar: np.ndarray | None = None  # improved: (p, 2) the nodes on the stroke's region
+
+    @property
+    def failures(self) -> list[str]:
+        """What the example's own checks found wrong (empty: it passed)."""
+        return list(self.stats.get("failed", []))
 
 
 def _flatten_turned_ears(P: np.ndarray, F: np.ndarray, handles: np.ndarray, fitted: np.ndarray, protected: np.ndarray, rounds: int = 10) -> tuple[np.ndarray, int]:
@@ -276,154 +295,245 @@ def _side_folds(U: np.ndarray, P: np.ndarray, side: Side, eps: float) -> int:
     return count_folds(U, side.F, signed_areas_2d(P, side.F), eps) if len(side.F) else 0
 
 
-def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke", options: Options = Options(), evaluate: bool = True) -> Example:
-    """Turn one stroke drawn in view ``vp`` into an example shape of ``mp.mesh``."""
-    mesh = mp.mesh
-    sec = {}
-    t = time.perf_counter()
-    S = close_stroke(points)
-    sec["stroke"] = time.perf_counter() - t
-    P = vp.P
-    stats: dict = {"method": options.method, "notes": list(vp.notes)}
-
-    # the paper's normal lines, for every contour point of both sides (used by "paper",
-    # recorded as a diagnostic by "improved")
-    t = time.perf_counter()
+def _normal_lines(vp: ViewPrep, S: np.ndarray):
+    """The paper's normal lines for every contour point of both sides."""
     cv = np.concatenate([vp.front.loops.vertices, vp.back.loops.vertices])
     cn = np.concatenate([vp.front.normals, vp.back.normals])
-    lh = normal_line_hits(P[cv], cn, S)
-    stats["contour_points"] = int(len(cv))
-    stats["line_fallbacks"] = lh.fallbacks
-    stats["normal_line_crossings"] = lh.crossings
-    Q = P.copy()
-    if options.method == "paper":
-        # each side's contour vertices take their own hits; shared vertices get the mean
-        acc = np.zeros_like(P)
-        cnt = np.zeros(len(P))
-        np.add.at(acc, cv, lh.hits)
-        np.add.at(cnt, cv, 1)
-        handles = np.unique(cv)
-        Q[handles] = acc[handles] / cnt[handles, None]
-        fitted = Q[handles]
-        stats["corners"] = 0
-    else:
-        fit = fit_contour_along_stroke(P[vp.handles], S, options.corner_deg)
-        handles, fitted = vp.handles, fit.targets
-        fitted, flattened = _flatten_turned_ears(P, mesh.F, handles, fitted, handles[fit.corner_vertices[fit.corner_vertices >= 0]])
-        stats["flattened_contour_triangles"] = flattened
-        Q[handles] = fitted
-        stats["corners"] = int(len(fit.corners))
-        stats["corners_pinned"] = int(np.sum(fit.corner_vertices >= 0))
-        stats["normal_lines_repaired"] = int(np.sum(np.linalg.norm(lh.hits[: len(vp.front.loops.vertices)] - Q[vp.front.loops.vertices], axis=1) > 1.0))
-    stats["fitted_contour_crossings"] = self_crossings(fitted) if options.method == "improved" else self_crossings(Q[vp.front.loops.loop(vp.outer_loop)])
-    sec["fit"] = time.perf_counter() - t
+    return cv, cn, normal_line_hits(vp.P[cv], cn, S)
 
-    # 2D deformation
-    t = time.perf_counter()
-    eps = vp.front.arap.eps_area if options.method == "paper" and vp.front.arap else (vp.arap.eps_area if vp.arap else 0.0)
-    if options.method == "paper":
-        U = P.copy()
-        U1 = P.copy()
-        folds1 = 0
-        for side in (vp.back, vp.front):  # front last: its interior vertices are its own
-            if side.arap is None:
-                continue
-            r = side.arap.solve(Q, iterations=0)
-            own = np.unique(side.F)
-            U[own] = r.U[own]
-            U1[own] = r.U1[own]
-            folds1 += r.folds_step1
-        U[handles] = Q[handles]
-        arap_iters = 0
-    else:
-        # a fold-free start: the picture-plane warp carrying the silhouette onto the fit
-        sv = mesh.surface_vertices
-        W = P.copy()
-        W[sv] = warp_points(P[sv], P[handles], fitted)
-        W[handles] = fitted
-        arap = vp.arap
-        r = arap.refine(W, Q, iterations=options.arap_iterations, tol=options.arap_tol)
-        U, U1, folds1, arap_iters = r.U, r.U1, r.folds_step1, r.iterations
-        if r.folds:
-            movable = np.zeros(len(P), bool)
-            movable[arap.free] = True
-            ut = vp.untangler_2d().run(U, movable, min_rounds=2)
-            if ut.after:  # the neighbourhood was not enough: free every vertex
-                ut = vp.untangler_2d().run(ut.X, movable, rings=10**6, min_rounds=2)
-            r = arap.refine(ut.X, Q, iterations=options.arap_iterations, tol=options.arap_tol)
-            U = r.U
-            stats["untangled_2d"] = {"folds_before": ut.before, "vertices_moved": ut.free, "rounds": ut.rounds}
-    stats["folds_step1"] = int(folds1)
-    stats["folds_front"] = _side_folds(U, P, vp.front, eps)
-    stats["folds_back"] = _side_folds(U, P, vp.back, eps)
+
+class _Timer:
+    """Seconds per stage, in ``sec``."""
+
+    def __init__(self, sec: dict):
+        self.sec, self.t = sec, time.perf_counter()
+
+    def __call__(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.sec[stage] = self.sec.get(stage, 0.0) + now - self.t
+        self.t = now
+
+
+def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke", options: Options = Options(), evaluate: bool = True) -> Example:
+    """Turn one stroke drawn in view ``vp`` into an example shape of ``mp.mesh``.
+
+    The example is checked (finite, no inverted tet, no folded triangle, IoU at least
+    ``options.min_iou``); what fails is listed in ``stats["failed"]`` (``Example.failures``).
+    """
+    sec: dict = {}
+    tick = _Timer(sec)
+    S = close_stroke(points)
+    tick("stroke")
+    run = _paper if options.method == "paper" else _improved
+    ex = run(mp, vp, S, stroke_name, options, sec, tick, evaluate)
+    if evaluate:
+        ex.stats["failed"] = _checks(ex, options)
+    return ex
+
+
+def _checks(ex: Example, options: Options) -> list[str]:
+    s = ex.stats
+    out = []
+    if not np.isfinite(ex.X).all():
+        out.append("non-finite positions")
+    if s["inverted_tets"]:
+        out.append(f"{s['inverted_tets']} inverted tets")
+    if s["folds"]:
+        out.append(f"{s['folds']} folded triangles")
+    if not s["iou"] >= options.min_iou:
+        out.append(f"IoU {s['iou']:.3f} below pipeline.min_iou = {options.min_iou:g}")
+    return out
+
+
+def _evaluate(mesh: TetMesh, vp: ViewPrep, X: np.ndarray, S: np.ndarray, stats: dict) -> None:
+    """Silhouette fidelity, depth kept, and where the vertices are against the stroke."""
+    Pn, dn = vp.camera.project(X, check=False)
+    fid = silhouette_fidelity(Pn, mesh.F, S)
+    stats.update(iou=fid.iou, hausdorff_px=fid.hausdorff, hausdorff_rel=fid.hausdorff_rel)
+    sv = mesh.surface_vertices
+    stats["depth_error_rel"] = float(np.max(np.abs(dn[sv] - vp.depth[sv]) / np.abs(vp.depth[sv])))
+    diag = float(np.linalg.norm(S.max(0) - S.min(0)))
+    stats["outside_stroke_rel"] = _outside(Pn[np.unique(mesh.T)], S) / diag
+
+
+def _outside(Q: np.ndarray, S: np.ndarray) -> float:
+    """How far (pixels) the farthest of the points ``Q`` lies outside the polygon ``S``."""
+    import shapely
+
+    poly = shapely.Polygon(S)
+    out = ~shapely.contains_xy(poly, Q[:, 0], Q[:, 1])
+    if not out.any():
+        return 0.0
+    return float(shapely.distance(poly, shapely.points(Q[out])).max())
+
+
+def _structure(mesh: TetMesh, vp: ViewPrep, U: np.ndarray, X: np.ndarray, stats: dict) -> None:
+    sv = vp.P[mesh.surface_vertices]
+    eps = EDGE_ON_REL_AREA * float(np.linalg.norm(sv.max(0) - sv.min(0))) ** 2
+    stats["folds_front"] = _side_folds(U, vp.P, vp.front, eps)
+    stats["folds_back"] = _side_folds(U, vp.P, vp.back, eps)
     stats["folds"] = stats["folds_front"] + stats["folds_back"]
-    stats["arap_iterations"] = int(arap_iters)
-    sec["arap"] = time.perf_counter() - t
+    inv, flat = tet_orientation(X, mesh.T, mesh.volumes)
+    stats["inverted_tets"], stats["flat_tets"] = int(inv.sum()), int(flat.sum())
 
-    # back to 3D at the stored depth
-    t = time.perf_counter()
+
+# ----------------------------------------------------------------------------- the paper's method
+
+
+def _paper(mp: MeshPrep, vp: ViewPrep, S, stroke_name, options, sec, tick, evaluate) -> Example:
+    mesh, P = mp.mesh, vp.P
+    stats: dict = {"method": "paper", "notes": list(vp.notes)}
+    cv, cn, lh = _normal_lines(vp, S)
+    stats.update(contour_points=int(len(cv)), line_fallbacks=lh.fallbacks, normal_line_crossings=lh.crossings, corners=0)
+    # each side's contour vertices take their own hits; shared vertices get the mean
+    acc = np.zeros_like(P)
+    cnt = np.zeros(len(P))
+    np.add.at(acc, cv, lh.hits)
+    np.add.at(cnt, cv, 1)
+    handles = np.unique(cv)
+    Q = P.copy()
+    Q[handles] = acc[handles] / cnt[handles, None]
+    stats["fitted_contour_crossings"] = self_crossings(Q[vp.front.loops.loop(int(np.argmax(np.abs(loop_areas(P, vp.front.loops)))))])
+    tick("fit")
+    U, U1, folds1 = P.copy(), P.copy(), 0
+    for side in (vp.back, vp.front):  # front last: its interior vertices are its own
+        if side.arap is None:
+            continue
+        r = side.arap.solve(Q, iterations=0)
+        own = np.unique(side.F)
+        U[own], U1[own] = r.U[own], r.U1[own]
+        folds1 += r.folds_step1
+    U[handles] = Q[handles]
+    stats.update(folds_step1=int(folds1), arap_iterations=0)
+    tick("arap")
     sv = mesh.surface_vertices
     Xs = mesh.V.copy()
     Xs[sv] = vp.camera.unproject(U[sv], vp.depth[sv])
-    sec["unproject"] = time.perf_counter() - t
-
-    t = time.perf_counter()
+    tick("unproject")
     if mp.interior is None:
         ir = InteriorResult.of(Xs, Xs, mesh.T, mesh.volumes)
         stats["interior"] = "skipped: no interior vertex"
-    elif options.method == "paper":
+    else:
         ir = mp.interior.solve(Xs, tol=options.spring_tol, max_iter=options.spring_max_iter)
         stats["interior"] = "mass-spring"
-    else:
-        arap = options.interior == "arap"
-        ir = mp.interior.solve(Xs, tol=options.interior_tol, max_iter=options.interior_max_iter if arap else 0)
-        stats["interior"] = "harmonic + volumetric ARAP" if arap else "harmonic"
-        if ir.inverted:
-            movable = np.zeros(mesh.n, bool)
-            movable[mesh.interior_vertices] = True
-            ut = mp.untangler.run(ir.X, movable, rings=0)
-            if ut.after:  # the inverted tets' own vertices were not enough: two rings more
-                ut = mp.untangler.run(ir.X, movable, rings=2)
-            stats["untangled_3d"] = {"inverted_before": ut.before, "vertices_moved": ut.free, "rounds": ut.rounds}
-            if tet_orientation(ut.X, mesh.T, mesh.volumes)[0].any():
-                # tets the interior cannot mend (all four vertices on the surface, say): let
-                # the nearby free surface vertices slide in their depth plane (view x, y)
-                cam = vp.camera
-                Xv = cam.to_view(ut.X)
-                dof = np.zeros((mesh.n, 3), bool)
-                dof[mesh.interior_vertices] = True
-                bad_v = np.unique(mesh.T[tet_orientation(ut.X, mesh.T, mesh.volumes)[0]])
-                near = np.unique(mesh.F[np.isin(mesh.F, bad_v).any(axis=1)])  # their surface 1-ring
-                slide = np.setdiff1d(np.union1d(bad_v, near), handles)
-                slide = slide[np.isin(slide, mesh.surface_vertices)]
-                dof[slide, :2] = True
-                # screen position at fixed depth is affine in view x, y: P = offset + scale * xy
-                ones = np.ones((mesh.n, 2))
-                offset = cam.project(cam.from_view(np.column_stack([np.zeros((mesh.n, 2)), -vp.depth])), check=False)[0]
-                scale = cam.project(cam.from_view(np.column_stack([ones, -vp.depth])), check=False)[0] - offset
-                ut2 = untangle_with_screen(Xv, vp.untangler_view(mesh), vp.untangler_2d(), dof, scale, offset)
-                ut = type(ut)(cam.from_view(ut2.X), ut.before, ut2.after, ut.rounds + ut2.rounds, ut.free + ut2.free)
-                stats["untangled_3d"]["surface_vertices_slid"] = int(len(slide))
-            ir = InteriorResult.of(ut.X, ir.X_init, mesh.T, mesh.volumes, ir.iterations, ir.residual, ir.converged)
-            stats["interior"] += " + untangling"
-    X = ir.X
-    stats.update(interior_iterations=ir.iterations, interior_residual=ir.residual, interior_converged=bool(ir.converged), inverted_tets=ir.inverted, flat_tets=ir.flat)
-    sec["interior"] = time.perf_counter() - t
+    stats.update(interior_iterations=ir.iterations, interior_residual=ir.residual, interior_converged=bool(ir.converged))
+    tick("interior")
     sec["total"] = sum(sec.values())
-
-    if not np.isfinite(X).all():
-        raise FloatingPointError(f"stroke {stroke_name!r}: the example has non-finite positions")
+    X = ir.X
+    _structure(mesh, vp, U, X, stats)
     if evaluate:
-        Pn, dn = vp.camera.project(X, check=False)
-        fid = silhouette_fidelity(Pn, mesh.F, S)
-        stats.update(iou=fid.iou, hausdorff_px=fid.hausdorff, hausdorff_rel=fid.hausdorff_rel)
-        stats["depth_error_rel"] = float(np.max(np.abs(dn[sv] - vp.depth[sv]) / np.abs(vp.depth[sv])))
-        stats["handle_error_px"] = float(np.abs(Pn[handles] - Q[handles]).max()) if len(handles) else 0.0
-    return Example(
-        stroke_name=stroke_name, view=vp.name, method=options.method, stroke=S,
-        contour_vertices=cv, contour_points=P[cv], contour_normals=cn, line_hits=lh.hits, line_hit=lh.hit,
-        handles=handles, fitted=fitted, U2d=U, U2d_step1=U1, X_surface=Xs, X_interior_init=ir.X_init, X=X,
-        stats=stats, seconds=sec,
-    )
+        _evaluate(mesh, vp, X, S, stats)
+    return Example(stroke_name=stroke_name, view=vp.name, method="paper", stroke=S, contour_vertices=cv, contour_points=P[cv], contour_normals=cn,
+                   line_hits=lh.hits, line_hit=lh.hit, handles=handles, fitted=Q[handles], U2d=U, U2d_step1=U1, X_surface=Xs, X_interior_init=ir.X_init,
+                   X=X, stats=stats, seconds=sec)
 
 
+# ----------------------------------------------------------------------------- the improved method
+
+
+def _fit(picture: PictureMap, outline: Outline, ears: np.ndarray, S: np.ndarray, options: Options, stats: dict, snap: float) -> np.ndarray:
+    """Stage 2: the outline's nodes onto the stroke, in order, corners pinned; three outline
+    vertices of one triangle turned over by a concave stretch are put edge-on. ``snap``: see
+    :func:`~sketchex.fitting.fit_contour_along_stroke` (refit rounds, whose outline is near the
+    stroke already, snap; the first round follows arc length)."""
+    nb = picture.nb
+    edge = picture.outline_edge
+    at_vertex = np.zeros(nb, bool)
+    at_vertex[picture.source >= 0] = outline.vertex[picture.source[picture.source >= 0]] >= 0  # corners go to mesh vertices
+    weights = np.where(outline.bridge[edge], BRIDGE_ARC_WEIGHT, 1.0)  # a bridge takes little of the stroke
+    fit = fit_contour_along_stroke(picture.Q[:nb], S, options.corner_deg, snap=snap, pinnable=at_vertex, weights=weights)
+    pinned = fit.corner_vertices[fit.corner_vertices >= 0]
+    targets, flattened = _flatten_turned_ears(picture.Q[:nb], ears, np.arange(nb), fit.targets, pinned) if len(ears) else (fit.targets, 0)
+    stats["corners"] = int(len(fit.corners))
+    stats["corners_pinned"] = int(len(pinned))
+    stats["flattened_contour_triangles"] = stats.get("flattened_contour_triangles", 0) + int(flattened)
+    stats["fitted_contour_crossings"] = self_crossings(targets)
+    return targets
+
+
+def _ears(picture: PictureMap, F: np.ndarray) -> np.ndarray:
+    """Surface triangles whose three vertices are on the outline, in outline-node indices."""
+    on = picture.node[F]
+    return on[(on >= 0).all(axis=1)]
+
+
+def _round(mesh: TetMesh, vp: ViewPrep, outline: Outline, picture: PictureMap, U0: np.ndarray, depth: np.ndarray, S: np.ndarray, options: Options, stats: dict, tick,
+           snap: float = 0.0) -> tuple:
+    """Stages 2-4 on one picture map: fit, map, unproject, repair. ``U0 (n, 2)``, ``depth (n,)``:
+    where the vertices are on screen and their depths. Returns (planar result, targets,
+    U and X as carried, U and X repaired)."""
+    targets = _fit(picture, outline, _ears(picture, mesh.F), S, options, stats, snap)
+    tick("fit")
+    r = picture.solve(targets, options.arap_iterations, options.arap_tol)
+    stats["planar_folds"] = r.folds
+    stats["arap_iterations"] = stats.get("arap_iterations", 0) + r.iterations
+    stats["planar_untangled"] = stats.get("planar_untangled", 0) + r.untangled
+    Uc = picture.carry(r.U, U0)
+    tick("arap")
+    Xc = vp.camera.unproject(Uc, depth)
+    Xc[~picture.active] = mesh.V[~picture.active]
+    tick("unproject")
+    reach = options.outline_reach * float(np.linalg.norm(S.max(0) - S.min(0)))
+    rr = vp.repair.run(vp.camera.to_view(Xc), Uc, S, picture.pinned, reach)
+    rep = stats.setdefault("repair", {"tets_before": 0, "triangles_before": 0, "sweeps": 0, "moves": 0})
+    rep["tets_before"] += rr.tets_before
+    rep["triangles_before"] += rr.triangles_before
+    rep["sweeps"] += rr.sweeps
+    rep["moves"] += rr.moves
+    rep.update(tets_after=rr.tets_after, triangles_after=rr.triangles_after)
+    X = vp.camera.from_view(rr.Xv)
+    X[~picture.active] = mesh.V[~picture.active]
+    U = np.where(picture.active[:, None], rr.U, vp.P)
+    tick("repair")
+    return r, targets, Uc, Xc, U, X
+
+
+def _improved(mp: MeshPrep, vp: ViewPrep, S, stroke_name, options, sec, tick, evaluate) -> Example:
+    mesh = mp.mesh
+    stats: dict = {"method": "improved", "notes": list(vp.notes)}
+    stats.update(contour_points=int(len(vp.front.loops.vertices) + len(vp.back.loops.vertices)))
+    stats.update(outline_points=int(len(vp.outline.points)), outline_junctions=vp.outline.junctions, outline_pieces=vp.outline.pieces,
+                 planar_nodes=int(len(vp.picture.Q)))
+    tick("fit")
+    picture = vp.picture
+    r, targets, Uc, Xc, U, X = _round(mesh, vp, vp.outline, picture, vp.P, vp.depth, S, options, stats, tick)
+    stats["interior"] = "carried by the map" if len(mesh.interior_vertices) else "skipped: no interior vertex"
+    rounds = [1]
+    if evaluate:
+        _structure(mesh, vp, U, X, stats)
+        _evaluate(mesh, vp, X, S, stats)
+        history = [{"iou": stats["iou"], "hausdorff_rel": stats["hausdorff_rel"], "folds": stats["folds"], "inverted_tets": stats["inverted_tets"]}]
+        while len(history) < options.max_rounds and not (stats["iou"] >= REFIT_IOU and stats["hausdorff_rel"] <= REFIT_HAUSDORFF_REL):
+            # re-trace: the example's own outline, fitted to the stroke again
+            tick("evaluate")
+            Pk, dk = vp.camera.project(X, check=False)
+            try:
+                ol = visible_outline(Pk, mesh.F)
+                pk = PictureMap(ol.points, Pk, picture.active, nodes=planar_nodes(ol, options))
+            except ValueError:
+                break
+            tick("outline")
+            trial = dict(stats)
+            trial["repair"] = dict(stats["repair"])
+            rk, tk, Uck, Xck, Uk, Xk = _round(mesh, vp, ol, pk, Pk, dk, S, options, trial, tick, snap=SNAP_REL)
+            _structure(mesh, vp, Uk, Xk, trial)
+            _evaluate(mesh, vp, Xk, S, trial)
+            history.append({"iou": trial["iou"], "hausdorff_rel": trial["hausdorff_rel"], "folds": trial["folds"], "inverted_tets": trial["inverted_tets"]})
+            defects, defects_k = stats["folds"] + stats["inverted_tets"], trial["folds"] + trial["inverted_tets"]
+            error, error_k = 1 - stats["iou"] + stats["hausdorff_rel"], 1 - trial["iou"] + trial["hausdorff_rel"]
+            if defects_k > defects or (defects_k == defects and error_k >= error):
+                break  # no better: keep what we have
+            stats, U, X = trial, Uk, Xk
+            picture, r, targets, Uc, Xc = pk, rk, tk, Uck, Xck
+            rounds.append(len(history))
+        stats["rounds"] = history
+        stats["round_kept"] = rounds[-1]
+        tick("evaluate")
+    else:
+        _structure(mesh, vp, U, X, stats)
+    sec["total"] = sum(v for k, v in sec.items() if k != "evaluate")
+    stats.update(interior_iterations=0, interior_residual=0.0, interior_converged=True)
+    cv = vp.front.loops.vertices
+    return Example(stroke_name=stroke_name, view=vp.name, method="improved", stroke=S, contour_vertices=cv, contour_points=vp.P[cv], contour_normals=vp.front.normals,
+                   line_hits=np.zeros((0, 2)), line_hit=np.zeros(0, bool), handles=np.flatnonzero(picture.pinned), fitted=targets, U2d=U, U2d_step1=Uc, X_surface=Xc,
+                   X_interior_init=Xc, X=X, stats=stats, seconds=sec, outline=picture.Q[: picture.nb], planar_T=picture.T, planar_rest=picture.Q, planar=r.U)

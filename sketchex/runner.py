@@ -32,6 +32,20 @@ class RunError(ValueError):
     """A run that cannot start or finish, with a one-line reason."""
 
 
+class CheckError(RunError):
+    """Examples that fail their own checks: one line per failed stroke in ``lines``."""
+
+    def __init__(self, lines: list[str], kept: Path | None = None):
+        self.lines, self.kept = lines, kept
+        super().__init__("\n".join(lines))
+
+
+def failure_lines(exp: Experiment, failures: dict[str, list[str]]) -> list[str]:
+    """One line per stroke whose example failed its checks, naming the stroke and what failed."""
+    index = {s.name: i for i, s in enumerate(exp.strokes)}
+    return [f"strokes[{index[n]}] ({n!r}): example fails its checks: {'; '.join(why)}" for n, why in failures.items()]
+
+
 @dataclass
 class RunResult:
     experiment: Experiment
@@ -42,6 +56,11 @@ class RunResult:
     metrics: dict
     simulation: object | None = None
     extras: dict = field(default_factory=dict)
+
+    @property
+    def failures(self) -> dict[str, list[str]]:
+        """Strokes whose examples fail their own checks, with what failed."""
+        return {n: ex.failures for n, ex in self.examples.items() if ex.failures}
 
 
 def _jsonable(x):
@@ -58,11 +77,13 @@ def _jsonable(x):
     return x
 
 
-def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCache | None = None, need_views: bool = False) -> RunResult:
+def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCache | None = None, need_views: bool = False, keep_failed: bool = False) -> RunResult:
     """Everything an experiment asks for, in memory (no files written).
 
     With a ``cache``, examples found there are not regenerated; a view whose strokes are all
     cached is not prepared unless ``need_views`` (the recording shows its projection).
+    Examples that fail their checks raise :class:`CheckError` before the simulation, unless
+    ``keep_failed`` (then everything runs and the result says what failed).
     """
     progress = progress or (lambda *a: None)
     opts = exp.pipeline.options()
@@ -106,12 +127,17 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
         done += 1
     examples = {s.name: examples[s.name] for s in exp.strokes}  # the file's order
     progress("examples", total, total)
+    failed = {n: ex.failures for n, ex in examples.items() if ex.failures}
+    if failed and not keep_failed:
+        raise CheckError(failure_lines(exp, failed))
     simulation = None
     sim_names: list[str] = []
     if exp.simulation is not None:
         simulation, sim_names = _simulate(exp, mesh, examples, progress)
     metrics = {
         "experiment": exp.name,
+        "status": "failed" if failed else "ok",
+        "failed": failed,
         "method": opts.method,
         "kernel_load_seconds": compile_seconds,
         "mesh": {"source": mesh.source, "vertices": mesh.n, "tets": mesh.m, "surface_vertices": int(len(mesh.surface_vertices)), "interior_vertices": int(len(mesh.interior_vertices)), "surface_triangles": int(len(mesh.F)), "reoriented_tets": mesh.reoriented, "load_seconds": t_load, "prepare_seconds": mp.seconds if mp else None, "prepared": mp is not None},
@@ -136,21 +162,36 @@ def _view_metrics(name: str, vp, exp: Experiment, todo: list) -> dict:
     ran = [s.name for s in todo if s.view == name]
     m = {"prepared": vp is not None, "strokes": [s.name for s in exp.strokes if s.view == name], "strokes_generated": ran}
     if vp is not None:
-        m.update(seconds=vp.seconds, notes=vp.notes, contour_loops=len(vp.front.loops), handles=int(len(vp.handles)), hidden_contour_vertices=vp.hidden)
+        m.update(seconds=vp.seconds, notes=vp.notes, contour_loops=len(vp.front.loops), handles=int(len(vp.handles)))
+        if vp.outline is not None:
+            m.update(outline_points=int(len(vp.outline.points)), outline_junctions=vp.outline.junctions, outline_pieces=vp.outline.pieces,
+                     planar_nodes=int(len(vp.picture.Q)), planar_triangles=int(len(vp.picture.T)))
     return m
 
 
 def _stages(ex, cached: bool, todo: list, mp) -> dict:
     """Per stage: "ran", "reused" (computed once per view or mesh and shared), "cached" or "skipped"."""
+    names = ("projection", "contours", "arap_factorization", "fit", "arap", "unproject", "interior")
+    if ex.method == "improved":
+        names = ("projection", "contours", "outline", "arap_factorization", "fit", "arap", "unproject", "interior", "repair", "refit")
     if cached:
-        return {k: "cached" for k in ("projection", "contours", "arap_factorization", "fit", "arap", "unproject", "interior")}
+        return {k: "cached" for k in names}
     first = next(s.name for s in todo if s.view == ex.view) == ex.stroke_name
     per_view = "ran" if first else "reused"
+    interior = "skipped" if ex.stats["interior"].startswith("skipped") else "ran"
+    if ex.method == "paper":
+        return {
+            "projection": per_view, "contours": per_view, "arap_factorization": per_view,
+            "fit": "ran", "arap": "ran", "unproject": "ran",
+            "interior_factorization": ("skipped" if mp.interior is None else ("ran" if todo[0].name == ex.stroke_name else "reused")),
+            "interior": interior,
+        }
+    rep = ex.stats["repair"]
     return {
-        "projection": per_view, "contours": per_view, "arap_factorization": per_view,
-        "fit": "ran", "arap": "ran", "unproject": "ran",
-        "interior_factorization": ("skipped" if mp.interior is None else ("ran" if todo[0].name == ex.stroke_name else "reused")),
-        "interior": "skipped" if ex.stats["interior"].startswith("skipped") else "ran",
+        "projection": per_view, "contours": per_view, "outline": per_view, "arap_factorization": per_view,
+        "fit": "ran", "arap": "ran", "unproject": "ran", "interior": interior,
+        "repair": "ran" if rep["tets_before"] + rep["triangles_before"] else "skipped",
+        "refit": "ran" if len(ex.stats.get("rounds", [])) > 1 else "skipped",
     }
 
 
@@ -209,12 +250,19 @@ def write_outputs(res: RunResult, folder: Path) -> None:
     (folder / "metrics.json").write_text(json.dumps(_jsonable(res.metrics), indent=2))
 
 
-def run(exp: Experiment, out, force: bool = False, progress: Progress | None = None, record: bool = True, cache: ExampleCache | None = None) -> RunResult:
-    """Compute the experiment and write ``out/`` atomically."""
+def run(exp: Experiment, out, force: bool = False, progress: Progress | None = None, record: bool = True, cache: ExampleCache | None = None,
+        keep_failed: bool = False) -> RunResult:
+    """Compute the experiment and write ``out/`` atomically.
+
+    Examples that fail their checks stop the run with a :class:`CheckError` (nothing is
+    written), unless ``keep_failed``: then everything is written, ``metrics.json`` says
+    ``"status": "failed"`` with what failed, a ``FAILED`` file lists it, and the
+    :class:`CheckError` is raised after writing (``kept`` names the folder).
+    """
     out = Path(out)
     if out.exists() and not force:
         raise RunError(f"{out}: output folder exists (use --force to replace it)")
-    res = compute(exp, progress, cache=cache, need_views=record)
+    res = compute(exp, progress, cache=cache, need_views=record, keep_failed=keep_failed)
     tmp = _prepare_out(out, force)
     try:
         write_outputs(res, tmp)
@@ -225,8 +273,13 @@ def run(exp: Experiment, out, force: bool = False, progress: Progress | None = N
                 log.warning("rerun-sdk not installed: no recording written")
             else:
                 record_run(res, tmp / "recording.rrd")
+        lines = failure_lines(exp, res.failures)
+        if lines:
+            (tmp / "FAILED").write_text("these examples fail their own checks; written for inspection\n" + "\n".join(lines) + "\n")
         _commit(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    if lines:
+        raise CheckError(lines, kept=out)
     return res

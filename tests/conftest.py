@@ -53,6 +53,15 @@ def sphere_1k():
 
 @pytest.fixture(scope="session")
 def shared():
+    """Peer and real data beside the checkout (CI has it; a user's clone does not)."""
     if not SHARED.exists():
-        pytest.fail(f"shared data not found at {SHARED}")
+        pytest.skip(f"peer data not beside the checkout ({SHARED} absent)")
     return SHARED
+
+
+SIDE_ORTHO = Camera(eye=(5.0, 0.0, 0.0), target=(0.0, 0.0, 0.0), projection="orthographic", ortho_height=3.0, width=600, height=600)
+
+
+def outline_cases():
+    """(view name, camera) pairs of the real-mesh acceptance: a front perspective, a side orthographic view."""
+    return [("front", FRONT), ("side", SIDE_ORTHO)]

@@ -73,12 +73,16 @@ def test_simulation_skips_weights_without_examples_and_collisions_without_floor(
 
 
 def test_interior_solve_skipped_without_interior_vertices(tmp_path):
-    shared = ROOT.parent / "shared" / "data" / "spot" / "spot_coarse.vtu"
-    p = write(tmp_path, BASE.replace('primitive = "sphere"\nresolution = 1', f'path = "{shared}"').replace("eye = [0.0, 0.0, 5.0]", "eye = [4.0, 0.3, 0.0]"))
+    # a box of one cell: six tets, every vertex on the surface
+    p = write(tmp_path, BASE.replace('primitive = "sphere"\nresolution = 1', 'primitive = "box"\ncells = [1, 1, 1]').replace("eye = [0.0, 0.0, 5.0]", "eye = [2.0, 1.5, 3.0]"))
     out = tmp_path / "o"
     r = sx("run", p, "--no-record", "--out", out)
     assert r.returncode == 0, r.stderr
     st = metrics(out)["strokes"]["tri"]["stages"]
+    assert st["interior"] == "skipped" and st["repair"] in ("ran", "skipped")
+    p2 = write(tmp_path, p.read_text() + '\n[pipeline]\nmethod = "paper"\n', "paper.toml")
+    r = sx("run", p2, "--no-record", "--out", tmp_path / "p2", "--keep-failed")
+    st = metrics(tmp_path / "p2")["strokes"]["tri"]["stages"]
     assert st["interior"] == "skipped" and st["interior_factorization"] == "skipped"
 
 

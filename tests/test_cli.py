@@ -41,8 +41,9 @@ def test_run_without_arguments_runs_the_paper_experiment(default_run):
     st = m["strokes"]["triangle"]
     assert m["method"] == "improved" and st["method"] == "improved"
     assert st["iou"] >= 0.95 and st["inverted_tets"] == 0 and st["folds"] == 0
-    assert {"fit", "arap", "unproject", "interior", "total"} <= set(st["seconds"])
-    assert "line_fallbacks" in st and "interior_residual" in st
+    assert {"fit", "arap", "unproject", "repair", "total"} <= set(st["seconds"])
+    assert st["outline_points"] > 10 and st["repair"]["tets_after"] == 0 and st["rounds"][0]["iou"] >= 0.95
+    assert st["failed"] == [] and m["status"] == "ok"
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["pipeline"]["method"] == "improved" and cfg["mesh"]["resolution"] == 1
 
@@ -124,6 +125,36 @@ def test_bad_input_is_one_clear_line(tmp_path, text, needles):
     one_line_error(r, *needles)
     assert not (tmp_path / "out").exists()  # nothing half-written
     assert not [q for q in tmp_path.iterdir() if q.name.startswith(".out")]
+
+
+def test_examples_that_fail_their_checks_stop_the_run(tmp_path):
+    p = write(tmp_path, BASE + '\n[pipeline]\nmethod = "paper"\n')  # the literal method inverts tets here
+    r = sx("run", p, "--no-record", "--out", tmp_path / "o")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert "strokes[0] ('tri')" in lines[0] and "inverted tets" in lines[0] and "IoU" in lines[0]
+    assert "--keep-failed" in lines[-1]
+    assert not (tmp_path / "o").exists()
+    r = sx("run", p, "--no-record", "--out", tmp_path / "o", "--keep-failed")
+    assert r.returncode == 1 and "kept for inspection" in r.stderr
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert m["status"] == "failed" and "tri" in m["failed"] and (tmp_path / "o" / "FAILED").exists()
+    assert (tmp_path / "o" / "examples" / "tri.vtu").exists()
+
+
+def test_min_iou_is_configurable(tmp_path):
+    p = write(tmp_path, BASE + "\n[pipeline]\nmin_iou = 0.99999\n")
+    r = sx("run", p, "--no-record", "--out", tmp_path / "o")
+    assert r.returncode == 1 and "below pipeline.min_iou = 0.99999" in r.stderr
+
+
+def test_duplicate_tets_are_one_clear_line(tmp_path):
+    from sketchex import mesh
+
+    m = mesh.sphere(1)
+    meshio.write(tmp_path / "twice.vtu", meshio.Mesh(m.V, [("tetra", np.vstack([m.T, m.T[:1]]))]))
+    p = write(tmp_path, BASE.replace('primitive = "sphere"\nresolution = 1', 'path = "twice.vtu"'))
+    one_line_error(sx("validate", p), "twice.vtu", "listed more than once")
 
 
 def test_broken_mesh_file(tmp_path):

@@ -3,7 +3,7 @@ import pytest
 
 from sketchex import mesh
 from sketchex.contour import signed_areas_2d
-from sketchex.interior import MassSpring, TetArap
+from sketchex.interior import MassSpring
 from sketchex.rotations import polar_rotations
 from sketchex.untangle import untangle
 
@@ -15,13 +15,12 @@ def rot(rng):
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
-@pytest.mark.parametrize("solver", ["spring", "arap"])
-def test_rigid_surface_motion_moves_interior_rigidly(solver):
+def test_rigid_surface_motion_moves_interior_rigidly():
     m = mesh.sphere(2)
     rng = np.random.default_rng(3)
     R, t = rot(rng), rng.normal(size=3)
     X = m.V @ R.T + t
-    s = MassSpring(m.V, m.T, m.edges, m.surface_vertices) if solver == "spring" else TetArap(m.V, m.T, m.surface_vertices)
+    s = MassSpring(m.V, m.T, m.edges, m.surface_vertices)
     r = s.solve(X, tol=1e-10, max_iter=3000)
     assert r.converged and r.inverted == 0
     np.testing.assert_allclose(r.X, X, atol=1e-6)
@@ -36,13 +35,14 @@ def test_mass_spring_reaches_its_tolerance_and_reports():
     assert np.isfinite(r.X).all()
 
 
-def test_harmonic_extension_of_a_linear_map_is_exact():
+def test_mass_spring_leaves_unused_vertices_alone():
+    """A vertex no tet uses is held (it made the Laplacian singular: 'Factor is exactly singular')."""
     m = mesh.sphere(2)
-    A = np.array([[1.2, 0.1, 0], [0, 0.7, 0.2], [0.1, 0, 1.1]])
-    X = m.V @ A.T
-    r = TetArap(m.V, m.T, m.surface_vertices).solve(X, max_iter=0)
-    # uniform weights reproduce linear maps only approximately on irregular meshes
-    assert np.abs(r.X - X).max() < 0.05
+    V = np.vstack([m.V, [[3.0, 3.0, 3.0]]])
+    fixed = np.append(m.surface_vertices, m.n)
+    r = MassSpring(V, m.T, m.edges, fixed).solve(np.vstack([m.V * 1.1, [[3.0, 3.0, 3.0]]]), tol=1e-8, max_iter=3000)
+    assert r.converged
+    np.testing.assert_array_equal(r.X[-1], [3.0, 3.0, 3.0])
 
 
 def test_polar_rotations_proper_and_finite_on_degenerate_input():

@@ -111,8 +111,10 @@ def test_torus_hole_loop_is_left_free():
     imp, vp = example(m, cam, stroke)
     lit, vpl = example(m, cam, stroke, method="paper")
     assert len(vp.front.loops) >= 2
-    hole = np.concatenate([vp.front.loops.loop(i) for i in range(len(vp.front.loops)) if i != vp.outer_loop])
-    assert not np.isin(hole, imp.handles).any()  # default: only the outer loop is fitted
+    loops = [vp.front.loops.loop(i) for i in range(len(vp.front.loops))]
+    outer = int(np.argmax([np.ptp(vp.P[lp], axis=0).prod() for lp in loops]))
+    hole = np.concatenate([lp for i, lp in enumerate(loops) if i != outer])
+    assert not np.isin(hole, imp.handles).any()  # default: only the visible outline is fitted
     assert np.isin(hole, lit.handles).all()  # literal: every contour point is pulled to the stroke
     assert lit.stats["folds"] > 0 and imp.stats["folds"] == 0
 
@@ -124,28 +126,33 @@ def test_torus_hole_loop_is_left_free():
 def test_own_silhouette_leaves_mesh_nearly_unchanged(sphere_1k, cam):
     opt = pipeline.Options()
     vp = pipeline.prepare_view(sphere_1k, cam, "v", opt)
-    outline = vp.P[vp.handles]
+    outline = vp.outline.points
     ex = pipeline.make_example(pipeline.prepare_mesh(sphere_1k, opt), vp, outline, "own", opt)
     assert np.abs(ex.X - sphere_1k.V).max() < 1e-3 * sphere_1k.diagonal
     assert ex.stats["iou"] > 0.995
 
 
 def test_result_holds_every_intermediate(paper_sphere):
-    ex, vp = example(paper_sphere, FRONT, TRIANGLE)
     n = paper_sphere.n
+    lit, _ = example(paper_sphere, FRONT, TRIANGLE, method="paper")
+    assert len(lit.contour_points) == len(lit.contour_normals) == len(lit.line_hits) == len(lit.line_hit)
+    assert len(lit.handles) == len(lit.fitted)
+    ex, vp = example(paper_sphere, FRONT, TRIANGLE)
     assert ex.U2d.shape == (n, 2) and ex.X_surface.shape == (n, 3) and ex.X_interior_init.shape == (n, 3)
-    assert len(ex.contour_points) == len(ex.contour_normals) == len(ex.line_hits) == len(ex.line_hit)
-    assert len(ex.handles) == len(ex.fitted)
-    assert set(ex.seconds) >= {"fit", "arap", "unproject", "interior", "total"}
+    assert len(ex.contour_points) == len(ex.contour_normals)
+    assert len(ex.fitted) == len(ex.outline) == vp.picture.nb and ex.planar.shape == ex.planar_rest.shape
+    np.testing.assert_allclose(ex.planar[: vp.picture.nb], ex.fitted)  # the outline's nodes went where the fit put them
+    assert set(ex.seconds) >= {"fit", "arap", "unproject", "repair", "total"} and set(lit.seconds) >= {"fit", "arap", "unproject", "interior", "total"}
     np.testing.assert_allclose(np.linalg.norm(ex.contour_normals, axis=1), 1)
 
 
-def test_no_interior_vertex_skips_the_interior_solve(shared):
-    m = mesh.load_mesh(shared / "spot" / "spot_coarse.vtu")
-    cam = Camera(eye=(4.0, 0.3, 0.0), target=(0.0, 0.0, 0.0), fov_y_deg=35)
+def test_no_interior_vertex_skips_the_interior_solve_not_the_repair():
+    m = mesh.box(cells=(1, 1, 1))  # six tets, every vertex on the surface
+    assert len(m.interior_vertices) == 0
+    cam = Camera(eye=(2.0, 1.5, 3.0), target=(0.0, 0.0, 0.0), fov_y_deg=30)
     ex, _ = example(m, cam, ellipse(rx=200, ry=150))
     assert ex.stats["interior"].startswith("skipped")
-    assert np.isfinite(ex.X).all()
+    assert "repair" in ex.stats and np.isfinite(ex.X).all()
 
 
 def test_view_work_is_shared_by_strokes(paper_sphere):
@@ -155,7 +162,69 @@ def test_view_work_is_shared_by_strokes(paper_sphere):
     a = pipeline.make_example(mp, vp, TRIANGLE, "a", opt)
     b = pipeline.make_example(mp, vp, SQUARE, "b", opt)
     assert a.stats["iou"] > 0.95 and b.stats["iou"] > 0.95
-    assert vp.arap is not None  # one factorization served both strokes
+    assert vp.picture is not None  # one factorization served both strokes
+
+
+# ---- meshes people bring: pieces, unused vertices; checks ---------------------------------
+
+
+def test_two_pieces_one_in_front_of_the_other_follow_one_stroke():
+    from meshes import two_overlapping_spheres
+
+    m = two_overlapping_spheres()
+    ex, vp = example(m, FRONT, ellipse(rx=200, ry=130))
+    assert vp.outline.pieces == 1 and vp.outline.junctions >= 2
+    assert ex.stats["iou"] >= 0.97 and ex.stats["hausdorff_rel"] <= 0.03
+    check_structure(ex, m, vp)
+    assert ex.failures == []
+
+
+def test_two_pieces_apart_are_both_fitted():
+    from meshes import two_apart_spheres
+
+    m = two_apart_spheres()
+    ex, vp = example(m, FRONT, ellipse(rx=220, ry=110))
+    assert vp.outline.pieces == 2
+    check_structure(ex, m, vp)
+    P, _ = FRONT.project(ex.X)
+    half = m.n // 2
+    # both pieces reach the stroke (before the fix one stayed where it was: IoU 0.41)
+    for piece in (slice(0, half), slice(half, m.n)):
+        assert np.abs(P[piece] - vp.P[piece]).max() > 5.0
+    assert ex.stats["iou"] >= 0.9
+
+
+def test_an_unused_vertex_is_carried_through_unchanged(paper_sphere):
+    from meshes import with_unused_vertex
+
+    m, k = with_unused_vertex(paper_sphere)
+    for method in ("improved", "paper"):
+        ex, vp = example(m, FRONT, TRIANGLE, method=method)
+        assert ex.X.shape == (paper_sphere.n + 1, 3)
+        np.testing.assert_array_equal(ex.X[k], m.V[k])  # the output keeps the input's order and count
+        ref, _ = example(paper_sphere, FRONT, TRIANGLE, method=method)
+        # the rest is as without it, to the iterations' own scale (the improved method's repair
+        # visits vertices in index order, which the inserted vertex shifts; the paper's
+        # mass-springs stop at a tolerance, on a factorization ordered differently)
+        tol = 1e-4 if method == "paper" else 1e-3
+        np.testing.assert_allclose(np.delete(ex.X, k, axis=0), ref.X, atol=tol * paper_sphere.diagonal)
+        assert ex.failures == ref.failures
+
+
+def test_examples_check_themselves(paper_sphere):
+    ex, _ = example(paper_sphere, FRONT, TRIANGLE)
+    assert ex.failures == []
+    strict, _ = example(paper_sphere, FRONT, TRIANGLE, min_iou=0.99999)
+    assert any("below pipeline.min_iou" in f for f in strict.failures)
+    lit, _ = example(paper_sphere, FRONT, TRIANGLE, method="paper")
+    assert any("inverted tets" in f for f in lit.failures) and any("folded" in f for f in lit.failures)
+
+
+def test_refit_rounds_are_recorded_and_bounded(sphere_1k):
+    ex, _ = example(sphere_1k, FRONT, L_STROKE, max_rounds=2)
+    rounds = ex.stats["rounds"]
+    assert 1 <= len(rounds) <= 2 and 1 <= ex.stats["round_kept"] <= len(rounds)
+    assert rounds[ex.stats["round_kept"] - 1]["iou"] == ex.stats["iou"]
 
 
 def test_degenerate_stroke_is_rejected(paper_sphere):

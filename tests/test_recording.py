@@ -49,7 +49,9 @@ def test_recording_holds_every_stage(runs, name):
     for s in exp.strokes:
         b = f"/views/{s.view}"
         assert {f"{b}/rest/front", f"{b}/rest/back", f"{b}/contour/points", f"{b}/contour/normals"} <= ent
-        for stage in ("stroke", "line_hits", "fallbacks", "fitted", "relaxed"):
+        stages = ("stroke", "line_hits", "fallbacks", "fitted", "relaxed") if exp.pipeline.method == "paper" else ("stroke", "fitted", "planar", "relaxed")
+        assert exp.pipeline.method == "paper" or f"{b}/outline" in ent
+        for stage in stages:
             assert f"{b}/strokes/{s.name}/{stage}" in ent
         assert {f"/world/examples/{s.name}/backprojected", f"/world/examples/{s.name}/relaxed"} <= ent
     if exp.simulation is not None:
