@@ -152,6 +152,8 @@ def _pin_corners(tau: np.ndarray, tc: np.ndarray, affinity: np.ndarray | None = 
         barg = np.maximum.accumulate(np.where(is_new, run, 0))
         D[j, 1:] = cost[j, 1:] + best[:-1]
         arg[j, 1:] = barg[:-1]
+    if not np.isfinite(D[-1]).any():  # the allowed points admit no ordered assignment
+        return _pin_corners(tau, tc, affinity)
     p = np.empty(q, np.int64)
     p[-1] = int(np.argmin(D[-1]))
     for j in range(q - 1, 0, -1):

@@ -438,12 +438,14 @@ def _fit(picture: PictureMap, outline: Outline, ears: np.ndarray, S: np.ndarray,
     stroke already, snap; the first round follows arc length)."""
     nb = picture.nb
     edge = picture.outline_edge
-    at_vertex = np.zeros(nb, bool)
-    at_vertex[picture.source >= 0] = outline.vertex[picture.source[picture.source >= 0]] >= 0  # corners go to mesh vertices
+    # corners go to the outline's own points (vertices, T-junctions), not to nodes inserted on
+    # its straight edges, which the mesh could not follow into a corner
     weights = np.where(outline.bridge[edge], BRIDGE_ARC_WEIGHT, 1.0)  # a bridge takes little of the stroke
-    fit = fit_contour_along_stroke(picture.Q[:nb], S, options.corner_deg, snap=snap, pinnable=at_vertex, weights=weights)
+    fit = fit_contour_along_stroke(picture.Q[:nb], S, options.corner_deg, snap=snap, pinnable=picture.source >= 0, weights=weights)
     pinned = fit.corner_vertices[fit.corner_vertices >= 0]
     targets, flattened = _flatten_turned_ears(picture.Q[:nb], ears, np.arange(nb), fit.targets, pinned) if len(ears) else (fit.targets, 0)
+    if flattened and self_crossings(targets) > self_crossings(fit.targets):
+        targets, flattened = fit.targets, 0  # chords that cross each other: the repair mends those triangles instead
     stats["corners"] = int(len(fit.corners))
     stats["corners_pinned"] = int(len(pinned))
     stats["flattened_contour_triangles"] = stats.get("flattened_contour_triangles", 0) + int(flattened)

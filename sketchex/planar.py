@@ -197,6 +197,7 @@ class PictureMap:
         self.Q, self.T, self.nb, self.source = triangulate_polygon(outline, h)
         self.arap = Arap2D(self.Q, self.T, np.arange(self.nb))
         self._tutte = None
+        self._sweep_data = None  # incidence and radii for the max-min untangling, on first need
         self._untangler = None
         self.active = np.asarray(active, bool)
         self.tri, self.bary = self._locate(points)
@@ -295,14 +296,51 @@ class PictureMap:
             if ft < folds:
                 U, folds = Ut, ft
         if folds:
-            movable = np.zeros(len(self.Q), bool)
-            movable[self.nb :] = True
-            ut = self.untangler.run(U, movable, rings=2)
-            if ut.after:
-                ut = self.untangler.run(ut.X, movable, rings=10**6)
-            U, untangled = ut.X, ut.before - ut.after
+            U = self._untangle(U, targets)
+            after = self.folds(U)
+            if after:  # what the max-min sweeps leave: Garanzha's untangling
+                movable = np.zeros(len(self.Q), bool)
+                movable[self.nb :] = True
+                ut = self.untangler.run(U, movable, rings=2)
+                if ut.after:
+                    ut = self.untangler.run(ut.X, movable, rings=10**6)
+                U, after = ut.X, self.folds(ut.X)
+            untangled = folds - after
         r = self.arap.refine(U, Qt, iterations=iterations, tol=tol)
         return PlanarResult(r.U, r.folds, r.iterations, untangled)
+
+    def _untangle(self, U: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """Inside nodes of folded planar triangles moved by the repair's max-min sweeps
+        (:func:`sketchex._repair_kernels.repair_sweeps` on triangles alone), in the targets' polygon."""
+        from ._repair_kernels import repair_sweeps
+        from .tolerances import REPAIR_MARGIN, REPAIR_RADIUS, REPAIR_SWEEPS, REPAIR_TARGET
+
+        n = len(self.Q)
+        if self._sweep_data is None:
+            import scipy.sparse as sp
+
+            A = sp.csr_matrix((np.ones(self.T.size), (self.T.ravel(), np.repeat(np.arange(len(self.T)), 3))), shape=(n, len(self.T)))
+            A.sort_indices()
+            E = np.concatenate([self.T[:, [0, 1]], self.T[:, [1, 2]], self.T[:, [2, 0]]])
+            L = np.linalg.norm(self.Q[E[:, 0]] - self.Q[E[:, 1]], axis=1)
+            count = np.maximum(np.bincount(E.ravel(), minlength=n), 1)
+            self._sweep_data = (A.indptr.astype(np.int64), A.indices.astype(np.int64), REPAIR_RADIUS * np.bincount(E.ravel(), np.repeat(L, 2), minlength=n) / count)
+        ptr, idx, radius = self._sweep_data
+        kind = np.ones(n, np.int64)
+        kind[: self.nb] = 0  # the outline stays where the fit put it
+        U = np.ascontiguousarray(U, float).copy()
+        Xv = np.column_stack([U, np.zeros(n)])  # no tets: view positions are the screen's
+        wf = self.arap.rest_area.copy()
+        wf[np.abs(wf) <= self.arap.eps_area] = 0.0
+        S = np.ascontiguousarray(targets if polygon_area(targets) > 0 else targets[::-1])
+        rel = signed_areas_2d(U, self.T) / np.where(wf != 0, wf, 1.0)
+        queue = np.unique(self.T[(wf != 0) & (rel <= REPAIR_MARGIN)])
+        queue = queue[kind[queue] != 0].astype(np.int64)
+        home = np.column_stack([U, np.zeros(n)])
+        none = np.zeros((0, 4), np.int64)
+        repair_sweeps(Xv, U, kind, np.zeros((n, 2)), np.ones((n, 2)), none, np.zeros(0), np.zeros(n + 1, np.int64), np.zeros(0, np.int64),
+                      self.T, wf, ptr, idx, home, np.maximum(radius, 1e-12), S, queue, REPAIR_SWEEPS, REPAIR_MARGIN, REPAIR_TARGET)
+        return U
 
     def carry(self, U: np.ndarray, rest: np.ndarray) -> np.ndarray:
         """Every point carried by the map with node positions ``U (p, 2)``; inactive points
