@@ -698,9 +698,19 @@ def _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch_out, rot_out,
     f21 = a20 * B[0, 1] + a21 * B[1, 1] + a22 * B[2, 1]
     f22 = a20 * B[0, 2] + a21 * B[1, 2] + a22 * B[2, 2]
     qw, qx, qy, qz = quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3]
-    ok, qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, qw, qx, qy, qz, max_iter, tol)
-    if not ok:  # far from last step's rotation, or inverted: the robust route
-        qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, qw, qx, qy, qz, max_iter, tol)
+    # the rotation of F is that of F / |F|max: scaled, a collapsed cluster (F of 1e-200) does
+    # not underflow in the iterations; F = 0 says nothing and keeps last step's rotation
+    sc = max(abs(f00), abs(f01), abs(f02), abs(f10), abs(f11), abs(f12), abs(f20), abs(f21), abs(f22))
+    si = 1.0 / sc if sc > 0 else 0.0
+    g00, g01, g02, g10, g11, g12, g20, g21, g22 = f00 * si, f01 * si, f02 * si, f10 * si, f11 * si, f12 * si, f20 * si, f21 * si, f22 * si
+    if sc > 0:
+        ok, qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_newton(g00, g01, g02, g10, g11, g12, g20, g21, g22, qw, qx, qy, qz, max_iter, tol)
+        if not ok:  # far from last step's rotation, or inverted: the robust route
+            qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_scalar(g00, g01, g02, g10, g11, g12, g20, g21, g22, qw, qx, qy, qz, max_iter, tol)
+    else:
+        r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
+        r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
+        r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
     quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3] = qw, qx, qy, qz
     R = rot_out[c]
     R[0, 0], R[0, 1], R[0, 2] = r00, r01, r02

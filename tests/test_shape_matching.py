@@ -224,3 +224,15 @@ def test_per_cluster_weights_run(box):
     for _ in range(20):
         s.step()
     assert s.state.w.shape == (s.cl.C, 5) and np.isfinite(s.state.X).all()
+
+
+@pytest.mark.parametrize("fast", [True, False], ids=["compiled", "reference"])
+def test_collapsed_start_with_no_stiffness_stays_finite(paper_sphere, fast):
+    """All vertices at one point, alpha of 1e-110: the clusters' best-fit maps are about
+    1e-216 (they underflowed to NaN in the compiled polar iterations before)."""
+    m = paper_sphere
+    s = Simulator(m.V, m.T, [m.V * [1.4, 0.7, 1.0]] * 2, sm.Params(dt=1 / 32, alpha=3.3e-110, beta=1.0, floor_height=-1.5), fast=fast)
+    s.reset(np.zeros_like(m.V))
+    r = s.run(100, record_every=10)
+    assert np.isfinite(r.positions).all() and np.isfinite(r.weights).all()
+    assert r.positions[:, :, 1].min() >= -1.5 - 1e-9

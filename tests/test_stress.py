@@ -60,11 +60,18 @@ def test_random_strokes_give_valid_examples(prepared, S):
     _, d = vp.camera.project(ex.X, check=False)
     sv = m.surface_vertices
     np.testing.assert_allclose(d[sv], vp.depth[sv], rtol=1e-9)
-    # fitted points lie on the stroke; those flattened onto a chord (concave stretches) lie
-    # off it by at most that chord's sagitta
-    diag = float(np.linalg.norm(ex.stroke.max(0) - ex.stroke.min(0)))
-    tol = 0.05 * diag if ex.stats.get("flattened_contour_triangles") else 1e-6 * max(1.0, np.abs(ex.stroke).max())
-    assert nearest_on_polygon(ex.fitted, ex.stroke)[1].max() <= tol
+    # fitted points lie on the stroke; those flattened onto a chord (concave stretches) lie on
+    # the chord joining the nearest points before and after them that are on the stroke
+    tol = 1e-6 * max(1.0, np.abs(ex.stroke).max())
+    off = nearest_on_polygon(ex.fitted, ex.stroke)[1] > tol
+    assert not off.any() or ex.stats.get("flattened_contour_triangles")
+    on = np.flatnonzero(~off)
+    for i in np.flatnonzero(off):
+        a = ex.fitted[on[on < i][-1] if (on < i).any() else on[-1]]
+        b = ex.fitted[on[on > i][0] if (on > i).any() else on[0]]
+        d = b - a
+        t = np.clip((ex.fitted[i] - a) @ d / max(d @ d, 1e-300), 0, 1)
+        assert np.linalg.norm(a + t * d - ex.fitted[i]) <= tol
     assert ex.stats["fitted_contour_crossings"] == 0
 
 
