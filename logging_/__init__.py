@@ -27,8 +27,6 @@ Timings are left out on purpose: two runs of one experiment give equal recording
 
 from __future__ import annotations
 
-
-
 from .recording import record_run
 
 __all__ = ["record_run"]

@@ -119,10 +119,10 @@ def _summary(res) -> str:
         lines += ["| stroke | view | IoU | Hausdorff | folds | inverted tets |", "|---|---|---|---|---|---|"]
         for n, ex in res.examples.items():
             s = ex.stats
-            lines.append(f"| {n} | {ex.view} | {s['iou']:.4f} | {100 * s['hausdorff_rel']:.2f}% | {s['folds']} | {s['inverted_tets']} |")
+            lines.append(f"| {n} | {ex.view} | {s.iou:.4f} | {100 * s.hausdorff_rel:.2f}% | {s.folds} | {s.inverted_tets} |")
     if res.simulation is not None:
         st = res.simulation.stats
-        lines += ["", f"simulation: {st['steps']} steps, max speed {st['max_speed']:.3f} m/s, min tet volume ratio {st['min_tet_volume_ratio']:.3f}"]
+        lines += ["", f"simulation: {st.steps} steps, max speed {st.max_speed:.3f} m/s, min tet volume ratio {st.min_tet_volume_ratio:.3f}"]
     return "\n".join(lines)
 
 
@@ -150,7 +150,7 @@ def blueprint(res) -> rrb.Blueprint:
 
 
 def record_run(res, path) -> Path:
-    """Write ``path`` (.rrd) from a :class:`sketchex.runner.RunResult`."""
+    """Write ``path`` (.rrd) from a :class:`sketchex.experiment.runner.RunResult`."""
     path = Path(path)
     run_id = str(uuid.uuid5(uuid.NAMESPACE_URL, f"sketchex/{res.experiment.name}"))  # stable: equal runs, equal files
     rec = rr.RecordingStream("sketchex", recording_id=run_id)

@@ -22,16 +22,16 @@ def _fail(msg: str, code: int = 1):
 
 def _user_errors():
     from .camera import CameraError
-    from .experiment import ConfigError
+    from .example.stroke import StrokeError
+    from .experiment.runner import RunError
+    from .experiment.schema import ConfigError
     from .mesh import MeshError
-    from .runner import RunError
-    from .stroke import StrokeError
 
     return (ConfigError, MeshError, CameraError, StrokeError, RunError)
 
 
 def _load(path: Optional[Path]):
-    from .experiment import PAPER_EXPERIMENT, experiment_from_dict, load_experiment
+    from .experiment.schema import PAPER_EXPERIMENT, experiment_from_dict, load_experiment
 
     if path is None:
         return experiment_from_dict(PAPER_EXPERIMENT, "built-in paper experiment")
@@ -80,9 +80,9 @@ def run(
     Every example is checked (finite, no inverted tet, no folded triangle, IoU at least
     pipeline.min_iou); one that fails ends the run with one line per stroke, exit 1.
     """
-    from .cache import ExampleCache
-    from .runner import CheckError
-    from .runner import run as run_experiment
+    from .experiment.cache import ExampleCache
+    from .experiment.runner import CheckError
+    from .experiment.runner import run as run_experiment
 
     try:
         exp = _load(experiment)
@@ -99,17 +99,15 @@ def run(
         raise typer.Exit(1)
     except _user_errors() as exc:
         _fail(str(exc))
-    for name, st in res.metrics["strokes"].items():
-        typer.echo(
-            f"{name}{' (cached)' if st['cache'] == 'hit' else ''}: IoU {st['iou']:.4f}, Hausdorff {100 * st['hausdorff_rel']:.2f}% of stroke diagonal, "
-            f"{st['folds']} folded triangles, {st['inverted_tets']} inverted tets, {1000 * st['seconds']['total']:.1f} ms"
-        )
-    sim = res.metrics.get("simulation")
-    if sim:
-        typer.echo(
-            f"simulation: {sim['steps']} steps ({sim['frames']} frames) at {sim['steps_per_second']:.0f} steps/s with {len(sim['examples'])} examples, "
-            f"max speed {sim['max_speed']:.2f} m/s, min tet volume ratio {sim['min_tet_volume_ratio']:.2f}, {sim['weights_clamped']} weights clamped"
-        )
+    for name, ex in res.examples.items():
+        s = ex.stats
+        cached = " (cached)" if name in res.cached else ""
+        typer.echo(f"{name}{cached}: IoU {s.iou:.4f}, Hausdorff {100 * s.hausdorff_rel:.2f}% of stroke diagonal, "
+                   f"{s.folds} folded triangles, {s.inverted_tets} inverted tets, {1000 * ex.seconds['total']:.1f} ms")
+    if res.simulation is not None:
+        s = res.simulation.stats
+        typer.echo(f"simulation: {s.steps} steps ({s.frames} frames) at {s.steps_per_second:.0f} steps/s with {len(res.extras['example_names'])} examples, "
+                   f"max speed {s.max_speed:.2f} m/s, min tet volume ratio {s.min_tet_volume_ratio:.2f}, {s.weights_clamped} weights clamped")
     typer.echo(f"wrote {out}")
 
 
@@ -118,7 +116,7 @@ def validate(experiment: Path = typer.Argument(..., help="experiment TOML to che
     """Check an experiment file (schema, views, strokes, mesh) without running it."""
     import numpy as np
 
-    from .stroke import close_stroke
+    from .example.stroke import close_stroke
 
     try:
         exp = _load(experiment)
@@ -170,7 +168,7 @@ def sweep(
     record: bool = typer.Option(False, "--record/--no-record", help="write a recording per point"),
 ):
     """Run a base experiment over a grid or list of parameter values; write summary.csv/json/png."""
-    from .sweep import load_sweep, run_sweep
+    from .experiment.sweep import load_sweep, run_sweep
 
     try:
         sw = load_sweep(sweep_file)
@@ -196,7 +194,8 @@ def bench(
     data: Path = typer.Option(Path(__file__).resolve().parents[2] / "shared" / "data", "--data", help="folder with the real meshes (real/cow.vtu, real/fandisk.vtu, spot/spot.vtu); absent: the project's creature only"),
 ):
     """Measure run time against error (examples, real meshes, simulation, caching) on this machine (a few minutes)."""
-    from .bench import run_bench, write_bench
+    from .tools.bench import run_bench
+    from .tools.report import write_bench
 
     rows = run_bench(quick=quick, log=typer.echo, box_dir=koyama_box if koyama_box.exists() else None, data_dir=data if data.exists() else None)
     files = write_bench(rows, out)
@@ -218,7 +217,7 @@ def stress(
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="write the counts as JSON here"),
 ):
     """Random and adversarial inputs: counts of valid, rejected and crashed cases (exit 1 on any crash or broken invariant)."""
-    from .stress import run_stress
+    from .tools.stress import run_stress
 
     report = run_stress(cases=cases, seed=seed, quick=quick, log=typer.echo)
     if out is not None:
@@ -233,7 +232,7 @@ def stress(
 @app.command()
 def schema():
     """Print the experiment file's JSON schema (for editor completion)."""
-    from .experiment import Experiment
+    from .experiment.schema import Experiment
 
     typer.echo(json.dumps(Experiment.model_json_schema(), indent=2))
 

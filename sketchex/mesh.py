@@ -2,6 +2,10 @@
 
 Pure numpy/scipy (meshio only for file I/O). A mesh is ``V : (n, 3) float`` and
 ``T : (m, 4) int``; every function returns new arrays.
+
+About 490 lines: every mesh the runner sees comes through :func:`make_mesh` (checks,
+orientation, surface), from a file or a primitive; the primitives, the creature's lattice
+the longest, sit beside the checks they must pass.
 """
 
 from __future__ import annotations

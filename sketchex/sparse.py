@@ -28,7 +28,7 @@ class Factor:
         return 0 if self._lu is None else int(self._lu.L.nnz + self._lu.U.nnz)
 
     def triangular(self) -> tuple:
-        """The factors as plain arrays for ``kernels.lu_solve``: ``(perm_r, perm_c, L.indptr,
+        """The factors as plain arrays for ``_sparse_kernels.lu_solve``: ``(perm_r, perm_c, L.indptr,
         L.indices, L.data, U.indptr, U.indices, U.data, diag(U))`` with ``Pr A Pc = L U``
         (L unit lower, U upper, both CSC). Built on first use."""
         if self._tri is None:

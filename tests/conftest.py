@@ -4,8 +4,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sketchex import mesh, pipeline
+from sketchex import mesh
 from sketchex.camera import Camera
+from sketchex.example import pipeline
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"

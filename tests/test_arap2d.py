@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
-
-from sketchex.arap2d import Arap2D, count_folds, triangle_flip_steps
-from sketchex.contour import contour_loops, signed_areas_2d
 from test_contour import grid_mesh
+
+from sketchex.example.arap2d import Arap2D, count_folds, triangle_flip_steps
+from sketchex.example.contour import contour_loops, signed_areas_2d
 
 
 def similarity(P, angle, scale, shift):
@@ -72,7 +72,7 @@ def test_flip_step_hand_case():
 
 
 def test_kernels_match_numpy_reference(grid):
-    from sketchex import kernels
+    from sketchex.example import _arap2d_kernels as kernels
 
     P, F, h = grid
     a = Arap2D(P, F, h)
@@ -98,7 +98,7 @@ def test_kernels_match_numpy_reference(grid):
 def test_compiled_refine_and_solve_match_the_reference(grid):
     """The compiled refine loop (triangular solves on SuperLU's factors) takes the steps the
     numpy loop takes, on a start with folds and handles pulled apart."""
-    from sketchex import kernels
+    from sketchex import _sparse_kernels
 
     P, F, h = grid
     a = Arap2D(P, F, h)
@@ -112,5 +112,5 @@ def test_compiled_refine_and_solve_match_the_reference(grid):
     assert fast.folds == ref.folds
     b = rng.normal(size=(len(a.free), 2))
     x = np.empty_like(b)
-    kernels.lu_solve(*a._L.triangular(), b, x, np.empty(len(b)))
+    _sparse_kernels.lu_solve(*a._L.triangular(), b, x, np.empty(len(b)))
     np.testing.assert_allclose(x, a._L.solve(b), rtol=1e-10, atol=1e-12)

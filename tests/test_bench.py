@@ -21,12 +21,12 @@ def test_bench_quick_writes_tables_plots_and_recording(tmp_path):
             assert row["iou"] > 0.99 and row["inverted_tets"] == 0
     dt = sorted((r["dt"], r["trajectory_error"]) for r in rows if r["knob"] == "dt")
     assert dt[0][1] < dt[-1][1]  # a smaller step is closer to the reference run
-    polar = next(r for r in rows if r["knob"] == "polar" and "compiled" in r["setting"])
+    polar = next(r for r in rows if r["knob"] == "polar" and r["variant"] == "compiled")
     assert polar["difference_to_numpy"] < 1e-9
     # the README's tables, from the same rows: every measured speed is in them
     md = (tmp_path / "b" / "bench.md").read_text()
     for r in rows:
         if r["knob"] == "speed":
             assert f"{r['steps_per_second']:,.0f}" in md
-    compiled_parts = [r["setting"][len("compiled part: "):] for r in rows if r["setting"].startswith("compiled part: ")]
+    compiled_parts = [r["setting"] for r in rows if r["knob"] == "part" and r["variant"] == "compiled"]
     assert len(compiled_parts) == 5 and all(f"| {p} |" in md for p in compiled_parts)

@@ -2,7 +2,6 @@
 
 import json
 
-from conftest import ROOT
 from test_cli import BASE, sx, write
 
 TWO = BASE + """

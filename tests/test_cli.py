@@ -7,7 +7,6 @@ import sys
 import meshio
 import numpy as np
 import pytest
-
 from conftest import ROOT
 
 EXE = [sys.executable, "-m", "sketchex.cli"]
@@ -76,7 +75,7 @@ def test_shipped_experiments_validate():
 
 
 def test_paper_file_equals_built_in_default():
-    from sketchex.experiment import PAPER_EXPERIMENT, experiment_from_dict, load_experiment
+    from sketchex.experiment.schema import PAPER_EXPERIMENT, experiment_from_dict, load_experiment
 
     a = load_experiment(ROOT / "experiments" / "paper_sphere_triangle.toml")
     assert a.model_dump() == experiment_from_dict(PAPER_EXPERIMENT).model_dump()

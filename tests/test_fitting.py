@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from sketchex.fitting import fit_contour_along_stroke, nearest_on_polygon, normal_line_hits
-from sketchex.stroke import close_stroke, self_crossings
+from sketchex.example.fitting import fit_contour_along_stroke, nearest_on_polygon, normal_line_hits
+from sketchex.example.stroke import close_stroke, self_crossings
 
 
 def circle(r, k, c=(0.0, 0.0)):

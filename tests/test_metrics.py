@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from sketchex.metrics import make_grid, polygon_mask, silhouette_fidelity
+from sketchex.example.metrics import make_grid, polygon_mask, silhouette_fidelity
 
 
 def square(x0, y0, s):

@@ -2,15 +2,15 @@
 
 import numpy as np
 import pytest
-from scipy.spatial import ConvexHull
-
 from conftest import FRONT
 from meshes import two_apart_spheres, two_overlapping_spheres
+from scipy.spatial import ConvexHull
+
 from sketchex import mesh
 from sketchex.camera import Camera
-from sketchex.contour import front_facing
-from sketchex.outline import visible_outline
-from sketchex.stroke import polygon_area, self_crossings
+from sketchex.example.contour import front_facing
+from sketchex.example.outline import visible_outline
+from sketchex.example.stroke import polygon_area, self_crossings
 
 
 def union_area(P, F):

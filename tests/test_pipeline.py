@@ -2,11 +2,13 @@
 
 import numpy as np
 import pytest
-
 from conftest import FRONT, FRONT_ORTHO, SQUARE, TRIANGLE, circle, ellipse, example
-from sketchex import mesh, pipeline
+
+from sketchex import mesh
 from sketchex.camera import Camera
-from sketchex.stroke import StrokeError
+from sketchex.example import pipeline
+from sketchex.example.results import Stage
+from sketchex.example.stroke import StrokeError
 
 L_STROKE = [[170, 150], [430, 150], [430, 260], [290, 260], [290, 450], [170, 450]]
 
@@ -26,9 +28,9 @@ def heart(k=60, s=11, cx=300, cy=290):
 
 def check_structure(ex, m, vp):
     assert ex.X.shape == m.V.shape and np.isfinite(ex.X).all()
-    assert ex.stats["folds"] == 0
-    assert ex.stats["inverted_tets"] == 0
-    assert ex.stats["depth_error_rel"] <= 1e-9
+    assert ex.stats.folds == 0
+    assert ex.stats.inverted_tets == 0
+    assert ex.stats.depth_error_rel <= 1e-9
     _, d = vp.camera.project(ex.X)
     sv = m.surface_vertices
     np.testing.assert_allclose(d[sv], vp.depth[sv], rtol=1e-9)
@@ -36,7 +38,7 @@ def check_structure(ex, m, vp):
 
 def test_paper_case(paper_sphere):
     ex, vp = example(paper_sphere, FRONT, TRIANGLE)
-    assert ex.stats["iou"] >= 0.95
+    assert ex.stats.iou >= 0.95
     check_structure(ex, paper_sphere, vp)
     # every corner of the triangle is reached by a contour vertex
     P, _ = FRONT.project(ex.X)
@@ -48,18 +50,18 @@ def test_paper_case(paper_sphere):
 @pytest.mark.parametrize("stroke", [TRIANGLE, SQUARE, ellipse()], ids=["triangle", "square", "ellipse"])
 def test_convex_strokes_on_a_1k_sphere(sphere_1k, cam, stroke):
     ex, vp = example(sphere_1k, cam, stroke)
-    assert ex.stats["iou"] >= 0.98
-    assert ex.stats["hausdorff_rel"] <= 0.02
+    assert ex.stats.iou >= 0.98
+    assert ex.stats.hausdorff_rel <= 0.02
     check_structure(ex, sphere_1k, vp)
 
 
 @pytest.mark.parametrize("stroke", [star(), heart(), L_STROKE, circle(100)], ids=["star", "heart", "L", "shrinking circle"])
 def test_concave_and_shrinking_strokes(sphere_1k, stroke):
     ex, vp = example(sphere_1k, FRONT, stroke)
-    assert ex.stats["iou"] >= 0.90
-    assert ex.stats["hausdorff_rel"] <= 0.05
+    assert ex.stats.iou >= 0.90
+    assert ex.stats.hausdorff_rel <= 0.05
     check_structure(ex, sphere_1k, vp)
-    assert ex.stats["fitted_contour_crossings"] == 0
+    assert ex.stats.fitted_contour_crossings == 0
 
 
 NON_CONVEX = {
@@ -74,8 +76,8 @@ def test_non_convex_meshes(case):
     make, cam, stroke = NON_CONVEX[case]
     m = make()
     ex, vp = example(m, cam, stroke)
-    assert ex.stats["iou"] >= 0.90
-    assert ex.stats["hausdorff_rel"] <= 0.05
+    assert ex.stats.iou >= 0.90
+    assert ex.stats.hausdorff_rel <= 0.05
     check_structure(ex, m, vp)
 
 
@@ -85,24 +87,24 @@ def test_non_convex_meshes(case):
 def test_corner_reached_only_by_default(paper_sphere):
     lit, _ = example(paper_sphere, FRONT, TRIANGLE, method="paper")
     imp, _ = example(paper_sphere, FRONT, TRIANGLE)
-    assert lit.stats["hausdorff_rel"] > 0.05 and imp.stats["hausdorff_rel"] < 0.01
-    assert lit.stats["iou"] < 0.95 <= imp.stats["iou"]
+    assert lit.stats.hausdorff_rel > 0.05 and imp.stats.hausdorff_rel < 0.01
+    assert lit.stats.iou < 0.95 <= imp.stats.iou
 
 
 def test_l_stroke_on_a_box_no_crossing_only_by_default():
     m = NON_CONVEX["box-L"][0]()
     lit, vp = example(m, FRONT, L_STROKE, method="paper")
     imp, _ = example(m, FRONT, L_STROKE)
-    assert lit.stats["fitted_contour_crossings"] > 0 or lit.stats["normal_line_crossings"] > 0
-    assert imp.stats["fitted_contour_crossings"] == 0
-    assert lit.stats["iou"] < 0.9 <= imp.stats["iou"]
+    assert lit.stats.fitted_contour_crossings > 0 or lit.stats.normal_line_crossings > 0
+    assert imp.stats.fitted_contour_crossings == 0
+    assert lit.stats.iou < 0.9 <= imp.stats.iou
 
 
 def test_shrinking_stroke_folds_and_inverted_tets_only_on_literal(sphere_1k):
     lit, _ = example(sphere_1k, FRONT, circle(100), method="paper")
     imp, _ = example(sphere_1k, FRONT, circle(100))
-    assert lit.stats["folds"] > 0 and imp.stats["folds"] == 0
-    assert lit.stats["inverted_tets"] > 0 and imp.stats["inverted_tets"] == 0
+    assert lit.stats.folds > 0 and imp.stats.folds == 0
+    assert lit.stats.inverted_tets > 0 and imp.stats.inverted_tets == 0
 
 
 def test_torus_hole_loop_is_left_free():
@@ -116,7 +118,7 @@ def test_torus_hole_loop_is_left_free():
     hole = np.concatenate([lp for i, lp in enumerate(loops) if i != outer])
     assert not np.isin(hole, imp.handles).any()  # default: only the visible outline is fitted
     assert np.isin(hole, lit.handles).all()  # literal: every contour point is pulled to the stroke
-    assert lit.stats["folds"] > 0 and imp.stats["folds"] == 0
+    assert lit.stats.folds > 0 and imp.stats.folds == 0
 
 
 # ---- properties ---------------------------------------------------------------------------
@@ -129,7 +131,7 @@ def test_own_silhouette_leaves_mesh_nearly_unchanged(sphere_1k, cam):
     outline = vp.outline.points
     ex = pipeline.make_example(pipeline.prepare_mesh(sphere_1k, opt), vp, outline, "own", opt)
     assert np.abs(ex.X - sphere_1k.V).max() < 1e-3 * sphere_1k.diagonal
-    assert ex.stats["iou"] > 0.995
+    assert ex.stats.iou > 0.995
 
 
 def test_result_holds_every_intermediate(paper_sphere):
@@ -151,8 +153,8 @@ def test_no_interior_vertex_skips_the_interior_solve_not_the_repair():
     assert len(m.interior_vertices) == 0
     cam = Camera(eye=(2.0, 1.5, 3.0), target=(0.0, 0.0, 0.0), fov_y_deg=30)
     ex, _ = example(m, cam, ellipse(rx=200, ry=150))
-    assert ex.stats["interior"].startswith("skipped")
-    assert "repair" in ex.stats and np.isfinite(ex.X).all()
+    assert ex.stats.interior_stage is Stage.SKIPPED
+    assert "repair" in ex.seconds and ex.stats.inverted_tets == 0 and np.isfinite(ex.X).all()
 
 
 def test_view_work_is_shared_by_strokes(paper_sphere):
@@ -161,7 +163,7 @@ def test_view_work_is_shared_by_strokes(paper_sphere):
     mp = pipeline.prepare_mesh(paper_sphere, opt)
     a = pipeline.make_example(mp, vp, TRIANGLE, "a", opt)
     b = pipeline.make_example(mp, vp, SQUARE, "b", opt)
-    assert a.stats["iou"] > 0.95 and b.stats["iou"] > 0.95
+    assert a.stats.iou > 0.95 and b.stats.iou > 0.95
     assert vp.picture is not None  # one factorization served both strokes
 
 
@@ -174,7 +176,7 @@ def test_two_pieces_one_in_front_of_the_other_follow_one_stroke():
     m = two_overlapping_spheres()
     ex, vp = example(m, FRONT, ellipse(rx=200, ry=130))
     assert vp.outline.pieces == 1 and vp.outline.junctions >= 2
-    assert ex.stats["iou"] >= 0.97 and ex.stats["hausdorff_rel"] <= 0.03
+    assert ex.stats.iou >= 0.97 and ex.stats.hausdorff_rel <= 0.03
     check_structure(ex, m, vp)
     assert ex.failures == []
 
@@ -191,7 +193,7 @@ def test_two_pieces_apart_are_both_fitted():
     # both pieces reach the stroke (before the fix one stayed where it was: IoU 0.41)
     for piece in (slice(0, half), slice(half, m.n)):
         assert np.abs(P[piece] - vp.P[piece]).max() > 5.0
-    assert ex.stats["iou"] >= 0.9
+    assert ex.stats.iou >= 0.9
 
 
 def test_an_unused_vertex_is_carried_through_unchanged(paper_sphere):
@@ -222,9 +224,9 @@ def test_examples_check_themselves(paper_sphere):
 
 def test_refit_rounds_are_recorded_and_bounded(sphere_1k):
     ex, _ = example(sphere_1k, FRONT, L_STROKE, max_rounds=2)
-    rounds = ex.stats["rounds"]
-    assert 1 <= len(rounds) <= 2 and 1 <= ex.stats["round_kept"] <= len(rounds)
-    assert rounds[ex.stats["round_kept"] - 1]["iou"] == ex.stats["iou"]
+    rounds = ex.stats.rounds
+    assert 1 <= len(rounds) <= 2 and 1 <= ex.stats.round_kept <= len(rounds)
+    assert rounds[ex.stats.round_kept - 1].iou == ex.stats.iou
 
 
 def test_degenerate_stroke_is_rejected(paper_sphere):

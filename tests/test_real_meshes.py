@@ -7,10 +7,12 @@ the data is beside the checkout and are skipped with the reason otherwise.
 
 import numpy as np
 import pytest
-
 from conftest import SHARED, outline_cases
-from sketchex import mesh, pipeline
-from sketchex.stroke import outline_strokes
+
+from sketchex import mesh
+from sketchex.example import pipeline
+from sketchex.example.results import Stage
+from sketchex.example.stroke import outline_strokes
 
 STROKES = ["outline", "inflated", "squashed", "sheared", "ellipse", "square"]
 PEER = {"cow": "real/cow.vtu", "fandisk": "real/fandisk.vtu", "spot": "spot/spot.vtu"}
@@ -36,10 +38,10 @@ def prepared(name, view):
 def check(ex, m, vp):
     s = ex.stats
     assert np.isfinite(ex.X).all() and ex.X.shape == m.V.shape
-    assert s["iou"] >= 0.97, s["iou"]
-    assert s["hausdorff_rel"] <= 0.03, s["hausdorff_rel"]
-    assert s["folds"] == 0 and s["inverted_tets"] == 0
-    assert s["depth_error_rel"] <= 1e-9
+    assert s.iou >= 0.97, s.iou
+    assert s.hausdorff_rel <= 0.03, s.hausdorff_rel
+    assert s.folds == 0 and s.inverted_tets == 0
+    assert s.depth_error_rel <= 1e-9
     assert ex.failures == []
 
 
@@ -65,6 +67,6 @@ def test_spot_without_interior_vertex_still_repairs(shared):
     opt = pipeline.Options()
     mp, vp = pipeline.prepare_mesh(m, opt), pipeline.prepare_view(m, dict(outline_cases())["front"], "front", opt)
     ex = pipeline.make_example(mp, vp, outline_strokes(vp.outline.points)["outline"], "s", opt)
-    assert ex.stats["interior"].startswith("skipped")
-    assert ex.stats["repair"]["tets_before"] > 0  # the repair ran although there is no interior solve
+    assert ex.stats.interior_stage is Stage.SKIPPED
+    assert ex.stats.repair.tets_before > 0  # the repair ran although there is no interior solve
     check(ex, m, vp)

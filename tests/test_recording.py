@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import ROOT
 from test_cli import sx
 
@@ -36,7 +35,7 @@ def entities(path):
 def test_recording_holds_every_stage(runs, name):
     import json
 
-    from sketchex.experiment import load_experiment
+    from sketchex.experiment.schema import load_experiment
 
     run = runs[name]
     rrd = run / "recording.rrd"

@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-
 from conftest import FRONT
+
 from sketchex import mesh
-from sketchex._repair_kernels import MAX_ROWS, barrier_lp, vertex_rows
-from sketchex.repair import Repair, solve_lp_reference, vertex_rows_reference
+from sketchex.example._repair_kernels import MAX_ROWS, barrier_lp, vertex_rows
+from sketchex.example.repair import Repair, solve_lp_reference, vertex_rows_reference
 
 STROKE = np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float)
 

@@ -3,12 +3,12 @@ simulation issue asks to be shown."""
 
 import numpy as np
 import pytest
-
 from conftest import FRONT, TRIANGLE, example
-from sketchex import mesh
-from sketchex import shape_matching as sm
-from sketchex.simulation import Simulator
 from test_interior import rot
+
+from sketchex import mesh
+from sketchex.sim import shape_matching as sm
+from sketchex.sim.simulator import Simulator
 
 BOX = ("bend", "twist", "shear", "shrink")
 
@@ -51,7 +51,7 @@ def test_recovers_a_known_rotation_of_a_cluster(box):
     m, _ = box
     mass = sm.vertex_masses(m.V, m.T)
     cl = sm.build_clusters(m.V, m.T, mass)
-    from sketchex.rotations import polar_rotations
+    from sketchex.sim.rotations import polar_rotations
 
     for seed in range(5):
         R = rot(np.random.default_rng(seed))
@@ -85,7 +85,7 @@ def test_example_is_an_equilibrium_plain_matching_is_not(sketched, fast):
     for _ in range(1000):
         plain.step()
     # plain shape matching goes back to the rest shape (up to a rigid motion)
-    from sketchex.rotations import polar_rotations
+    from sketchex.sim.rotations import polar_rotations
 
     def to_rest(X):
         P, Q = X - X.mean(0), m.V - m.V.mean(0)
@@ -132,7 +132,7 @@ def test_drop_deforms_toward_the_example_compared_with_plain(sketched):
     assert w[0] == 0 and w.max() > 0.3  # the example weight rises on impact
 
     def dist(X):
-        from sketchex.rotations import polar_rotations
+        from sketchex.sim.rotations import polar_rotations
 
         P, Q = X - X.mean(0), X_ex - X_ex.mean(0)
         R = polar_rotations((P.T @ Q)[None])[0]
@@ -185,7 +185,7 @@ def test_compiled_step_matches_reference(box):
 def test_benchmark_parts_make_up_the_compiled_step(box):
     """The per-part costs time the step's own parts: run once each, in order, they advance the
     state exactly as one fused step does."""
-    from sketchex import kernels
+    from sketchex.sim import _step_kernels as kernels
 
     m, shapes = box
     sims = []
@@ -193,11 +193,11 @@ def test_benchmark_parts_make_up_the_compiled_step(box):
         s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.3))
         s.reset(shapes[1] + [0, 0.5, 0], np.tile([0.5, -2.0, 0.3], (m.n, 1)))
         sims.append(s)
-    sims[0]._step_kernel = kernels.sm_step_serial
+    sims[0].use_threads(False)
     for _ in range(20):
         sims[0].step()
         for k in range(len(kernels.PARTS)):
-            kernels.sm_part(k, 1, *sims[1]._kernel_args())
+            kernels.sm_part(k, 1, sims[1].model, sims[1].kstate)
     assert not np.allclose(sims[0].state.X, shapes[1] + [0, 0.5, 0])  # it moved
     np.testing.assert_array_equal(sims[0].state.X, sims[1].state.X)
     np.testing.assert_array_equal(sims[0].state.w, sims[1].state.w)

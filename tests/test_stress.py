@@ -2,17 +2,17 @@
 
 import numpy as np
 import pytest
+from conftest import FRONT
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from conftest import FRONT
-from sketchex import pipeline
-from sketchex import shape_matching as sm
-from sketchex.camera import Camera, CameraError
-from sketchex.fitting import nearest_on_polygon
-from sketchex.simulation import Simulator
-from sketchex.stroke import StrokeError, close_stroke, polygon_area, self_crossings
 from test_cli import sx
+
+from sketchex.camera import Camera, CameraError
+from sketchex.example import pipeline
+from sketchex.example.fitting import nearest_on_polygon
+from sketchex.example.stroke import StrokeError, close_stroke, polygon_area, self_crossings
+from sketchex.sim import shape_matching as sm
+from sketchex.sim.simulator import Simulator
 
 SETTINGS = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 coord = st.floats(-1e4, 1e4) | st.sampled_from([float("nan"), float("inf"), 0.0, 1e-7])
@@ -64,7 +64,7 @@ def test_random_strokes_give_valid_examples(prepared, S):
     # the chord joining the nearest points before and after them that are on the stroke
     tol = 1e-6 * max(1.0, np.abs(ex.stroke).max())
     off = nearest_on_polygon(ex.fitted, ex.stroke)[1] > tol
-    assert not off.any() or ex.stats.get("flattened_contour_triangles")
+    assert not off.any() or ex.stats.flattened_contour_triangles
     on = np.flatnonzero(~off)
     for i in np.flatnonzero(off):
         a = ex.fitted[on[on < i][-1] if (on < i).any() else on[-1]]
@@ -72,7 +72,7 @@ def test_random_strokes_give_valid_examples(prepared, S):
         d = b - a
         t = np.clip((ex.fitted[i] - a) @ d / max(d @ d, 1e-300), 0, 1)
         assert np.linalg.norm(a + t * d - ex.fitted[i]) <= tol
-    assert ex.stats["fitted_contour_crossings"] == 0
+    assert ex.stats.fitted_contour_crossings == 0
 
 
 @SETTINGS

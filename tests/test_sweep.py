@@ -6,10 +6,10 @@ import subprocess
 import time
 
 import pytest
-
 from conftest import ROOT
-from sketchex.sweep import apply, load_sweep
 from test_cli import EXE, sx
+
+from sketchex.experiment.sweep import apply, load_sweep
 
 POINTS = """
 name = "t"

@@ -14,13 +14,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import mesh as mesh_mod
-from . import pipeline
-from . import shape_matching as sm
-from .camera import Camera, CameraError
-from .mesh import MeshError
-from .simulation import Simulator
-from .stroke import StrokeError
+from .. import mesh as mesh_mod
+from ..camera import Camera, CameraError
+from ..example import pipeline
+from ..example.stroke import StrokeError
+from ..mesh import MeshError
+from ..sim import shape_matching as sm
+from ..sim.simulator import Simulator
 
 REJECTIONS = (StrokeError, CameraError, MeshError)
 
@@ -131,7 +131,9 @@ def check_example(ex, m, vp) -> list[str]:
     err = float(np.max(np.abs(d[sv] - vp.depth[sv]) / np.abs(vp.depth[sv])))
     if err > 1e-9:
         broken.append(f"surface depth changed by {err:.1e}")
-    if not np.isfinite(list(v for v in ex.stats.values() if isinstance(v, float))).all():
+    import dataclasses
+
+    if not np.isfinite([v for v in dataclasses.asdict(ex.stats).values() if isinstance(v, float)]).all():
         broken.append("non-finite figure in the stats")
     return broken
 
@@ -173,9 +175,9 @@ def stress_examples(rng: np.random.Generator, cases: int, quick: bool, log) -> T
             tally.add("invariant", what, "; ".join(broken))
         else:
             tally.add("valid", what)
-        inverted += ex.stats["inverted_tets"] > 0
-        folds += ex.stats["folds"] > 0
-        ious.append(ex.stats["iou"])
+        inverted += ex.stats.inverted_tets > 0
+        folds += ex.stats.folds > 0
+        ious.append(ex.stats.iou)
     tally.notes.update(cases_with_inverted_tets=int(inverted), cases_with_folds=int(folds), iou_median=float(np.median(ious)) if ious else None, iou_min=float(min(ious)) if ious else None)
     log(f"examples: {tally.tried} tried, {tally.valid} valid, {tally.rejected} rejected with a clear error, {tally.invariant} invariant broken, {tally.crash} crashes")
     return tally

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .tolerances import STROKE_DUPLICATE_PX, STROKE_MIN_REL_AREA
+from ..tolerances import STROKE_DUPLICATE_PX, STROKE_MIN_REL_AREA
 
 
 class StrokeError(ValueError):

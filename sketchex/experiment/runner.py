@@ -13,15 +13,18 @@ import shutil
 import tempfile
 import time
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from . import pipeline
-from .experiment import Experiment
+from ..example import pipeline
+from ..example.results import Example, Stage
+from ..example.stroke import close_stroke
+from ..mesh import TetMesh, save_mesh
 from .cache import ExampleCache, example_key, mesh_digest
-from .mesh import TetMesh, save_mesh
+from .schema import Experiment
 
 log = logging.getLogger(__name__)
 
@@ -52,10 +55,11 @@ class RunResult:
     mesh: TetMesh
     mesh_prep: pipeline.MeshPrep
     views: dict[str, pipeline.ViewPrep]
-    examples: dict[str, pipeline.Example]
+    examples: dict[str, Example]
     metrics: dict
     simulation: object | None = None
     extras: dict = field(default_factory=dict)
+    cached: frozenset = frozenset()  # strokes whose examples came from the cache
 
     @property
     def failures(self) -> dict[str, list[str]]:
@@ -64,6 +68,8 @@ class RunResult:
 
 
 def _jsonable(x):
+    if isinstance(x, Enum):
+        return x.value
     if isinstance(x, dict):
         return {str(k): _jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
@@ -90,7 +96,7 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
     t0 = time.perf_counter()
     mesh = exp.load_mesh()
     t_load = time.perf_counter() - t0
-    examples: dict[str, pipeline.Example] = {}
+    examples: dict[str, Example] = {}
     keys: dict[str, str] = {}
     if cache is not None and exp.strokes:
         mh = mesh_digest(mesh.V, mesh.T)
@@ -103,11 +109,16 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
             if hit is not None:
                 examples[s.name] = hit
     todo = [s for s in exp.strokes if s.name not in examples]
+    for s in todo:  # a bad stroke is an error before any compiling or solving
+        try:
+            close_stroke(s.points)
+        except ValueError as exc:
+            raise RunError(f"strokes[{exp.strokes.index(s)}] ({s.name!r}): {exc}") from None
     compile_seconds = None
     if todo or exp.simulation is not None:
-        from . import kernels
+        from ..warmup import warm_up
 
-        compile_seconds = kernels.warm_up()  # compiled once per machine, then loaded from disk
+        compile_seconds = warm_up()  # compiled once per machine, then loaded from disk
     mp = pipeline.prepare_mesh(mesh, opts) if todo else None
     views: dict[str, pipeline.ViewPrep] = {}
     for v in exp.views:  # a view nobody draws in (or whose strokes are all cached) costs nothing
@@ -148,12 +159,12 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
     for name, ex in examples.items():
         cached = name not in generated
         state = "hit" if cached else ("miss" if cache is not None else "off")
-        metrics["strokes"][name] = {"view": ex.view, "cache": state, "stages": _stages(ex, cached, todo, mp), "seconds": ex.seconds, **ex.stats}
+        metrics["strokes"][name] = {"view": ex.view, "cache": state, "stages": _stages(ex, cached, todo, mp), "seconds": ex.seconds, **ex.stats.as_dict()}
     if simulation is not None:
-        metrics["simulation"] = {"examples": sim_names, **simulation.stats}
+        metrics["simulation"] = {"examples": sim_names, **simulation.stats.as_dict()}
     else:
         metrics["simulation"] = None
-    res = RunResult(exp, mesh, mp, views, examples, metrics, simulation)
+    res = RunResult(exp, mesh, mp, views, examples, metrics, simulation, cached=frozenset(examples) - generated)
     res.extras["example_names"] = sim_names
     return res
 
@@ -169,36 +180,30 @@ def _view_metrics(name: str, vp, exp: Experiment, todo: list) -> dict:
     return m
 
 
-def _stages(ex, cached: bool, todo: list, mp) -> dict:
-    """Per stage: "ran", "reused" (computed once per view or mesh and shared), "cached" or "skipped"."""
+def _stages(ex, cached: bool, todo: list, mp) -> dict[str, Stage]:
+    """Per stage: ran, reused (computed once per view or mesh and shared), cached or skipped."""
     names = ("projection", "contours", "arap_factorization", "fit", "arap", "unproject", "interior")
     if ex.method == "improved":
         names = ("projection", "contours", "outline", "arap_factorization", "fit", "arap", "unproject", "interior", "repair", "refit")
     if cached:
-        return {k: "cached" for k in names}
+        return {k: Stage.CACHED for k in names}
     first = next(s.name for s in todo if s.view == ex.view) == ex.stroke_name
-    per_view = "ran" if first else "reused"
-    interior = "skipped" if ex.stats["interior"].startswith("skipped") else "ran"
+    per_view = Stage.RAN if first else Stage.REUSED
+    ran = Stage.RAN
     if ex.method == "paper":
-        return {
-            "projection": per_view, "contours": per_view, "arap_factorization": per_view,
-            "fit": "ran", "arap": "ran", "unproject": "ran",
-            "interior_factorization": ("skipped" if mp.interior is None else ("ran" if todo[0].name == ex.stroke_name else "reused")),
-            "interior": interior,
-        }
-    rep = ex.stats["repair"]
-    return {
-        "projection": per_view, "contours": per_view, "outline": per_view, "arap_factorization": per_view,
-        "fit": "ran", "arap": "ran", "unproject": "ran", "interior": interior,
-        "repair": "ran" if rep["tets_before"] + rep["triangles_before"] else "skipped",
-        "refit": "ran" if len(ex.stats.get("rounds", [])) > 1 else "skipped",
-    }
+        factor = Stage.SKIPPED if mp.interior is None else (Stage.RAN if todo[0].name == ex.stroke_name else Stage.REUSED)
+        return {"projection": per_view, "contours": per_view, "arap_factorization": per_view, "fit": ran, "arap": ran, "unproject": ran,
+                "interior_factorization": factor, "interior": ex.stats.interior_stage}
+    rep = ex.stats.repair
+    return {"projection": per_view, "contours": per_view, "outline": per_view, "arap_factorization": per_view, "fit": ran, "arap": ran, "unproject": ran,
+            "interior": ex.stats.interior_stage, "repair": ran if rep.tets_before + rep.triangles_before else Stage.SKIPPED,
+            "refit": ran if len(ex.stats.rounds) > 1 else Stage.SKIPPED}
 
 
 def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress):
     """The simulation table of ``exp``, with the examples from strokes or files."""
-    from .mesh import load_points
-    from .simulation import Simulator
+    from ..mesh import load_points
+    from ..sim.simulator import Simulator
 
     spec = exp.simulation
     shapes, names = [], []
@@ -208,7 +213,7 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
         except ValueError as exc:
             raise RunError(f"simulation.examples: {exc}") from None
         names.append(name)
-    sim = Simulator(mesh.V, mesh.T, shapes, spec.params(), rings=spec.cluster_rings, density=spec.density, fast=spec.compiled)
+    sim = Simulator(mesh.V, mesh.T, shapes, spec.params())
     start = mesh.V if spec.start == "rest" else shapes[names.index(spec.start)]
     sim.reset(start + np.asarray(spec.offset), np.tile(np.asarray(spec.initial_velocity, float), (mesh.n, 1)))
     try:

@@ -3,7 +3,7 @@
 The key covers the mesh (vertex and tet bytes), the view's camera, the stroke's points, the
 pipeline parameters and the package version, so changing any of them regenerates exactly
 the examples it affects, while re-running an experiment or a sweep that changes only
-simulation parameters reuses them. Entries are pickled :class:`pipeline.Example` objects
+simulation parameters reuses them. Entries are pickled :class:`example.results.Example` objects
 (all intermediates included, so a recording can still show every stage).
 """
 
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-CACHE_VERSION = "2"  # bump when the pipeline's results change
+CACHE_VERSION = "3"  # bump when the pipeline's results change
 
 
 def default_dir() -> Path:
@@ -34,7 +34,7 @@ def mesh_digest(V: np.ndarray, T: np.ndarray) -> str:
 
 
 def example_key(mesh_hash: str, view: dict, points, pipeline: dict) -> str:
-    from . import __version__
+    from .. import __version__
 
     payload = json.dumps({"v": CACHE_VERSION, "pkg": __version__, "mesh": mesh_hash, "view": view, "points": np.asarray(points, float).tolist(), "pipeline": pipeline}, sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()

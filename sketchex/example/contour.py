@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..tolerances import EDGE_ON_REL_AREA, STRAIGHT_CONTOUR_DEG
 from .stroke import roll1
-from .tolerances import EDGE_ON_REL_AREA, STRAIGHT_CONTOUR_DEG
 
 
 def signed_areas_2d(P: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -210,3 +210,19 @@ def points_in_triangles(Q: np.ndarray, P: np.ndarray, F: np.ndarray, chunk: int 
         hit = ((s1 > 0) & (s2 > 0) & (s3 > 0)) | ((s1 < 0) & (s2 < 0) & (s3 < 0))
         inside[s + qi[hit]] = True
     return inside
+
+
+def folded(U: np.ndarray, F: np.ndarray, rest_area: np.ndarray, eps_area: float) -> np.ndarray:
+    """``(f,) bool``: triangles turned over with respect to the rest mesh.
+
+    Only strict reversals count: a triangle edge-on at rest or squeezed edge-on (|area| at
+    most ``eps_area``, e.g. three contour vertices placed on one straight stroke segment)
+    has no orientation to lose.
+    """
+    a = signed_areas_2d(U, F)
+    return (np.abs(rest_area) > eps_area) & (np.abs(a) > eps_area) & (np.sign(a) != np.sign(rest_area))
+
+
+def count_folds(U: np.ndarray, F: np.ndarray, rest_area: np.ndarray, eps_area: float) -> int:
+    """Number of :func:`folded` triangles."""
+    return int(folded(U, F, rest_area, eps_area).sum())

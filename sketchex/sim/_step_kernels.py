@@ -1,397 +1,26 @@
-"""Compiled kernels (numba), all in one place.
+"""Compiled twin of :mod:`sketchex.sim.shape_matching` (numba): the fused example-based
+shape-matching step and its parts; polar decompositions of 3x3 maps.
 
-Each kernel has a plain numpy reference elsewhere in the package (named in its docstring)
-and a test that the two agree. Compilation is cached on disk (``cache=True``), so only the
-first run on a machine pays it; ``warm_up()`` compiles everything up front and returns the
-seconds it took.
+``sm_step`` is tested against ``shape_matching.step_reference`` (positions after 1,000
+steps), the polar routines against ``rotations.polar_rotations``, ``sm_part`` to make up the
+step exactly.
+
+About 590 lines: the fused step and the parts it is made of. ``sm_part`` runs those same
+functions one at a time (the benchmark's per-part costs), so splitting them over modules
+would split one step.
 """
 
 from __future__ import annotations
 
-import time
+import dataclasses
 import types
+from collections import namedtuple
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
-
-# ----------------------------------------------------------------------------- untangling
-
-
-@njit(cache=True, fastmath=False)
-def _chi(D, eps):
-    root = np.sqrt(eps * eps + D * D)
-    if D >= 0:
-        chi = 0.5 * (D + root)
-    else:
-        chi = 0.5 * eps * eps / (root - D)
-    return chi, 0.5 * (1.0 + D / root)
-
-
-@njit(cache=True)
-def untangle_energy_3d(Y, S, Rinv, vol, eps, theta, grad):
-    """Garanzha's regularised energy and its gradient for tets (reference: ``untangle._energy``).
-
-    Y (n, 3) positions; S (m, 4) tets; Rinv (m, 3, 3) inverse rest edge matrices; vol (m,)
-    weights; grad (n, 3) is overwritten with dE/dY.
-    """
-    grad[:] = 0.0
-    E = 0.0
-    J = np.empty((3, 3))
-    M = np.empty((3, 3))
-    C = np.empty((3, 3))
-    for e in range(S.shape[0]):
-        a, b, c, d = S[e, 0], S[e, 1], S[e, 2], S[e, 3]
-        for i in range(3):
-            M[i, 0] = Y[b, i] - Y[a, i]
-            M[i, 1] = Y[c, i] - Y[a, i]
-            M[i, 2] = Y[d, i] - Y[a, i]
-        for i in range(3):
-            for j in range(3):
-                J[i, j] = M[i, 0] * Rinv[e, 0, j] + M[i, 1] * Rinv[e, 1, j] + M[i, 2] * Rinv[e, 2, j]
-        # cofactor columns: (J1 x J2, J2 x J0, J0 x J1)
-        for k in range(3):
-            p, q = (k + 1) % 3, (k + 2) % 3
-            C[0, k] = J[1, p] * J[2, q] - J[2, p] * J[1, q]
-            C[1, k] = J[2, p] * J[0, q] - J[0, p] * J[2, q]
-            C[2, k] = J[0, p] * J[1, q] - J[1, p] * J[0, q]
-        D = J[0, 0] * C[0, 0] + J[1, 0] * C[1, 0] + J[2, 0] * C[2, 0]
-        chi, dchi = _chi(D, eps)
-        tr = 0.0
-        for i in range(3):
-            for j in range(3):
-                tr += J[i, j] * J[i, j]
-        c23 = chi ** (2.0 / 3.0)
-        f = tr / c23
-        g = (D * D + 1.0) / chi
-        w = vol[e]
-        E += w * ((1 - theta) * f + theta * g)
-        dD = (1 - theta) * (-(2.0 / 3.0) * tr / (c23 * chi) * dchi) + theta * (2 * D / chi - (D * D + 1) * dchi / (chi * chi))
-        s = w * (1 - theta) * 2.0 / c23
-        # dE/dM = dE/dJ Rinv^T, then scatter: column k of M is Y[k+1] - Y[0]
-        for i in range(3):
-            g0 = s * J[i, 0] + w * dD * C[i, 0]
-            g1 = s * J[i, 1] + w * dD * C[i, 1]
-            g2 = s * J[i, 2] + w * dD * C[i, 2]
-            m0 = g0 * Rinv[e, 0, 0] + g1 * Rinv[e, 0, 1] + g2 * Rinv[e, 0, 2]
-            m1 = g0 * Rinv[e, 1, 0] + g1 * Rinv[e, 1, 1] + g2 * Rinv[e, 1, 2]
-            m2 = g0 * Rinv[e, 2, 0] + g1 * Rinv[e, 2, 1] + g2 * Rinv[e, 2, 2]
-            grad[b, i] += m0
-            grad[c, i] += m1
-            grad[d, i] += m2
-            grad[a, i] -= m0 + m1 + m2
-    return E
-
-
-@njit(cache=True)
-def untangle_energy_2d(Y, S, Rinv, vol, eps, theta, grad):
-    """Triangle version of :func:`untangle_energy_3d`."""
-    grad[:] = 0.0
-    E = 0.0
-    J = np.empty((2, 2))
-    for e in range(S.shape[0]):
-        a, b, c = S[e, 0], S[e, 1], S[e, 2]
-        m00, m01 = Y[b, 0] - Y[a, 0], Y[c, 0] - Y[a, 0]
-        m10, m11 = Y[b, 1] - Y[a, 1], Y[c, 1] - Y[a, 1]
-        for i, (x0, x1) in enumerate(((m00, m01), (m10, m11))):
-            J[i, 0] = x0 * Rinv[e, 0, 0] + x1 * Rinv[e, 1, 0]
-            J[i, 1] = x0 * Rinv[e, 0, 1] + x1 * Rinv[e, 1, 1]
-        D = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
-        chi, dchi = _chi(D, eps)
-        tr = J[0, 0] ** 2 + J[0, 1] ** 2 + J[1, 0] ** 2 + J[1, 1] ** 2
-        f = tr / chi
-        g = (D * D + 1.0) / chi
-        w = vol[e]
-        E += w * ((1 - theta) * f + theta * g)
-        dD = (1 - theta) * (-tr / (chi * chi) * dchi) + theta * (2 * D / chi - (D * D + 1) * dchi / (chi * chi))
-        s = w * (1 - theta) * 2.0 / chi
-        # cofactor of a 2x2: [[J11, -J10], [-J01, J00]]
-        G00 = s * J[0, 0] + w * dD * J[1, 1]
-        G01 = s * J[0, 1] - w * dD * J[1, 0]
-        G10 = s * J[1, 0] - w * dD * J[0, 1]
-        G11 = s * J[1, 1] + w * dD * J[0, 0]
-        for i, (g0, g1) in enumerate(((G00, G01), (G10, G11))):
-            m0 = g0 * Rinv[e, 0, 0] + g1 * Rinv[e, 0, 1]
-            m1 = g0 * Rinv[e, 1, 0] + g1 * Rinv[e, 1, 1]
-            grad[b, i] += m0
-            grad[c, i] += m1
-            grad[a, i] -= m0 + m1
-    return E
-
-
-@njit(cache=True)
-def _untangle_energy(Y, S, Rinv, vol, eps, theta, grad, Sf, Rf, vf, scale, offset, P, g2):
-    """The elements' energy over ``Y`` plus, when ``Sf`` has rows, the screen triangles'
-    over ``P = offset + scale * Y[:, :2]`` (reference: ``untangle_with_screen``)."""
-    if Y.shape[1] == 3:
-        E = untangle_energy_3d(Y, S, Rinv, vol, eps, theta, grad)
-    else:
-        E = untangle_energy_2d(Y, S, Rinv, vol, eps, theta, grad)
-    if Sf.shape[0] > 0:
-        for i in range(Y.shape[0]):
-            P[i, 0] = offset[i, 0] + scale[i, 0] * Y[i, 0]
-            P[i, 1] = offset[i, 1] + scale[i, 1] * Y[i, 1]
-        E += untangle_energy_2d(P, Sf, Rf, vf, eps, theta, g2)
-        for i in range(Y.shape[0]):
-            grad[i, 0] += scale[i, 0] * g2[i, 0]
-            grad[i, 1] += scale[i, 1] * g2[i, 1]
-    return E
-
-
-@njit(cache=True)
-def untangle_lbfgs(Y, S, Rinv, vol, rows, cols, eps, theta, max_iter, ftol, gtol, Sf, Rf, vf, scale, offset):
-    """Minimise the untangling energy (with the screen term of ``_untangle_energy`` when
-    ``Sf`` has rows) over the coordinates ``Y[rows[j], cols[j]]`` (in place) by L-BFGS (8
-    pairs) with a backtracking Armijo line search; a compiled stand-in for SciPy's L-BFGS-B
-    on the small problems untangling poses, whose set-up costs more than the solve. Stops
-    like L-BFGS-B: relative decrease below ``ftol``, largest gradient entry below ``gtol``,
-    or ``max_iter`` iterations. Returns (energy, iterations)."""
-    k = rows.shape[0]
-    m = 8
-    grad = np.zeros_like(Y)
-    P = np.zeros((Y.shape[0], 2))
-    g2 = np.zeros((Y.shape[0], 2))
-    if k == 0:
-        return _untangle_energy(Y, S, Rinv, vol, eps, theta, grad, Sf, Rf, vf, scale, offset, P, g2), 0
-    f = _untangle_energy(Y, S, Rinv, vol, eps, theta, grad, Sf, Rf, vf, scale, offset, P, g2)
-    g = np.empty(k)
-    for j in range(k):
-        g[j] = grad[rows[j], cols[j]]
-    z = np.empty(k)
-    for j in range(k):
-        z[j] = Y[rows[j], cols[j]]
-    Sh = np.zeros((m, k))
-    Yh = np.zeros((m, k))
-    rho = np.zeros(m)
-    al = np.zeros(m)
-    d = np.empty(k)
-    zn = np.empty(k)
-    gn = np.empty(k)
-    stored = 0
-    newest = -1
-    it = 0
-    for it in range(1, max_iter + 1):
-        if np.abs(g).max() <= gtol:
-            it -= 1
-            break
-        # two-loop recursion: d = -H g
-        for j in range(k):
-            d[j] = -g[j]
-        for c in range(stored):
-            i = (newest - c) % m
-            al[i] = rho[i] * np.dot(Sh[i], d)
-            d -= al[i] * Yh[i]
-        if stored > 0:
-            d *= np.dot(Sh[newest], Yh[newest]) / np.dot(Yh[newest], Yh[newest])
-        for c in range(stored - 1, -1, -1):
-            i = (newest - c) % m
-            b = rho[i] * np.dot(Yh[i], d)
-            d += (al[i] - b) * Sh[i]
-        gd = np.dot(g, d)
-        if not gd < 0:  # not a descent direction: restart from steepest descent
-            stored = 0
-            d[:] = -g
-            gd = -np.dot(g, g)
-        t = 1.0 if stored > 0 else min(1.0, 1.0 / np.sqrt(np.dot(d, d)))
-        fn = f
-        ok = False
-        for _ in range(60):
-            zn[:] = z + t * d
-            for j in range(k):
-                Y[rows[j], cols[j]] = zn[j]
-            fn = _untangle_energy(Y, S, Rinv, vol, eps, theta, grad, Sf, Rf, vf, scale, offset, P, g2)
-            if np.isfinite(fn) and fn <= f + 1e-4 * t * gd:
-                ok = True
-                break
-            t *= 0.5
-        if not ok:  # no decrease along d: keep z (Y is restored below)
-            it -= 1
-            break
-        for j in range(k):
-            gn[j] = grad[rows[j], cols[j]]
-        sy = 0.0
-        yy = 0.0
-        for j in range(k):
-            sy += (zn[j] - z[j]) * (gn[j] - g[j])
-            yy += (gn[j] - g[j]) ** 2
-        if sy > 1e-12 * yy:  # curvature condition: keep the pair
-            newest = (newest + 1) % m
-            for j in range(k):
-                Sh[newest, j] = zn[j] - z[j]
-                Yh[newest, j] = gn[j] - g[j]
-            rho[newest] = 1.0 / sy
-            stored = min(stored + 1, m)
-        done = (f - fn) <= ftol * max(abs(f), abs(fn), 1.0)
-        z[:] = zn
-        g[:] = gn
-        f = fn
-        if done:
-            break
-    for j in range(k):
-        Y[rows[j], cols[j]] = z[j]
-    return f, it
-
-
-# ----------------------------------------------------------------------------- 2D ARAP
-
-
-@njit(cache=True)
-def arap2d_edge_targets(R, U, F, out):
-    """Local step of 2D ARAP (reference: ``Arap2D._fit_triangles``): for every triangle, the
-    rotation best fitting its rest shape to ``U``, applied to the rest edges.
-
-    R (f, 3, 2) rest triangle vertices; U (n, 2); F (f, 3); out (3 f, 2): row 3 t + k is the
-    target of edge F[t, k] -> F[t, k + 1].
-    """
-    for t in range(F.shape[0]):
-        rcx = (R[t, 0, 0] + R[t, 1, 0] + R[t, 2, 0]) / 3
-        rcy = (R[t, 0, 1] + R[t, 1, 1] + R[t, 2, 1]) / 3
-        xcx = (U[F[t, 0], 0] + U[F[t, 1], 0] + U[F[t, 2], 0]) / 3
-        xcy = (U[F[t, 0], 1] + U[F[t, 1], 1] + U[F[t, 2], 1]) / 3
-        s = 0.0
-        c = 0.0
-        for k in range(3):
-            rx, ry = R[t, k, 0] - rcx, R[t, k, 1] - rcy
-            x, y = U[F[t, k], 0] - xcx, U[F[t, k], 1] - xcy
-            s += rx * y - ry * x
-            c += rx * x + ry * y
-        nrm = np.hypot(s, c)
-        if nrm > 0:
-            cs, sn = c / nrm, s / nrm
-        else:
-            cs, sn = 1.0, 0.0
-        for k in range(3):
-            k1 = (k + 1) % 3
-            ex, ey = R[t, k1, 0] - R[t, k, 0], R[t, k1, 1] - R[t, k, 1]
-            out[3 * t + k, 0] = cs * ex - sn * ey
-            out[3 * t + k, 1] = sn * ex + cs * ey
-
-
-@njit(cache=True)
-def lu_solve(perm_r, perm_c, Lp, Li, Lx, Up, Ui, Ux, Ud, b, x, work):
-    """``x = A^-1 b`` for ``b, x (n, c)`` from SuperLU's factors ``Pr A Pc = L U`` (reference:
-    ``sparse.Factor.solve``; arrays from ``Factor.triangular``). ``work (n,)``."""
-    n = b.shape[0]
-    for col in range(b.shape[1]):
-        for i in range(n):
-            work[perm_r[i]] = b[i, col]
-        for j in range(n):  # L y = Pr b, column by column (unit diagonal)
-            yj = work[j]
-            for p in range(Lp[j], Lp[j + 1]):
-                if Li[p] > j:
-                    work[Li[p]] -= Lx[p] * yj
-        for j in range(n - 1, -1, -1):  # U z = y
-            zj = work[j] / Ud[j]
-            work[j] = zj
-            for p in range(Up[j], Up[j + 1]):
-                if Ui[p] < j:
-                    work[Ui[p]] -= Ux[p] * zj
-        for i in range(n):
-            x[i, col] = work[perm_c[i]]
-
-
-@njit(cache=True)
-def _flip_root(U, d, a, b, c):
-    e1x, e1y = U[b, 0] - U[a, 0], U[b, 1] - U[a, 1]
-    e2x, e2y = U[c, 0] - U[a, 0], U[c, 1] - U[a, 1]
-    f1x, f1y = d[b, 0] - d[a, 0], d[b, 1] - d[a, 1]
-    f2x, f2y = d[c, 0] - d[a, 0], d[c, 1] - d[a, 1]
-    qa = f1x * f2y - f1y * f2x
-    qb = e1x * f2y - e1y * f2x + f1x * e2y - f1y * e2x
-    qc = e1x * e2y - e1y * e2x
-    best = np.inf
-    if abs(qa) <= 1e-300:
-        if qb != 0:
-            r = -qc / qb
-            if r > 0:
-                best = r
-        return best
-    disc = qb * qb - 4 * qa * qc
-    if disc < 0:
-        return best
-    sq = np.sqrt(disc)
-    q = -0.5 * (qb + (sq if qb >= 0 else -sq))
-    if q != 0:
-        r = qc / q
-        if r > 0 and r < best:
-            best = r
-    r = q / qa
-    if r > 0 and r < best:
-        best = r
-    return best
-
-
-@njit(cache=True)
-def flip_safe_step(U, d, F, good, shrink):
-    """Step length along ``d`` keeping every ``good`` triangle's orientation (reference:
-    ``arap2d.triangle_flip_steps`` and the loop in ``Arap2D.refine``): vertices of triangles
-    that would flip before ``1 / shrink`` are frozen (``d`` zeroed in place), up to 8 rounds,
-    then the step is ``min(1, shrink * first flip)``."""
-    for _ in range(8):
-        blocked = False
-        for t in range(F.shape[0]):
-            if good[t] and _flip_root(U, d, F[t, 0], F[t, 1], F[t, 2]) < 1.0 / shrink:
-                blocked = True
-                for k in range(3):
-                    d[F[t, k], 0] = 0.0
-                    d[F[t, k], 1] = 0.0
-        if not blocked:
-            break
-    first = np.inf
-    for t in range(F.shape[0]):
-        if good[t]:
-            r = _flip_root(U, d, F[t, 0], F[t, 1], F[t, 2])
-            if r < first:
-                first = r
-    return min(1.0, shrink * first)
-
-
-@njit(cache=True)
-def arap2d_refine(R, U, F, free, Dp, Di, Dx, fixed_rhs, perm_r, perm_c, Lp, Li, Lx, Up, Ui, Ux, Ud, oriented, sign, iterations, stop, shrink):
-    """The loop of ``Arap2D.refine`` in one call (reference: ``refine(compiled=False)``):
-    local step, global solve ``L u = D^T t - L_uq q`` on the free rows (``Dp, Di, Dx``: CSR
-    of D^T's free rows), a step along the update as far as keeps every ``good`` triangle
-    oriented, until the step moves no vertex more than ``stop``. ``U`` is updated in place;
-    returns the iterations run."""
-    nf = free.shape[0]
-    edge_t = np.empty((3 * F.shape[0], 2))
-    rhs = np.empty((nf, 2))
-    sol = np.empty((nf, 2))
-    work = np.empty(nf)
-    d = np.zeros_like(U)
-    good = np.empty(F.shape[0], np.bool_)
-    it = 0
-    for it in range(1, iterations + 1):
-        arap2d_edge_targets(R, U, F, edge_t)
-        for r in range(nf):
-            ax = 0.0
-            ay = 0.0
-            for p in range(Dp[r], Dp[r + 1]):
-                ax += Dx[p] * edge_t[Di[p], 0]
-                ay += Dx[p] * edge_t[Di[p], 1]
-            rhs[r, 0] = ax - fixed_rhs[r, 0]
-            rhs[r, 1] = ay - fixed_rhs[r, 1]
-        lu_solve(perm_r, perm_c, Lp, Li, Lx, Up, Ui, Ux, Ud, rhs, sol, work)
-        for r in range(nf):
-            d[free[r], 0] = sol[r, 0] - U[free[r], 0]
-            d[free[r], 1] = sol[r, 1] - U[free[r], 1]
-        for t in range(F.shape[0]):
-            a, b, c = F[t, 0], F[t, 1], F[t, 2]
-            area = (U[b, 0] - U[a, 0]) * (U[c, 1] - U[a, 1]) - (U[b, 1] - U[a, 1]) * (U[c, 0] - U[a, 0])
-            good[t] = oriented[t] and ((area > 0 and sign[t] > 0) or (area < 0 and sign[t] < 0))
-        alpha = flip_safe_step(U, d, F, good, shrink)
-        dmax = 0.0
-        for r in range(nf):
-            i = free[r]
-            dmax = max(dmax, abs(d[i, 0]), abs(d[i, 1]))
-            U[i, 0] += alpha * d[i, 0]
-            U[i, 1] += alpha * d[i, 1]
-        if alpha * dmax < stop:
-            break
-    return it
-
-
-# ----------------------------------------------------------------------------- shape matching
+from .params import Params
 
 
 @njit(cache=True, error_model="numpy")
@@ -830,11 +459,64 @@ def _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp):
     Vel[i, 2] = (Vel[i, 2] + alpha * (gz / cnt - X[i, 2]) / h) * lin_damp
 
 
-def _sm_step(n_steps, X, Vel, vy0, mass, ptr, members, wn, mwq, q, Aqq, quat, vptr, vrows, K, U, D, normal_inv, residual_on, residual, clamp, beta, w, stretch, rot, centre, rhs, gm, alpha, h, gravity, lin_damp, k_damp, floor_on, floor_y, friction, restitution, resting, vcap, max_iter, tol):
-    """``n_steps`` fused shape-matching steps (reference: ``shape_matching.step_reference``):
-    clusters and goals in parallel over clusters, the velocity update in parallel over
-    vertices, the weight solve and the rigid damping / floor serially. Several steps per call
-    spare the call's cost. Returns (clamped, contacts, capped, max speed) summed / maxed."""
+class Model(NamedTuple):
+    """What the step reads and never writes, built once per simulator (``Simulator.model``):
+    the clusters, the examples and the parameters (``p``: :class:`sim.params.Params` by name,
+    ``floor_height`` None as NaN), with the values derived from them."""
+
+    p: tuple  # the parameters, by name (a numba-typed copy of sim.params.Params)
+    mass: np.ndarray  # (n,)
+    ptr: np.ndarray  # (C + 1,) cluster -> membership rows
+    members: np.ndarray  # (M,)
+    wn: np.ndarray  # (M,) member mass over its cluster's
+    mwq: np.ndarray  # (M, 3) member mass times rest offset
+    q: np.ndarray  # (M, 3) rest offsets
+    Aqq: np.ndarray  # (C, 3, 3)
+    vptr: np.ndarray  # (n + 1,) vertex -> membership rows
+    vrows: np.ndarray  # (M,)
+    K: int  # examples, rest included
+    U: np.ndarray  # (K, C, 3, 3) example stretches
+    D: np.ndarray  # (C, 9, K - 1) weight solve's projection
+    normal_inv: np.ndarray  # (K - 1, K - 1)
+    residual: np.ndarray  # (M, K, 3) members' offsets from their cluster's linear fit
+    lin_damp: float  # per-step velocity factor of the air drag
+    k_damp: float  # per-step factor of the rigid-motion damping
+    floor_on: bool
+    floor_y: float
+    resting: float  # normal speed below which a contact is resting
+    vcap: float  # speed cap (stability guard)
+    max_iter: int  # rotation iterations at most
+    tol: float
+
+
+class State(NamedTuple):
+    """What the step moves on (``Simulator.kstate``): positions, velocities, weights, the warm
+    rotations, and scratch arrays (stretches, rotations, centres, weight rhs, goals)."""
+
+    X: np.ndarray
+    Vel: np.ndarray
+    vy0: np.ndarray
+    quat: np.ndarray
+    w: np.ndarray
+    stretch: np.ndarray
+    rot: np.ndarray
+    centre: np.ndarray
+    rhs: np.ndarray
+    gm: np.ndarray
+
+
+def _sm_step(n_steps, m, s):
+    """``n_steps`` fused shape-matching steps on the bundles ``m`` (:class:`Model`) and ``s``
+    (:class:`State`) (reference: ``shape_matching.step_reference``): clusters and goals in
+    parallel over clusters, the velocity update in parallel over vertices, the weight solve
+    and the rigid damping / floor serially. Several steps per call spare the call's cost.
+    Returns (clamped, contacts, capped, max speed) summed / maxed."""
+    p = m.p
+    X, Vel, vy0, quat, w, stretch, rot, centre, rhs, gm = s
+    # plain locals: the threaded loops cannot take the bundles themselves
+    ptr, members, wn, mwq, Aqq, K, D, q, U, residual, vptr, vrows = m.ptr, m.members, m.wn, m.mwq, m.Aqq, m.K, m.D, m.q, m.U, m.residual, m.vptr, m.vrows
+    max_iter, tol, lin_damp = m.max_iter, m.tol, m.lin_damp
+    alpha, h, gravity, residual_on = p.alpha, p.dt, p.gravity, p.example_residuals
     C = ptr.shape[0] - 1
     n = X.shape[0]
     clamped = 0
@@ -845,12 +527,12 @@ def _sm_step(n_steps, X, Vel, vy0, mass, ptr, members, wn, mwq, q, Aqq, quat, vp
         for c in prange(C):
             _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch, rot, centre, rhs, max_iter, tol)
         if K > 1:
-            clamped += _weights(rhs, normal_inv, K, clamp, beta, w)
+            clamped += _weights(rhs, m.normal_inv, K, p.clamp_weights, p.beta, w)
         for c in prange(C):
             _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm)
         for i in prange(n):
             _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp)
-        cn, cp, vm = sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitution, resting, vcap)
+        cn, cp, vm = sm_finish(X, Vel, vy0, m.mass, m.k_damp, h, m.floor_on, m.floor_y, p.friction, p.restitution, m.resting, m.vcap)
         contacts += cn
         capped += cp
         vmax = max(vmax, vm)
@@ -861,26 +543,39 @@ PARTS = ("clusters (centres, A_pq, polar, stretch)", "weights (least squares, cl
 
 
 @njit(cache=True, error_model="numpy")
-def sm_part(part, reps, X, Vel, vy0, mass, ptr, members, wn, mwq, q, Aqq, quat, vptr, vrows, K, U, D, normal_inv, residual_on, residual, clamp, beta, w, stretch, rot, centre, rhs, gm, alpha, h, gravity, lin_damp, k_damp, floor_on, floor_y, friction, restitution, resting, vcap, max_iter, tol):
+def sm_part(part, reps, m, s):
     """One part of the fused step (``PARTS[part]``), serially, ``reps`` times: the benchmark's
     per-part costs of the compiled step. The state moves on as the parts run."""
-    C = ptr.shape[0] - 1
+    p = m.p
+    X, Vel, vy0, quat, w, stretch, rot, centre, rhs, gm = s
+    C = m.ptr.shape[0] - 1
     n = X.shape[0]
     for _ in range(reps):
         if part == 0:
             for c in range(C):
-                _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch, rot, centre, rhs, max_iter, tol)
+                _cluster(c, X, m.ptr, m.members, m.wn, m.mwq, m.Aqq, quat, m.K, m.D, stretch, rot, centre, rhs, m.max_iter, m.tol)
         elif part == 1:
-            if K > 1:
-                _weights(rhs, normal_inv, K, clamp, beta, w)
+            if m.K > 1:
+                _weights(rhs, m.normal_inv, m.K, p.clamp_weights, p.beta, w)
         elif part == 2:
             for c in range(C):
-                _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm)
+                _goals(c, m.ptr, m.q, rot, centre, w, m.U, p.example_residuals, m.residual, m.K, gm)
         elif part == 3:
             for i in range(n):
-                _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp)
+                _integrate(i, X, Vel, vy0, gm, m.vptr, m.vrows, p.alpha, p.dt, p.gravity, m.lin_damp)
         else:
-            sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitution, resting, vcap)
+            sm_finish(X, Vel, vy0, m.mass, m.k_damp, p.dt, m.floor_on, m.floor_y, p.friction, p.restitution, m.resting, m.vcap)
+
+
+# The step reads the parameters by name. The class is defined here, at import, from
+# Params' fields: numba's disk cache keys a build by its argument types and can only reload
+# one whose classes it can import again (a class made per call recompiled every run).
+ParamsTuple = namedtuple("ParamsTuple", [f.name for f in dataclasses.fields(Params)])
+
+
+def typed_params(params: Params) -> ParamsTuple:
+    """``params`` as the named tuple the compiled step reads; an omitted value (None) becomes NaN."""
+    return ParamsTuple(*[float("nan") if getattr(params, k) is None else getattr(params, k) for k in ParamsTuple._fields])
 
 
 # two builds: threaded (prange over both cores) for large meshes, serial for small ones,
@@ -895,52 +590,3 @@ def _clone(fn, name):
 
 sm_step = njit(cache=True, parallel=True, error_model="numpy")(_clone(_sm_step, "sm_step"))
 sm_step_serial = njit(cache=True, error_model="numpy")(_clone(_sm_step, "sm_step_serial"))
-
-
-def warm_up() -> float:
-    """Compile (or load from cache) every kernel; returns the seconds spent."""
-    t = time.perf_counter()
-    Y = np.random.default_rng(0).normal(size=(4, 3))
-    untangle_energy_3d(Y, np.array([[0, 1, 2, 3]]), np.eye(3)[None].copy(), np.ones(1), 1e-3, 0.01, np.zeros_like(Y))
-    untangle_energy_2d(Y[:3, :2].copy(), np.array([[0, 1, 2]]), np.eye(2)[None].copy(), np.ones(1), 1e-3, 0.01, np.zeros((3, 2)))
-    F = np.array([[0, 1, 2]])
-    U = Y[:3, :2].copy()
-    arap2d_edge_targets(U[None].copy(), U, F, np.zeros((3, 2)))
-    flip_safe_step(U, np.zeros_like(U), F, np.ones(1, np.bool_), 0.9)
-    # the compiled ARAP refine and the L-BFGS untangling rounds, through the code that calls them
-    from .arap2d import Arap2D
-    from .shape_matching import Params
-    from .simulation import Simulator
-    from .untangle import Untangler
-
-    P = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], float)
-    F = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
-    Arap2D(P, F, np.arange(4)).refine(P + [0.1, 0], P * 1.2, iterations=3)
-    bent = P.copy()
-    bent[4] = [1.5, 0.5]  # folds two triangles
-    Untangler(F, P).run(bent, np.arange(5) == 4)
-
-    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]], float)
-    T = np.array([[0, 1, 2, 3], [1, 2, 3, 4]])
-    pushed = V.copy()
-    pushed[4] = [-1, -1, -1]  # inverts the second tet
-    Untangler(T, V).run(pushed, np.arange(5) == 4)
-    from .camera import Camera
-    from .mesh import make_mesh
-    from .repair import Repair
-
-    m = make_mesh(V, T)
-    cam = Camera(eye=(0.5, 0.5, 5.0), target=(0.5, 0.5, 0.0))
-    P, d = cam.project(V)
-    moved = P.copy()
-    moved[4] = P[0]  # squeezes the second tet and its triangles
-    Xv = cam.to_view(cam.unproject(moved, d))
-    Repair(m, cam, P, d).run(Xv, moved, np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float), np.arange(5) == 0, 1.0)
-    for n in (0, 10**9):  # both builds of the step
-        s = Simulator(V, T, [V * 1.1], Params(floor_height=-1.0))
-        s._step_kernel = sm_step if n == 0 else sm_step_serial
-        s.advance(2)
-    return time.perf_counter() - t
-
-
-__all__ = ["PARTS", "sm_part", "untangle_lbfgs", "lu_solve", "arap2d_refine", "untangle_energy_3d", "untangle_energy_2d", "arap2d_edge_targets", "flip_safe_step", "extract_rotation", "sm_step", "sm_step_serial", "sm_finish", "warm_up"]

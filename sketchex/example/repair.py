@@ -16,7 +16,11 @@ Outline vertices do not move. A move is kept only if it leaves fewer bad element
 the vertex, so repairs never spread.
 
 ``repair_sweeps_reference`` (numpy, SciPy's HiGHS for each program) is the reference of the
-compiled sweeps in :mod:`sketchex._repair_kernels`.
+compiled sweeps in :mod:`sketchex.example._repair_kernels`.
+
+About 400 lines: the set-up object and the Python twin of every compiled routine (the
+programs' rows, the LP, the sweeps, the cluster step), kept together so a change to a rule
+is made and checked against its twin in one file.
 """
 
 from __future__ import annotations
@@ -26,13 +30,20 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .camera import Camera
+from ..camera import Camera
+from ..mesh import TetMesh, signed_volumes
+from ..tolerances import (
+    EDGE_ON_REL_AREA,
+    REPAIR_CLUSTER_ROUNDS,
+    REPAIR_MARGIN,
+    REPAIR_PATIENCE,
+    REPAIR_RADIUS,
+    REPAIR_STALL_SWEEPS,
+    REPAIR_SWEEPS,
+    REPAIR_TARGET,
+)
 from .contour import signed_areas_2d
-from .mesh import TetMesh, signed_volumes
 from .stroke import polygon_area
-from .tolerances import (EDGE_ON_REL_AREA, REPAIR_CLUSTER_ROUNDS, REPAIR_MARGIN, REPAIR_PATIENCE, REPAIR_RADIUS, REPAIR_STALL_SWEEPS, REPAIR_SWEEPS,
-                         REPAIR_TARGET)
-
 
 
 @dataclass(frozen=True)

@@ -6,15 +6,18 @@ Paths inside the file are relative to the file. ``load_experiment`` returns a fr
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
+import typing
 from pathlib import Path
 from typing import Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, create_model, field_validator, model_validator
 
-from . import mesh as mesh_mod
-from .camera import Camera, CameraError
-from .pipeline import Options
+from .. import mesh as mesh_mod
+from ..camera import Camera, CameraError
+from ..example.options import Options
+from ..sim.params import Params
 
 
 class ConfigError(ValueError):
@@ -116,58 +119,44 @@ class StrokeSpec(_Model):
         return v
 
 
-class PipelineSpec(_Model):
-    """Example generation parameters (defaults are the improved method)."""
+def _fields_of(cls) -> dict:
+    """Pydantic field definitions from a parameter dataclass's fields (type, default, bounds,
+    description: each written once, in the dataclass)."""
+    hints = typing.get_type_hints(cls)
+    out = {}
+    for f in dataclasses.fields(cls):
+        md = dict(f.metadata)
+        description = md.pop("description", "") or None
+        out[f.name] = (hints[f.name], Field(f.default, description=description, **md))
+    return out
 
-    method: Literal["improved", "paper"] = Field("improved", description="'paper': the method of the paper taken literally")
-    straight_deg: float = Field(Options.straight_deg, gt=0, lt=90, description="contour normals: below this deviation from straight, use the edge perpendicular")
-    corner_deg: float = Field(Options.corner_deg, gt=0, lt=180, description="stroke vertices turning more than this are corners the contour must reach")
-    arap_iterations: int = Field(Options.arap_iterations, ge=0, description="flip-safe ARAP iterations (improved: of the outline region's mesh)")
-    arap_tol: float = Field(Options.arap_tol, gt=0)
-    spring_tol: float = Field(Options.spring_tol, gt=0, description="paper: mass-spring tolerance")
-    spring_max_iter: int = Field(Options.spring_max_iter, ge=1)
-    planar_nodes: int = Field(Options.planar_nodes, ge=50, le=20000, description="improved: most nodes of the outline region's mesh")
-    outline_reach: float = Field(Options.outline_reach, ge=0, le=0.05, description="improved: how far (fraction of the stroke's diagonal) the repair may move outline vertices inward")
-    max_rounds: int = Field(Options.max_rounds, ge=1, le=10, description="improved: fit rounds, re-tracing the example's own outline while it misses the stroke")
-    min_iou: float = Field(Options.min_iou, ge=0, le=1, description="an example whose silhouette IoU is below this fails its checks (so do non-finite positions, inverted tets and folded triangles)")
 
+class _PipelineTable(_Model):
     def options(self) -> Options:
         return Options(**self.model_dump())
 
 
-class SimulationSpec(_Model):
-    """Example-based shape matching (Koyama et al. 2012). Omit the table to skip the simulation."""
+PipelineSpec = create_model("PipelineSpec", __base__=_PipelineTable, __doc__="Example generation parameters (defaults: the improved method); from ``example.options.Options``.",
+                            **_fields_of(Options))
+
+
+class _SimulationTable(_Model):
+    """What a run does with the simulation (the physics: ``sim.params.Params``)."""
 
     steps: int = Field(1500, ge=1, description="time steps")
-    dt: float = Field(1 / 300, gt=0, le=0.1, description="time step, seconds")
-    gravity: float = Field(9.8, description="acceleration along -y")
-    floor_height: Optional[float] = Field(None, description="collision plane y = floor_height (omitted: no floor)")
-    alpha: float = Field(0.2, ge=0, le=1, description="shape-matching stiffness")
-    beta: float = Field(0.98, ge=0, le=1, description="weight blend toward the rest shape (1: examples only)")
-    damping: float = Field(3.0, ge=0, description="rigid-motion-preserving damping rate, 1/s (Mueller 2007)")
-    linear_damping: float = Field(0.5, ge=0, description="uniform velocity damping rate (air drag), 1/s; stops rolling")
-    friction: float = Field(0.5, ge=0, le=1, description="fraction of tangential velocity lost on floor contact")
-    restitution: float = Field(0.2, ge=0, le=1, description="bounce: fraction of normal velocity kept")
     examples: Optional[list[str]] = Field(None, description="stroke names or example mesh files (.node or any meshio mesh); default: every stroke")
     start: str = Field("rest", description="'rest' or the name of an example (a stroke, or a file's stem)")
     offset: Vec3 = Field((0.0, 0.0, 0.0), description="translation applied to the start shape")
     initial_velocity: Vec3 = Field((0.0, 0.0, 0.0), description="initial velocity of every vertex")
     record_every: int = Field(5, ge=1, description="record a frame every this many steps")
-    cluster_rings: int = Field(1, ge=1, le=3, description="cluster = vertex and its n-ring")
-    per_cluster_weights: bool = False
-    example_residuals: bool = Field(True, description="goals reproduce each example exactly (false: Koyama's linear goals)")
-    clamp_weights: bool = True
-    density: float = Field(1.0, gt=0)
-    max_step: float = Field(0.25, gt=0, description="stability guard: a point moves at most this many rest diagonals per step (counted in metrics as speed_capped)")
-    compiled: bool = Field(True, description="fused numba step (false: the numpy reference step)")
     stop_at_rest: Optional[float] = Field(None, gt=0, description="stop early once every speed is below this (m/s)")
 
-    def params(self):
-        from .shape_matching import Params
+    def params(self) -> Params:
+        return Params(**{f.name: getattr(self, f.name) for f in dataclasses.fields(Params)})
 
-        return Params(dt=self.dt, alpha=self.alpha, beta=self.beta, gravity=self.gravity, damping=self.damping, linear_damping=self.linear_damping,
-                      floor_height=self.floor_height, friction=self.friction, restitution=self.restitution, per_cluster_weights=self.per_cluster_weights,
-                      clamp_weights=self.clamp_weights, example_residuals=self.example_residuals, max_step=self.max_step)
+
+SimulationSpec = create_model("SimulationSpec", __base__=_SimulationTable,
+                              __doc__="Example-based shape matching (Koyama et al. 2012). Omit the table to skip the simulation.", **_fields_of(Params))
 
 
 class Experiment(_Model):

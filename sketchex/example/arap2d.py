@@ -13,10 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from . import kernels
-from .contour import signed_areas_2d
-from .sparse import Factor
-from .tolerances import EDGE_ON_REL_AREA
+from ..sparse import Factor
+from ..tolerances import EDGE_ON_REL_AREA
+from . import _arap2d_kernels as kernels
+from .contour import count_folds, folded, signed_areas_2d  # noqa: F401  (folds are the contour module's)
 
 FLIP_SHRINK = 0.9  # a refine step goes this fraction of the way to the first triangle flip
 
@@ -53,22 +53,6 @@ def _triangle_frames(P: np.ndarray, F: np.ndarray):
         y = np.einsum("ij,ij->i", w, r) / dd
         out.append((i, j, k, x, y, ok))
     return out
-
-
-def folded(U: np.ndarray, F: np.ndarray, rest_area: np.ndarray, eps_area: float) -> np.ndarray:
-    """``(f,) bool``: triangles turned over with respect to the rest mesh.
-
-    Only strict reversals count: a triangle edge-on at rest or squeezed edge-on (|area| at
-    most ``eps_area``, e.g. three contour vertices placed on one straight stroke segment)
-    has no orientation to lose.
-    """
-    a = signed_areas_2d(U, F)
-    return (np.abs(rest_area) > eps_area) & (np.abs(a) > eps_area) & (np.sign(a) != np.sign(rest_area))
-
-
-def count_folds(U: np.ndarray, F: np.ndarray, rest_area: np.ndarray, eps_area: float) -> int:
-    """Number of :func:`folded` triangles."""
-    return int(folded(U, F, rest_area, eps_area).sum())
 
 
 class Arap2D:
@@ -144,7 +128,7 @@ class Arap2D:
         self._Dt_free = D.T.tocsr()[self.free]
         self._Dt_free.sort_indices()
         Dt = self._Dt_free
-        self._Dt_arrays = (Dt.indptr.astype(np.int64), Dt.indices.astype(np.int64), Dt.data)  # for kernels.arap2d_refine
+        self._Dt_arrays = (Dt.indptr.astype(np.int64), Dt.indices.astype(np.int64), Dt.data)  # for _arap2d_kernels.arap2d_refine
         self._R = np.ascontiguousarray(P[F])  # rest triangles (f, 3, 2)
         self._oriented = np.abs(self.rest_area) > self.eps_area  # triangles refine keeps oriented
 
@@ -221,7 +205,7 @@ class Arap2D:
         correctly oriented (the largest safe step along the update, from the quadratic
         signed area in the step length, Smith and Schaefer 2015), so a fold-free start stays
         fold-free while the ARAP energy decreases. ``compiled``: the whole loop in one
-        compiled call (``kernels.arap2d_refine``); False: the numpy reference loop.
+        compiled call (``_arap2d_kernels.arap2d_refine``); False: the numpy reference loop.
         """
         Qf = self.P.copy()
         Qf[self.handles] = np.asarray(Q, float)[self.handles]

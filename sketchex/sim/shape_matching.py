@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from .mesh import TET_EDGES, signed_volumes
+from ..mesh import TET_EDGES, signed_volumes
+from .params import Params  # noqa: F401  (the step's parameters, one source)
 from .rotations import polar_rotations
 
 MAX_CLAMP_ROUNDS = 8  # negative-weight clamping: a hard bound (each round zeroes >= 1 weight)
@@ -222,25 +223,6 @@ def blended_stretch(w: np.ndarray, ex: Examples) -> np.ndarray:
 
 
 STRETCH_FLOOR = 0.05
-
-
-@dataclass
-class Params:
-    """Simulation parameters (plain values; the experiment schema maps onto these)."""
-
-    dt: float = 1 / 300
-    alpha: float = 0.2
-    beta: float = 0.98
-    gravity: float = 9.8
-    damping: float = 3.0  # rigid-motion-preserving damping rate (Mueller 2007), 1/s
-    linear_damping: float = 0.5  # uniform velocity damping (air drag), 1/s: lets a rolling body stop
-    floor_height: float | None = None
-    friction: float = 0.5  # fraction of tangential velocity removed on contact
-    restitution: float = 0.2
-    per_cluster_weights: bool = False
-    clamp_weights: bool = True
-    example_residuals: bool = True  # goals reproduce each example exactly (False: Koyama's linear goals)
-    max_step: float = 0.25  # stability guard: a point moves at most this many rest diagonals per step
 
 
 @dataclass

@@ -1,9 +1,12 @@
-"""Compiled twin of :mod:`sketchex.repair` (numba): the per-vertex max-min step and the sweeps.
+"""Compiled twin of :mod:`sketchex.example.repair` (numba): the per-vertex max-min step and the sweeps.
 
 ``vertex_rows`` builds the linear program of one vertex (the same rows as
 ``repair.vertex_rows_reference``), ``barrier_lp`` solves it (``repair.solve_lp_reference``
 is SciPy's HiGHS on the same rows), ``repair_sweeps`` runs the sweeps of
 ``repair.repair_sweeps_reference``. Each is tested against its twin.
+
+About 600 lines: one solver. numba compiles a kernel together with the helpers it calls
+(the rows, the barrier LP, the cluster step), so they stay in the module of the sweeps.
 """
 
 from __future__ import annotations
@@ -11,9 +14,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .tolerances import REPAIR_CLUSTER_ROUNDS as CLUSTER_ROUNDS
-from .tolerances import REPAIR_PATIENCE as PATIENCE
-from .tolerances import REPAIR_STALL_SWEEPS as STALL_SWEEPS
+from ..tolerances import REPAIR_CLUSTER_ROUNDS as CLUSTER_ROUNDS
+from ..tolerances import REPAIR_PATIENCE as PATIENCE
+from ..tolerances import REPAIR_STALL_SWEEPS as STALL_SWEEPS
 
 MAX_ROWS = 512  # rows of one vertex's program (its tets, triangles, stroke and box rows)
 

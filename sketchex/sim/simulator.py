@@ -2,23 +2,75 @@
 
 ``Simulator(V, T, examples, params, fast=True)`` holds clusters, masses, example stretches
 and the weight solver's normal matrix. ``step()`` advances one time step with the fused
-compiled step (``kernels.sm_*``) or, with ``fast=False`` or per-cluster weights, the numpy
+compiled step (``_step_kernels.sm_*``) or, with ``fast=False`` or per-cluster weights, the numpy
 reference (``shape_matching.step_reference``); the two agree to round-off (tested).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from enum import Enum
 
 import numpy as np
 
+from ..mesh import signed_volumes
+from . import _step_kernels as kernels
 from . import shape_matching as sm
-from .mesh import signed_volumes
 
 ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
 ROTATION_TOL = 1e-14
 PARALLEL_FROM = 64  # vertices; below this the serial build wins (thread start-up); measured: threads pay from the 225-vertex box up
+
+
+class Stage(str, Enum):
+    """What a part of the simulation did."""
+
+    RAN = "ran"
+    SKIPPED = "skipped"  # nothing for it to do (no examples, no floor)
+
+
+class EarlyStop(str, Enum):
+    OFF = "off"
+    RAN_TO_END = "ran to the end"
+    STOPPED = "stopped at rest"
+
+
+@dataclass(frozen=True)
+class SimStages:
+    weights: Stage  # skipped without examples
+    collisions: Stage  # skipped without a floor
+    early_stop: EarlyStop
+
+
+@dataclass(frozen=True)
+class SimStats:
+    """The figures of one simulation run."""
+
+    steps: int
+    stopped_at_rest: bool
+    frames: int
+    seconds: float
+    stepping_seconds: float
+    steps_per_second: float | None  # stepping only; recording frames is apart
+    setup_seconds: float
+    max_speed: float
+    min_tet_volume_ratio: float
+    floor_penetration: float | None
+    floor_contacts: int
+    weights_clamped: int
+    speed_capped: int
+    step: str  # "compiled" or "numpy reference"
+    clusters: int
+    example_count: int
+    stages: SimStages
+
+    def as_dict(self) -> dict:
+        """Plain values (enums as their values), for ``metrics.json``."""
+        d = dataclasses.asdict(self)
+        d["stages"] = {k: v.value for k, v in d["stages"].items()}
+        return d
 
 
 @dataclass
@@ -31,11 +83,15 @@ class SimResult:
     kinetic: np.ndarray  # (F,)
     potential: np.ndarray  # (F,) gravity
     elastic: np.ndarray  # (F,) shape-matching energy 1/2 alpha/h^2 sum m |g - x|^2
-    stats: dict = field(default_factory=dict)
+    stats: SimStats
 
 
 class Simulator:
-    def __init__(self, V, T, examples: list[np.ndarray], params: sm.Params = sm.Params(), rings: int = 1, density: float = 1.0, fast: bool = True):
+    def __init__(self, V, T, examples: list[np.ndarray], params: sm.Params = sm.Params(), rings: int | None = None, density: float | None = None, fast: bool | None = None):
+        """``rings``, ``density``, ``fast`` override ``params.cluster_rings``, ``density``, ``compiled``."""
+        rings = params.cluster_rings if rings is None else rings
+        density = params.density if density is None else density
+        fast = params.compiled if fast is None else fast
         t0 = time.perf_counter()
         self.V = np.asarray(V, float)
         self.T = np.asarray(T, np.int64)
@@ -71,10 +127,17 @@ class Simulator:
         self.speed_cap = params.max_step * float(np.linalg.norm(self.V.max(0) - self.V.min(0))) / params.dt
         self.contacts = 0
         self.vmax = 0.0
-        from . import kernels
-
-        self._step_kernel = kernels.sm_step if len(self.V) >= PARALLEL_FROM else kernels.sm_step_serial
-        self.mwq = cl.mw[:, None] * cl.q
+        floor = params.floor_height is not None
+        ex = self.ex
+        # the compiled step's read-only bundle, built once: a new parameter is a field of
+        # Params (read by name in the kernel as m.p.<name>), nothing here
+        self.model = kernels.Model(
+            p=kernels.typed_params(params), mass=self.mass, ptr=cl.ptr, members=cl.members, wn=self.wn, mwq=cl.mw[:, None] * cl.q, q=cl.q, Aqq=cl.Aqq,
+            vptr=self.vptr, vrows=self.vrows, K=self.K, U=self._U, D=self._D, normal_inv=ex.normal_inv if ex is not None else np.zeros((1, 1)),
+            residual=self._res, lin_damp=max(0.0, 1 - params.linear_damping * params.dt), k_damp=1 - np.exp(-params.damping * params.dt),
+            floor_on=floor, floor_y=params.floor_height if floor else 0.0, resting=sm.resting_speed(params), vcap=self.speed_cap,
+            max_iter=ROTATION_MAX_ITER, tol=ROTATION_TOL)
+        self.use_threads(len(self.V) >= PARALLEL_FROM)
         self.setup_seconds = time.perf_counter() - t0
         self.reset(self.V.copy())
 
@@ -83,6 +146,13 @@ class Simulator:
         w[0] = 1.0
         self.state = sm.State(np.asarray(X, float).copy(), np.zeros_like(self.V) if Vel is None else np.asarray(Vel, float).copy(), w)
         self.quat[:] = [1.0, 0.0, 0.0, 0.0]
+        st = self.state  # the compiled step's moving bundle: the same arrays
+        self.kstate = kernels.State(st.X, st.Vel, self._vy0, self.quat, st.w, self._stretch, self._rot, self._centre, self._rhs, self._gm)
+
+    def use_threads(self, on: bool) -> None:
+        """The threaded build of the compiled step (both cores) or the serial one; by default
+        threads from ``PARALLEL_FROM`` vertices, below which starting them costs more."""
+        self._step_kernel = kernels.sm_step if on else kernels.sm_step_serial
 
     # ------------------------------------------------------------------ stepping
     def step(self) -> None:
@@ -98,37 +168,22 @@ class Simulator:
                 Vel = self.state.Vel
                 self.vmax = max(self.vmax, float(np.sqrt((Vel**2).sum(1)).max()))
             return
-        clamped, contacts, capped, vmax = self._step_kernel(n_steps, *self._kernel_args())
+        clamped, contacts, capped, vmax = self._step_kernel(n_steps, self.model, self.kstate)
         self.capped += capped
         self.clamped_total += clamped
         self.contacts += contacts
         self.vmax = max(self.vmax, vmax)
 
-    def _kernel_args(self) -> tuple:
-        """The compiled step's arguments after the step count (``kernels.sm_step``)."""
-        p, cl, st, ex = self.p, self.cl, self.state, self.ex
-        floor = p.floor_height is not None
-        return (
-            st.X, st.Vel, self._vy0, self.mass, cl.ptr, cl.members, self.wn, self.mwq, cl.q, cl.Aqq, self.quat, self.vptr, self.vrows,
-            self.K, self._U, self._D, ex.normal_inv if ex is not None else np.zeros((1, 1)), p.example_residuals, self._res,
-            p.clamp_weights, p.beta, st.w, self._stretch, self._rot, self._centre, self._rhs, self._gm,
-            p.alpha, p.dt, p.gravity, max(0.0, 1 - p.linear_damping * p.dt), 1 - np.exp(-p.damping * p.dt),
-            floor, p.floor_height if floor else 0.0, p.friction, p.restitution, sm.resting_speed(p), self.speed_cap, ROTATION_MAX_ITER, ROTATION_TOL,
-        )
-
     def part_costs(self, reps: int = 1000, repeat: int = 3) -> dict[str, float]:
         """Seconds per step of each part of the compiled step, run serially (best of
         ``repeat``); moves the state on, so call it on a simulator kept for measuring."""
-        from . import kernels
-
-        args = self._kernel_args()
         costs = {}
         for k, name in enumerate(kernels.PARTS):
-            kernels.sm_part(k, 2, *args)
+            kernels.sm_part(k, 2, self.model, self.kstate)
             best = np.inf
             for _ in range(repeat):
                 t = time.perf_counter()
-                kernels.sm_part(k, reps, *args)
+                kernels.sm_part(k, reps, self.model, self.kstate)
                 best = min(best, time.perf_counter() - t)
             costs[name] = best / reps
         return costs
@@ -182,28 +237,12 @@ class Simulator:
                 break
         wall = time.perf_counter() - t0
         E = np.array(energies)
-        stats = {
-            "steps": done,
-            "stopped_at_rest": done < steps,
-            "frames": len(frames),
-            "seconds": wall,
-            "stepping_seconds": stepping,
-            "steps_per_second": done / stepping if stepping > 0 else None,  # stepping only; recording frames is apart
-
-            "setup_seconds": self.setup_seconds,
-            "max_speed": self.vmax,
-            "min_tet_volume_ratio": min_vol_ratio,
-            "floor_penetration": max(0.0, max_pen) if self.p.floor_height is not None else None,
-            "floor_contacts": self.contacts,
-            "weights_clamped": self.clamped_total,
-            "speed_capped": self.capped,
-            "step": "compiled" if self.fast else "numpy reference",
-            "clusters": self.cl.C,
-            "example_count": self.K - 1,
-            "stages": {
-                "weights": "ran" if self.K > 1 else "skipped: no examples",
-                "collisions": "ran" if self.p.floor_height is not None else "skipped: no floor",
-                "early_stop": ("stopped at rest" if done < steps else "ran to the end") if stop_at_rest is not None else "off",
-            },
-        }
+        floor = self.p.floor_height is not None
+        stages = SimStages(weights=Stage.RAN if self.K > 1 else Stage.SKIPPED, collisions=Stage.RAN if floor else Stage.SKIPPED,
+                           early_stop=(EarlyStop.STOPPED if done < steps else EarlyStop.RAN_TO_END) if stop_at_rest is not None else EarlyStop.OFF)
+        stats = SimStats(steps=done, stopped_at_rest=done < steps, frames=len(frames), seconds=wall, stepping_seconds=stepping,
+                         steps_per_second=done / stepping if stepping > 0 else None, setup_seconds=self.setup_seconds, max_speed=self.vmax,
+                         min_tet_volume_ratio=min_vol_ratio, floor_penetration=max(0.0, max_pen) if floor else None, floor_contacts=self.contacts,
+                         weights_clamped=self.clamped_total, speed_capped=self.capped, step="compiled" if self.fast else "numpy reference",
+                         clusters=self.cl.C, example_count=self.K - 1, stages=stages)
         return SimResult(np.array(times), np.array(frames), np.array(weights), E[:, 0], E[:, 1], E[:, 2], stats)

@@ -18,7 +18,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import minimize
 
-from .mesh import triple_products
+from ..mesh import triple_products
 
 LBFGS_MAX_ITER = 300  # per round
 LBFGS_GTOL = 1e-10  # largest gradient entry
@@ -60,7 +60,7 @@ def inverted(X: np.ndarray, S: np.ndarray, rest_sign: np.ndarray) -> np.ndarray:
 
 
 def _energy(Y, S, Rinv, vol, eps, theta, grad):
-    """Numpy reference of ``kernels.untangle_energy_{2d,3d}``: energy, gradient into ``grad``."""
+    """Numpy reference of ``_untangle_kernels.untangle_energy_{2d,3d}``: energy, gradient into ``grad``."""
     d = Y.shape[1]
     J = _edges(Y, S) @ Rinv
     D = _det(J)
@@ -104,7 +104,7 @@ def _scipy_round(energy):
 def _compiled_round(place, rows: np.ndarray, cols: np.ndarray, S, Rinv, vol, theta: float, screen: tuple | None = None):
     """One round as one compiled L-BFGS call over the coordinates ``(rows, cols)`` of the
     placed positions; ``screen = (Sf, Rf, vf, scale, offset)`` adds the screen triangles."""
-    from . import kernels
+    from . import _untangle_kernels as kernels
 
     Sf, Rf, vf, scale, offset = screen if screen is not None else (np.zeros((0, 3), np.int64), np.zeros((0, 2, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))
 
@@ -177,7 +177,7 @@ class Untangler:
         rings : how many element rings around the inverted elements are freed
         min_rounds : rounds (each a minimisation with a smaller eps) run even when untangled
             sooner; later rounds relax the result toward the rest shapes
-        compiled : one compiled L-BFGS per round (``kernels.untangle_lbfgs``); False: SciPy's
+        compiled : one compiled L-BFGS per round (``_untangle_kernels.untangle_lbfgs``); False: SciPy's
             L-BFGS-B on the numpy energy (the reference)
         """
         X = np.asarray(X, float).copy()
@@ -253,7 +253,7 @@ def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: 
     a tet nor cross the outline. ``dof (n, 3)``: free coordinates. ``compiled``: each round
     one compiled L-BFGS call; False: SciPy's L-BFGS-B on the same energy (the reference).
     """
-    from . import kernels
+    from . import _untangle_kernels as kernels
 
     X = np.asarray(Xv, float).copy()
     n = len(X)

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..tolerances import CORNER_ANGLE_DEG, CORNER_ATTRACTION, EDGE_ON_REL_AREA
+from .contour import folded, signed_areas_2d
 from .stroke import arc_lengths, point_at, polygon_area, roll1, segments_cross, turning_angles
-from .tolerances import CORNER_ANGLE_DEG, CORNER_ATTRACTION
 
 
 @dataclass(frozen=True)
@@ -274,3 +275,69 @@ def fit_contour_along_stroke(C: np.ndarray, S: np.ndarray, corner_deg: float = C
     targets = point_at(Sx, cum_s, params)
     corners = (len(S) - 1 - corners_x) % len(S) if reversed_ else corners_x
     return AlongStroke(targets=targets, params=params, corners=corners, corner_vertices=pinned, offset=best)
+
+
+def flatten_turned_ears(P: np.ndarray, F: np.ndarray, handles: np.ndarray, fitted: np.ndarray, protected: np.ndarray, rounds: int = 10) -> tuple[np.ndarray, int]:
+    """Fitted handle positions in which no all-handle triangle is turned over.
+
+    A triangle spanning three silhouette points straddles the contour; where the stroke is
+    concave, points placed in order on it turn such triangles over. Each run of handles
+    spanned by turned triangles is put on the chord between the run's ends (split at pinned
+    corners): the triangles are then seen edge-on, as triangles on the contour generator
+    should be, and the outline moves by at most the chord's sagitta.
+    """
+    n, k = len(P), len(handles)
+    pos = np.full(n, -1)
+    pos[handles] = np.arange(k)
+    Fb = F[(pos[F] >= 0).all(axis=1)]
+    fitted = fitted.copy()
+    moved = np.zeros(k, bool)
+    if len(Fb) == 0:
+        return fitted, 0
+    rest = signed_areas_2d(P, Fb)
+    diag = float(np.linalg.norm(P[handles].max(0) - P[handles].min(0)))
+    eps = EDGE_ON_REL_AREA * diag**2
+    corner = np.zeros(k, bool)
+    corner[pos[protected]] = True
+    for _ in range(rounds):  # a flattened run can turn a neighbour over: merge and repeat
+        Q = np.zeros((n, 2))
+        Q[handles] = fitted
+        turned = folded(Q, Fb, rest, eps)
+        if not turned.any():
+            break
+        mark = np.zeros(k, bool)  # loop positions inside some turned triangle's span
+        for p in np.sort(pos[Fb[turned]], axis=1):  # a handful of triangles
+            gaps = np.diff(np.concatenate([p, [p[0] + k]]))
+            g = int(np.argmax(gaps))
+            start = p[(g + 1) % 3]  # the span is the complement of the largest gap
+            mid = p[(g + 2) % 3]
+            if corner[mid]:
+                # a pinned corner in the middle (a concave corner): the nearer neighbour joins it
+                ends = [p[(g + 1) % 3], p[g]]
+                near = min(ends, key=lambda q: float(np.linalg.norm(fitted[q] - fitted[mid])))
+                fitted[near] = fitted[mid]
+                moved[near] = True
+                continue
+            span = k - int(gaps.max())
+            mark[(start + np.arange(span + 1)) % k] = True
+        # runs of marked positions, cut at corners, flattened onto their end-to-end chord
+        idx = np.flatnonzero(mark)
+        if len(idx) == k:
+            break  # everything turned: nothing sensible to flatten onto
+        first = int(np.flatnonzero(~mark)[0])
+        order = (first + np.arange(k)) % k
+        run = []
+        for q in list(order) + [first]:  # one pass around the loop
+            if mark[q] and not (corner[q] and len(run) > 1):
+                run.append(q)
+                continue
+            if corner[q] and mark[q]:
+                run.append(q)
+            if len(run) >= 3:
+                A, B = fitted[run[0]], fitted[run[-1]]
+                inner = np.array(run[1:-1])
+                t = np.clip((fitted[inner] - A) @ (B - A) / max(float((B - A) @ (B - A)), 1e-300), 0, 1)
+                fitted[inner] = A + t[:, None] * (B - A)
+                moved[inner] = True
+            run = [q] if (corner[q] and mark[q]) else []
+    return fitted, int(moved.sum())

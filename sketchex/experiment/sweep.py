@@ -30,7 +30,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any, Callable
 
-from .experiment import ConfigError, experiment_from_dict, read_toml
+from .schema import ConfigError, experiment_from_dict, read_toml
 
 FIGURES = ("iou_min", "hausdorff_rel_max", "inverted_tets", "folds", "example_seconds", "steps_per_second", "max_speed", "min_tet_volume_ratio", "weights_clamped")
 
@@ -136,7 +136,8 @@ def run_sweep(sweep: dict, out, jobs: int = 1, scheduler: str | None = None, rec
     progress("sweep points", done, len(points))
     args = [(str(sweep["base"]), points[i], str(out / "points" / ids[i]), record) for i in todo]
     if scheduler:
-        from dask.distributed import Client, as_completed as dask_completed
+        from dask.distributed import Client
+        from dask.distributed import as_completed as dask_completed
 
         from .runner import RunError
 

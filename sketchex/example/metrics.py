@@ -124,3 +124,64 @@ def silhouette_fidelity(P: np.ndarray, F: np.ndarray, S: np.ndarray, samples: in
     d2 = float(cKDTree(B).query(_densify(S, g.h))[0].max())
     hd = max(d1, d2)
     return Silhouette(iou, hd, hd / diag)
+
+
+# ----------------------------------------------------------------------------- an example's figures
+
+
+def example_figures(mesh, vp, U: np.ndarray, X: np.ndarray, S: np.ndarray | None) -> dict:
+    """The structure of an example (folds per side of the view ``vp``, inverted and flat tets)
+    and, with the stroke ``S``, its silhouette fidelity, depth kept and how far its vertices
+    are outside the stroke: the fields of ``ExampleStats`` they fill.
+
+    ``U (n, 2)``: its 2D positions (surface rows), ``X (n, 3)``: the example.
+    """
+    from ..mesh import tet_orientation
+    from ..tolerances import EDGE_ON_REL_AREA
+    from .contour import count_folds, signed_areas_2d
+
+    sv = vp.P[mesh.surface_vertices]
+    eps = EDGE_ON_REL_AREA * float(np.linalg.norm(sv.max(0) - sv.min(0))) ** 2
+
+    def side_folds(side):
+        return count_folds(U, side.F, signed_areas_2d(vp.P, side.F), eps) if len(side.F) else 0
+
+    out = {"folds_front": side_folds(vp.front), "folds_back": side_folds(vp.back)}
+    out["folds"] = out["folds_front"] + out["folds_back"]
+    inv, flat = tet_orientation(X, mesh.T, mesh.volumes)
+    out.update(inverted_tets=int(inv.sum()), flat_tets=int(flat.sum()))
+    if S is None:
+        return out
+    Pn, dn = vp.camera.project(X, check=False)
+    fid = silhouette_fidelity(Pn, mesh.F, S)
+    sv = mesh.surface_vertices
+    out.update(iou=fid.iou, hausdorff_px=fid.hausdorff, hausdorff_rel=fid.hausdorff_rel,
+               depth_error_rel=float(np.max(np.abs(dn[sv] - vp.depth[sv]) / np.abs(vp.depth[sv]))),
+               outside_stroke_rel=outside_polygon(Pn[np.unique(mesh.T)], S) / float(np.linalg.norm(S.max(0) - S.min(0))))
+    return out
+
+
+def outside_polygon(Q: np.ndarray, S: np.ndarray) -> float:
+    """How far (pixels) the farthest of the points ``Q (k, 2)`` lies outside the polygon ``S``."""
+    import shapely
+
+    poly = shapely.Polygon(S)
+    out = ~shapely.contains_xy(poly, Q[:, 0], Q[:, 1])
+    if not out.any():
+        return 0.0
+    return float(shapely.distance(poly, shapely.points(Q[out])).max())
+
+
+def failures(X: np.ndarray, stats, min_iou: float) -> list[str]:
+    """What an example's own checks find wrong: non-finite positions, inverted tets, folded
+    triangles, silhouette IoU below ``min_iou`` (empty: it passes)."""
+    out = []
+    if not np.isfinite(X).all():
+        out.append("non-finite positions")
+    if stats.inverted_tets:
+        out.append(f"{stats.inverted_tets} inverted tets")
+    if stats.folds:
+        out.append(f"{stats.folds} folded triangles")
+    if not (stats.iou is not None and stats.iou >= min_iou):
+        out.append(f"IoU {stats.iou:.3f} below pipeline.min_iou = {min_iou:g}" if stats.iou is not None else "not evaluated")
+    return out

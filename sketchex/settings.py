@@ -1,0 +1,33 @@
+"""One source for every setting: the algorithms' parameter dataclasses declare each default,
+bound and description once (``setting``); the experiment schema is built from them.
+
+Plain dataclasses, no Pydantic here: the algorithm modules stay free of the schema's
+dependencies, and ``sketchex.experiment.schema`` turns these fields into validated ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+CONSTRAINTS = ("gt", "ge", "lt", "le")
+
+
+def setting(default, description: str = "", **bounds):
+    """A dataclass field with its ``default``, a ``description`` and bounds (``gt``, ``ge``,
+    ``lt``, ``le``) for the schema."""
+    unknown = set(bounds) - set(CONSTRAINTS)
+    if unknown:
+        raise TypeError(f"setting: unknown bounds {sorted(unknown)}")
+    return dataclasses.field(default=default, metadata={"description": description, **bounds})
+
+
+def check_bounds(obj) -> None:
+    """Raise ``ValueError`` naming the field if a value of the dataclass ``obj`` is out of its bounds."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if v is None or isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue
+        m = f.metadata
+        for key, ok in (("gt", v > m.get("gt", -float("inf"))), ("ge", v >= m.get("ge", -float("inf"))), ("lt", v < m.get("lt", float("inf"))), ("le", v <= m.get("le", float("inf")))):
+            if key in m and not ok:
+                raise ValueError(f"{f.name} must be {'>' if key == 'gt' else '>=' if key == 'ge' else '<' if key == 'lt' else '<='} {m[key]}, got {v}")

@@ -1,0 +1,186 @@
+"""The simulation's benchmark rows: steps per second against Koyama's C++ and the numpy
+reference, per part, accuracy against time step (see :mod:`sketchex.tools.bench`)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .. import mesh as mesh_mod
+from ..sim import shape_matching as sm
+from ..sim.simulator import Simulator
+from .rows import Row, best_of
+
+# Koyama's C++ (one thread, g++ -O3, profiler off, dt = 1/300), measured on this kind of machine
+PEER = {"box 225, 4 examples": 11913, "box 225, plain": 14755, "box 2,066, plain": 1213, "box 10,034, plain": 108}
+
+
+
+def _box_mesh(n_target: int) -> mesh_mod.TetMesh:
+    c = max(2, round(n_target ** (1 / 3)) - 1)
+    return mesh_mod.box(size=(1.0, 1.0, 1.0), cells=(c, c, c))
+
+
+def _steps_per_second(s: Simulator, steps: int, chunk: int = 5) -> float:
+    """Steps per second, advancing ``chunk`` steps per call (as a run recording every 5th does)."""
+    s.reset(s.V + [0, 0.3, 0])
+    s.advance(3)
+    t = time.perf_counter()
+    for _ in range(steps // chunk):
+        s.advance(chunk)
+    return (steps // chunk) * chunk / (time.perf_counter() - t)
+
+
+def _loop_step(V, T, examples) -> Callable:
+    """The straightforward way, for the baseline row: a Python loop over clusters, one SVD each."""
+    mass = sm.vertex_masses(V, T)
+    cl = sm.build_clusters(V, T, mass)
+    X = V.copy()
+    Vel = np.zeros_like(V)
+
+    def step():
+        nonlocal X, Vel
+        goal = np.zeros_like(X)
+        for c in range(cl.C):
+            idx = cl.members[cl.ptr[c] : cl.ptr[c + 1]]
+            w = cl.mw[cl.ptr[c] : cl.ptr[c + 1]]
+            xc = (w[:, None] * X[idx]).sum(0) / w.sum()
+            A = (w[:, None, None] * (X[idx] - xc)[:, :, None] * cl.q[cl.ptr[c] : cl.ptr[c + 1], None, :]).sum(0) @ cl.Aqq[c]
+            U_, _, Vt = np.linalg.svd(A)
+            if np.linalg.det(U_ @ Vt) < 0:
+                U_[:, 2] *= -1
+            goal[idx] += (U_ @ Vt @ cl.q[cl.ptr[c] : cl.ptr[c + 1]].T).T + xc
+        goal /= cl.count[:, None]
+        Vel = Vel + 0.2 * (goal - X) / (1 / 300)
+        X = X + Vel / 300
+
+    return step
+
+
+def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[Row]:
+    rows = []
+    cases = []
+    if box_dir is not None and (box_dir / "box.ele").exists():
+        box = mesh_mod.load_mesh(box_dir / "box.ele")
+        shapes = [mesh_mod.load_points(box_dir / f"box_{k}.node", box.n) for k in ("bend", "twist", "shear", "shrink")]
+        more = [0.5 * (box.V + x) for x in shapes]  # four more: halfway to each example
+        cases += [("box 225, 4 examples", box, shapes, PEER["box 225, 4 examples"]), ("box 225, 1 example", box, shapes[:1], None), ("box 225, 2 examples", box, shapes[:2], None),
+                  ("box 225, 8 examples", box, shapes + more, None), ("box 225, plain", box, [], PEER["box 225, plain"])]
+    sizes = [2000, 10000] if quick else [2000, 10000, 50000]
+    peer_at = {2000: PEER["box 2,066, plain"], 10000: PEER["box 10,034, plain"]}
+    for n in sizes:
+        m = _box_mesh(n)
+        cases.append((f"box {m.n:,}, plain", m, [], peer_at.get(n)))
+    for name, m, shapes, peer in cases:
+        p = sm.Params(floor_height=-0.6)
+        for fast in (True, False):
+            s = Simulator(m.V, m.T, shapes, p, fast=fast)
+            steps = (3000 if m.n < 1000 else 300 if m.n < 20000 else 60) if fast else (300 if m.n < 1000 else 20 if m.n < 20000 else 5)
+            sps = _steps_per_second(s, steps)
+            rows.append(Row("simulation", "speed", f"{name}, {'compiled' if fast else 'numpy reference'}", case=name, variant="compiled" if fast else "numpy",
+                            vertices=m.n, examples=len(shapes), steps_per_second=sps, seconds=1 / sps, peer_steps_per_second=peer))
+            log(f"simulation {name:22s} {'compiled' if fast else 'numpy':8s}: {sps:9.0f} steps/s" + (f" (peer C++ {peer})" if peer else ""))
+    for k, v in PEER.items():
+        rows.append(Row("simulation", "peer", f"peer C++: {k}", case=k, variant="peer", steps_per_second=v, seconds=1 / v))
+    if cases and cases[0][0].startswith("box 225"):
+        box, shapes = cases[0][1], cases[0][2]
+        sec, _ = best_of(lambda: [_loop_step(box.V, box.T, shapes)() for _ in range(5)], 1)
+        rows.append(Row("simulation", "baseline", "box 225, Python loop over clusters, SVD each", variant="loop", steps_per_second=5 / sec, seconds=sec / 5))
+        log(f"simulation baseline (loop over clusters): {5 / sec:.0f} steps/s")
+        rows += _part_costs(box, shapes, log)
+        rows += _accuracy(box, shapes, quick, log)
+    speed = [r for r in rows if r.knob == "speed" and r.variant == "compiled"]
+    pts = [(r.vertices, r.seconds) for r in speed if r.examples == 0]
+    if len(pts) >= 2:  # growth: step time against vertices for the compiled plain step
+        k = np.polyfit(np.log([p[0] for p in pts]), np.log([p[1] for p in pts]), 1)[0]
+        rows.append(Row("simulation", "growth", "step time ~ vertices^k", exponent=float(k)))
+        log(f"simulation: step time grows like vertices^{k:.2f}")
+    ex = sorted((r.examples, r.seconds) for r in speed if r.vertices == 225 and r.examples > 0)
+    if len(ex) >= 2:  # growth with examples (box, compiled): the exponent over 1..8 and the cost of one more
+        k = np.polyfit(np.log([e[0] for e in ex]), np.log([e[1] for e in ex]), 1)[0]
+        slope, icpt = np.polyfit([e[0] for e in ex], [e[1] for e in ex], 1)
+        rows.append(Row("simulation", "growth_examples", "step time ~ examples^k (box, 1 to 8 examples)", exponent=float(k), seconds_per_example=float(slope), seconds_at_zero=float(icpt)))
+        log(f"simulation: step time grows like examples^{k:.2f} ({1e6 * slope:.1f} us per example on {1e6 * icpt:.1f} us)")
+    return rows
+
+
+def _part_costs(box, shapes, log) -> list[Row]:
+    """Cost of each part of the step, for the numpy reference and for the compiled step (run
+    serially, part by part)."""
+    from ..sim.rotations import polar_rotations
+
+    mass = sm.vertex_masses(box.V, box.T)
+    cl = sm.build_clusters(box.V, box.T, mass)
+    ex = sm.prepare_examples(shapes, cl)
+    X = shapes[0]
+    c, F = sm.cluster_deformation(X, cl)
+    R = polar_rotations(F)
+    U = np.swapaxes(R, 1, 2) @ F
+    w, _ = sm.estimate_weights(U, ex)
+    parts = {
+        "clusters (centres, A_pq A_qq)": lambda: sm.cluster_deformation(X, cl),
+        "polar decomposition (SVD)": lambda: polar_rotations(F),
+        "weights (least squares, clamp)": lambda: sm.estimate_weights(U, ex),
+        "goals (blend, rotate, average)": lambda: cl.Avg @ sm.member_goals(c, R, cl, w, ex),
+        "damping + floor": lambda: sm.collide_floor(X, sm.rigid_damping(X, X * 0, mass, 0.01), X[:, 1] * 0, -0.3, 0.5, 0.2, 0.06, 1 / 300),
+    }
+    rows = []
+    for name, f in parts.items():
+        sec, _ = best_of(lambda: [f() for _ in range(50)], 3)
+        rows.append(Row("simulation", "part", name, variant="numpy", seconds=sec / 50))
+        log(f"  numpy part {name:34s} {1e6 * sec / 50:8.1f} us")
+    s = Simulator(box.V, box.T, shapes, sm.Params(floor_height=-0.6))  # the compiled parts, serially, on a falling, deforming box
+    s.reset(shapes[0] + [0, 0.3, 0])
+    s.advance(50)
+    for name, sec in s.part_costs().items():
+        rows.append(Row("simulation", "part", name, variant="compiled", seconds=sec))
+        log(f"  compiled part {name:40s} {1e6 * sec:8.1f} us")
+    return rows
+
+
+def _accuracy(box, shapes, quick, log) -> list[Row]:
+    """Trajectory and weight error against a run with a very small time step (0.5 s of a drop
+    with the bend example)."""
+    T_end = 0.5
+    shapes = shapes[:1]  # one example: weight switching between four makes the drop chaotic
+
+    def traj(dt, rings=1, fast=True):
+        # Mueller's alpha is a per-step fraction: the stiffness is alpha / dt^2, so the same
+        # material at another dt has alpha scaled by dt^2 (0.2 at 1/300 s)
+        p = sm.Params(dt=dt, alpha=min(1.0, 0.2 * (dt * 300) ** 2), floor_height=-0.6)
+        s = Simulator(box.V, box.T, shapes, p, rings=rings, fast=fast)
+        s.reset(box.V + [0, 0.3, 0], np.tile([0.5, 0, 0], (box.n, 1)))
+        n = int(round(T_end / dt))
+        ws = []
+        t = time.perf_counter()
+        for k in range(n):
+            s.step()
+            if (k + 1) % max(1, n // 50) == 0:
+                ws.append(s.state.w.copy())
+        return s.state.X.copy(), np.array(ws), n / (time.perf_counter() - t)
+
+    Xr, Wr, _ = traj(1 / 3000)
+    rows = []
+    diag = box.diagonal
+    for dt in ([1 / 1000, 1 / 300, 1 / 100] if quick else [1 / 1000, 1 / 600, 1 / 300, 1 / 150, 1 / 100, 1 / 60, 1 / 30]):
+        X, W, sps = traj(dt)
+        err = float(np.abs(X - Xr).max() / diag)
+        werr = float(np.abs(W[-1] - Wr[-1]).max())
+        rows.append(Row("simulation", "dt", f"dt = 1/{round(1 / dt)}", dt=dt, steps_per_second=sps, seconds=1 / sps, sim_seconds_per_second=sps * dt,
+                        trajectory_error=err, weight_error=werr, error=err))
+        log(f"simulation dt 1/{round(1 / dt):4d}: {sps:8.0f} steps/s ({sps * dt:6.1f} x real time), trajectory error {100 * err:.2f}% of diagonal, weight error {werr:.3f}")
+    for rings in (1, 2):
+        X, W, sps = traj(1 / 300, rings=rings)
+        err = float(np.abs(X - Xr).max() / diag)
+        rows.append(Row("simulation", "cluster_rings", f"{rings}-ring clusters, dt 1/300", steps_per_second=sps, seconds=1 / sps, trajectory_error=err, error=err))
+    Xn, Wn, sps = traj(1 / 300, fast=False)
+    Xf, Wf, spf = traj(1 / 300, fast=True)
+    rows.append(Row("simulation", "polar", "numpy step: SVD polar", variant="numpy", steps_per_second=sps, seconds=1 / sps, error=float(np.abs(Xn - Xr).max() / diag)))
+    rows.append(Row("simulation", "polar", "compiled step: Newton polar on SO(3)", variant="compiled", steps_per_second=spf, seconds=1 / spf, error=float(np.abs(Xf - Xr).max() / diag),
+                    difference_to_numpy=float(np.abs(Xf - Xn).max() / np.abs(Xn).max())))
+    return rows
+
+

@@ -1,0 +1,209 @@
+"""The benchmark's rows as the README's tables (``bench.md``), CSV, JSON and Pareto plots.
+Reads :class:`sketchex.tools.rows.Row` fields; measures nothing."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def pareto(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of the points no other point beats on both time and error (lower is better)."""
+    idx = []
+    for i, (t, e) in enumerate(points):
+        if not any((t2 <= t and e2 <= e) and (t2 < t or e2 < e) for j, (t2, e2) in enumerate(points) if j != i):
+            idx.append(i)
+    return idx
+
+
+def _n(x: float) -> str:
+    return f"{x:,.0f}"
+
+
+def _table(intro: str | None, header: list[str], body: list[str]) -> list[str]:
+    """Markdown lines of one table (``body`` rows already formatted), with an intro line."""
+    return ([intro, ""] if intro else []) + ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + body + [""]
+
+
+def _methods(rows) -> list[str]:
+    meth = [r for r in rows if r.section == "methods"]
+    if not meth:
+        return []
+    cell = lambda r: f"{r.iou:.3f} / {100 * r.hausdorff_rel:.1f}% / {r.folds} / {r.inverted_tets}"  # noqa: E731
+    body = []
+    for case in dict.fromkeys(r.case for r in meth):
+        a, b = (next(r for r in meth if r.case == case and r.method == m) for m in ("paper", "improved"))
+        body.append(f"| {case} | {_n(a.tets)} | {cell(a)} | {cell(b)} | {1000 * b.seconds:.0f} |")
+    return _table(None, ["case", "tets", "paper: IoU / Hausdorff / folds / inverted", "improved: IoU / Hausdorff / folds / inverted", "improved, ms per stroke"], body)
+
+
+def _real(rows) -> list[str]:
+    real = [r for r in rows if r.section == "real"]
+    if not real:
+        return []
+    body, stage_body = [], []
+    stages = ["fit", "arap", "unproject", "repair", "outline"]
+    for name in dict.fromkeys(r.mesh for r in real):
+        for view in dict.fromkeys(r.view for r in real if r.mesh == name):
+            cells = []
+            for method in ("paper", "improved"):
+                g = [r for r in real if r.mesh == name and r.view == view and r.method == method]
+                ms = [1000 * r.seconds for r in g]
+                cells.append(f"{min(r.iou for r in g):.3f} / {100 * max(r.hausdorff_rel for r in g):.1f}% / {sum(r.folds for r in g)} / {sum(r.inverted_tets for r in g)} / "
+                             f"{np.median(ms):.0f} ({max(ms):.0f}) / {sum(bool(r.failed) for r in g)}" if g else "")
+            imp = [r for r in real if r.mesh == name and r.view == view and r.method == "improved"]
+            body.append(f"| {name} | {_n(imp[0].vertices)} / {_n(imp[0].tets)} | {view} | {cells[0]} | {cells[1]} | {imp[0].prepare_seconds:.2f} |")
+            stage_body.append(f"| {name}, {view} | " + " | ".join(f"{np.median([1000 * r.stages.get(k, 0.0) for r in imp]):.1f}" for k in stages)
+                              + f" | {np.median([1000 * r.evaluate_seconds for r in imp]):.0f} | {max(r.rounds for r in imp)} |")
+    return (_table("**Real meshes** (strokes made from each view's outline: itself, inflated 1.1, squashed 0.7, sheared, an ellipse and a square around it; "
+                   "worst of the six strokes, ms per stroke as median (max), failed = strokes whose example fails its checks):",
+                   ["mesh", "vertices / tets", "view", "paper: IoU / Hausdorff / folds / inverted / ms / failed", "improved: IoU / Hausdorff / folds / inverted / ms / failed",
+                    "improved per-view preparation, s"], body)
+            + _table("Per stage, improved method, median ms per stroke (outline: the refit rounds' re-tracing; evaluation, the silhouette measured for the checks and the rounds, apart):",
+                     ["mesh, view", *stages, "evaluation", "most rounds"], stage_body))
+
+
+def _examples(rows) -> list[str]:
+    res = [r for r in rows if r.section == "examples" and r.knob == "resolution"]
+    if not res:
+        return []
+    out = _table("**Example generation** (triangle stroke, front view, after the per-view preparation):",
+                 ["mesh", "method", "ms per stroke", "per-view + per-mesh preparation, s", "IoU", "inverted tets"],
+                 [f"| sphere, {_n(r.tets)} tets | {r.method} | {1000 * r.seconds:.1f} | {r.prepare_seconds:.2f} | {r.iou:.4f} | {r.inverted_tets} |" for r in res])
+    imp = [r for r in res if r.method == "improved"]
+    stages = [k for k in imp[0].stages if k not in ("total", "evaluate")]
+    out += _table("Per stage, improved method (ms per stroke; the same runs):", ["mesh", *stages],
+                  [f"| sphere, {_n(r.tets)} tets | " + " | ".join(f"{1000 * r.stages.get(k, 0.0):.2f}" for k in stages) + " |" for r in imp])
+    line = []
+    g = [r for r in rows if r.knob == "growth" and r.section == "examples"]
+    if g:
+        line.append(f"Per-stroke time grows like tets^{g[0].exponent:.2f}.")
+    fresh = [r for r in rows if r.knob == "baseline" and r.variant == "fresh"]
+    shared = [r for r in rows if r.knob == "baseline" and r.variant == "shared"]
+    if fresh and shared:
+        line.append(f"Baseline: a fresh view preparation per stroke costs {1000 * fresh[0].seconds:.0f} ms against {1000 * shared[0].seconds:.0f} ms shared ({_n(fresh[0].tets)} tets).")
+    return out + [" ".join(line), ""]
+
+
+def _simulation(rows) -> list[str]:
+    sim = [r for r in rows if r.section == "simulation"]
+    speed = [r for r in sim if r.knob == "speed"]
+    out = []
+    if speed:
+        body = []
+        for r in speed:
+            if r.variant != "compiled":
+                continue
+            ref = next((x for x in speed if x.case == r.case and x.variant == "numpy"), None)
+            body.append(f"| {r.case} | {_n(r.steps_per_second)} | {_n(ref.steps_per_second) if ref else ''} | {_n(r.peer_steps_per_second) if r.peer_steps_per_second else ''} |")
+        out += _table("**Simulation** (steps per second, dt = 1/300 s, a drop onto a floor; the compiled step advances 5 steps per call as a run does):",
+                      ["mesh", "compiled", "numpy reference", "Koyama's C++"], body)
+        line = []
+        loop = [r for r in sim if r.knob == "baseline"]
+        if loop:
+            line.append(f"Baseline, a Python loop over clusters with one SVD each: {_n(loop[0].steps_per_second)} steps/s on the box.")
+        g, ge = [r for r in sim if r.knob == "growth"], [r for r in sim if r.knob == "growth_examples"]
+        if g:
+            line.append(f"Step time grows like vertices^{g[0].exponent:.2f}.")
+        if ge:
+            e = ge[0]
+            line.append(f"With examples it grows like examples^{e.exponent:.2f} (1 to 8 on the box: {1e6 * e.seconds_per_example:.1f} us per example on {1e6 * e.seconds_at_zero:.1f} us).")
+        out += [" ".join(line), ""]
+    num = [r for r in sim if r.knob == "part" and r.variant == "numpy"]
+    com = [r for r in sim if r.knob == "part" and r.variant == "compiled"]
+    if num or com:
+        us = lambda r: f"{1e6 * r.seconds:.1f}" if r else ""  # noqa: E731
+        pairs = [(num[i] if i < len(num) else None, com[i] if i < len(com) else None) for i in range(max(len(num), len(com)))]
+        out += _table("Cost of each part of one step on the box with its four examples, microseconds (the compiled parts run serially here; the step runs clusters, goals and the velocity update on both cores):",
+                      ["numpy reference part", "us", "compiled part", "us"], [f"| {a.setting if a else ''} | {us(a)} | {b.setting if b else ''} | {us(b)} |" for a, b in pairs])
+    dts = [r for r in sim if r.knob == "dt"]
+    if dts:
+        out += _table("Trajectory error against a run at dt = 1/3000 s (0.5 s of a drop with the bend example; `alpha` scaled with dt^2 so the material is the same):",
+                      ["dt", "steps/s", "x real time", "trajectory error (of the diagonal)", "weight error"],
+                      [f"| 1/{round(1 / r.dt)} | {_n(r.steps_per_second)} | {r.sim_seconds_per_second:.0f} | {100 * r.trajectory_error:.2f}% | {r.weight_error:.3f} |" for r in dts])
+    polar = [r for r in sim if r.knob == "polar" and r.difference_to_numpy is not None]
+    if polar:
+        out += [f"The compiled step's Newton polar decomposition differs from the numpy step's SVD by {polar[0].difference_to_numpy:.1e} (relative positions after 0.5 s).", ""]
+    return out
+
+
+def bench_markdown(rows) -> str:
+    """The README's tables (method comparison, real meshes, speed and accuracy) from benchmark rows."""
+    out = _methods(rows) + _real(rows) + _examples(rows) + _simulation(rows)
+    kern, cold = [r for r in rows if r.knob == "kernels"], [r for r in rows if r.knob == "compile"]
+    if kern:
+        first = f"; the first compile, with an empty cache, took {cold[0].seconds:.1f} s" if cold else ""
+        out += [f"Numba kernels: compiled on first use and cached on disk; loading them from the cache took {kern[0].seconds:.2f} s in this run{first}.", ""]
+    v = {r.variant: r for r in rows if r.section == "cache" and r.knob == "views"}
+    sw = {r.variant: r for r in rows if r.section == "cache" and r.knob == "sweep"}
+    if len(v) == 2 and len(sw) == 2:
+        out += [f"**Work a scene does not need:** five strokes in one run {v['together'].seconds:.2f} s against five runs {v['apart'].seconds:.2f} s; a four-point `simulation.alpha` sweep "
+                f"{sw['cold'].seconds:.2f} s without the example cache, {sw['cached'].seconds:.2f} s with it.", ""]
+    return "\n".join(out)
+
+
+def write_bench(rows, out: Path) -> list[Path]:
+    """``bench.json``, ``bench.csv`` (one column per field, stages flattened), ``bench.md`` and the plots."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plain = [r.as_dict() for r in rows]
+    (out / "bench.json").write_text(json.dumps(plain, indent=2, default=float))
+    (out / "bench.md").write_text(bench_markdown(rows) + "\n")
+    flat = [{**{k: v for k, v in d.items() if k != "stages"}, **{f"stage_{k}": v for k, v in d["stages"].items()}} for d in plain]
+    cols = list(dict.fromkeys(k for d in flat for k in d))
+    with open(out / "bench.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        w.writerows(flat)
+    return [out / "bench.csv", out / "bench.json", out / "bench.md"] + _plots(rows, out)
+
+
+def _plots(rows, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for section, title in (("examples", "example generation: time per stroke vs error"), ("simulation", "simulation: time per step vs trajectory error")):
+        pts = [r for r in rows if r.section == section and r.error is not None and r.seconds]
+        if not pts:
+            continue
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        xs = [r.seconds for r in pts]
+        ys = [max(r.error, 1e-16) for r in pts]
+        front = set(pareto(list(zip(xs, ys))))
+        for i, r in enumerate(pts):
+            ax.scatter(xs[i], ys[i], s=40, c="tab:red" if i in front else "tab:blue", zorder=3)
+            ax.annotate(r.setting, (xs[i], ys[i]), fontsize=6, xytext=(3, 3), textcoords="offset points")
+        order = sorted(front, key=lambda i: xs[i])
+        ax.plot([xs[i] for i in order], [ys[i] for i in order], "r--", lw=1, label="Pareto front")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("seconds (per stroke)" if section == "examples" else "seconds per step")
+        ax.set_ylabel("1 - IoU, residual or Hausdorff" if section == "examples" else "trajectory error (fraction of diagonal)")
+        ax.set_title(title)
+        ax.legend()
+        fig.tight_layout()
+        p = out / f"bench_{section}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    speed = [r for r in rows if r.section == "simulation" and r.knob in ("speed", "peer", "baseline")]
+    if speed:
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        colour = {"peer": "tab:gray", "numpy": "tab:orange", "loop": "tab:orange", "compiled": "tab:green"}
+        ax.barh(range(len(speed)), [r.steps_per_second for r in speed], color=[colour[r.variant] for r in speed])
+        ax.set_yticks(range(len(speed)), [r.setting for r in speed], fontsize=7)
+        ax.set_xscale("log")
+        ax.set_xlabel("steps per second")
+        ax.set_title("simulation speed: compiled (green), numpy (orange), Koyama's C++ (grey)")
+        fig.tight_layout()
+        p = out / "bench_speed.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    return written
