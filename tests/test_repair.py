@@ -5,7 +5,7 @@ import pytest
 from conftest import FRONT
 
 from sketchex import mesh
-from sketchex.example._repair_kernels import MAX_ROWS, barrier_lp, vertex_rows
+from sketchex.example._repair_kernels import MAX_ROWS, interior_point_lp, vertex_rows
 from sketchex.example.repair import Repair, solve_lp_reference, vertex_rows_reference
 
 STROKE = np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float)
@@ -52,15 +52,47 @@ def test_vertex_programs_match_their_reference(setup):
         np.testing.assert_allclose(b[:rows], br, rtol=1e-9, atol=1e-12)
         np.testing.assert_array_equal(soft[:rows], sr)
         assert worst == pytest.approx(wr)
-        # the barrier solver reaches HiGHS's optimum
+        # the interior-point solver reaches HiGHS's optimum
         y0 = np.zeros(k + 1)
         y0[k] = wr - 1e-3 * (1 + abs(wr))
-        y = barrier_lp(Ar, br, y0)
+        y = interior_point_lp(Ar, br, y0)
         yr = solve_lp_reference(Ar, br)
         assert (Ar @ y <= br + 1e-12).all()
         assert y[k] == pytest.approx(yr[k], rel=1e-6, abs=1e-7)
         checked += 1
     assert checked == 25
+
+
+def test_interior_point_lp_matches_highs_on_random_programs():
+    """Programs shaped like a vertex's: box rows on the move, rows ``t <= a.y + c`` for its
+    elements; the optimum is HiGHS's to m * 1e-9, every row strictly satisfied."""
+    rng = np.random.default_rng(7)
+    for trial in range(200):
+        k = int(rng.integers(2, 5))
+        n = int(rng.integers(4, 40))
+        soft = np.column_stack([-rng.normal(size=(n, k)), np.ones(n)])  # t - a.y <= c
+        box = np.zeros((2 * k, k + 1))
+        box[:k, :k], box[k:, :k] = np.eye(k), -np.eye(k)
+        A = np.vstack([soft, box])
+        b = np.concatenate([rng.normal(size=n), rng.uniform(0.1, 2.0, 2 * k)])
+        y0 = np.zeros(k + 1)
+        y0[k] = b[:n].min() - 1e-3 * (1 + abs(b[:n].min()))
+        y = interior_point_lp(A, b, y0)
+        yr = solve_lp_reference(A, b)
+        assert (A @ y < b).all(), trial
+        assert yr[k] - len(b) * 1e-9 <= y[k] <= yr[k] + 1e-12, trial
+
+
+def test_interior_point_lp_ends_inside_a_flat_optimal_face():
+    """``max t`` with ``t <= 1`` and a free move in a box: every point of the box is optimal;
+    the solver ends off its bounds (a vertex solution, HiGHS's, sits on two of them)."""
+    A = np.array([[0, 0, 1], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]], float)
+    b = np.array([1.0, 1.0, 3.0, 2.0, 0.5])
+    y = interior_point_lp(A, b, np.array([0.0, 0.0, 0.0]))
+    assert y[2] == pytest.approx(1.0, abs=1e-8)
+    assert (b[1:] - A[1:] @ y).min() > 0.25
+    yr = solve_lp_reference(A, b)
+    assert (b[1:] - A[1:] @ yr).min() < 1e-9  # the vertex solution this guards against
 
 
 @pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "reference"])

@@ -252,7 +252,7 @@ def vertex_rows_reference(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, 
 
 
 def solve_lp_reference(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``max y[-1] s.t. A y <= b`` by SciPy's HiGHS (the reference of ``barrier_lp``)."""
+    """``max y[-1] s.t. A y <= b`` by SciPy's HiGHS (the reference of ``interior_point_lp``)."""
     from scipy.optimize import linprog
 
     c = np.zeros(A.shape[1])
