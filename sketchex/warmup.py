@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-KERNEL_MODULES = ("sketchex.example._untangle_kernels", "sketchex.example._arap2d_kernels", "sketchex.example._repair_kernels",
+KERNEL_MODULES = ("sketchex.example._untangle_kernels", "sketchex.example._arap2d_kernels", "sketchex.example._repair_kernels", "sketchex.example._metrics_kernels",
                   "sketchex.sim._step_kernels", "sketchex._sparse_kernels")
 
 
@@ -21,6 +21,7 @@ def warm_up() -> float:
     """Compile or load every kernel; returns the seconds spent."""
     from .camera import Camera
     from .example.arap2d import Arap2D
+    from .example.metrics import silhouette_fidelity
     from .example.repair import Repair
     from .example.untangle import Untangler
     from .mesh import make_mesh
@@ -48,6 +49,8 @@ def warm_up() -> float:
     moved = P3.copy()
     moved[4] = P3[0]  # squeezes the second tet and its triangles
     Repair(m, cam, P3, d).run(cam.to_view(cam.unproject(moved, d)), moved, np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float), np.arange(5) == 0, 1.0)
+    # the silhouette's rasteriser
+    silhouette_fidelity(P3, m.F, np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float), samples=20)
     # both builds of the simulation step
     for parallel in (True, False):
         s = Simulator(V, T, [V * 1.1], Params(floor_height=-1.0))

@@ -37,3 +37,41 @@ def test_polygon_mask_area():
     S = np.array([[0, 0], [100, 0], [0, 100]], float)
     g = make_grid(S, samples=1000)
     assert polygon_mask(S, g).sum() * g.h**2 == pytest.approx(5000, rel=5e-3)
+
+
+def test_compiled_rasteriser_matches_its_reference():
+    """The compiled non-zero winding equals numpy's exactly (random triangles of both
+    orientations, some off the grid), and the compiled hole filling equals SciPy's."""
+    from scipy.ndimage import binary_fill_holes
+
+    from sketchex.example.metrics import fill_holes, nonzero_winding, triangles_mask
+
+    rng = np.random.default_rng(3)
+    P = rng.uniform(-50, 650, size=(300, 2))
+    F = rng.integers(0, 300, size=(400, 3))
+    g = make_grid(P[:200], samples=300)
+    A, B = P[F[:, 0]], P[F[:, 1]]
+    w = rng.choice([-1.0, 1.0], len(F))
+    W = nonzero_winding(A, B, w, g)
+    np.testing.assert_array_equal(W, nonzero_winding(A, B, w, g, compiled=False))
+    assert W.any() and not W.all()
+    M = triangles_mask(P, F[:40], g)
+    np.testing.assert_array_equal(M, triangles_mask(P, F[:40], g, compiled=False))
+    assert M.any() and not M.all()
+    holes = rng.uniform(size=(120, 90)) < 0.55  # many small enclosed regions, some at the border
+    filled = fill_holes(holes)
+    np.testing.assert_array_equal(filled, binary_fill_holes(holes))
+    assert filled.sum() > holes.sum()
+
+
+def test_silhouette_fidelity_compiled_and_reference_agree():
+    from sketchex import mesh
+    from conftest import FRONT
+
+    m = mesh.sphere(3)
+    P, _ = FRONT.project(m.V)
+    S = square(*P.min(0), float((P.max(0) - P.min(0)).max()))
+    a = silhouette_fidelity(P, m.F, S)
+    b = silhouette_fidelity(P, m.F, S, compiled=False)
+    assert a == b
+    assert 0.5 < a.iou < 0.9  # a disc in its bounding square: pi / 4

@@ -1,7 +1,8 @@
 """How an example is judged (METHOD.md section 7): silhouette IoU and Hausdorff distance.
 
 Shapes are rasterised on a fine sample grid by signed edge crossings (winding numbers), so
-the union of thousands of projected triangles costs a few array operations.
+the union of thousands of projected triangles is one pass over their edges. The compiled
+rasteriser (``_metrics_kernels``) is the default; the numpy one here is its reference.
 """
 
 from __future__ import annotations
@@ -36,9 +37,19 @@ def make_grid(points: np.ndarray, samples: int = 1200, margin: float = 0.05) -> 
     return Grid(float(lo[0]), float(lo[1]), h, nx, ny)
 
 
-def winding(A: np.ndarray, B: np.ndarray, weight: np.ndarray, g: Grid) -> np.ndarray:
-    """Sum over directed edges ``A -> B`` of ``weight`` times their winding contribution at
-    every grid sample (sample centres at ``x0 + (c + 1/2) h``); ``(ny, nx) float``."""
+def nonzero_winding(A: np.ndarray, B: np.ndarray, weight: np.ndarray, g: Grid, compiled: bool = True) -> np.ndarray:
+    """Grid samples (centres at ``x0 + (c + 1/2) h``) where the directed edges ``A -> B``, each
+    counted ``weight`` times, wind non-zero; ``(ny, nx) bool``."""
+    if compiled:
+        from . import _metrics_kernels
+
+        return _metrics_kernels.nonzero_winding((A[:, 0] - g.x0) / g.h - 0.5, (A[:, 1] - g.y0) / g.h - 0.5, (B[:, 0] - g.x0) / g.h - 0.5,
+                                        (B[:, 1] - g.y0) / g.h - 0.5, np.asarray(weight, float), g.nx, g.ny)
+    return nonzero_winding_reference(A, B, weight, g)
+
+
+def nonzero_winding_reference(A: np.ndarray, B: np.ndarray, weight: np.ndarray, g: Grid) -> np.ndarray:
+    """numpy twin of :func:`nonzero_winding`: every row crossing of every edge as arrays."""
     ya = (A[:, 1] - g.y0) / g.h - 0.5
     yb = (B[:, 1] - g.y0) / g.h - 0.5
     xa = (A[:, 0] - g.x0) / g.h - 0.5
@@ -58,24 +69,31 @@ def winding(A: np.ndarray, B: np.ndarray, weight: np.ndarray, g: Grid) -> np.nda
     c = np.clip(np.floor(x).astype(np.int64) + 1, 0, g.nx)
     sign = np.where(dy > 0, 1.0, -1.0) * weight[e]
     acc = np.bincount(r * (g.nx + 1) + c, weights=sign, minlength=g.ny * (g.nx + 1)).reshape(g.ny, g.nx + 1)
-    return np.cumsum(acc, axis=1)[:, : g.nx]
+    return np.abs(np.cumsum(acc, axis=1)[:, : g.nx]) > 0.5
 
 
-def polygon_mask(S: np.ndarray, g: Grid) -> np.ndarray:
+def polygon_mask(S: np.ndarray, g: Grid, compiled: bool = True) -> np.ndarray:
     """Samples inside the closed polygon ``S`` (non-zero winding)."""
-    w = winding(S, roll1(S, -1), np.ones(len(S)), g)
-    return np.abs(w) > 0.5
+    return nonzero_winding(S, roll1(S, -1), np.ones(len(S)), g, compiled)
 
 
-def triangles_mask(P: np.ndarray, F: np.ndarray, g: Grid) -> np.ndarray:
+def triangles_mask(P: np.ndarray, F: np.ndarray, g: Grid, compiled: bool = True) -> np.ndarray:
     """Samples covered by the union of the 2D triangles ``(P, F)``, whatever their orientation."""
     a, b, c = P[F[:, 0]], P[F[:, 1]], P[F[:, 2]]
     area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
     s = np.sign(area)
     A = np.concatenate([a, b, c])
     B = np.concatenate([b, c, a])
-    w = winding(A, B, np.tile(s, 3), g)
-    return np.abs(w) > 0.5
+    return nonzero_winding(A, B, np.tile(s, 3), g, compiled)
+
+
+def fill_holes(M: np.ndarray, compiled: bool = True) -> np.ndarray:
+    """``M`` with its holes (False regions not 4-connected to the border) filled."""
+    if compiled:
+        from . import _metrics_kernels
+
+        return _metrics_kernels.fill_holes(M)
+    return binary_fill_holes(M)
 
 
 def _boundary_samples(M: np.ndarray, g: Grid) -> np.ndarray:
@@ -102,16 +120,17 @@ class Silhouette:
     hausdorff_rel: float
 
 
-def silhouette_fidelity(P: np.ndarray, F: np.ndarray, S: np.ndarray, samples: int = 1200) -> Silhouette:
+def silhouette_fidelity(P: np.ndarray, F: np.ndarray, S: np.ndarray, samples: int = 1200, compiled: bool = True) -> Silhouette:
     """Compare the union of projected triangles ``(P, F)`` with the stroke polygon ``S``.
 
     The stroke is an outline, so holes of the silhouette (a torus seen from above) are
-    filled before comparing: only the outer outline is judged.
+    filled before comparing: only the outer outline is judged. ``compiled=False`` rasterises
+    with numpy and SciPy (the reference).
     """
-    used = P[np.unique(F)]
+    used = P[F.ravel()]
     g = make_grid(np.concatenate([used, S]), samples=samples)
-    Ms = binary_fill_holes(triangles_mask(P, F, g))
-    Mk = polygon_mask(S, g)
+    Ms = fill_holes(triangles_mask(P, F, g, compiled), compiled)
+    Mk = polygon_mask(S, g, compiled)
     union = np.sum(Ms | Mk)
     iou = float(np.sum(Ms & Mk) / union) if union else 0.0
     B = _boundary_samples(Ms, g)
@@ -157,7 +176,7 @@ def example_figures(mesh, vp, U: np.ndarray, X: np.ndarray, S: np.ndarray | None
     sv = mesh.surface_vertices
     out.update(iou=fid.iou, hausdorff_px=fid.hausdorff, hausdorff_rel=fid.hausdorff_rel,
                depth_error_rel=float(np.max(np.abs(dn[sv] - vp.depth[sv]) / np.abs(vp.depth[sv]))),
-               outside_stroke_rel=outside_polygon(Pn[np.unique(mesh.T)], S) / float(np.linalg.norm(S.max(0) - S.min(0))))
+               outside_stroke_rel=outside_polygon(Pn[np.concatenate([mesh.surface_vertices, mesh.interior_vertices])], S) / float(np.linalg.norm(S.max(0) - S.min(0))))
     return out
 
 

@@ -1,0 +1,66 @@
+"""Compiled twin of the rasteriser in :mod:`sketchex.example.metrics` (numba).
+
+``nonzero_winding`` accumulates the same signed row crossings as
+``metrics.nonzero_winding_reference`` (one loop over the edges instead of arrays of every
+crossing) and ``fill_holes`` is
+``scipy.ndimage.binary_fill_holes`` with its default 4-connected background, by a flood fill
+from the grid's border. Each is tested against its twin.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True)
+def nonzero_winding(xa, ya, xb, yb, weight, nx, ny):
+    """Samples ``(ny, nx)`` where the edges ``(xa, ya) -> (xb, yb)``, given in cell units
+    (sample ``(r, c)`` at ``(c, r)``) and each counted ``weight`` times, wind non-zero."""
+    acc = np.zeros((ny, nx + 1))
+    for e in range(len(xa)):
+        # interpolate from the lower end, as the reference does (shared edges cross a row at
+        # bit-identical x whichever way they are directed)
+        if ya[e] <= yb[e]:
+            x0, y0, x1, y1 = xa[e], ya[e], xb[e], yb[e]
+        else:
+            x0, y0, x1, y1 = xb[e], yb[e], xa[e], ya[e]
+        lo = min(max(np.ceil(y0), 0.0), ny)
+        hi = min(max(np.ceil(y1), 0.0), ny)
+        sign = (1.0 if yb[e] - ya[e] > 0 else -1.0) * weight[e]
+        for r in range(int(lo), int(hi)):
+            x = x0 + (r - y0) * (x1 - x0) / (y1 - y0)
+            c = min(max(int(np.floor(x)) + 1, 0), nx)
+            acc[r, c] += sign
+    out = np.empty((ny, nx), np.bool_)
+    for r in range(ny):
+        s = 0.0
+        for c in range(nx):
+            s += acc[r, c]
+            out[r, c] = abs(s) > 0.5
+    return out
+
+
+@nb.njit(cache=True)
+def fill_holes(M):
+    """``M`` with every region of False cells not 4-connected to the border set True."""
+    ny, nx = M.shape
+    outside = np.zeros((ny, nx), np.bool_)
+    stack = np.empty(ny * nx, np.int64)
+    top = 0
+    for r in range(ny):
+        for c in range(nx):
+            if (r == 0 or c == 0 or r == ny - 1 or c == nx - 1) and not M[r, c] and not outside[r, c]:
+                outside[r, c] = True
+                stack[top] = r * nx + c
+                top += 1
+    while top > 0:
+        top -= 1
+        r, c = divmod(stack[top], nx)
+        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            rr, cc = r + dr, c + dc
+            if 0 <= rr < ny and 0 <= cc < nx and not M[rr, cc] and not outside[rr, cc]:
+                outside[rr, cc] = True
+                stack[top] = rr * nx + cc
+                top += 1
+    return ~outside
