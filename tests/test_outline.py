@@ -26,7 +26,7 @@ def on_projected_edges(Q, P, F, tol=1e-7):
     E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), 1), axis=0)
     A, B = P[E[:, 0]], P[E[:, 1]]
     d = B - A
-    t = np.clip(np.einsum("kej,ej->ke", Q[:, None] - A[None], d) / np.einsum("ij,ij->i", d, d), 0, 1)
+    t = np.clip(np.einsum("kej,ej->ke", Q[:, None] - A[None], d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0, 1)  # edges seen end-on are points
     return np.linalg.norm(A[None] + t[..., None] * d[None] - Q[:, None], axis=2).min(1)
 
 
@@ -78,3 +78,40 @@ def test_no_area_on_screen_is_refused():
     m = mesh.sphere(1)
     with pytest.raises(ValueError, match="no area"):
         visible_outline(np.zeros((m.n, 2)), m.F)
+
+
+def filled_union(P, F):
+    """The union of every front-facing triangle, each piece's holes filled (the definition)."""
+    import shapely
+
+    tri = P[F[front_facing(P, F)]]
+    u = shapely.union_all(shapely.polygons(np.concatenate([tri, tri[:, :1]], 1)))
+    return shapely.union_all([shapely.Polygon(g.exterior) for g in getattr(u, "geoms", [u])])
+
+
+def self_occluding_views():
+    from sketchex.tools.bench import REAL_MESHES, REAL_VIEWS
+
+    from conftest import SHARED
+
+    meshes = [("creature", lambda: mesh.creature(16))]
+    meshes += [(name, lambda rel=rel: mesh.load_mesh(SHARED / rel)) for name, rel in REAL_MESHES.items() if (SHARED / rel).exists()]
+    return [pytest.param(load, cam, id=f"{name}-{view}") for name, load in meshes for view, cam in REAL_VIEWS.items()]
+
+
+@pytest.mark.parametrize("load, cam", self_occluding_views())
+def test_the_rim_gives_the_outline_of_the_whole_union(load, cam):
+    """Only the rim of the front-facing triangles is united; the outline is still the
+    outline of the union of all of them: the same pieces and, for one piece, the same area."""
+    import shapely
+
+    m = load()
+    P, _ = cam.project(m.V)
+    ol = visible_outline(P, m.F)
+    ref = filled_union(P, m.F)
+    assert ol.pieces == len(getattr(ref, "geoms", [ref]))
+    if ol.pieces == 1:
+        np.testing.assert_allclose(polygon_area(ol.points), ref.area, rtol=1e-9)
+        assert shapely.symmetric_difference(shapely.Polygon(ol.points), ref).area <= 1e-9 * ref.area
+    sample = ol.points[:: max(1, len(ol.points) // 100)]
+    assert on_projected_edges(sample, P, m.F).max() < 1e-6 * np.linalg.norm(P.max(0) - P.min(0))

@@ -74,11 +74,30 @@ def _bridge(a, b, width: float):
     return shapely.Polygon([p - n, q - n, q + n, p + n])
 
 
+def rim(F: np.ndarray) -> np.ndarray:
+    """``(f,) bool``: the triangles of ``F`` with a vertex on its boundary (an edge of one
+    triangle only).
+
+    For the front-facing triangles of a closed surface the filled union of these is the
+    filled union of all: the outer boundary of the union is made of boundary edges (an edge
+    with a front-facing triangle on both sides has covered points on both sides), and every
+    other covered point is enclosed by them (a front-facing patch maps locally one-to-one, so
+    the boundary of its image is in the image of its boundary edges). Taking the triangles
+    around the boundary's vertices, not only those on its edges, keeps the rim edge-connected.
+    """
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    _, inv, count = np.unique(e[:, 0] * (int(F.max()) + 1) + e[:, 1], return_inverse=True, return_counts=True)
+    on = np.zeros(int(F.max()) + 1, bool)
+    on[e[count[inv] == 1].ravel()] = True
+    return on[F].any(axis=1)
+
+
 def visible_outline(P: np.ndarray, F: np.ndarray) -> Outline:
     """The outline of the union of the projected triangles ``F (f, 3)`` over ``P (n, 2)``.
 
     For a closed surface every covered point is covered by a front-facing triangle, so the
-    union of those is the union of all. Holes are filled; pieces that do not touch are
+    union of those is the union of all. Holes are filled, so only the rim of the front-facing
+    triangles is united (:func:`rim`; 3-8x fewer triangles); pieces that do not touch are
     bridged (see module docstring).
     """
     import shapely
@@ -88,12 +107,20 @@ def visible_outline(P: np.ndarray, F: np.ndarray) -> Outline:
     tris = F[front_facing(P, F)]
     if len(tris) == 0:
         raise ValueError("the projected surface covers no area from this camera")
-    corners = P[tris]
+    corners = P[tris[rim(tris)]]
     union = shapely.union_all(shapely.polygons(np.concatenate([corners, corners[:, :1]], axis=1)))
     parts = [g for g in getattr(union, "geoms", [union]) if g.geom_type == "Polygon" and g.area > 0]
     if not parts:
         raise ValueError("the projected surface covers no area from this camera")
-    parts = sorted((shapely.Polygon(g.exterior) for g in parts), key=lambda g: -g.area)
+    filled = np.array([shapely.Polygon(g.exterior) for g in parts], dtype=object)
+    filled = filled[np.argsort(-shapely.area(filled), kind="stable")]
+    alive = np.ones(len(filled), bool)
+    parts = []  # the rim of a contour loop inside the outline is a piece of its own: dropped
+    for i, g in enumerate(filled):
+        if alive[i]:
+            parts.append(g)
+            shapely.prepare(g)
+            alive[i + 1 :] &= ~shapely.covers(g, filled[i + 1 :])
     merged = parts[0]
     bridges = []
     if len(parts) > 1:
