@@ -29,8 +29,9 @@ NEAR_REL = 1e-6
 # fraction of where the alignment puts it.
 CORNER_ATTRACTION = 0.08
 
-# Improved method: the repair may move outline vertices inward from the stroke by at most
-# this fraction of the stroke's bounding-box diagonal (the silhouette stays within it).
+# Improved method: the repair may move outline vertices by at most this fraction of the
+# stroke's bounding-box diagonal, and no surface vertex beyond the stroke by more (the
+# silhouette stays within it).
 OUTLINE_REACH_REL = 0.0025
 
 # Improved method: another fit round (the example's own outline re-traced) runs while the
@@ -56,3 +57,7 @@ REPAIR_SWEEPS = 60
 REPAIR_PATIENCE = 3
 REPAIR_STALL_SWEEPS = 6
 REPAIR_CLUSTER_ROUNDS = 6
+# A screen vertex's move gets a row for each stroke segment within twice its radius (the
+# nearest REPAIR_STROKE_ROWS), closing at most REPAIR_STROKE_GAP_KEPT of its gap to each.
+REPAIR_STROKE_ROWS = 32
+REPAIR_STROKE_GAP_KEPT = 0.99

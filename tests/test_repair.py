@@ -137,3 +137,57 @@ def test_nothing_to_repair_moves_nothing(setup):
     r = rp.run(Xv, P, STROKE, np.zeros(m.n, bool))
     assert r.moves == 0 and r.sweeps == 0
     np.testing.assert_array_equal(r.Xv, Xv)
+
+
+def comb(teeth=4, width=100.0, height=80.0, slit=3.0, base=20.0):
+    """A comb: a bar ``base`` high with ``teeth`` teeth up to ``height``, slits ``slit``
+    pixels wide between them (reflex corners, narrow gaps); positive shoelace area."""
+    step = (width + slit) / teeth
+    top = []
+    for i in range(teeth):
+        x0, x1 = i * step, i * step + step - slit
+        top += [[x0, base], [x0, height], [x1, height], [x1, base]]
+    top[0], top[-1] = [0.0, height], [width, height]  # the outer teeth rise from the bar's ends
+    top = [top[0]] + top[2:-2] + [top[-1]]
+    return np.array([[0.0, 0.0], [width, 0.0]] + top[::-1], float)
+
+
+@pytest.mark.parametrize("kind", [1, 3])
+def test_stroke_rows_keep_every_allowed_move_inside_the_stroke(kind):
+    """Whatever move a vertex's stroke rows allow (within its box) keeps it inside the stroke:
+    next to reflex corners and across narrow slits too. The compiled rows equal the reference."""
+    import shapely
+
+    from sketchex.example._repair_kernels import stroke_rows
+    from sketchex.example.repair import stroke_rows_reference
+
+    S = np.ascontiguousarray(comb())
+    poly = shapely.Polygon(S)
+    rng = np.random.default_rng(11)
+    constrained, rejected = 0, 0
+    for trial in range(300):
+        h = float(rng.uniform(1.0, 8.0))
+        if kind == 3:  # on the stroke
+            j = rng.integers(len(S))
+            x0 = S[j] + rng.uniform(0, 1) * (np.roll(S, -1, axis=0)[j] - S[j])
+        else:  # inside, near the boundary
+            x0 = np.array(shapely.get_coordinates(poly.exterior.interpolate(rng.uniform(0, poly.exterior.length))))[0]
+            x0 = x0 + rng.normal(scale=h, size=2)
+            if not poly.contains(shapely.Point(x0)):
+                continue
+        A = np.zeros((64, 3))
+        b = np.zeros(64)
+        soft = np.zeros(64, bool)
+        m = stroke_rows(x0, kind, h, S, A, b, soft, 0, 0, 3)
+        ref = stroke_rows_reference(x0, kind, h, S)
+        assert m == len(ref)
+        for i, (n, r) in enumerate(ref):
+            np.testing.assert_allclose(A[i, :2], n, atol=1e-12)
+            assert b[i] == pytest.approx(r, rel=1e-12, abs=1e-15)
+        constrained += m > 0
+        d = rng.uniform(-h, h, size=(400, 2))
+        ok = (d @ A[:m, :2].T <= b[:m]).all(axis=1)
+        rejected += int((~ok).sum())
+        moved = x0 + d[ok]
+        assert shapely.covers(poly.buffer(1e-9 * h), shapely.points(moved)).all(), trial
+    assert constrained > 100 and rejected > 1000  # the test exercises the rows

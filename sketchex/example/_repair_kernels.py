@@ -17,8 +17,11 @@ import numpy as np
 from ..tolerances import REPAIR_CLUSTER_ROUNDS as CLUSTER_ROUNDS
 from ..tolerances import REPAIR_PATIENCE as PATIENCE
 from ..tolerances import REPAIR_STALL_SWEEPS as STALL_SWEEPS
+from ..tolerances import REPAIR_STROKE_GAP_KEPT as STROKE_GAP_KEPT
+from ..tolerances import REPAIR_STROKE_ROWS as STROKE_ROWS
 
 MAX_ROWS = 512  # rows of one vertex's program (its tets, triangles, stroke and box rows)
+
 
 
 @nb.njit(cache=True, inline="always")
@@ -201,6 +204,73 @@ def _position(v, kind, U, Xv, d, x):
 
 
 @nb.njit(cache=True)
+def stroke_rows(x0, kv, h, S, A, b, soft, m, col, width):
+    """Rows keeping the screen vertex at ``x0`` inside the stroke ``S`` (positive shoelace
+    area) through a move of at most ``h`` per coordinate, written from row ``m`` with the
+    move's two unknowns at columns ``col, col + 1`` of ``width`` columns; returns the next row.
+
+    Every stroke segment within ``2 h`` gets a row (the nearest ``STROKE_ROWS`` if more), a
+    line the vertex may not cross that separates it from the whole segment: the segment's own
+    line where the vertex is on its inner side (so a straight run of the stroke is one line,
+    however finely sampled), else (beyond it, by a reflex corner) the line through the
+    segment's nearest point perpendicular to the gap. So no move crosses the stroke, at a
+    corner or across a narrow slit as anywhere. A move closes at most ``STROKE_GAP_KEPT`` of
+    a gap; a vertex on a segment (an outline vertex, kind 3) may move inward. A surface vertex
+    already outside the stroke gets no row.
+    """
+    ns = S.shape[0]
+    inside = False
+    for j in range(ns):  # crossing number
+        ay, by = S[j, 1], S[(j + 1) % ns, 1]
+        if (ay > x0[1]) != (by > x0[1]):
+            if x0[0] < S[j, 0] + (x0[1] - ay) * (S[(j + 1) % ns, 0] - S[j, 0]) / (by - ay):
+                inside = not inside
+    dist2 = np.empty(ns)
+    near = np.empty((ns, 2))
+    cand = np.empty(ns, np.int64)
+    nc = 0
+    for j in range(ns):
+        ax, ay = S[j, 0], S[j, 1]
+        dx, dy = S[(j + 1) % ns, 0] - ax, S[(j + 1) % ns, 1] - ay
+        ll = dx * dx + dy * dy
+        t = ((x0[0] - ax) * dx + (x0[1] - ay) * dy) / ll if ll > 0 else 0.0
+        t = min(1.0, max(0.0, t))
+        near[j, 0], near[j, 1] = ax + t * dx, ay + t * dy
+        ex, ey = near[j, 0] - x0[0], near[j, 1] - x0[1]
+        dist2[j] = ex * ex + ey * ey
+        if dist2[j] < 4 * h * h and ll > 0:
+            cand[nc] = j
+            nc += 1
+    cand = cand[:nc]
+    if nc > STROKE_ROWS:
+        cand = np.sort(cand[np.argsort(dist2[cand], kind="mergesort")[:STROKE_ROWS]])
+    touch = 1e-9 * h
+    for j in cand:
+        if not (kv == 3 or inside or dist2[j] <= touch * touch):
+            continue
+        ax, ay = S[j, 0], S[j, 1]
+        nx, ny = S[(j + 1) % ns, 1] - ay, -(S[(j + 1) % ns, 0] - ax)
+        ln = np.sqrt(nx * nx + ny * ny)
+        nx, ny = nx / ln, ny / ln  # the segment's outward normal
+        gap = -(nx * (x0[0] - ax) + ny * (x0[1] - ay))  # to its line, positive on the inner side
+        if dist2[j] <= touch * touch:
+            rhs = max(gap, touch)  # on it: may move inward (round-off outward)
+        elif gap > 0:
+            rhs = STROKE_GAP_KEPT * gap
+        else:  # beyond its line (by a reflex corner): the line through its nearest point
+            dd = np.sqrt(dist2[j])
+            nx, ny = (near[j, 0] - x0[0]) / dd, (near[j, 1] - x0[1]) / dd
+            rhs = STROKE_GAP_KEPT * dd
+        for l in range(width):
+            A[m, l] = 0.0
+        A[m, col], A[m, col + 1] = nx, ny
+        b[m] = rhs
+        soft[m] = False
+        m += 1
+    return m
+
+
+@nb.njit(cache=True)
 def vertex_rows(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, A, b, soft):
     """The rows of vertex ``v``'s program ``A [d, t] <= b`` over its move ``d`` and the
     quality bound ``t``; returns (rows, unknowns in d, worst element measure).
@@ -210,7 +280,7 @@ def vertex_rows(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr
     oriented surface triangle (signed screen area over rest area); both are affine in ``d``.
     Hard rows: at most ``radius`` per coordinate from where it is and ``4 radius`` from
     ``home`` (outline vertices, kind 3: ``radius`` from ``home``, their place on the stroke);
-    surface and outline vertices stay on the inner side of their nearest stroke segment.
+    surface and outline vertices stay inside the stroke (:func:`stroke_rows`).
     """
     kv = kind[v]
     k = 3 if kv == 2 else 2
@@ -239,7 +309,7 @@ def vertex_rows(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr
         soft[m] = True
         worst = min(worst, b[m])
         m += 1
-        if m >= A.shape[0] - 2 * k - 2:
+        if m >= A.shape[0] - 2 * k - STROKE_ROWS:
             break
     if screen:
         for p in range(vf_ptr[v], vf_ptr[v + 1]):
@@ -259,33 +329,10 @@ def vertex_rows(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr
             soft[m] = True
             worst = min(worst, b[m])
             m += 1
-            if m >= A.shape[0] - 2 * k - 2:
+            if m >= A.shape[0] - 2 * k - STROKE_ROWS:
                 break
     if screen and S.shape[0] >= 3:
-        # stay on the inner side of the nearest stroke segment (S has positive shoelace
-        # area: inside is where dx (y - ay) - dy (x - ax) > 0)
-        best, bj, bt = 1e300, -1, 0.0
-        ns = S.shape[0]
-        for j in range(ns):
-            ax, ay = S[j, 0], S[j, 1]
-            dx, dy = S[(j + 1) % ns, 0] - ax, S[(j + 1) % ns, 1] - ay
-            ll = dx * dx + dy * dy
-            t = ((x0[0] - ax) * dx + (x0[1] - ay) * dy) / ll if ll > 0 else 0.0
-            t = min(1.0, max(0.0, t))
-            ex, ey = ax + t * dx - x0[0], ay + t * dy - x0[1]
-            if ex * ex + ey * ey < best:
-                best, bj, bt = ex * ex + ey * ey, j, t
-        if 0.0 < bt < 1.0 and best < 4 * h * h:
-            ax, ay = S[bj, 0], S[bj, 1]
-            nx, ny = S[(bj + 1) % ns, 1] - ay, -(S[(bj + 1) % ns, 0] - ax)
-            slack = -(nx * (x0[0] - ax) + ny * (x0[1] - ay))
-            if kv == 3:  # on the stroke: may move inward (round-off outward)
-                slack = max(slack, 1e-9 * h * np.sqrt(nx * nx + ny * ny))
-            if slack > 0:
-                A[m, 0], A[m, 1], A[m, 2] = nx, ny, 0.0
-                b[m] = slack
-                soft[m] = False
-                m += 1
+        m = stroke_rows(x0, kv, h, S, A, b, soft, m, 0, k + 1)
     for j in range(k):
         for l in range(k + 1):
             A[m, l] = 0.0
@@ -430,7 +477,7 @@ def cluster_step(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_p
     for i in range(nf):
         mark_f[ef[i]] = False
     ne = nt + nf
-    if ne + 2 * nv + c > A.shape[0]:
+    if ne + 2 * nv + c * STROKE_ROWS > A.shape[0]:
         return False
     worst, bad0 = 1e300, 0
     x0 = np.empty(3)
@@ -490,30 +537,7 @@ def cluster_step(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_p
             soft[m + 1] = False
             m += 2
         if kind[v] != 2 and S.shape[0] >= 3:  # inside the stroke, as in vertex_rows
-            best, bj, bt = 1e300, -1, 0.0
-            ns = S.shape[0]
-            for j in range(ns):
-                ax, ay = S[j, 0], S[j, 1]
-                dx, dy = S[(j + 1) % ns, 0] - ax, S[(j + 1) % ns, 1] - ay
-                ll = dx * dx + dy * dy
-                t = ((x0[0] - ax) * dx + (x0[1] - ay) * dy) / ll if ll > 0 else 0.0
-                t = min(1.0, max(0.0, t))
-                ex, ey = ax + t * dx - x0[0], ay + t * dy - x0[1]
-                if ex * ex + ey * ey < best:
-                    best, bj, bt = ex * ex + ey * ey, j, t
-            if 0.0 < bt < 1.0 and best < 4 * radius[v] ** 2:
-                ax, ay = S[bj, 0], S[bj, 1]
-                nx, ny = S[(bj + 1) % ns, 1] - ay, -(S[(bj + 1) % ns, 0] - ax)
-                slack = -(nx * (x0[0] - ax) + ny * (x0[1] - ay))
-                if kind[v] == 3:
-                    slack = max(slack, 1e-9 * radius[v] * np.sqrt(nx * nx + ny * ny))
-                if slack > 0:
-                    for l in range(nv + 1):
-                        A[m, l] = 0.0
-                    A[m, col[a]], A[m, col[a] + 1] = nx, ny
-                    b[m] = slack
-                    soft[m] = False
-                    m += 1
+            m = stroke_rows(x0, kind[v], radius[v], S, A, b, soft, m, col[a], nv + 1)
     if worst > margin:
         return False
     y0 = np.zeros(nv + 1)

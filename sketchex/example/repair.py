@@ -11,7 +11,7 @@ it, to the point that maximises the smallest relative measure of its elements
 
 a linear program in 3 or 4 unknowns because a tet's volume and a triangle's area are
 affine in one vertex's position. Surface vertices move in the screen at their own depth
-(the depth is kept) and stay on the inner side of the stroke; interior vertices move in 3D.
+(the depth is kept) and never cross the stroke; interior vertices move in 3D.
 Outline vertices do not move. A move is kept only if it leaves fewer bad elements around
 the vertex, so repairs never spread.
 
@@ -39,11 +39,29 @@ from ..tolerances import (
     REPAIR_PATIENCE,
     REPAIR_RADIUS,
     REPAIR_STALL_SWEEPS,
+    REPAIR_STROKE_GAP_KEPT,
+    REPAIR_STROKE_ROWS,
     REPAIR_SWEEPS,
     REPAIR_TARGET,
 )
 from .contour import signed_areas_2d
 from .stroke import polygon_area
+
+UNTANGLE_RINGS = (1, 2, 4)  # tet rings around what is left, untangled in turn (the wider while some is turned over)
+
+
+def grown(S: np.ndarray, by: float) -> np.ndarray:
+    """The stroke polygon ``S`` grown by ``by`` pixels (every point within ``by`` of it; round
+    joins), with positive shoelace area: the region surface vertices may not leave."""
+    if by > 0:
+        import shapely
+
+        g = shapely.Polygon(S).buffer(by)
+        g = max(getattr(g, "geoms", [g]), key=lambda q: q.area)
+        S = np.asarray(g.exterior.coords, float)[:-1]
+    if polygon_area(S) < 0:
+        S = S[::-1]
+    return np.ascontiguousarray(S, float)
 
 
 @dataclass(frozen=True)
@@ -128,15 +146,13 @@ class Repair:
         """Repair the elements of ``Xv (n, 3)`` (view positions) and ``U (n, 2)`` (screen
         positions of the same shape) below ``margin``; the boxes are around these positions.
 
-        ``outline (n,) bool``: vertices on the outline, on the stroke; they stay on it or move
-        inward by at most ``outline_reach`` pixels (0: they do not move).
+        ``outline (n,) bool``: vertices on the outline, on the stroke; they move at most
+        ``outline_reach`` pixels (0: they do not move). No surface vertex inside the stroke
+        leaves it by more than ``outline_reach`` (the stroke grown by that much bounds them).
         """
         Xv = np.ascontiguousarray(Xv, float).copy()
         U = np.ascontiguousarray(U, float).copy()
-        S = np.asarray(stroke, float)
-        if polygon_area(S) < 0:
-            S = S[::-1]
-        S = np.ascontiguousarray(S)
+        S = grown(np.asarray(stroke, float), outline_reach)
         kind = self.kind.copy()
         on = np.asarray(outline, bool) & (kind != 0)
         kind[on] = 3 if outline_reach > 0 else 0
@@ -149,10 +165,13 @@ class Repair:
         sweep = _compiled_sweeps if compiled else repair_sweeps_reference
         sweeps, moves = sweep(*args)
         at, af = self.bad(Xv, U, margin)
-        if (at.any() or af.any()) and compiled:
+        for rings in UNTANGLE_RINGS:
+            if not compiled or not (at.any() or af.any()) or (rings > UNTANGLE_RINGS[0] and not self.inverted(Xv, U)):
+                break  # wider neighbourhoods only for what is still turned over
             # what single and joint moves leave: Garanzha's untangling of its neighbourhood
-            # (outline vertices held), then the sweeps again from there
-            Xv, U = self._untangle(Xv, U, kind, at, af)
+            # (outline vertices held), then the sweeps again from there; a wider
+            # neighbourhood while elements are left
+            Xv, U = self._untangle(Xv, U, kind, at, af, rings)
             queue = np.unique(np.concatenate([self.T[at].ravel(), self.F[af].ravel()])).astype(np.int64)
             queue = queue[kind[queue] != 0]
             s2, m2 = sweep(Xv, U, *args[2:16], queue, *args[17:])
@@ -160,8 +179,13 @@ class Repair:
             at, af = self.bad(Xv, U, margin)
         return RepairResult(Xv, U, int(bt.sum()), int(bf.sum()), int(at.sum()), int(af.sum()), int(sweeps), int(moves))
 
-    def _untangle(self, Xv, U, kind, bad_tets, bad_tris):
-        """Garanzha et al.'s untangling of the bad elements' neighbourhood (one tet ring)."""
+    def inverted(self, Xv: np.ndarray, U: np.ndarray) -> bool:
+        """Whether a tet or an oriented surface triangle is turned over (or flat)."""
+        tets, tris = self.bad(Xv, U, 0.0)
+        return bool(tets.any() or tris.any())
+
+    def _untangle(self, Xv, U, kind, bad_tets, bad_tris, rings: int = 1):
+        """Garanzha et al.'s untangling of the bad elements' neighbourhood (``rings`` tet rings)."""
         from .untangle import Untangler, untangle_with_screen
 
         if self._untanglers is None:
@@ -171,7 +195,8 @@ class Repair:
         free = np.zeros(n, bool)
         free[self.T[bad_tets].ravel()] = True
         free[self.F[bad_tris].ravel()] = True
-        free |= (tets.incT @ ((tets.inc @ free.astype(float)) > 0).astype(float)) > 0
+        for _ in range(rings):
+            free |= (tets.incT @ ((tets.inc @ free.astype(float)) > 0).astype(float)) > 0
         dof = np.zeros((n, 3), bool)
         dof[free & (kind == 2)] = True
         dof[free & (kind == 1), :2] = True
@@ -204,6 +229,39 @@ def _placed(v, kind, U, Xv, off, scale, x) -> tuple[np.ndarray, np.ndarray]:
     return U, Xv
 
 
+def stroke_rows_reference(x0: np.ndarray, kv: int, h: float, S: np.ndarray) -> list[tuple[np.ndarray, float]]:
+    """The rows ``(normal, rhs)`` keeping a screen vertex inside the stroke (see
+    ``_repair_kernels.stroke_rows``)."""
+    A_, D = S, np.roll(S, -1, axis=0) - S
+    L = np.einsum("ij,ij->i", D, D)
+    t = np.clip(np.einsum("ij,ij->i", x0 - A_, D) / np.maximum(L, 1e-300), 0, 1)
+    near = A_ + t[:, None] * D
+    dist2 = np.sum((near - x0) ** 2, axis=1)
+    cand = np.flatnonzero((dist2 < 4 * h * h) & (L > 0))
+    if len(cand) > REPAIR_STROKE_ROWS:
+        cand = np.sort(cand[np.argsort(dist2[cand], kind="mergesort")[:REPAIR_STROKE_ROWS]])
+    B = np.roll(S, -1, axis=0)
+    span = (S[:, 1] > x0[1]) != (B[:, 1] > x0[1])  # crossing number, as the kernel counts
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xc = S[:, 0] + (x0[1] - S[:, 1]) * (B[:, 0] - S[:, 0]) / (B[:, 1] - S[:, 1])
+    inside = bool(np.sum(span & (x0[0] < xc)) % 2)
+    touch = 1e-9 * h
+    out = []
+    for j in cand:
+        if not (kv == 3 or inside or dist2[j] <= touch * touch):
+            continue
+        n = np.array([D[j, 1], -D[j, 0]]) / np.sqrt(L[j])
+        gap = -float(n @ (x0 - A_[j]))
+        if dist2[j] <= touch * touch:
+            out.append((n, max(gap, touch)))
+        elif gap > 0:
+            out.append((n, REPAIR_STROKE_GAP_KEPT * gap))
+        else:
+            dd = np.sqrt(dist2[j])
+            out.append(((near[j] - x0) / dd, REPAIR_STROKE_GAP_KEPT * dd))
+    return out
+
+
 def vertex_rows_reference(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S):
     """The program of vertex ``v`` (see ``_repair_kernels.vertex_rows``): ``A, b, soft, k, worst``."""
     kv = int(kind[v])
@@ -226,19 +284,10 @@ def vertex_rows_reference(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, 
     soft = [True] * len(q0)
     x0 = _moved(v, kv, U, Xv, np.zeros(k))
     if kv != 2 and len(S) >= 3:
-        A_, D = S, np.roll(S, -1, axis=0) - S
-        t = np.clip(np.einsum("ij,ij->i", x0 - A_, D) / np.maximum(np.einsum("ij,ij->i", D, D), 1e-300), 0, 1)
-        dist = np.linalg.norm(A_ + t[:, None] * D - x0, axis=1)
-        j = int(np.argmin(dist))
-        if 0 < t[j] < 1 and dist[j] ** 2 < 4 * h * h:
-            nrm = np.array([D[j, 1], -D[j, 0]])
-            slack = -float(nrm @ (x0 - A_[j]))
-            if kv == 3:
-                slack = max(slack, 1e-9 * h * float(np.linalg.norm(nrm)))
-            if slack > 0:
-                rows.append(np.concatenate([nrm, [0.0]]))
-                rhs.append(slack)
-                soft.append(False)
+        for nrm, r in stroke_rows_reference(x0, kv, h, S):
+            rows.append(np.concatenate([nrm, [0.0]]))
+            rhs.append(r)
+            soft.append(False)
     worst = float(q0.min()) if len(q0) else np.inf
     for j in range(k):
         e = np.zeros(k + 1)
@@ -346,21 +395,12 @@ def cluster_rows_reference(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F
             rhs += [max(min(h, home[v, j] + reach - x0[j]), 1e-12 * h), max(min(h, x0[j] - home[v, j] + reach), 1e-12 * h)]
             soft += [False, False]
         if kind[v] != 2 and len(S) >= 3:
-            A_, D = S, np.roll(S, -1, axis=0) - S
-            t = np.clip(np.einsum("ij,ij->i", x0 - A_, D) / np.maximum(np.einsum("ij,ij->i", D, D), 1e-300), 0, 1)
-            dist = np.linalg.norm(A_ + t[:, None] * D - x0, axis=1)
-            j = int(np.argmin(dist))
-            if 0 < t[j] < 1 and dist[j] ** 2 < 4 * radius[v] ** 2:
-                nrm = np.array([D[j, 1], -D[j, 0]])
-                slack = -float(nrm @ (x0 - A_[j]))
-                if kind[v] == 3:
-                    slack = max(slack, 1e-9 * radius[v] * float(np.linalg.norm(nrm)))
-                if slack > 0:
-                    row = np.zeros(nv + 1)
-                    row[cols[a] : cols[a] + 2] = nrm
-                    rows.append(row)
-                    rhs.append(slack)
-                    soft.append(False)
+            for nrm, r in stroke_rows_reference(x0, kind[v], radius[v], S):
+                row = np.zeros(nv + 1)
+                row[cols[a] : cols[a] + 2] = nrm
+                rows.append(row)
+                rhs.append(r)
+                soft.append(False)
     return np.array(rows), np.array(rhs), np.array(soft), cols, (tets, tris)
 
 

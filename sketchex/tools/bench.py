@@ -160,10 +160,10 @@ def bench_real(quick: bool, log: Callable, data_dir: Path | None) -> list[Row]:
                 vpm = vp if method == "improved" else pipeline.prepare_view(m, cam, view, opt)
                 prep_m = time.perf_counter() - t + (prep if method == "improved" else 0.0)  # per-mesh + per-view work
                 got = []
-                for sname, S in strokes.items():
+                for sname, S in strokes.items():  # seconds: the stroke's whole wall time, its checks (the evaluation) included
                     ex = pipeline.make_example(mp, vpm, S, sname, opt)
                     got.append(_example_row("real", "stroke", f"{name}, {view}, {sname} ({method})", ex, mesh=name, view=view, stroke=sname, method=method,
-                                            vertices=m.n, tets=m.m, prepare_seconds=prep_m, seconds=ex.seconds["total"], evaluate_seconds=ex.seconds.get("evaluate", 0.0),
+                                            vertices=m.n, tets=m.m, prepare_seconds=prep_m, seconds=ex.seconds["total"] + ex.seconds.get("evaluate", 0.0), evaluate_seconds=ex.seconds.get("evaluate", 0.0),
                                             stages=dict(ex.seconds), rounds=max(1, len(ex.stats.rounds)), failed="; ".join(ex.failures), error=ex.stats.hausdorff_rel))
                 rows += got
                 log(f"real {name:26s} {view:5s} {method:8s} IoU >= {min(r.iou for r in got):.4f}, Hausdorff <= {100 * max(r.hausdorff_rel for r in got):.2f}%, "

@@ -59,7 +59,7 @@ def _real(rows) -> list[str]:
             stage_body.append(f"| {name}, {view} | " + " | ".join(f"{np.median([1000 * r.stages.get(k, 0.0) for r in imp]):.1f}" for k in stages)
                               + f" | {np.median([1000 * r.evaluate_seconds for r in imp]):.0f} | {max(r.rounds for r in imp)} |")
     return (_table("**Real meshes** (strokes made from each view's outline: itself, inflated 1.1, squashed 0.7, sheared, an ellipse and a square around it; "
-                   "worst of the six strokes, ms per stroke as median (max), failed = strokes whose example fails its checks):",
+                   "worst of the six strokes, ms per stroke as median (max) with the example's checks, failed = strokes whose example fails its checks):",
                    ["mesh", "vertices / tets", "view", "paper: IoU / Hausdorff / folds / inverted / ms / failed", "improved: IoU / Hausdorff / folds / inverted / ms / failed",
                     "improved per-view preparation, s"], body)
             + _table("Per stage, improved method, median ms per stroke (outline: the refit rounds' re-tracing; evaluation, the silhouette measured for the checks and the rounds, apart):",
