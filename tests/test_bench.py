@@ -2,18 +2,20 @@
 
 import json
 
+import numpy as np
+
 from test_cli import sx
 
 
 def test_bench_quick_writes_tables_plots_and_recording(tmp_path):
     r = sx("bench", "--quick", "--out", tmp_path / "b")
     assert r.returncode == 0, r.stderr
-    for f in ("bench.csv", "bench.json", "bench.md", "bench_examples.png", "bench_simulation.png", "bench_speed.png", "bench.rrd"):
+    for f in ("bench.csv", "bench.json", "bench.md", "bench_examples.png", "bench_simulation.png", "bench_speed.png", "bench_koyama.png", "bench.rrd"):
         assert (tmp_path / "b" / f).stat().st_size > 0, f
     rows = json.loads((tmp_path / "b" / "bench.json").read_text())
     knobs = {(r["section"], r["knob"]) for r in rows}
     assert {("examples", "resolution"), ("examples", "baseline"), ("examples", "growth"), ("examples", "spring_tol"), ("examples", "arap_iterations"),
-            ("simulation", "speed"), ("simulation", "growth"), ("simulation", "growth_examples"), ("simulation", "peer"), ("simulation", "baseline"), ("simulation", "dt"), ("simulation", "part"), ("simulation", "polar"),
+            ("simulation", "speed"), ("simulation", "growth"), ("simulation", "growth_examples"), ("simulation", "peer"), ("simulation", "baseline"), ("simulation", "dt"), ("simulation", "part"), ("simulation", "polar"), ("simulation", "koyama"),
             ("cache", "views"), ("cache", "sweep")} <= knobs
     # accuracy figures are measured, and the default method keeps its structure on every resolution
     for row in rows:
@@ -21,6 +23,13 @@ def test_bench_quick_writes_tables_plots_and_recording(tmp_path):
             assert row["iou"] > 0.99 and row["inverted_tets"] == 0
     dt = sorted((r["dt"], r["trajectory_error"]) for r in rows if r["knob"] == "dt")
     assert dt[0][1] < dt[-1][1]  # a smaller step is closer to the reference run
+    # Koyama's demo runs from analytic examples on a fresh clone (and beside his files when present)
+    demo = {r["case"]: r for r in rows if r["knob"] == "koyama"}
+    assert "analytic examples, project's box" in demo
+    for r in demo.values():
+        W = np.asarray(r["series"]["weights"])
+        np.testing.assert_allclose(W.sum(1), 1.0, atol=1e-9)
+        assert W.shape[1] == 5 and np.isfinite(r["series"]["kinetic"]).all()
     polar = next(r for r in rows if r["knob"] == "polar" and r["variant"] == "compiled")
     assert polar["difference_to_numpy"] < 1e-9
     # the README's tables, from the same rows: every measured speed is in them

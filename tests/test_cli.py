@@ -199,12 +199,53 @@ def test_simulation_outputs(default_run):
     assert {"max_speed", "min_tet_volume_ratio", "floor_penetration", "weights_clamped", "steps_per_second"} <= set(sim)
 
 
-def test_koyama_box_with_file_examples(tmp_path):
+def test_koyama_box_with_analytic_examples(tmp_path):
     r = sx("run", ROOT / "experiments" / "koyama_box.toml", "--no-record", "--out", tmp_path / "k")
+    assert r.returncode == 0, r.stderr
+    sim = json.loads((tmp_path / "k" / "metrics.json").read_text())["simulation"]
+    assert sim["examples"] == ["bend", "twist", "shear", "shrink"]
+    d = np.load(tmp_path / "k" / "simulation.npz")
+    assert np.isfinite(d["positions"]).all() and d["weights"].shape[1] == 5
+    assert d["weights"][:, 1:].max() > 0.5  # the examples take over during the bounce
+
+
+def test_koyama_box_with_his_files(tmp_path, shared):
+    box = shared / "koyama-box"
+    exp = (ROOT / "experiments" / "koyama_box.toml").read_text()
+    head = exp[: exp.index("[mesh]")]
+    text = head + f"""[mesh]
+path = "{box / 'box.ele'}"
+
+[[views]]
+name = "front"
+eye = [0.0, 0.4, 3.0]
+
+[simulation]
+steps = 300
+floor_height = -0.5
+offset = [0.0, 0.3, 0.0]
+examples = [{', '.join(f'"{box / f"box_{k}.node"}"' for k in ("bend", "twist", "shear", "shrink"))}]
+"""
+    p = write(tmp_path, text)
+    r = sx("run", p, "--no-record", "--out", tmp_path / "k")
     assert r.returncode == 0, r.stderr
     sim = json.loads((tmp_path / "k" / "metrics.json").read_text())["simulation"]
     assert sim["examples"] == ["box_bend", "box_twist", "box_shear", "box_shrink"]
     assert np.isfinite(np.load(tmp_path / "k" / "simulation.npz")["positions"]).all()
+
+
+def test_analytic_example_errors_name_the_key(tmp_path):
+    base = (ROOT / "experiments" / "koyama_box.toml").read_text()
+    for bad, msg in (('{ name = "b", deformation = "bend", axis = "y", direction = "y", angle_deg = 30.0 }', "direction must differ from axis"),
+                     ('{ name = "b", deformation = "twist", axis = "y" }', "needs 'angle_deg'"),
+                     ('{ name = "b", deformation = "scale", factor = [1.0, 0.5, 1.0], strain = 0.1 }', "strain not a parameter of deformation 'scale'"),
+                     ('{ name = "b", deformation = "squash", factor = [1.0, 0.5, 1.0] }', "deformation")):
+        text = base[: base.index("examples = [")] + f"examples = [{bad}]\n"
+        p = write(tmp_path, text, "bad.toml")
+        r = sx("validate", p)
+        assert r.returncode != 0 and "Traceback" not in r.stderr
+        assert "simulation.examples" in r.stderr and msg in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
 
 
 def test_no_simulation_table_no_simulation(tmp_path):

@@ -207,11 +207,16 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
 
     spec = exp.simulation
     shapes, names = [], []
+    from .schema import DeformationSpec
+
     for name, src in exp.example_sources():
         try:
-            shapes.append(examples[name].X if src == "stroke" else load_points(exp.resolve(src), mesh.n))
+            if isinstance(src, DeformationSpec):
+                shapes.append(src.shape(mesh.V))
+            else:
+                shapes.append(examples[name].X if src == "stroke" else load_points(exp.resolve(src), mesh.n))
         except ValueError as exc:
-            raise RunError(f"simulation.examples: {exc}") from None
+            raise RunError(f"simulation.examples: {name}: {exc}") from None
         names.append(name)
     sim = Simulator(mesh.V, mesh.T, shapes, spec.params())
     start = mesh.V if spec.start == "rest" else shapes[names.index(spec.start)]

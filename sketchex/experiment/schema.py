@@ -12,7 +12,7 @@ import typing
 from pathlib import Path
 from typing import Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, create_model, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Tag, ValidationError, create_model, field_validator, model_validator
 
 from .. import mesh as mesh_mod
 from ..camera import Camera, CameraError
@@ -140,11 +140,57 @@ PipelineSpec = create_model("PipelineSpec", __base__=_PipelineTable, __doc__="Ex
                             **_fields_of(Options))
 
 
+class DeformationSpec(_Model):
+    """An example shape made by a named deformation of the rest mesh (``sketchex.deform``)."""
+
+    name: str = Field(description="the example's name (for simulation.start and the recording)")
+    deformation: Literal["bend", "twist", "shear", "taper", "scale"]
+    axis: Literal["x", "y", "z"] = Field("y", description="the axis it runs along (bend, twist, shear, taper)")
+    direction: Literal["x", "y", "z"] = Field("x", description="bend: the side it curves toward; shear: the direction points move")
+    angle_deg: Optional[float] = Field(None, ge=-360, le=360, description="bend: the arc's angle; twist: the turn from one end to the other")
+    strain: Optional[float] = Field(None, ge=-5, le=5, description="shear: displacement per unit length along the axis")
+    taper: Optional[float] = Field(None, gt=-1, lt=1, description="taper: the ends' cross-sections scale by 1 - taper and 1 + taper")
+    factor: Optional[Vec3] = Field(None, description="scale: the factor per axis")
+
+    @model_validator(mode="after")
+    def _params(self):
+        need = {"bend": "angle_deg", "twist": "angle_deg", "shear": "strain", "taper": "taper", "scale": "factor"}[self.deformation]
+        given = {k for k in ("angle_deg", "strain", "taper", "factor") if getattr(self, k) is not None}
+        if need not in given:
+            raise ValueError(f"deformation {self.deformation!r} needs {need!r}")
+        if given - {need}:
+            raise ValueError(f"{', '.join(sorted(given - {need}))} not a parameter of deformation {self.deformation!r}")
+        uses_direction = self.deformation in ("bend", "shear")
+        if uses_direction and self.direction == self.axis:
+            raise ValueError(f"direction must differ from axis ({self.axis!r})")
+        if self.factor is not None and min(self.factor) <= 0:
+            raise ValueError(f"factor must be positive, got {self.factor}")
+        return self
+
+    def shape(self, V):
+        """The deformed rest positions."""
+        from ..deform import deform
+
+        kw = {"bend": dict(axis=self.axis, direction=self.direction, angle_deg=self.angle_deg), "twist": dict(axis=self.axis, angle_deg=self.angle_deg),
+              "shear": dict(axis=self.axis, direction=self.direction, strain=self.strain), "taper": dict(axis=self.axis, taper=self.taper),
+              "scale": dict(factor=self.factor)}[self.deformation]
+        return deform(V, self.deformation, **kw)
+
+
+# a simulation example: a stroke name or file (a string) or an analytic deformation (a table)
+EXAMPLE_TAGS = ("example name or file", "example table")
+ExampleItem = typing.Annotated[
+    typing.Union[typing.Annotated[str, Tag(EXAMPLE_TAGS[0])], typing.Annotated[DeformationSpec, Tag(EXAMPLE_TAGS[1])]],
+    Discriminator(lambda v: EXAMPLE_TAGS[0] if isinstance(v, str) else EXAMPLE_TAGS[1]),
+]
+
+
 class _SimulationTable(_Model):
     """What a run does with the simulation (the physics: ``sim.params.Params``)."""
 
     steps: int = Field(1500, ge=1, description="time steps")
-    examples: Optional[list[str]] = Field(None, description="stroke names or example mesh files (.node or any meshio mesh); default: every stroke")
+    examples: Optional[list[ExampleItem]] = Field(
+        None, description="stroke names, example mesh files (.node or any meshio mesh) or analytic deformations of the rest mesh ({name, deformation, ...}); default: every stroke")
     start: str = Field("rest", description="'rest' or the name of an example (a stroke, or a file's stem)")
     offset: Vec3 = Field((0.0, 0.0, 0.0), description="translation applied to the start shape")
     initial_velocity: Vec3 = Field((0.0, 0.0, 0.0), description="initial velocity of every vertex")
@@ -191,13 +237,14 @@ class Experiment(_Model):
                 raise ValueError(f"simulation.start: {sim.start!r} is not 'rest' nor one of the examples {names}")
         return self
 
-    def example_sources(self) -> list[tuple[str, str]]:
-        """``(name, source)`` of each simulation example: source "stroke" or a file path."""
+    def example_sources(self) -> list[tuple[str, typing.Union[str, DeformationSpec]]]:
+        """``(name, source)`` of each simulation example: source "stroke", a file path or a
+        :class:`DeformationSpec`."""
         if self.simulation is None:
             return []
         strokes = {s.name for s in self.strokes}
         items = self.simulation.examples if self.simulation.examples is not None else [s.name for s in self.strokes]
-        return [(it, "stroke") if it in strokes else (Path(it).stem, it) for it in items]
+        return [(it.name, it) if isinstance(it, DeformationSpec) else (it, "stroke") if it in strokes else (Path(it).stem, it) for it in items]
 
     def example_names(self) -> list[str]:
         return [n for n, _ in self.example_sources()]
@@ -228,6 +275,8 @@ def _format(exc: ValidationError, where: str) -> str:
     err = exc.errors()[0]
     loc = ""
     for part in err["loc"]:
+        if part in EXAMPLE_TAGS:
+            continue  # which kind of example it was read as: not a key of the file
         loc += f"[{part}]" if isinstance(part, int) else (f".{part}" if loc else str(part))
     msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":

@@ -60,15 +60,55 @@ def _loop_step(V, T, examples) -> Callable:
     return step
 
 
+# experiments/koyama_box.toml in code: his demo on the project's box with analytic examples
+# (tested to give the same shapes as the shipped file)
+KOYAMA_ANALYTIC = (("bend", "bend", dict(axis="y", direction="x", angle_deg=90.0)), ("twist", "twist", dict(axis="y", angle_deg=90.0)),
+                   ("shear", "shear", dict(axis="x", direction="y", strain=1.0)), ("shrink", "scale", dict(factor=(1.0, 0.5, 1.0))))
+KOYAMA_DROP = dict(steps=1500, floor_height=-0.5, velocity=(0.6, 0.0, 0.0))  # his box starts 0.3 up; the project's box (centred) 1.1
+
+
+def koyama_analytic() -> tuple[mesh_mod.TetMesh, list[np.ndarray]]:
+    """The project's 225-vertex box (0.5 x 1.4 x 0.5, 4 x 8 x 4 cells) and its four analytic examples."""
+    from ..deform import deform
+
+    box = mesh_mod.box(size=(0.5, 1.4, 0.5), cells=(4, 8, 4))
+    return box, [deform(box.V, kind, **kw) for _, kind, kw in KOYAMA_ANALYTIC]
+
+
+def koyama_files(box_dir: Path | None):
+    """Koyama's box and his four example files, or None when they are not there."""
+    if box_dir is None or not (Path(box_dir) / "box.ele").exists():
+        return None
+    box = mesh_mod.load_mesh(Path(box_dir) / "box.ele")
+    return box, [mesh_mod.load_points(Path(box_dir) / f"box_{k}.node", box.n) for k in ("bend", "twist", "shear", "shrink")]
+
+
+def _koyama_demo(label: str, box, shapes, lift: float, log: Callable) -> Row:
+    """His demo (the box dropped with its four examples), its weights and energies recorded."""
+    s = Simulator(box.V, box.T, shapes, sm.Params(floor_height=KOYAMA_DROP["floor_height"]))
+    s.reset(box.V + [0.0, lift, 0.0], np.tile(np.asarray(KOYAMA_DROP["velocity"], float), (box.n, 1)))
+    res = s.run(KOYAMA_DROP["steps"], 5)
+    st = res.stats
+    log(f"simulation Koyama's demo, {label:26s}: {st.steps_per_second:7.0f} steps/s, max speed {st.max_speed:.2f} m/s, min tet volume ratio {st.min_tet_volume_ratio:.2f}, "
+        f"final weights {np.round(res.weights[-1], 2).tolist()}")
+    return Row("simulation", "koyama", label, case=label, variant="compiled", vertices=box.n, tets=box.m, examples=len(shapes), steps_per_second=st.steps_per_second,
+               seconds=1 / st.steps_per_second, series=dict(times=res.times.tolist(), weights=res.weights.tolist(), kinetic=res.kinetic.tolist(), elastic=res.elastic.tolist(),
+                                                              max_speed=st.max_speed, min_tet_volume_ratio=st.min_tet_volume_ratio))
+
+
 def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[Row]:
     rows = []
     cases = []
-    if box_dir is not None and (box_dir / "box.ele").exists():
-        box = mesh_mod.load_mesh(box_dir / "box.ele")
-        shapes = [mesh_mod.load_points(box_dir / f"box_{k}.node", box.n) for k in ("bend", "twist", "shear", "shrink")]
-        more = [0.5 * (box.V + x) for x in shapes]  # four more: halfway to each example
-        cases += [("box 225, 4 examples", box, shapes, PEER["box 225, 4 examples"]), ("box 225, 1 example", box, shapes[:1], None), ("box 225, 2 examples", box, shapes[:2], None),
-                  ("box 225, 8 examples", box, shapes + more, None), ("box 225, plain", box, [], PEER["box 225, plain"])]
+    files = koyama_files(box_dir)
+    analytic = koyama_analytic()
+    box, ex4 = files if files is not None else analytic  # the box of the part costs and accuracy rows
+    more = [0.5 * (box.V + x) for x in ex4]  # four more: halfway to each example
+    box_name = "box 225" if files is not None else "box 225 (analytic examples)"
+    his = files is not None
+    cases += [(f"{box_name}, 4 examples", box, ex4, PEER["box 225, 4 examples"] if his else None), (f"{box_name}, 1 example", box, ex4[:1], None),
+              (f"{box_name}, 2 examples", box, ex4[:2], None), (f"{box_name}, 8 examples", box, ex4 + more, None), (f"{box_name}, plain", box, [], PEER["box 225, plain"] if his else None)]
+    if files is not None:
+        cases.insert(1, ("box 225 (analytic examples), 4 examples", analytic[0], analytic[1], None))
     sizes = [2000, 10000] if quick else [2000, 10000, 50000]
     peer_at = {2000: PEER["box 2,066, plain"], 10000: PEER["box 10,034, plain"]}
     for n in sizes:
@@ -85,20 +125,21 @@ def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[R
             log(f"simulation {name:22s} {'compiled' if fast else 'numpy':8s}: {sps:9.0f} steps/s" + (f" (peer C++ {peer})" if peer else ""))
     for k, v in PEER.items():
         rows.append(Row("simulation", "peer", f"peer C++: {k}", case=k, variant="peer", steps_per_second=v, seconds=1 / v))
-    if cases and cases[0][0].startswith("box 225"):
-        box, shapes = cases[0][1], cases[0][2]
-        sec, _ = best_of(lambda: [_loop_step(box.V, box.T, shapes)() for _ in range(5)], 1)
-        rows.append(Row("simulation", "baseline", "box 225, Python loop over clusters, SVD each", variant="loop", steps_per_second=5 / sec, seconds=sec / 5))
-        log(f"simulation baseline (loop over clusters): {5 / sec:.0f} steps/s")
-        rows += _part_costs(box, shapes, log)
-        rows += _accuracy(box, shapes, quick, log)
+    rows.append(_koyama_demo("analytic examples, project's box", *analytic, 1.1, log))
+    if files is not None:
+        rows.append(_koyama_demo("his files", *files, 0.3, log))
+    sec, _ = best_of(lambda: [_loop_step(box.V, box.T, ex4)() for _ in range(5)], 1)
+    rows.append(Row("simulation", "baseline", f"{box_name}, Python loop over clusters, SVD each", variant="loop", steps_per_second=5 / sec, seconds=sec / 5))
+    log(f"simulation baseline (loop over clusters): {5 / sec:.0f} steps/s")
+    rows += _part_costs(box, ex4, log)
+    rows += _accuracy(box, ex4, quick, log)
     speed = [r for r in rows if r.knob == "speed" and r.variant == "compiled"]
     pts = [(r.vertices, r.seconds) for r in speed if r.examples == 0]
     if len(pts) >= 2:  # growth: step time against vertices for the compiled plain step
         k = np.polyfit(np.log([p[0] for p in pts]), np.log([p[1] for p in pts]), 1)[0]
         rows.append(Row("simulation", "growth", "step time ~ vertices^k", exponent=float(k)))
         log(f"simulation: step time grows like vertices^{k:.2f}")
-    ex = sorted((r.examples, r.seconds) for r in speed if r.vertices == 225 and r.examples > 0)
+    ex = sorted((r.examples, r.seconds) for r in speed if r.case.startswith(box_name + ",") and r.examples > 0)
     if len(ex) >= 2:  # growth with examples (box, compiled): the exponent over 1..8 and the cost of one more
         k = np.polyfit(np.log([e[0] for e in ex]), np.log([e[1] for e in ex]), 1)[0]
         slope, icpt = np.polyfit([e[0] for e in ex], [e[1] for e in ex], 1)

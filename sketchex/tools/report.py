@@ -112,6 +112,12 @@ def _simulation(rows) -> list[str]:
             e = ge[0]
             line.append(f"With examples it grows like examples^{e.exponent:.2f} (1 to 8 on the box: {1e6 * e.seconds_per_example:.1f} us per example on {1e6 * e.seconds_at_zero:.1f} us).")
         out += [" ".join(line), ""]
+    ko = [r for r in sim if r.knob == "koyama"]
+    if ko:
+        out += _table("Koyama's demo (a box with his four examples, dropped on a floor, 1,500 steps, recording every 5th; weights and energies in `bench_koyama.png`):",
+                      ["examples", "vertices / tets", "steps/s (stepping)", "max speed, m/s", "min tet volume ratio", "weights at the end (rest, bend, twist, shear, shrink)"],
+                      [f"| {r.case} | {_n(r.vertices)} / {_n(r.tets)} | {_n(r.steps_per_second)} | {r.series['max_speed']:.2f} | {r.series['min_tet_volume_ratio']:.2f} | "
+                       f"{', '.join(f'{w:.2f}' for w in r.series['weights'][-1])} |" for r in ko])
     num = [r for r in sim if r.knob == "part" and r.variant == "numpy"]
     com = [r for r in sim if r.knob == "part" and r.variant == "compiled"]
     if num or com:
@@ -152,7 +158,7 @@ def write_bench(rows, out: Path) -> list[Path]:
     plain = [r.as_dict() for r in rows]
     (out / "bench.json").write_text(json.dumps(plain, indent=2, default=float))
     (out / "bench.md").write_text(bench_markdown(rows) + "\n")
-    flat = [{**{k: v for k, v in d.items() if k != "stages"}, **{f"stage_{k}": v for k, v in d["stages"].items()}} for d in plain]
+    flat = [{**{k: v for k, v in d.items() if k not in ("stages", "series")}, **{f"stage_{k}": v for k, v in d["stages"].items()}} for d in plain]
     cols = list(dict.fromkeys(k for d in flat for k in d))
     with open(out / "bench.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols)
@@ -190,6 +196,28 @@ def _plots(rows, out: Path) -> list[Path]:
         fig.tight_layout()
         p = out / f"bench_{section}.png"
         fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    ko = [r for r in rows if r.section == "simulation" and r.knob == "koyama"]
+    if ko:
+        fig, axs = plt.subplots(2, len(ko), figsize=(6 * len(ko), 6), squeeze=False, sharex=True)
+        names = ["rest", "bend", "twist", "shear", "shrink"]
+        for j, r in enumerate(ko):
+            t = np.asarray(r.series["times"])
+            W = np.asarray(r.series["weights"])
+            for i in range(W.shape[1]):
+                axs[0, j].plot(t, W[:, i], label=names[i] if i < len(names) else f"example {i}")
+            axs[0, j].set_title(f"Koyama's demo, {r.case}: weights")
+            axs[0, j].legend(fontsize=7)
+            axs[1, j].plot(t, r.series["kinetic"], label="kinetic")
+            axs[1, j].plot(t, r.series["elastic"], label="shape matching")
+            axs[1, j].set_yscale("symlog", linthresh=1e-3)
+            axs[1, j].set_xlabel("time, s")
+            axs[1, j].set_title("energies, J")
+            axs[1, j].legend(fontsize=7)
+        fig.tight_layout()
+        p = out / "bench_koyama.png"
+        fig.savefig(p, dpi=100)
         plt.close(fig)
         written.append(p)
     speed = [r for r in rows if r.section == "simulation" and r.knob in ("speed", "peer", "baseline")]

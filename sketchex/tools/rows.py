@@ -50,6 +50,7 @@ class Row:
     exponent: float | None = None
     seconds_per_example: float | None = None
     seconds_at_zero: float | None = None
+    series: dict = field(default_factory=dict)  # time series for plots (not in the CSV)
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
