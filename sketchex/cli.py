@@ -99,6 +99,8 @@ def run(
         raise typer.Exit(1)
     except _user_errors() as exc:
         _fail(str(exc))
+    for w in res.metrics.get("warnings", []):
+        typer.echo(f"warning: {w}", err=True)
     for name, ex in res.examples.items():
         s = ex.stats
         cached = " (cached)" if name in res.cached else ""
@@ -114,24 +116,16 @@ def run(
 @app.command()
 def validate(experiment: Path = typer.Argument(..., help="experiment TOML to check")):
     """Check an experiment file (schema, views, strokes, mesh) without running it."""
-    import numpy as np
-
-    from .example.stroke import close_stroke
+    from .experiment.runner import preflight
 
     try:
         exp = _load(experiment)
         mesh = exp.load_mesh()
-        for i, s in enumerate(exp.strokes):
-            try:
-                close_stroke(s.points)
-            except ValueError as exc:
-                raise _user_errors()[0](f"{experiment}: strokes[{i}] ({s.name!r}): {exc}") from None
-        active = np.zeros(mesh.n, bool)
-        active[mesh.T.ravel()] = True
-        for v in exp.views:
-            v.camera().project(mesh.V, check=active)
+        warnings = preflight(exp, mesh)
     except _user_errors() as exc:
         _fail(str(exc))
+    for w in warnings:
+        typer.echo(f"warning: {w}", err=True)
     typer.echo(f"{experiment}: ok ({mesh.n} vertices, {mesh.m} tets, {len(exp.views)} views, {len(exp.strokes)} strokes)")
 
 

@@ -18,6 +18,8 @@ STRAIGHT_CONTOUR_DEG = 5.0
 STROKE_DUPLICATE_PX = 1e-6
 # A stroke whose |area| is below this fraction of its bounding box area is degenerate.
 STROKE_MIN_REL_AREA = 1e-3
+# A stroke must span at least this many pixels each way (smaller is a slip of the pen).
+STROKE_MIN_PX = 5.0
 
 # Stroke vertices turning by more than this are sharp corners the contour must reach.
 CORNER_ANGLE_DEG = 35.0

@@ -112,7 +112,10 @@ points = [[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]]
         (BASE.replace("[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]", "[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]"), ["tri", "zero area"]),
         (BASE.replace("[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]", "[0.0, 0.0], [10.0, 10.0], [10.0, 0.0], [0.0, 10.0]"), ["tri", "crosses itself"]),
         (BASE.replace('eye = [0.0, 0.0, 5.0]', 'eye = [0.0, 0.0, 0.0]'), ["views[0]", "coincide"]),
-        (BASE.replace('eye = [0.0, 0.0, 5.0]', 'eye = [0.0, 0.0, 0.5]'), ["behind"]),
+        (BASE.replace('eye = [0.0, 0.0, 5.0]', 'eye = [0.0, 0.0, 0.5]'), ["e.toml", "views[0] ('front')", "behind"]),  # a camera inside the mesh
+        (BASE.replace("[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]", "[300.0, 300.0], [301.0, 300.0], [300.5, 301.0]"), ["e.toml", "strokes[0] ('tri')", "spans only", "5 px"]),
+        (BASE.replace("[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]", "[900.0, 120.0], [1070.0, 420.0], [730.0, 420.0]"), ["e.toml", "strokes[0] ('tri')", "wholly outside", "600 x 600"]),
+        (BASE.replace('eye = [0.0, 0.0, 5.0]', 'eye = [20.0, 0.0, 5.0]\ntarget = [20.0, 0.0, 0.0]'), ["e.toml", "views[0] ('front')", "entirely outside the 600 x 600 image"]),
         (BASE.replace('view = "front"', 'view = "side"'), ["side", "front"]),
         (BASE.replace("fov_y_deg = 40.0", "fov_y_deg = 40.0\northo_height = 2.0"), ["ortho_height"]),
         ("name = [", ["not valid TOML"]),
@@ -124,6 +127,19 @@ def test_bad_input_is_one_clear_line(tmp_path, text, needles):
     one_line_error(r, *needles)
     assert not (tmp_path / "out").exists()  # nothing half-written
     assert not [q for q in tmp_path.iterdir() if q.name.startswith(".out")]
+
+
+def test_partly_off_screen_is_a_warning_recorded_in_metrics(tmp_path):
+    text = BASE.replace('eye = [0.0, 0.0, 5.0]', 'eye = [0.9, 0.0, 5.0]\ntarget = [0.9, 0.0, 0.0]')  # the ball runs off the left edge
+    text = text.replace("[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]", "[200.0, 120.0], [370.0, 420.0], [-30.0, 420.0]")
+    p = write(tmp_path, text)
+    r = sx("validate", p)
+    assert r.returncode == 0, r.stderr
+    assert "warning: " in r.stderr and "views[0] ('front')" in r.stderr and "outside the image" in r.stderr
+    assert "strokes[0] ('tri')" in r.stderr and "1 of its 3 points are outside" in r.stderr
+    r = sx("run", p, "--no-record", "--out", tmp_path / "o", "--keep-failed")
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert len(m["warnings"]) == 2 and any("mesh's vertices are outside the image" in w for w in m["warnings"])
 
 
 def test_examples_that_fail_their_checks_stop_the_run(tmp_path):

@@ -109,11 +109,7 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
             if hit is not None:
                 examples[s.name] = hit
     todo = [s for s in exp.strokes if s.name not in examples]
-    for s in todo:  # a bad stroke is an error before any compiling or solving
-        try:
-            close_stroke(s.points)
-        except ValueError as exc:
-            raise RunError(f"strokes[{exp.strokes.index(s)}] ({s.name!r}): {exc}") from None
+    warnings = preflight(exp, mesh, todo)  # a bad stroke or view is an error before any compiling or solving
     compile_seconds = None
     if todo or exp.simulation is not None:
         from ..warmup import warm_up
@@ -148,6 +144,7 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
     metrics = {
         "experiment": exp.name,
         "status": "failed" if failed else "ok",
+        "warnings": warnings,
         "failed": failed,
         "method": opts.method,
         "kernel_load_seconds": compile_seconds,
@@ -167,6 +164,56 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
     res = RunResult(exp, mesh, mp, views, examples, metrics, simulation, cached=frozenset(examples) - generated)
     res.extras["example_names"] = sim_names
     return res
+
+
+def preflight(exp: Experiment, mesh: TetMesh, strokes=None) -> list[str]:
+    """Refuse what cannot make a sensible example, before any work; return warnings.
+
+    Refused (:class:`RunError`, one line naming the file and the view or stroke): a view
+    whose camera has mesh vertices at or behind its eye, or whose image holds none of the
+    mesh; a stroke that is not a simple outline, spans fewer than ``STROKE_MIN_PX`` pixels
+    either way, or lies wholly outside its view's image. Warned: part of the mesh or of a
+    stroke outside the image. ``strokes``: those to check (default: all).
+    """
+    from ..tolerances import STROKE_MIN_PX
+
+    strokes = exp.strokes if strokes is None else strokes
+    src = exp.source
+    warnings = []
+    used = np.unique(mesh.T)
+    for i, v in enumerate(exp.views):
+        cam = v.camera()
+        where = f"{src}: views[{i}] ({v.name!r})"
+        try:
+            P, _ = cam.project(mesh.V[used])
+        except ValueError as exc:
+            raise RunError(f"{where}: {exc}") from None
+        inside = (P[:, 0] >= 0) & (P[:, 0] <= cam.width) & (P[:, 1] >= 0) & (P[:, 1] <= cam.height)
+        if not inside.any():
+            raise RunError(f"{where}: the mesh is entirely outside the {cam.width} x {cam.height} image (it projects to x {P[:, 0].min():.0f}..{P[:, 0].max():.0f}, "
+                           f"y {P[:, 1].min():.0f}..{P[:, 1].max():.0f}); move the camera")
+        if not inside.all():
+            warnings.append(f"{where}: {100 * (1 - inside.mean()):.0f}% of the mesh's vertices are outside the image")
+    for s in strokes:
+        i = exp.strokes.index(s)
+        where = f"{src}: strokes[{i}] ({s.name!r})"
+        try:
+            S = close_stroke(s.points)
+        except ValueError as exc:
+            raise RunError(f"{where}: {exc}") from None
+        ext = S.max(0) - S.min(0)
+        if min(ext) < STROKE_MIN_PX:
+            raise RunError(f"{where}: the stroke spans only {ext[0]:.1f} x {ext[1]:.1f} px (at least {STROKE_MIN_PX:g} px each way)")
+        cam = exp.view(s.view).camera()
+        inside = (S[:, 0] >= 0) & (S[:, 0] <= cam.width) & (S[:, 1] >= 0) & (S[:, 1] <= cam.height)
+        if not inside.any():
+            import shapely
+
+            if not shapely.Polygon(S).intersects(shapely.box(0, 0, cam.width, cam.height)):
+                raise RunError(f"{where}: the stroke lies wholly outside view {s.view!r}'s {cam.width} x {cam.height} image")
+        if not inside.all():
+            warnings.append(f"{where}: {int((~inside).sum())} of its {len(S)} points are outside view {s.view!r}'s image")
+    return warnings
 
 
 def _view_metrics(name: str, vp, exp: Experiment, todo: list) -> dict:

@@ -215,6 +215,7 @@ class Experiment(_Model):
     pipeline: PipelineSpec = PipelineSpec()
     simulation: Optional[SimulationSpec] = None
     _base_dir: str = PrivateAttr(".")  # folder relative paths are resolved against
+    _source: str = PrivateAttr("experiment")  # the file it came from, for messages
 
     @model_validator(mode="after")
     def _names(self):
@@ -248,6 +249,11 @@ class Experiment(_Model):
 
     def example_names(self) -> list[str]:
         return [n for n, _ in self.example_sources()]
+
+    @property
+    def source(self) -> str:
+        """The file the experiment was read from (or what made it), for messages."""
+        return self._source
 
     def resolve(self, rel: str) -> Path:
         p = Path(rel)
@@ -291,6 +297,7 @@ def experiment_from_dict(data: dict, where: str = "experiment", base_dir: str | 
     except ValidationError as exc:
         raise ConfigError(_format(exc, where)) from None
     exp._base_dir = str(base_dir)
+    exp._source = where
     return exp
 
 
