@@ -37,11 +37,11 @@ def _log_view(rec, name: str, vp, examples: dict) -> None:
     rec.log(f"{base}/rest/front", rr.LineStrips2D(_segments(vp.P, vp.front.F), colors=FRONT, radii=0.4), static=True)
     rec.log(f"{base}/rest/back", rr.LineStrips2D(_segments(vp.P, vp.back.F), colors=BACK, radii=0.4), static=True)
     L = vp.front.loops
-    rec.log(f"{base}/contour/points", rr.Points2D(vp.P[L.vertices], colors=[20, 20, 20], radii=2.0), static=True)
+    rec.log(f"{base}/contour/points", rr.Points2D(vp.P[L.vertices], colors=[210, 210, 210], radii=2.0), static=True)
     scale = 0.04 * float(np.linalg.norm(vp.P[L.vertices].max(0) - vp.P[L.vertices].min(0)) or 1.0)
     rec.log(f"{base}/contour/normals", rr.Arrows2D(origins=vp.P[L.vertices], vectors=scale * vp.front.normals, colors=[90, 90, 90]), static=True)
     if vp.outline is not None:
-        rec.log(f"{base}/outline", rr.LineStrips2D([_closed(vp.outline.points)], colors=[20, 20, 20], radii=1.2), static=True)
+        rec.log(f"{base}/outline", rr.LineStrips2D([_closed(vp.outline.points)], colors=[235, 235, 235], radii=1.2), static=True)
     for sname, ex in examples.items():
         if ex.view != name:
             continue
@@ -114,48 +114,74 @@ def _log_simulation(rec, res) -> None:
 
 
 def _summary(res) -> str:
-    lines = [f"# {res.experiment.name}", "", f"method: **{res.metrics['method']}**, mesh: {res.mesh.n} vertices, {res.mesh.m} tets", ""]
+    m = res.metrics
+    lines = [f"# {res.experiment.name}", "", f"method: **{m['method']}**, mesh: {res.mesh.n:,} vertices, {res.mesh.m:,} tets, {len(res.experiment.views)} views, "
+             f"{len(res.examples)} strokes (one tab each)", ""]
     if res.examples:
-        lines += ["| stroke | view | IoU | Hausdorff | folds | inverted tets |", "|---|---|---|---|---|---|"]
+        # no timings: equal runs give equal recordings (they are in metrics.json)
+        lines += ["| stroke | view | IoU | Hausdorff | folds | inverted tets | rounds | checks |", "|---|---|---|---|---|---|---|---|"]
         for n, ex in res.examples.items():
             s = ex.stats
-            lines.append(f"| {n} | {ex.view} | {s.iou:.4f} | {100 * s.hausdorff_rel:.2f}% | {s.folds} | {s.inverted_tets} |")
+            lines.append(f"| {n} | {ex.view} | {s.iou:.4f} | {100 * s.hausdorff_rel:.2f}% | {s.folds} | {s.inverted_tets} | {max(1, len(s.rounds))} | "
+                         f"{'; '.join(ex.failures) or 'pass'} |")
+    if m.get("warnings"):
+        lines += ["", "**Warnings**", ""] + [f"- {w}" for w in m["warnings"]]
     if res.simulation is not None:
         st = res.simulation.stats
-        lines += ["", f"simulation: {st.steps} steps, max speed {st.max_speed:.3f} m/s, min tet volume ratio {st.min_tet_volume_ratio:.3f}"]
+        lines += ["", f"simulation: {st.steps:,} steps, max speed {st.max_speed:.3f} m/s, min tet volume ratio {st.min_tet_volume_ratio:.3f}, "
+                  f"examples: {', '.join(res.extras.get('example_names', [])) or 'none'}"]
     return "\n".join(lines)
 
 
-def blueprint(res) -> rrb.Blueprint:
-    """Each view's 2D stages side by side, the 3D scene, and the plots."""
-    rows = []
-    for name in res.views:
-        strokes = [s for s, ex in res.examples.items() if ex.view == name]
-        b = f"/views/{name}"
-        cols = [rrb.Spatial2DView(origin=b, contents=[f"{b}/rest/**", f"{b}/contour/**"], name=f"{name}: projection + contour")]
-        for s in strokes:
-            sb = f"{b}/strokes/{s}"
-            cols.append(rrb.Spatial2DView(origin=b, contents=[f"{b}/rest/front", f"{b}/outline", f"{sb}/stroke", f"{sb}/line_hits", f"{sb}/fallbacks", f"{sb}/fitted", f"{b}/contour/points"], name=f"{s}: fit"))
-            cols.append(rrb.Spatial2DView(origin=b, contents=[f"{sb}/planar", f"{sb}/relaxed", f"{sb}/stroke"], name=f"{s}: relaxed 2D"))
-        rows.append(rrb.Horizontal(*cols))
-    three_d = [rrb.Spatial3DView(origin="/world", contents=["/world/rest", "/world/cameras/**", "/world/examples/**"], name="examples (3D)")]
-    plots = []
+def _eye(cam) -> rrb.EyeControls3D:
+    """A 3D view seen from the camera a view was drawn in."""
+    return rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=[float(x) for x in cam.eye], look_target=[float(x) for x in cam.target], eye_up=[float(x) for x in cam.up])
+
+
+def _bounds(*pts: np.ndarray, margin: float = 0.08) -> rrb.VisualBounds2D:
+    """2D bounds around the given point sets (a stroke and its outline), a margin around."""
+    P = np.concatenate([np.asarray(p, float).reshape(-1, 2) for p in pts if p is not None and len(p)])
+    lo, hi = P.min(0), P.max(0)
+    pad = margin * float(max(hi - lo))
+    return rrb.VisualBounds2D(x_range=[float(lo[0] - pad), float(hi[0] + pad)], y_range=[float(lo[1] - pad), float(hi[1] + pad)])
+
+
+def blueprint(res, active_tab: int = 0) -> rrb.Blueprint:
+    """Tabs that scale with the experiment: an overview (the summary of every stroke and the
+    simulation), one tab per stroke (its 2D stages and its 3D example against the rest shape,
+    seen from its view's camera), one per view (projection and contour)."""
+    views = {v.name: v.camera() for v in res.experiment.views}
+    overview = [rrb.TextDocumentView(origin="/summary", name="summary: every stroke")]
     if res.simulation is not None:
-        three_d.append(rrb.Spatial3DView(origin="/world", contents=["/world/sim/**"], name="simulation"))
-        plots = [rrb.TimeSeriesView(origin="/metrics/weights", name="example weights"), rrb.TimeSeriesView(origin="/metrics/energy", name="energies")]
-    right = rrb.Vertical(rrb.Horizontal(*three_d), *( [rrb.Horizontal(*plots)] if plots else []), rrb.TextDocumentView(origin="/summary", name="summary"), row_shares=[3, 2, 1] if plots else [4, 1])
-    left = rrb.Vertical(*rows) if rows else None
-    layout = rrb.Horizontal(left, right, column_shares=[1, 1]) if left is not None else right
-    return rrb.Blueprint(layout, collapse_panels=True)
+        first = next(iter(views.values()))
+        sim = rrb.Vertical(rrb.Spatial3DView(origin="/world", contents=["/world/sim/**"], name="simulation", eye_controls=_eye(first)),
+                           rrb.Horizontal(rrb.TimeSeriesView(origin="/metrics/weights", name="example weights"), rrb.TimeSeriesView(origin="/metrics/energy", name="energies")),
+                           row_shares=[3, 2])
+        overview.append(sim)
+    tabs = [rrb.Horizontal(*overview, name="overview", column_shares=[2, 3] if len(overview) > 1 else None)]
+    for s, ex in res.examples.items():
+        v = ex.view
+        b, sb = f"/views/{v}", f"/views/{v}/strokes/{s}"
+        outline = ex.outline if ex.outline is not None and len(ex.outline) else None
+        fit_contents = [f"{b}/rest/front", f"{b}/outline", f"{sb}/stroke", f"{sb}/line_hits", f"{sb}/fallbacks", f"{sb}/fitted", f"{b}/contour/points"]
+        two_d = rrb.Vertical(rrb.Spatial2DView(origin=b, contents=fit_contents, name=f"{s} ({v}): stroke, outline, fitted", visual_bounds=_bounds(ex.stroke, outline, ex.fitted)),
+                             rrb.Spatial2DView(origin=b, contents=[f"{sb}/planar", f"{sb}/relaxed", f"{sb}/stroke"], name=f"{s} ({v}): relaxed 2D mesh", visual_bounds=_bounds(ex.stroke, ex.U2d[res.mesh.surface_vertices])))
+        three_d = rrb.Spatial3DView(origin="/world", contents=["/world/rest", f"/world/examples/{s}/relaxed"], name=f"{s} ({v}): example (gold) against the rest shape", eye_controls=_eye(views[v]))
+        tabs.append(rrb.Horizontal(two_d, three_d, name=f"{s} ({v})"))
+    for name in res.views:
+        b = f"/views/{name}"
+        tabs.append(rrb.Spatial2DView(origin=b, contents=[f"{b}/rest/**", f"{b}/contour/**", f"{b}/outline"], name=f"view {name}: projection, contour, outline"))
+    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=min(active_tab, len(tabs) - 1)), collapse_panels=True)
 
 
-def record_run(res, path) -> Path:
-    """Write ``path`` (.rrd) from a :class:`sketchex.experiment.runner.RunResult`."""
+def record_run(res, path, active_tab: int = 0) -> Path:
+    """Write ``path`` (.rrd) from a :class:`sketchex.experiment.runner.RunResult`; the viewer
+    opens on tab ``active_tab`` (0: the overview, 1: the first stroke, ...)."""
     path = Path(path)
     run_id = str(uuid.uuid5(uuid.NAMESPACE_URL, f"sketchex/{res.experiment.name}"))  # stable: equal runs, equal files
     rec = rr.RecordingStream("sketchex", recording_id=run_id)
     rec.set_log_time_enabled(False)
-    rec.save(path, default_blueprint=blueprint(res))
+    rec.save(path, default_blueprint=blueprint(res, active_tab))
     try:
         mesh = res.mesh
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)

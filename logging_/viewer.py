@@ -92,9 +92,12 @@ def serve_web(path: Path, port: int = 9090) -> int:
 
 
 def screenshot(path: Path, out: Path, size: str = "1920x1080", frame: int | None = None, timeout: float = 120.0) -> Path:
-    """Render the recording's layout with the real viewer, headless, into ``out`` (PNG).
+    """Render the recording's layout with the real viewer, headless, into ``out`` (PNG) of
+    exactly ``size`` pixels.
 
-    ``frame`` pauses the ``frame`` timeline there first (default: the last frame).
+    ``frame`` pauses the ``frame`` timeline there first (default: the last frame). The
+    viewer lays the window out at ``size`` logical points and renders at its own scale
+    factor (2 headless); the picture is resampled to the pixels asked for.
     """
     env = _env()
     if "VK_ICD_FILENAMES" not in env and LAVAPIPE.exists():
@@ -102,31 +105,50 @@ def screenshot(path: Path, out: Path, size: str = "1920x1080", frame: int | None
     _quiet_analytics()
     out = Path(out).resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
-    w, h = (int(x) for x in size.lower().split("x"))
+    try:
+        w, h = (int(x) for x in size.lower().split("x"))
+        if w < 64 or h < 64:
+            raise ValueError
+    except ValueError:
+        raise ViewerError(f"--size {size!r}: give WIDTHxHEIGHT in pixels, at least 64x64") from None
     if frame is None:
         frame = _last_frame(path)
-    if frame is None:  # nothing on the frame timeline: the plain command is enough
-        r = subprocess.run([_rerun(), str(path), "--headless", "--screenshot-to", str(out), "--window-size", f"{w}x{h}", "--port", str(_free_port())], env=env, capture_output=True, text=True, timeout=timeout)
-        if r.returncode != 0 or not out.exists():
-            raise ViewerError(_why(r.returncode, r.stderr))
-        return out
-    os.environ.update({k: env[k] for k in ("PATH", "VK_ICD_FILENAMES", "RUST_LOG", "XDG_RUNTIME_DIR") if k in env})
+    port = _free_port()
+    proc = subprocess.Popen([_rerun(), "--headless", "--window-size", f"{w}x{h}", "--port", str(port), "--hide-welcome-screen"], env=env, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     from rerun.experimental import ViewerClient
 
     try:
-        v = ViewerClient.spawn(headless=True, port=_free_port(), hide_welcome_screen=True, detach_process=False)
-    except Exception as exc:  # the client raises several kinds when the viewer cannot start
-        raise ViewerError(f"the headless viewer did not start ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); on Linux without a GPU install mesa-vulkan-drivers") from None
-    try:
+        v = None
+        t0 = time.perf_counter()
+        while v is None:
+            if proc.poll() is not None:
+                raise ViewerError(_why(proc.returncode, proc.stderr.read() if proc.stderr else ""))
+            try:
+                v = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+            except Exception:  # not listening yet
+                if time.perf_counter() - t0 > timeout:
+                    raise ViewerError("the headless viewer did not start; on Linux without a GPU install mesa-vulkan-drivers") from None
+                time.sleep(0.3)
         v.open(str(Path(path).resolve()))
         time.sleep(1.0)  # let the file load before moving the time cursor
-        v.set_time("frame", sequence=int(frame), play_state="paused")
-        time.sleep(1.0)
+        if frame is not None:
+            v.set_time("frame", sequence=int(frame), play_state="paused")
+            time.sleep(1.0)
         v.save_screenshot(str(out))
     finally:
-        v.quit()
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=10)
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            pass
     if not out.exists():
         raise ViewerError("the viewer wrote no screenshot")
+    from PIL import Image
+
+    with Image.open(out) as im:
+        if im.size != (w, h):
+            im.convert("RGB").resize((w, h), Image.LANCZOS).save(out)
     return out
 
 

@@ -63,3 +63,7 @@ REPAIR_CLUSTER_ROUNDS = 6
 # nearest REPAIR_STROKE_ROWS), closing at most REPAIR_STROKE_GAP_KEPT of its gap to each.
 REPAIR_STROKE_ROWS = 32
 REPAIR_STROKE_GAP_KEPT = 0.99
+
+# Simulation: a shape-matching cluster whose moment matrix has a condition number above this
+# (members nearly in a plane or on a line) grows by a ring (sketchex.sim.shape_matching).
+CLUSTER_MAX_CONDITION = 15.0

@@ -92,9 +92,30 @@ def test_screenshot_of_the_real_viewer_is_not_blank(runs, tmp_path):
     r = sx("view", runs["paper_sphere_triangle"], "--screenshot", out, "--size", "1280x720")
     assert r.returncode == 0, r.stderr
     img = np.asarray(Image.open(out).convert("RGB")).astype(float)
-    assert img.shape[0] >= 700 and img.shape[1] >= 1200
+    assert img.shape[:2] == (720, 1280)  # the size asked for (the viewer renders at twice that)
     assert img.std() > 10  # not a blank frame
     assert len(np.unique((img[::4, ::4] // 16).reshape(-1, 3), axis=0)) > 20  # many colours: meshes, strokes, plots
+
+
+def test_the_layout_scales_with_the_experiment():
+    """Eight strokes over two views: an overview tab (the summary of every stroke and the
+    simulation), one tab per stroke with its full name (its 2D stages and its 3D example
+    seen from its view's camera), one per view; the summary has a row for each stroke."""
+    from logging_.recording import _summary, blueprint
+    from sketchex.experiment.runner import compute
+    from sketchex.experiment.schema import load_experiment
+
+    exp = load_experiment(ROOT / "experiments" / "creature_eight_strokes.toml")
+    res = compute(exp)
+    tabs = blueprint(res).root_container
+    names = [t.name for t in tabs.contents]
+    strokes = [f"{s.name} ({s.view})" for s in exp.strokes]
+    assert len(strokes) == 8 and names == ["overview", *strokes, "view front: projection, contour, outline", "view side: projection, contour, outline"]
+    for tab, s in zip(tabs.contents[1:9], exp.strokes):
+        two_d, three_d = tab.contents
+        assert all(v.name.startswith(f"{s.name} ({s.view}): ") for v in (*two_d.contents, three_d))
+    summary = _summary(res)
+    assert all(f"| {s.name} | {s.view} |" in summary for s in exp.strokes)
 
 
 def test_view_errors_are_one_line(tmp_path):

@@ -26,6 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..mesh import TET_EDGES, signed_volumes
+from ..tolerances import CLUSTER_MAX_CONDITION
 from .params import Params  # noqa: F401  (the step's parameters, one source)
 from .rotations import polar_rotations
 
@@ -63,8 +64,33 @@ def vertex_masses(V: np.ndarray, T: np.ndarray, density: float = 1.0) -> np.ndar
     return np.maximum(m, 1e-12 * max(m.max(), 1e-300))
 
 
-def build_clusters(V: np.ndarray, T: np.ndarray, mass: np.ndarray, rings: int = 1) -> Clusters:
-    """One cluster per vertex: the vertex and its ``rings``-ring over tet edges."""
+def _moment_condition(V: np.ndarray, R: sp.csr_matrix, mass: np.ndarray) -> np.ndarray:
+    """Condition number of each cluster's moment matrix (rows of ``R``: members)."""
+    R = R.tocsr()
+    cid = np.repeat(np.arange(R.shape[0]), np.diff(R.indptr))
+    members = R.indices
+    count = np.bincount(members, minlength=len(V))
+    mw = mass[members] / count[members]
+    M = np.bincount(cid, weights=mw, minlength=R.shape[0])
+    c = np.stack([np.bincount(cid, weights=mw * V[members, k], minlength=R.shape[0]) for k in range(3)], 1) / M[:, None]
+    q = V[members] - c[cid]
+    Q = np.zeros((R.shape[0], 3, 3))
+    np.add.at(Q, cid, mw[:, None, None] * q[:, :, None] * q[:, None, :])
+    lam = np.linalg.eigvalsh(Q)
+    return lam[:, 2] / np.maximum(lam[:, 0], 1e-300 * np.maximum(lam[:, 2], 1e-300))
+
+
+def build_clusters(V: np.ndarray, T: np.ndarray, mass: np.ndarray, rings: int = 1, max_condition: float = CLUSTER_MAX_CONDITION) -> Clusters:
+    """One cluster per vertex: the vertex and its ``rings``-ring over tet edges.
+
+    A cluster whose members lie nearly in a plane or on a line (its moment matrix's
+    condition number above ``max_condition``: slivers at a surface, a thin leg) takes one
+    ring more, until it does not or has grown three rings: the rotation of a near-flat
+    cluster is decided by round-off, and such clusters made free fall itself unstable
+    (the creature's shape drifted from rigid by 60% of its size in 1,500 steps, the cow's by
+    5e-6 and growing tenfold every 150 steps; with the default threshold both stay within
+    1e-11 of rigid over 3,000 steps, and a box's clusters, at most 12, are untouched).
+    """
     n = len(V)
     e = T[:, TET_EDGES].reshape(-1, 2)
     A = sp.coo_matrix((np.ones(len(e) * 2), (np.concatenate([e[:, 0], e[:, 1]]), np.concatenate([e[:, 1], e[:, 0]]))), shape=(n, n)).tocsr()
@@ -73,6 +99,13 @@ def build_clusters(V: np.ndarray, T: np.ndarray, mass: np.ndarray, rings: int = 
     for _ in range(rings - 1):
         R = (R @ A).astype(bool).astype(np.int8)
     R = R.tocsr()
+    for _ in range(3):
+        bad = _moment_condition(V, R, mass) > max_condition
+        if not bad.any():
+            break
+        grown = (R @ A).astype(bool).astype(np.int8).tocsr()
+        keep = sp.diags_array((~bad).astype(float))
+        R = (keep @ R + sp.diags_array(bad.astype(float)) @ grown).astype(bool).astype(np.int8).tocsr()
     R.sort_indices()
     ptr, members = R.indptr.astype(np.int64), R.indices.astype(np.int64)
     cid = np.repeat(np.arange(n), np.diff(ptr))
