@@ -236,3 +236,31 @@ def test_collapsed_start_with_no_stiffness_stays_finite(paper_sphere, fast):
     r = s.run(100, record_every=10)
     assert np.isfinite(r.positions).all() and np.isfinite(r.weights).all()
     assert r.positions[:, :, 1].min() >= -1.5 - 1e-9
+
+
+def test_free_fall_stays_rigid_on_a_mesh_with_near_flat_clusters():
+    """The creature's surface slivers make one-ring clusters nearly flat (moment condition
+    numbers in the thousands); those grow by a ring, and 1,500 steps of free fall keep the
+    shape rigid (before, it drifted from rigid by 60% of its size)."""
+    from sketchex.sim.shape_matching import _moment_condition, build_clusters, vertex_masses
+
+    m = mesh.creature(24)
+    mass = vertex_masses(m.V, m.T)
+    one = build_clusters(m.V, m.T, mass, max_condition=np.inf)
+    grown = build_clusters(m.V, m.T, mass)
+    import scipy.sparse as sp
+
+    def members(cl):
+        return sp.csr_matrix((np.ones(len(cl.members)), cl.members, cl.ptr), shape=(m.n, m.n))
+
+    assert _moment_condition(m.V, members(one), mass).max() > 1000
+    assert _moment_condition(m.V, members(grown), mass).max() < 1000
+    assert (np.diff(grown.ptr) >= np.diff(one.ptr)).all()
+    box = mesh.box(size=(0.5, 1.4, 0.5), cells=(4, 8, 4))  # well-conditioned clusters are untouched
+    bm = vertex_masses(box.V, box.T)
+    np.testing.assert_array_equal(build_clusters(box.V, box.T, bm).ptr, build_clusters(box.V, box.T, bm, max_condition=np.inf).ptr)
+    s = Simulator(m.V, m.T, [], sm.Params())
+    s.reset(m.V.copy())
+    s.advance(1500)
+    X = s.state.X
+    assert np.abs((X - X.mean(0)) - (m.V - m.V.mean(0))).max() < 1e-9
