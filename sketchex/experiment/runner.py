@@ -94,7 +94,9 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
     progress = progress or (lambda *a: None)
     opts = exp.pipeline.options()
     t0 = time.perf_counter()
+    progress("mesh", 0, 1)  # a surface file is tetrahedralized here (seconds, then cached)
     mesh = exp.load_mesh()
+    progress("mesh", 1, 1)
     t_load = time.perf_counter() - t0
     examples: dict[str, Example] = {}
     keys: dict[str, str] = {}
@@ -148,7 +150,8 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
         "failed": failed,
         "method": opts.method,
         "kernel_load_seconds": compile_seconds,
-        "mesh": {"source": mesh.source, "vertices": mesh.n, "tets": mesh.m, "surface_vertices": int(len(mesh.surface_vertices)), "interior_vertices": int(len(mesh.interior_vertices)), "surface_triangles": int(len(mesh.F)), "reoriented_tets": mesh.reoriented, "load_seconds": t_load, "prepare_seconds": mp.seconds if mp else None, "prepared": mp is not None},
+        "mesh": {"source": mesh.source, "vertices": mesh.n, "tets": mesh.m, "surface_vertices": int(len(mesh.surface_vertices)), "interior_vertices": int(len(mesh.interior_vertices)), "surface_triangles": int(len(mesh.F)), "reoriented_tets": mesh.reoriented, "load_seconds": t_load, "prepare_seconds": mp.seconds if mp else None, "prepared": mp is not None,
+                 "tetrahedralized": exp.tetrahedralized.as_dict() if exp.tetrahedralized is not None else None},
         "views": {v.name: _view_metrics(v.name, views.get(v.name), exp, todo) for v in exp.views},
         "strokes": {},
     }
@@ -301,6 +304,8 @@ def write_outputs(res: RunResult, folder: Path) -> None:
     for name, ex in res.examples.items():
         save_mesh(folder / "examples" / f"{name}.vtu", ex.X, res.mesh.T)
     (folder / "config.json").write_text(json.dumps(exp.model_dump(mode="json"), indent=2))
+    if exp.tetrahedralized is not None:  # the tet mesh made from the surface file: the examples' tets
+        save_mesh(folder / "mesh.vtu", res.mesh.V, res.mesh.T)
     if res.simulation is not None:
         sim = res.simulation
         np.savez_compressed(folder / "simulation.npz", times=sim.times, positions=sim.positions, weights=sim.weights, kinetic=sim.kinetic, potential=sim.potential, elastic=sim.elastic, examples=np.array(["rest"] + res.extras["example_names"]))

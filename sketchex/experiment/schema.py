@@ -42,7 +42,8 @@ PRIMITIVE_KEYS = {
 class MeshSpec(_Model):
     """The rest mesh: a file meshio reads (``path``) or a built-in ``primitive``."""
 
-    path: Optional[str] = Field(None, description="tetrahedral mesh file, relative to the experiment file")
+    path: Optional[str] = Field(None, description="tetrahedral mesh file, or a closed triangle surface (.obj .stl .off .ply) to tetrahedralize; relative to the experiment file")
+    edge_length: Optional[float] = Field(None, gt=0, le=0.5, description="surface files: the tets' ideal edge length over the bounding-box diagonal (fTetWild; default 0.05)")
     primitive: Optional[Literal["sphere", "box", "torus", "peanut", "creature"]] = Field(None, description="built-in mesh")
     resolution: Optional[int] = Field(None, ge=1, le=40, description="sphere/peanut: number of point shells (1 = the paper's ~220-tet sphere); creature: lattice cubes across (>= 8)")
     radius: Optional[float] = Field(None, gt=0)
@@ -58,7 +59,7 @@ class MeshSpec(_Model):
     def _one_source(self):
         if (self.path is None) == (self.primitive is None):
             raise ValueError("give exactly one of 'path' or 'primitive'")
-        given = {k for k in self.model_fields_set if k not in ("path", "primitive")}
+        given = {k for k in self.model_fields_set if k not in ("path", "primitive") and not (k == "edge_length" and self.path is not None)}
         allowed = PRIMITIVE_KEYS.get(self.primitive, set())
         extra = given - allowed
         if extra:
@@ -216,6 +217,7 @@ class Experiment(_Model):
     simulation: Optional[SimulationSpec] = None
     _base_dir: str = PrivateAttr(".")  # folder relative paths are resolved against
     _source: str = PrivateAttr("experiment")  # the file it came from, for messages
+    _tetra: object = PrivateAttr(None)  # set by load_mesh for a surface file
 
     @model_validator(mode="after")
     def _names(self):
@@ -260,9 +262,25 @@ class Experiment(_Model):
         return p if p.is_absolute() else Path(self._base_dir) / p
 
     def load_mesh(self) -> mesh_mod.TetMesh:
+        """The rest mesh: a primitive, a tet mesh file, or a surface file tetrahedralized (cached;
+        what that did is in :attr:`tetrahedralized`)."""
         if self.mesh.path is not None:
-            return mesh_mod.load_mesh(self.resolve(self.mesh.path))
+            from .. import tetra
+
+            path = self.resolve(self.mesh.path)
+            if path.is_file() and tetra.is_surface_file(path):
+                m, info = tetra.tetrahedralize(path, self.mesh.edge_length)
+                self._tetra = info
+                return m
+            if self.mesh.edge_length is not None:
+                raise mesh_mod.MeshError(f"{path}: mesh.edge_length is for surface files (this is a tet mesh)")
+            return mesh_mod.load_mesh(path)
         return mesh_mod.PRIMITIVES[self.mesh.primitive](**self.mesh.primitive_kwargs())
+
+    @property
+    def tetrahedralized(self):
+        """What turning the surface file into tets did (``tetra.Tetrahedralized``), or None."""
+        return self._tetra
 
     def view(self, name: str) -> ViewSpec:
         return next(v for v in self.views if v.name == name)

@@ -1,0 +1,183 @@
+"""Surface meshes in: a closed triangle surface (.obj, .stl, .off, .ply, ...) becomes a
+tetrahedral mesh with fTetWild (Hu et al. 2020, through ``pytetwild``), cached by content.
+
+fTetWild is the tetrahedralizer the real test meshes were made with: it is robust to the
+near-degenerate triangles of scanned and modelled surfaces and needs no repair first. It is
+an optional dependency (``pip install "sketchex[surface]"``, a 3 MB wheel); without it a
+surface file is a one-line error saying so. Before meshing, the surface is checked: an open
+surface (an edge on one triangle only) or a non-manifold one (an edge on more than two) is
+a one-line error naming the file and how many such edges it has.
+
+fTetWild's output can pinch at thin parts (two pieces of its surface touching at an edge or a
+point); the few tets there are removed (:func:`clean_tets`) so the result is a manifold solid.
+The result is cached under ``<cache>/tetra/<hash>.vtu``, the hash covering the file's bytes,
+the edge length and the tetrahedralizer's version, so a second run reuses it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .mesh import MeshError, TetMesh, load_mesh, make_mesh, save_mesh
+
+SURFACE_SUFFIXES = (".obj", ".stl", ".off", ".ply")
+DEFAULT_EDGE_LENGTH = 0.05  # fTetWild's default: the ideal edge length over the bounding-box diagonal
+TETWILD_PIN = "pytetwild>=0.2.3,<0.3"  # 0.3 and later import pyvista (VTK) unconditionally
+
+
+@dataclass(frozen=True)
+class Tetrahedralized:
+    """What turning a surface into tets did: for metrics.json."""
+
+    source: str
+    edge_length: float
+    cached: bool
+    seconds: float
+    cache_file: str
+    surface_triangles: int
+    removed_tets: int = 0  # at pinches fTetWild left (clean_tets)
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def cache_dir() -> Path:
+    base = os.environ.get("SKETCHEX_CACHE") or os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "sketchex")
+    return Path(base) / "tetra"
+
+
+def is_surface_file(path) -> bool:
+    """True for a mesh file whose cells are triangles only."""
+    p = Path(path)
+    if p.suffix.lower() in SURFACE_SUFFIXES:
+        return True
+    from .mesh import _meshio_read
+
+    m = _meshio_read(p)
+    kinds = {c.type for c in m.cells}
+    return bool(kinds) and kinds <= {"triangle"}
+
+
+def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
+    """``(V, F)`` of a triangle surface file, checked closed and manifold."""
+    from .mesh import _meshio_read
+
+    path = Path(path)
+    m = _meshio_read(path)
+    tris = [c.data for c in m.cells if c.type == "triangle"]
+    quads = [c.data for c in m.cells if c.type == "quad"]
+    if quads:  # split quads: many .obj files have some
+        tris += [q[:, [0, 1, 2]] for q in quads] + [q[:, [0, 2, 3]] for q in quads]
+    if not tris:
+        kinds = ", ".join(sorted({c.type for c in m.cells})) or "none"
+        raise MeshError(f"{path}: no triangles to tetrahedralize (found: {kinds})")
+    V = np.asarray(m.points, float)[:, :3]
+    F = np.concatenate(tris).astype(np.int64)
+    if not np.isfinite(V).all():
+        raise MeshError(f"{path}: non-finite coordinates")
+    # weld coincident points (STL repeats every corner), then drop degenerate triangles
+    _, first, inv = np.unique(np.round(V, 12), axis=0, return_index=True, return_inverse=True)
+    F = first[inv.ravel()][F]
+    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 2] != F[:, 0])]
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    _, count = np.unique(E, axis=0, return_counts=True)
+    if (count == 1).any():
+        raise MeshError(f"{path}: the surface is open ({int((count == 1).sum())} edges on one triangle only); close its holes first")
+    if (count > 2).any():
+        raise MeshError(f"{path}: the surface is not manifold ({int((count > 2).sum())} edges on more than two triangles)")
+    return V, F
+
+
+def _largest_face_connected(T: np.ndarray) -> np.ndarray:
+    """The tets of ``T`` in its largest component, tets joined through shared faces."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    from .mesh import TET_FACES
+
+    key = np.sort(T[:, TET_FACES].reshape(-1, 3), axis=1)
+    _, inv = np.unique(key, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    tet = np.repeat(np.arange(len(T)), 4)
+    order = np.argsort(inv, kind="stable")
+    same = inv[order][1:] == inv[order][:-1]
+    a, b = tet[order][:-1][same], tet[order][1:][same]
+    _, comp = connected_components(sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(len(T), len(T))), directed=False)
+    return T[comp == np.argmax(np.bincount(comp))]
+
+
+def clean_tets(T: np.ndarray, rounds: int = 10) -> tuple[np.ndarray, int]:
+    """``T`` made a manifold solid: the largest face-connected piece, without the few tets at
+    pinches (where two parts of the surface touch at an edge or a point, as fTetWild's output
+    can at thin parts). Returns the tets and how many were removed."""
+    from .mesh import _non_manifold
+
+    n0 = len(T)
+    T = _largest_face_connected(T)
+    for _ in range(rounds):
+        faces, edges, verts = _non_manifold(T)
+        if faces == 0 and len(edges) == 0 and len(verts) == 0:
+            break
+        bad = np.zeros(int(T.max()) + 1, bool)
+        bad[edges.ravel()] = True
+        bad[verts] = True
+        # the tets at a pinch: those with two or more pinch vertices, else those with one
+        hits = bad[T].sum(axis=1)
+        drop = hits >= 2 if (hits >= 2).any() else hits >= 1
+        T = _largest_face_connected(T[~drop])
+    return T, n0 - len(T)
+
+
+def _tetwild():
+    try:
+        from pytetwild import pytetwild
+    except ImportError:
+        raise MeshError(f'surface meshes need fTetWild: pip install "sketchex[surface]" (installs {TETWILD_PIN})') from None
+    return pytetwild
+
+
+def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = None) -> tuple[TetMesh, Tetrahedralized]:
+    """The tet mesh of the closed surface in ``path`` (cached); ``edge_length``: the ideal
+    edge length over the bounding-box diagonal (default 0.05)."""
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(f"{path}: mesh file not found")
+    edge = DEFAULT_EDGE_LENGTH if edge_length is None else float(edge_length)
+    V, F = read_surface(path)
+    tw = _tetwild()
+    from importlib.metadata import version
+
+    h = hashlib.sha256()
+    h.update(path.read_bytes())
+    h.update(f"edge={edge!r};pytetwild={version('pytetwild')}".encode())
+    folder = Path(cache) if cache is not None else cache_dir()
+    hit = folder / f"{h.hexdigest()[:32]}.vtu"
+    t = time.perf_counter()
+    if hit.exists():
+        m = load_mesh(hit)
+        removed = json.loads(hit.with_suffix(".json").read_text()).get("removed_tets", 0) if hit.with_suffix(".json").exists() else 0
+        return make_mesh(m.V, m.T, source=str(path)), Tetrahedralized(str(path), edge, True, time.perf_counter() - t, str(hit), len(F), removed)
+    Vt, Tt = tw.tetrahedralize(V.astype(np.float64), F.astype(np.int32), edge_length_fac=edge, quiet=True, num_threads=1)  # one thread: the same tets every time
+    Vt, Tt = np.asarray(Vt, float), np.asarray(Tt, np.int64)
+    if len(Tt) == 0:
+        raise MeshError(f"{path}: fTetWild made no tets (is the surface closed and does it enclose a volume?)")
+    Tt, removed = clean_tets(Tt)
+    used = np.unique(Tt)
+    remap = np.full(len(Vt), -1)
+    remap[used] = np.arange(len(used))
+    m = make_mesh(Vt[used], remap[Tt], source=str(path))
+    folder.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".vtu", dir=folder)
+    os.close(fd)
+    save_mesh(tmp, m.V, m.T)
+    hit.with_suffix(".json").write_text(json.dumps({"source": str(path), "edge_length": edge, "removed_tets": removed}))
+    os.replace(tmp, hit)  # atomic: a half-written file is never a hit
+    return m, Tetrahedralized(str(path), edge, False, time.perf_counter() - t, str(hit), len(F), removed)

@@ -1,0 +1,103 @@
+"""Surface meshes in: a closed triangle surface becomes a tet mesh (fTetWild), cached, and
+an example in one run; broken surfaces are one line."""
+
+import json
+
+import numpy as np
+import pytest
+from test_cli import one_line_error, sx, write
+
+from sketchex import mesh
+from sketchex.tetra import clean_tets, read_surface
+
+pytest.importorskip("pytetwild")
+
+
+def write_obj(path, V, F):
+    with open(path, "w") as f:
+        f.writelines(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in V)
+        f.writelines(f"f {a} {b} {c}\n" for a, b, c in F + 1)
+    return path
+
+
+def creature_surface(tmp_path, resolution=12):
+    m = mesh.creature(resolution)
+    used = np.unique(m.F)
+    remap = np.full(m.n, -1)
+    remap[used] = np.arange(len(used))
+    return write_obj(tmp_path / "creature.obj", m.V[used], remap[m.F]), m
+
+
+EXPERIMENT = """
+name = "surface"
+[mesh]
+path = "creature.obj"
+edge_length = 0.08
+[[views]]
+name = "front"
+eye = [0.0, 0.0, 5.0]
+fov_y_deg = 40.0
+[[strokes]]
+name = "box"
+view = "front"
+points = [[150.0, 200.0], [450.0, 200.0], [450.0, 420.0], [150.0, 420.0]]
+"""
+
+
+def test_a_closed_surface_becomes_tets_and_an_example_and_is_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("SKETCHEX_CACHE", str(tmp_path / "cache"))
+    obj, _ = creature_surface(tmp_path)
+    p = write(tmp_path, EXPERIMENT)
+    runs = []
+    for k in range(2):
+        r = sx("run", p, "--no-record", "--out", tmp_path / f"o{k}")
+        assert r.returncode == 0, r.stderr
+        runs.append(json.loads((tmp_path / f"o{k}" / "metrics.json").read_text()))
+    first, second = (m["mesh"]["tetrahedralized"] for m in runs)
+    assert first["cached"] is False and second["cached"] is True and first["cache_file"] == second["cache_file"]
+    assert first["surface_triangles"] > 400 and runs[0]["mesh"]["tets"] > 1000 and runs[0]["mesh"]["tets"] == runs[1]["mesh"]["tets"]
+    tets = mesh.load_mesh(tmp_path / "o0" / "mesh.vtu")  # written into the run folder: the examples' tets
+    ex = mesh.load_mesh(tmp_path / "o0" / "examples" / "box.vtu")
+    np.testing.assert_array_equal(tets.T, ex.T)
+    s = runs[0]["strokes"]["box"]
+    assert s["iou"] > 0.97 and s["inverted_tets"] == 0 and s["folds"] == 0
+    # the tet mesh fills the input surface: the same bounding box and enclosed volume
+    V, F = read_surface(obj)
+    enclosed = np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6
+    assert tets.volumes.sum() == pytest.approx(abs(enclosed), rel=0.03)
+    np.testing.assert_allclose(tets.V.min(0), V.min(0), atol=0.01 * np.linalg.norm(V.max(0) - V.min(0)))
+    np.testing.assert_allclose(tets.V.max(0), V.max(0), atol=0.01 * np.linalg.norm(V.max(0) - V.min(0)))
+
+
+def test_broken_surfaces_are_one_line(tmp_path):
+    _, m = creature_surface(tmp_path)
+    used = np.unique(m.F)
+    remap = np.full(m.n, -1)
+    remap[used] = np.arange(len(used))
+    V, F = m.V[used], remap[m.F]
+    write_obj(tmp_path / "creature.obj", V, F[1:])  # one triangle missing: open
+    one_line_error(sx("validate", write(tmp_path, EXPERIMENT)), "creature.obj", "open", "edges on one triangle only")
+    write_obj(tmp_path / "creature.obj", V, np.vstack([F, F[:1]]))  # a triangle twice: its edges on three triangles
+    one_line_error(sx("validate", write(tmp_path, EXPERIMENT)), "creature.obj", "not manifold")
+    (tmp_path / "creature.obj").write_text("v 0 0 0\nv 1 0 0\n")
+    one_line_error(sx("validate", write(tmp_path, EXPERIMENT)), "creature.obj")
+
+
+def test_edge_length_is_for_surface_files_only(tmp_path):
+    m = mesh.sphere(1)
+    mesh.save_mesh(tmp_path / "ball.vtu", m.V, m.T)
+    one_line_error(sx("validate", write(tmp_path, EXPERIMENT.replace("creature.obj", "ball.vtu"))), "edge_length is for surface files")
+
+
+def test_pinched_tets_are_removed_to_a_manifold_solid():
+    """Two cubes' tets touching at one edge, and a stray tet touching at a point: what is left
+    is the larger manifold piece."""
+    a = mesh.box(cells=(2, 2, 2))
+    b = mesh.box(cells=(1, 1, 1))
+    V = np.vstack([a.V, b.V + [1.0, 1.0, 0.0]])  # b's corner edge on a's (0.5, 0.5, z) edge
+    V = np.round(V, 9)
+    _, first, inv = np.unique(V, axis=0, return_index=True, return_inverse=True)
+    T = first[inv.ravel()][np.vstack([a.T, b.T + a.n])]
+    assert sum(mesh.non_manifold(T)[1:]) > 0  # pinched where they touch
+    Tc, removed = clean_tets(T)
+    assert mesh.non_manifold(Tc) == (0, 0, 0) and removed >= len(b.T) and len(Tc) >= len(a.T) - 4
