@@ -427,6 +427,82 @@ def _creature_field(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return best, grad
 
 
+def crossing_triangles(V: np.ndarray, F: np.ndarray, limit: int = 2_000_000) -> np.ndarray:
+    """The pairs ``(k, 2)`` of triangles of ``(V, F)`` that share no vertex and cross each other.
+
+    Candidates are pairs whose bounding boxes meet in a grid of cells about one triangle
+    across; a pair crosses when an edge of one passes through the other (the generic case;
+    coplanar overlaps are not counted).
+    """
+    F = np.asarray(F, np.int64)
+    lo, hi = V[F].min(1), V[F].max(1)
+    size = float(np.median(hi - lo)) or 1.0
+    base = V.min(0)
+    c0 = np.floor((lo - base) / size).astype(np.int64)
+    c1 = np.floor((hi - base) / size).astype(np.int64)
+    span = c1 - c0 + 1
+    reps = span.prod(1)
+    tri = np.repeat(np.arange(len(F)), reps)
+    # every cell each triangle's box covers
+    k = np.arange(reps.sum()) - np.repeat(np.cumsum(reps) - reps, reps)
+    sx, sy = span[tri, 0], span[tri, 1]
+    cell = c0[tri] + np.column_stack([k % sx, (k // sx) % sy, k // (sx * sy)])
+    key = (cell[:, 0] * 73856093) ^ (cell[:, 1] * 19349663) ^ (cell[:, 2] * 83492791)
+    order = np.lexsort((tri, key))
+    key, tri = key[order], tri[order]
+    starts = np.flatnonzero(np.concatenate([[True], key[1:] != key[:-1]]))
+    counts = np.diff(np.concatenate([starts, [len(key)]]))
+    pairs = []
+    total = 0
+    for s0, c in zip(starts[counts > 1], counts[counts > 1]):
+        t = tri[s0 : s0 + c]
+        i, j = np.triu_indices(c, 1)
+        pairs.append(np.column_stack([t[i], t[j]]))
+        total += len(i)
+        if total > limit:
+            break
+    if not pairs:
+        return np.zeros((0, 2), np.int64)
+    P = np.unique(np.sort(np.concatenate(pairs), axis=1), axis=0)
+    A, B = F[P[:, 0]], F[P[:, 1]]
+    share = (A[:, :, None] == B[:, None, :]).any(axis=(1, 2))
+    P = P[~share]
+    box = (lo[P[:, 0]] <= hi[P[:, 1]]).all(1) & (lo[P[:, 1]] <= hi[P[:, 0]]).all(1)
+    P = P[box]
+    if len(P) == 0:
+        return np.zeros((0, 2), np.int64)
+
+    def edge_hits(T1, T2):
+        """Whether an edge of triangles T1 passes through triangles T2 (pairwise)."""
+        a, b, c = V[T2[:, 0]], V[T2[:, 1]], V[T2[:, 2]]
+        n = np.cross(b - a, c - a)
+        hit = np.zeros(len(T1), bool)
+        for e0, e1 in ((0, 1), (1, 2), (2, 0)):
+            p, q = V[T1[:, e0]], V[T1[:, e1]]
+            dp, dq = np.einsum("ij,ij->i", p - a, n), np.einsum("ij,ij->i", q - a, n)
+            cross = dp * dq < 0
+            t = dp / np.where(cross, dp - dq, 1.0)
+            x = p + t[:, None] * (q - p)
+            inside = (np.einsum("ij,ij->i", np.cross(b - a, x - a), n) > 0) & (np.einsum("ij,ij->i", np.cross(c - b, x - b), n) > 0) & (np.einsum("ij,ij->i", np.cross(a - c, x - c), n) > 0)
+            hit |= cross & inside
+        return hit
+
+    A, B = F[P[:, 0]], F[P[:, 1]]
+    return P[edge_hits(A, B) | edge_hits(B, A)]
+
+
+
+def _creature_trouble(P, step, surface, T, F, h):
+    """The creature's surface moved by ``step``, and the surface vertices whose step turns a
+    tet or makes the surface pass through itself (where two ellipsoids meet)."""
+    Q = P.copy()
+    Q[surface] += step
+    bad = signed_volumes(Q, T) <= 0.05 * h**3 / 6
+    if bad.any():
+        return Q, np.isin(surface, T[bad])
+    return Q, np.isin(surface, F[crossing_triangles(Q, F).ravel()])
+
+
 def creature(resolution: int = 24) -> TetMesh:
     """A self-occluding creature of fused ellipsoids (:data:`CREATURE_PARTS`): seen from the
     front its head is in front of its body, its ears and legs stick out of the outline.
@@ -434,7 +510,8 @@ def creature(resolution: int = 24) -> TetMesh:
     Built on the box primitive's lattice (``resolution`` cubes across the longest side): the cubes whose
     centre is inside are kept (and the cubes around any point where two of them would touch
     only at an edge or a corner, so that the surface is manifold), then the surface vertices
-    are moved onto the implicit surface by Newton steps, each halved where a tet would turn.
+    are moved onto the implicit surface by Newton steps, each halved where a tet would turn or
+    the surface would pass through itself (where two ellipsoids meet).
     """
     if resolution < 8:
         raise MeshError(f"creature resolution must be >= 8, got {resolution}")
@@ -469,22 +546,23 @@ def creature(resolution: int = 24) -> TetMesh:
     P, T = P[used], remap[T]
     neg = signed_volumes(P, T) < 0
     T[neg] = T[neg][:, [0, 1, 3, 2]]
-    surface = np.unique(boundary_faces(T))
-    for _ in range(8):  # Newton steps onto f = 0, halved per vertex where a tet would turn
+    F = boundary_faces(T)
+    surface = np.unique(F)
+    for _ in range(8):  # Newton steps onto f = 0, halved per vertex where a tet would turn or the surface cross itself
         f, gr = _creature_field(P[surface])
         step = -(f / np.maximum(np.einsum("ij,ij->i", gr, gr), 1e-12))[:, None] * gr
         step = np.clip(step, -0.5 * h, 0.5 * h)
         for _ in range(8):
-            Q = P.copy()
-            Q[surface] += step
-            bad = signed_volumes(Q, T) <= 0.05 * h**3 / 6
-            if not bad.any():
+            Q, hit = _creature_trouble(P, step, surface, T, F, h)
+            if not hit.any():
                 break
-            step[np.isin(surface, T[bad])] *= 0.5
+            step[hit] *= 0.5
         else:
-            step[np.isin(surface, T[bad])] = 0.0
-            Q = P.copy()
-            Q[surface] += step
+            for _ in range(20):  # the vertices still in trouble stay where they are
+                Q, hit = _creature_trouble(P, step, surface, T, F, h)
+                if not hit.any():
+                    break
+                step[hit] = 0.0
         P = Q
     return make_mesh(P, T, source=f"creature(resolution={resolution})")
 

@@ -6,7 +6,8 @@ near-degenerate triangles of scanned and modelled surfaces and needs no repair f
 an optional dependency (``pip install "sketchex[surface]"``, a 3 MB wheel); without it a
 surface file is a one-line error saying so. Before meshing, the surface is checked: an open
 surface (an edge on one triangle only) or a non-manifold one (an edge on more than two) is
-a one-line error naming the file and how many such edges it has.
+a one-line error naming the file and how many such edges it has, and so is one that
+intersects itself (:func:`sketchex.mesh.crossing_triangles`).
 
 fTetWild's output can pinch at thin parts (two pieces of its surface touching at an edge or a
 point); the few tets there are removed (:func:`clean_tets`) so the result is a manifold solid.
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .mesh import MeshError, TetMesh, load_mesh, make_mesh, save_mesh
+from .mesh import MeshError, TetMesh, crossing_triangles, load_mesh, make_mesh, save_mesh
 
 SURFACE_SUFFIXES = (".obj", ".stl", ".off", ".ply")
 DEFAULT_EDGE_LENGTH = 0.05  # fTetWild's default: the ideal edge length over the bounding-box diagonal
@@ -93,6 +94,9 @@ def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
         raise MeshError(f"{path}: the surface is open ({int((count == 1).sum())} edges on one triangle only); close its holes first")
     if (count > 2).any():
         raise MeshError(f"{path}: the surface is not manifold ({int((count > 2).sum())} edges on more than two triangles)")
+    crossing = len(crossing_triangles(V, F))
+    if crossing:
+        raise MeshError(f"{path}: the surface intersects itself ({crossing} pairs of triangles cross); fTetWild would fill it by winding number, so fix it first")
     return V, F
 
 

@@ -115,8 +115,19 @@ def test_spot_meshes(shared):
     assert len(c.interior_vertices) == 0
 
 
+def test_crossing_triangles():
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.2, 0.2, -0.5], [0.3, 0.2, 0.5], [0.2, 0.4, 0.5]], float)
+    F = np.array([[0, 1, 2], [3, 4, 5]])
+    np.testing.assert_array_equal(mesh.crossing_triangles(V, F), [[0, 1]])
+    V[3:, 2] += 2.0  # lifted clear
+    assert len(mesh.crossing_triangles(V, F)) == 0
+    s = mesh.sphere(4)
+    assert len(mesh.crossing_triangles(s.V, s.F)) == 0  # a closed surface: neighbours share vertices, none cross
+
+
 def test_creature_is_a_valid_creature():
     m = mesh.creature(24)
+    assert len(mesh.crossing_triangles(m.V, m.F)) == 0  # its surface never passes through itself (it did where parts meet)
     assert mesh.non_manifold(m.T) == (0, 0, 0)
     assert len(m.interior_vertices) > 100 and m.reoriented == 0
     # its surface lies on the fused ellipsoids (to the lattice's resolution)

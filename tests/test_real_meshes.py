@@ -54,25 +54,14 @@ def check(ex, m, vp):
 @pytest.mark.parametrize("name", ["creature", "cow", "fandisk", "spot"])
 def test_strokes_from_the_outline(name, view, stroke, start):
     """Each stroke drawn from two starting points: where a stroke starts must not decide
-    whether it works (before the repair kept every vertex inside the stroke, the creature's
-    squashed side stroke failed from 3 of 5 starts, Hausdorff up to 7.5%)."""
-    if (name, view, stroke) == ("creature", "side", "squashed"):
-        pytest.xfail("known limit (README): the fit leaves the squashed rear leg underfilled, IoU 0.967 < 0.97")
+    whether it works (before the repair kept every vertex inside the stroke, and before the
+    creature's surface stopped crossing itself where its parts meet, its squashed side stroke
+    failed from 3 of 5 starts, Hausdorff up to 7.5%)."""
     m, mp, vp = prepared(name, view)
     S = outline_strokes(vp.outline.points)[stroke]
     S = np.roll(S, -int(start * len(S)), axis=0)
     ex = pipeline.make_example(mp, vp, S, stroke)
     check(ex, m, vp)
-
-
-def test_the_known_limit_still_fails_as_documented():
-    """The creature's squashed side stroke: within the structural checks, short of the IoU
-    figure (remove this test and the xfail above when it passes)."""
-    m, mp, vp = prepared("creature", "side")
-    ex = pipeline.make_example(mp, vp, outline_strokes(vp.outline.points)["squashed"], "squashed")
-    s = ex.stats
-    assert s.folds == 0 and s.inverted_tets == 0 and s.depth_error_rel <= 1e-9 and ex.failures == []
-    assert 0.95 <= s.iou < 0.97
 
 
 def test_creature_is_self_occluding_from_the_front():

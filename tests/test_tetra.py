@@ -79,6 +79,9 @@ def test_broken_surfaces_are_one_line(tmp_path):
     one_line_error(sx("validate", write(tmp_path, EXPERIMENT)), "creature.obj", "open", "edges on one triangle only")
     write_obj(tmp_path / "creature.obj", V, np.vstack([F, F[:1]]))  # a triangle twice: its edges on three triangles
     one_line_error(sx("validate", write(tmp_path, EXPERIMENT)), "creature.obj", "not manifold")
+    shifted = V + 0.3 * (V.max(0) - V.min(0))  # a second, overlapping copy: closed and manifold, but crossing the first
+    write_obj(tmp_path / "creature.obj", np.vstack([V, shifted]), np.vstack([F, F + len(V)]))
+    one_line_error(sx("validate", write(tmp_path, EXPERIMENT)), "creature.obj", "intersects itself")
     (tmp_path / "creature.obj").write_text("v 0 0 0\nv 1 0 0\n")
     one_line_error(sx("validate", write(tmp_path, EXPERIMENT)), "creature.obj")
 
