@@ -8,6 +8,8 @@ dependencies, and ``sketchex.experiment.schema`` turns these fields into validat
 from __future__ import annotations
 
 import dataclasses
+import os
+from pathlib import Path
 
 CONSTRAINTS = ("gt", "ge", "lt", "le")
 
@@ -31,3 +33,9 @@ def check_bounds(obj) -> None:
         for key, ok in (("gt", v > m.get("gt", -float("inf"))), ("ge", v >= m.get("ge", -float("inf"))), ("lt", v < m.get("lt", float("inf"))), ("le", v <= m.get("le", float("inf")))):
             if key in m and not ok:
                 raise ValueError(f"{f.name} must be {'>' if key == 'gt' else '>=' if key == 'ge' else '<' if key == 'lt' else '<='} {m[key]}, got {v}")
+
+
+def cache_root() -> Path:
+    """Where the user's caches live: ``$SKETCHEX_CACHE``, else ``$XDG_CACHE_HOME/sketchex``, else
+    ``~/.cache/sketchex`` (examples under ``examples/``, tet meshes under ``tetra/``)."""
+    return Path(os.environ.get("SKETCHEX_CACHE") or os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "sketchex"))

@@ -51,8 +51,9 @@ class Tetrahedralized:
 
 
 def cache_dir() -> Path:
-    base = os.environ.get("SKETCHEX_CACHE") or os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "sketchex")
-    return Path(base) / "tetra"
+    from .settings import cache_root
+
+    return cache_root() / "tetra"
 
 
 def is_surface_file(path) -> bool:

@@ -13,12 +13,16 @@ from sketchex.example.outline import visible_outline
 from sketchex.example.stroke import polygon_area, self_crossings
 
 
-def union_area(P, F):
+def front_union(P, F):
+    """The union of every front-facing triangle (the definition the outline is checked against)."""
     import shapely
 
     tri = P[F[front_facing(P, F)]]
-    u = shapely.union_all(shapely.polygons(np.concatenate([tri, tri[:, :1]], 1)))
-    return u.area
+    return shapely.union_all(shapely.polygons(np.concatenate([tri, tri[:, :1]], 1)))
+
+
+def union_area(P, F):
+    return front_union(P, F).area
 
 
 def on_projected_edges(Q, P, F, tol=1e-7):
@@ -81,11 +85,10 @@ def test_no_area_on_screen_is_refused():
 
 
 def filled_union(P, F):
-    """The union of every front-facing triangle, each piece's holes filled (the definition)."""
+    """The union of every front-facing triangle, each piece's holes filled."""
     import shapely
 
-    tri = P[F[front_facing(P, F)]]
-    u = shapely.union_all(shapely.polygons(np.concatenate([tri, tri[:, :1]], 1)))
+    u = front_union(P, F)
     return shapely.union_all([shapely.Polygon(g.exterior) for g in getattr(u, "geoms", [u])])
 
 

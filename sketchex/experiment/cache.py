@@ -22,8 +22,9 @@ CACHE_VERSION = "4"  # bump when the pipeline's results change
 
 
 def default_dir() -> Path:
-    base = os.environ.get("SKETCHEX_CACHE") or os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "sketchex")
-    return Path(base) / "examples"
+    from ..settings import cache_root
+
+    return cache_root() / "examples"
 
 
 def mesh_digest(V: np.ndarray, T: np.ndarray) -> str:
