@@ -104,3 +104,14 @@ def test_pinched_tets_are_removed_to_a_manifold_solid():
     assert sum(mesh.non_manifold(T)[1:]) > 0  # pinched where they touch
     Tc, removed = clean_tets(T)
     assert mesh.non_manifold(Tc) == (0, 0, 0) and removed >= len(b.T) and len(Tc) >= len(a.T) - 4
+
+
+def test_without_fTetWild_the_error_names_the_extra(tmp_path, monkeypatch):
+    import sys
+
+    from sketchex import tetra
+
+    obj, _ = creature_surface(tmp_path)
+    monkeypatch.setitem(sys.modules, "pytetwild", None)  # as if not installed
+    with pytest.raises(mesh.MeshError, match=r'pip install "sketchex\[surface\]"'):
+        tetra.tetrahedralize(obj, 0.08, cache=tmp_path / "cache")
