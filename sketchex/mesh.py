@@ -256,21 +256,30 @@ def _meshio_read(path: Path):
         raise MeshError(f"{path}: cannot read mesh ({detail})") from None
 
 
-def load_mesh(path) -> TetMesh:
-    """Read any tetrahedral mesh meshio reads (``.msh``, ``.vtu``, ``.vtk``, ``.mesh``, ``.ele``...)."""
+def load_mesh(path, source: str | None = None) -> TetMesh:
+    """Read any tetrahedral mesh meshio reads (``.msh``, ``.vtu``, ``.vtk``, ``.mesh``, ``.ele``...);
+    ``source``: what to call it (default: the path)."""
+    return tet_mesh_from(read_mesh_file(path), path, source)
 
+
+def read_mesh_file(path):
+    """The meshio mesh in ``path`` (any cells), or a one-line :class:`MeshError`."""
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"{path}: mesh file not found")
-    m = _meshio_read(path)
-    tets = [c.data for c in m.cells if c.type == "tetra"]
+    return _meshio_read(path)
+
+
+def tet_mesh_from(raw, path, source: str | None = None) -> TetMesh:
+    """The :class:`TetMesh` of the tetra cells of a meshio mesh ``raw`` read from ``path``."""
+    tets = [c.data for c in raw.cells if c.type == "tetra"]
     if not tets:
-        kinds = ", ".join(sorted({c.type for c in m.cells})) or "none"
+        kinds = ", ".join(sorted({c.type for c in raw.cells})) or "none"
         raise MeshError(f"{path}: mesh has no tetra cells (found: {kinds})")
-    V = np.asarray(m.points, dtype=np.float64)
+    V = np.asarray(raw.points, dtype=np.float64)
     if V.ndim == 2 and V.shape[1] == 2:
         raise MeshError(f"{path}: mesh is 2D, a 3D tetrahedral mesh is needed")
-    return make_mesh(V[:, :3] if V.ndim == 2 else V, np.concatenate(tets), source=str(path))
+    return make_mesh(V[:, :3] if V.ndim == 2 else V, np.concatenate(tets), source=str(path) if source is None else source)
 
 
 def load_points(path, n: int) -> np.ndarray:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .mesh import MeshError, TetMesh, crossing_triangles, load_mesh, make_mesh, save_mesh
+from .mesh import MeshError, TetMesh, crossing_triangles, load_mesh, make_mesh, read_mesh_file, save_mesh
 
 SURFACE_SUFFIXES = (".obj", ".stl", ".off", ".ply")
 DEFAULT_EDGE_LENGTH = 0.05  # fTetWild's default: the ideal edge length over the bounding-box diagonal
@@ -43,8 +43,8 @@ class Tetrahedralized:
     cached: bool
     seconds: float
     cache_file: str
-    surface_triangles: int
-    removed_tets: int = 0  # at pinches fTetWild left (clean_tets)
+    surface_triangles: int | None  # None: a cache entry that did not record it
+    removed_tets: int | None = 0  # at pinches fTetWild left (clean_tets)
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -56,24 +56,20 @@ def cache_dir() -> Path:
     return cache_root() / "tetra"
 
 
-def is_surface_file(path) -> bool:
-    """True for a mesh file whose cells are triangles only."""
-    p = Path(path)
-    if p.suffix.lower() in SURFACE_SUFFIXES:
+def is_surface(path, raw=None) -> bool:
+    """True for a surface file: one of :data:`SURFACE_SUFFIXES`, or a meshio mesh ``raw`` read
+    from ``path`` whose cells are triangles only."""
+    if Path(path).suffix.lower() in SURFACE_SUFFIXES:
         return True
-    from .mesh import _meshio_read
-
-    m = _meshio_read(p)
-    kinds = {c.type for c in m.cells}
+    kinds = {c.type for c in raw.cells} if raw is not None else set()
     return bool(kinds) and kinds <= {"triangle"}
 
 
-def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
-    """``(V, F)`` of a triangle surface file, checked closed and manifold."""
-    from .mesh import _meshio_read
-
+def read_surface(path, raw=None) -> tuple[np.ndarray, np.ndarray]:
+    """``(V, F)`` of a triangle surface file (``raw``: its meshio mesh, if already read),
+    checked closed, manifold and not crossing itself."""
     path = Path(path)
-    m = _meshio_read(path)
+    m = raw if raw is not None else read_mesh_file(path)
     tris = [c.data for c in m.cells if c.type == "triangle"]
     quads = [c.data for c in m.cells if c.type == "quad"]
     if quads:  # split quads: many .obj files have some
@@ -149,27 +145,36 @@ def _tetwild():
     return pytetwild
 
 
-def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = None) -> tuple[TetMesh, Tetrahedralized]:
+def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = None, raw=None) -> tuple[TetMesh, Tetrahedralized]:
     """The tet mesh of the closed surface in ``path`` (cached); ``edge_length``: the ideal
-    edge length over the bounding-box diagonal (default 0.05)."""
+    edge length over the bounding-box diagonal (default 0.05); ``raw``: the file's meshio
+    mesh, if already read. A cache hit is those bytes checked and meshed before: it is loaded
+    as it is, without reading or checking the surface again."""
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"{path}: mesh file not found")
     edge = DEFAULT_EDGE_LENGTH if edge_length is None else float(edge_length)
-    V, F = read_surface(path)
-    tw = _tetwild()
-    from importlib.metadata import version
+    from importlib.metadata import PackageNotFoundError, version
 
+    try:
+        tw_version = version("pytetwild")
+    except PackageNotFoundError:
+        tw_version = None
+    if tw_version is None:
+        _tetwild()  # says which extra to install
     h = hashlib.sha256()
     h.update(path.read_bytes())
-    h.update(f"edge={edge!r};pytetwild={version('pytetwild')}".encode())
+    h.update(f"edge={edge!r};pytetwild={tw_version}".encode())
     folder = Path(cache) if cache is not None else cache_dir()
     hit = folder / f"{h.hexdigest()[:32]}.vtu"
     t = time.perf_counter()
     if hit.exists():
-        m = load_mesh(hit)
-        removed = json.loads(hit.with_suffix(".json").read_text()).get("removed_tets", 0) if hit.with_suffix(".json").exists() else 0
-        return make_mesh(m.V, m.T, source=str(path)), Tetrahedralized(str(path), edge, True, time.perf_counter() - t, str(hit), len(F), removed)
+        side = hit.with_suffix(".json")
+        info = json.loads(side.read_text()) if side.exists() else {}
+        m = load_mesh(hit, source=str(path))
+        return m, Tetrahedralized(str(path), edge, True, time.perf_counter() - t, str(hit), info.get("surface_triangles"), info.get("removed_tets"))
+    V, F = read_surface(path, raw)
+    tw = _tetwild()
     Vt, Tt = tw.tetrahedralize(V.astype(np.float64), F.astype(np.int32), edge_length_fac=edge, quiet=True, num_threads=1)  # one thread: the same tets every time
     Vt, Tt = np.asarray(Vt, float), np.asarray(Tt, np.int64)
     if len(Tt) == 0:
@@ -183,6 +188,6 @@ def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = 
     fd, tmp = tempfile.mkstemp(suffix=".vtu", dir=folder)
     os.close(fd)
     save_mesh(tmp, m.V, m.T)
-    hit.with_suffix(".json").write_text(json.dumps({"source": str(path), "edge_length": edge, "removed_tets": removed}))
+    hit.with_suffix(".json").write_text(json.dumps({"source": str(path), "edge_length": edge, "removed_tets": removed, "surface_triangles": len(F)}))
     os.replace(tmp, hit)  # atomic: a half-written file is never a hit
     return m, Tetrahedralized(str(path), edge, False, time.perf_counter() - t, str(hit), len(F), removed)

@@ -55,6 +55,7 @@ def test_a_closed_surface_becomes_tets_and_an_example_and_is_cached(tmp_path, mo
         runs.append(json.loads((tmp_path / f"o{k}" / "metrics.json").read_text()))
     first, second = (m["mesh"]["tetrahedralized"] for m in runs)
     assert first["cached"] is False and second["cached"] is True and first["cache_file"] == second["cache_file"]
+    assert second["surface_triangles"] == first["surface_triangles"]  # kept beside the cached tets, not read again
     assert first["surface_triangles"] > 400 and runs[0]["mesh"]["tets"] > 1000 and runs[0]["mesh"]["tets"] == runs[1]["mesh"]["tets"]
     tets = mesh.load_mesh(tmp_path / "o0" / "mesh.vtu")  # written into the run folder: the examples' tets
     ex = mesh.load_mesh(tmp_path / "o0" / "examples" / "box.vtu")

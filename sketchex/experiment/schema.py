@@ -268,13 +268,14 @@ class Experiment(_Model):
             from .. import tetra
 
             path = self.resolve(self.mesh.path)
-            if path.is_file() and tetra.is_surface_file(path):
-                m, info = tetra.tetrahedralize(path, self.mesh.edge_length)
+            raw = None if tetra.is_surface(path) else mesh_mod.read_mesh_file(path)  # the file is read once
+            if tetra.is_surface(path, raw):
+                m, info = tetra.tetrahedralize(path, self.mesh.edge_length, raw=raw)
                 self._tetra = info
                 return m
             if self.mesh.edge_length is not None:
                 raise mesh_mod.MeshError(f"{path}: mesh.edge_length is for surface files (this is a tet mesh)")
-            return mesh_mod.load_mesh(path)
+            return mesh_mod.tet_mesh_from(raw, path)
         return mesh_mod.PRIMITIVES[self.mesh.primitive](**self.mesh.primitive_kwargs())
 
     @property
