@@ -41,6 +41,13 @@ OUTLINE_REACH_REL = 0.0025
 REFIT_IOU = 0.98
 REFIT_HAUSDORFF_REL = 0.025
 
+# Improved method's nudge rounds: the silhouette's shortfall at an outline node is looked for
+# this fraction of the stroke's diagonal inward, and the node pushed out by NUDGE_STEP of it
+# (the map's stretch carries the vertices near it about as far again: a full step puts some
+# outside the stroke).
+NUDGE_REACH_REL = 0.05
+NUDGE_STEP = 0.5
+
 # Improved method's refit rounds: outline nodes move toward their nearest stroke point, the
 # more the nearer, fully on the stroke and not at all this fraction of the stroke's diagonal
 # away (a refit closes the notches the last round left without reshuffling the rest).

@@ -75,3 +75,21 @@ def test_silhouette_fidelity_compiled_and_reference_agree():
     b = silhouette_fidelity(P, m.F, S, compiled=False)
     assert a == b
     assert 0.5 < a.iou < 0.9  # a disc in its bounding square: pi / 4
+
+
+def test_inward_gaps_measure_how_far_inside_the_silhouette_begins():
+    """A silhouette 100 x 100 px at x in [150, 250]; a stroke 20 px wider on the left: points on
+    the stroke's left edge find the silhouette 20 px inward, points on covered edges 0, a point
+    whose inward ray meets nothing within reach gets the reach."""
+    S = square(130, 100, 120)
+    P = square(150, 100, 100)
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    sil = silhouette_fidelity(P, F, S)
+    left = np.array([[130.0, 150.0], [130.0, 120.0]])
+    gaps = sil.inward_gaps(left, np.array([[-1.0, 0.0], [-1.0, 0.0]]), reach=60.0)
+    np.testing.assert_allclose(gaps, 20.0, atol=sil.grid.h)
+    assert 20.0 - sil.grid.h <= gaps.min()  # never beyond the silhouette by more than a step: short by at most half a sample
+    on = sil.inward_gaps(np.array([[200.0, 150.0]]), np.array([[0.0, 1.0]]), reach=60.0)
+    assert on[0] == 0.0
+    far = sil.inward_gaps(np.array([[130.0, 150.0]]), np.array([[-1.0, 0.0]]), reach=10.0)
+    assert far[0] == 10.0

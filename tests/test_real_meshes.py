@@ -79,3 +79,40 @@ def test_spot_without_interior_vertex_still_repairs(shared):
     assert ex.stats.interior_stage is Stage.SKIPPED
     assert ex.stats.repair.tets_before > 0  # the repair ran although there is no interior solve
     check(ex, m, vp)
+
+
+def test_a_nudge_pushes_the_nodes_on_no_vertex_out_and_closes_the_notches():
+    """The creature's front square: the first fit leaves T-junction notches (Hausdorff 4.7%).
+    A nudge moves only outline nodes on no mesh vertex, outward (off the stroke), and the same
+    map solved again misses the stroke by less; the rounds are recorded with their kind."""
+    import shapely
+
+    from sketchex.example import improved_method as im
+
+    m, mp, vp = prepared("creature", "front")
+    S = outline_strokes(vp.outline.points)["square"]
+    opt = pipeline.Options()
+    first = im._round(m, vp, "fit", vp.outline, vp.picture, vp.P, vp.depth, S, opt, lambda _: None, True)
+    assert im._needs_refit(first)
+    targets = im.nudge(first, S)
+    moved = np.linalg.norm(targets - first.targets, axis=1) > 0
+    on_vertex = np.zeros(len(targets), bool)
+    on_vertex[vp.picture.node[vp.picture.node >= 0]] = True
+    assert moved.any() and not (moved & on_vertex).any()
+    assert not shapely.contains_xy(shapely.Polygon(S), targets[moved, 0], targets[moved, 1]).any()
+    nudged = im._round(m, vp, "nudge", vp.outline, vp.picture, vp.P, vp.depth, S, opt, lambda _: None, True, fit=first.fit, targets=targets)
+    assert nudged.error < first.error
+    ex = pipeline.make_example(mp, vp, S, "square", opt)
+    kinds = [r.kind for r in ex.stats.rounds]
+    assert kinds[:2] == ["fit", "nudge"] and len(kinds) <= opt.max_rounds
+    check(ex, m, vp)
+
+
+def test_outward_normals_point_out_whichever_way_the_polygon_runs():
+    from sketchex.example.improved_method import outward_normals
+
+    t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    C = np.column_stack([300 + 50 * np.cos(t), 200 + 50 * np.sin(t)])
+    for poly in (C, C[::-1]):
+        n = outward_normals(poly)
+        np.testing.assert_allclose(np.einsum("ij,ij->i", n, (poly - [300, 200]) / 50), 1.0, atol=1e-2)

@@ -6,6 +6,7 @@ silhouette misses. One small function per stage:
     map_region     the outline region's planar mesh onto the stroke's region, without folds
     carry          every vertex by that map at its own depth (surface and interior alike)
     repair         the few elements the straight triangles and tets turn over, mended locally
+    nudge          the outline nodes on no mesh vertex pushed out by the silhouette's shortfall
     make_improved_example   the stages in order, and the refit rounds
 """
 
@@ -15,13 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..tolerances import REFIT_HAUSDORFF_REL, REFIT_IOU, SNAP_REL
+from ..tolerances import NUDGE_REACH_REL, NUDGE_STEP, REFIT_HAUSDORFF_REL, REFIT_IOU, SNAP_REL
 from .fitting import fit_contour_along_stroke, flatten_turned_ears
 from .metrics import example_figures
 from .outline import Outline, visible_outline
 from .planar import PictureMap, PlanarResult
 from .results import Example, ExampleStats, RepairStats, RoundStats, Stage
-from .stroke import self_crossings
+from .stroke import polygon_area, roll1, self_crossings
 
 BRIDGE_ARC_WEIGHT = 0.02  # a bridge between pieces counts this much of its length along the stroke
 
@@ -74,11 +75,12 @@ def carry(mesh, vp, picture: PictureMap, planar: PlanarResult, U0: np.ndarray, d
     return U, X
 
 
-def repair(mesh, vp, picture: PictureMap, U: np.ndarray, X: np.ndarray, S: np.ndarray, outline_reach: float) -> tuple[np.ndarray, np.ndarray, RepairStats]:
+def repair(mesh, vp, picture: PictureMap, U: np.ndarray, X: np.ndarray, S: np.ndarray, outline_reach: float, untangle: bool = True) -> tuple[np.ndarray, np.ndarray, RepairStats]:
     """The elements ``(U, X)`` turns over, mended (:class:`~sketchex.example.repair.Repair`);
-    the outline stays on the stroke or within ``outline_reach`` (of its diagonal) inside."""
+    the outline stays on the stroke or within ``outline_reach`` (of its diagonal) inside.
+    ``untangle``: whether what the sweeps leave goes to the (slower) untangling."""
     reach = outline_reach * float(np.linalg.norm(S.max(0) - S.min(0)))
-    rr = vp.repair.run(vp.camera.to_view(X), U, S, picture.pinned, reach)
+    rr = vp.repair.run(vp.camera.to_view(X), U, S, picture.pinned, reach, untangle=untangle)
     Xr = vp.camera.from_view(rr.Xv)
     Xr[~picture.active] = mesh.V[~picture.active]
     Ur = np.where(picture.active[:, None], rr.U, vp.P)
@@ -87,10 +89,17 @@ def repair(mesh, vp, picture: PictureMap, U: np.ndarray, X: np.ndarray, S: np.nd
 
 @dataclass(frozen=True)
 class Round:
-    """One fit round: the map it used and what it produced."""
+    """One fit round: the map it used and what it produced. ``kind``: "fit" (the view's
+    outline), "nudge" (the last round's map, its junction nodes pushed out), "retrace" (the
+    last example's own outline, fitted again)."""
 
+    kind: str
+    outline: Outline
     picture: PictureMap
+    U0: np.ndarray
+    depth: np.ndarray
     fit: Fit
+    targets: np.ndarray
     planar: PlanarResult
     U_carried: np.ndarray
     X_carried: np.ndarray
@@ -98,11 +107,12 @@ class Round:
     X: np.ndarray
     repair: RepairStats
     figures: dict
+    silhouette: object
 
     @property
     def summary(self) -> RoundStats:
         f = self.figures
-        return RoundStats(f.get("iou"), f.get("hausdorff_rel"), f["folds"], f["inverted_tets"])
+        return RoundStats(f.get("iou"), f.get("hausdorff_rel"), f["folds"], f["inverted_tets"], self.kind)
 
     @property
     def error(self) -> tuple[int, float]:
@@ -111,19 +121,51 @@ class Round:
         return f["folds"] + f["inverted_tets"], (1 - f["iou"]) + f["hausdorff_rel"]
 
 
-def _round(mesh, vp, outline: Outline, picture: PictureMap, U0, depth, S, options, tick, evaluate: bool, snap: float) -> Round:
-    """Fit, map, carry, repair on one picture map; measured."""
-    fit = fit_outline(picture, outline, mesh.F, S, options.corner_deg, snap)
-    tick("fit")
-    planar = map_region(picture, fit.targets, options)
+def _round(mesh, vp, kind, outline: Outline, picture: PictureMap, U0, depth, S, options, tick, evaluate: bool, snap: float = 0.0, fit: Fit | None = None,
+           targets: np.ndarray | None = None) -> Round:
+    """Fit (unless ``fit`` is given), map (onto ``targets``, the fit's by default), carry,
+    repair on one picture map; measured."""
+    if fit is None:
+        fit = fit_outline(picture, outline, mesh.F, S, options.corner_deg, snap)
+        tick("fit")
+    targets = fit.targets if targets is None else targets
+    planar = map_region(picture, targets, options)
     tick("arap")
     Uc, Xc = carry(mesh, vp, picture, planar, U0, depth)
     tick("unproject")
-    U, X, rep = repair(mesh, vp, picture, Uc, Xc, S, options.outline_reach)
+    U, X, rep = repair(mesh, vp, picture, Uc, Xc, S, options.outline_reach, untangle=kind != "nudge")  # a nudge is optional: not worth an untangling
     tick("repair")
-    figures = example_figures(mesh, vp, U, X, S if evaluate else None)
+    figures, silhouette = example_figures(mesh, vp, U, X, S if evaluate else None)
     tick("evaluate")
-    return Round(picture, fit, planar, Uc, Xc, U, X, rep, figures)
+    return Round(kind, outline, picture, U0, depth, fit, targets, planar, Uc, Xc, U, X, rep, figures, silhouette)
+
+
+def outward_normals(C: np.ndarray) -> np.ndarray:
+    """``(k, 2)`` unit outward normals at the points of the closed polygon ``C`` (either
+    orientation), across each point's two neighbours."""
+    t = roll1(C, -1) - roll1(C, 1)
+    n = np.column_stack([t[:, 1], -t[:, 0]]) * np.sign(polygon_area(C))
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
+def nudge(r: Round, S: np.ndarray) -> np.ndarray | None:
+    """Targets for another round on ``r``'s map: its outline nodes that are on no mesh vertex
+    (T-junctions, nodes on long outline edges) pushed out along the stroke's normal by how far
+    inside the stroke ``r``'s silhouette begins there (:data:`NUDGE_STEP` of it). Such a node is only a point of the map:
+    the straight edges around it cut the corner, most where the map stretches most, and the
+    push makes them reach the stroke. None when nowhere falls short by more than a sample."""
+    base = r.fit.targets
+    normals = outward_normals(base)
+    gaps = r.silhouette.inward_gaps(base, normals, NUDGE_REACH_REL * float(np.linalg.norm(S.max(0) - S.min(0))))
+    on_vertex = np.zeros(len(base), bool)
+    on_vertex[r.picture.node[r.picture.node >= 0]] = True
+    gaps[on_vertex] = 0.0  # a mesh vertex on the stroke is there already
+    if gaps.max() <= r.silhouette.grid.h:
+        return None
+    targets = r.targets + NUDGE_STEP * gaps[:, None] * normals
+    if self_crossings(targets) > self_crossings(r.targets):
+        return None  # pushed across a neighbouring stretch: a re-trace instead
+    return targets
 
 
 def _needs_refit(r: Round) -> bool:
@@ -134,24 +176,35 @@ def _needs_refit(r: Round) -> bool:
 def make_improved_example(mp, vp, S, stroke_name, options, sec, tick, evaluate) -> Example:
     """One stroke ``S`` (validated, closed) of view ``vp`` by the improved method. With
     ``evaluate``, while the silhouette misses the stroke (:data:`REFIT_IOU`,
-    :data:`REFIT_HAUSDORFF_REL`) the example's own outline is traced and fitted again, at most
-    ``options.max_rounds`` rounds; a round is kept only if it is better."""
+    :data:`REFIT_HAUSDORFF_REL`) more rounds run, at most ``options.max_rounds`` in all: first
+    a nudge of the last round's map (:func:`nudge`; cheap: no new outline, no new factorization,
+    no untangling), then, if still needed, the example's own outline traced and fitted again,
+    and so on. A round is kept only if it is better; a re-trace that is not ends the rounds."""
     mesh = mp.mesh
-    best = _round(mesh, vp, vp.outline, vp.picture, vp.P, vp.depth, S, options, tick, evaluate, snap=0.0)
+    best = _round(mesh, vp, "fit", vp.outline, vp.picture, vp.P, vp.depth, S, options, tick, evaluate)
     rounds, kept = [best.summary], 1
     repair_total = best.repair
     untangled, iterations = best.planar.untangled, best.planar.iterations
+    last = best
     while evaluate and len(rounds) < options.max_rounds and _needs_refit(best):
-        Pk, dk = vp.camera.project(best.X, check=False)
-        try:
-            ol = visible_outline(Pk, mesh.F)
-            pk = PictureMap(ol.points, Pk, vp.picture.active, nodes=planar_nodes(ol, options))
-        except ValueError:
-            break
-        tick("outline")
-        trial = _round(mesh, vp, ol, pk, Pk, dk, S, options, tick, evaluate, snap=SNAP_REL)
+        targets = nudge(best, S) if last.kind != "nudge" else None
+        if targets is not None:  # the same map, pushed where it falls short: cheap
+            trial = _round(mesh, vp, "nudge", best.outline, best.picture, best.U0, best.depth, S, options, tick, evaluate, fit=best.fit, targets=targets)
+        else:  # the example's own outline, traced and fitted again
+            Pk, dk = vp.camera.project(best.X, check=False)
+            try:
+                ol = visible_outline(Pk, mesh.F)
+                pk = PictureMap(ol.points, Pk, vp.picture.active, nodes=planar_nodes(ol, options))
+            except ValueError:
+                break
+            tick("outline")
+            trial = _round(mesh, vp, "retrace", ol, pk, Pk, dk, S, options, tick, evaluate, snap=SNAP_REL)
         rounds.append(trial.summary)
-        if trial.error >= best.error:
+        last = trial
+        outside = trial.figures["outside_stroke_rel"] > max(best.figures["outside_stroke_rel"], options.outline_reach)
+        if trial.error >= best.error or (trial.kind == "nudge" and outside):
+            if trial.kind == "nudge":
+                continue  # the nudge did not help, or pushed vertices out of the stroke: re-trace instead
             break  # no better: keep what we have
         best, kept = trial, len(rounds)
         # the work of the rounds that made the kept example

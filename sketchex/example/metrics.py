@@ -7,7 +7,7 @@ rasteriser (``_metrics_kernels``) is the default; the numpy one here is its refe
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.ndimage import binary_fill_holes
@@ -113,11 +113,28 @@ def _densify(S: np.ndarray, h: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Silhouette:
-    """iou; hausdorff (pixels) and hausdorff_rel (over the stroke's bounding-box diagonal)."""
+    """iou; hausdorff (pixels) and hausdorff_rel (over the stroke's bounding-box diagonal);
+    covered (ny, nx) bool, the filled silhouette's samples on ``grid``."""
 
     iou: float
     hausdorff: float
     hausdorff_rel: float
+    covered: np.ndarray | None = field(default=None, repr=False, compare=False)
+    grid: Grid | None = None
+
+    def inward_gaps(self, points: np.ndarray, normals: np.ndarray, reach: float) -> np.ndarray:
+        """``(k,)``: how far (pixels) inward, along ``-normals (k, 2)`` (unit), the silhouette
+        begins from each of ``points (k, 2)``: 0 where a point is covered, ``reach`` where
+        nothing is covered within ``reach``. Half-sample steps, so short by at most that."""
+        g, M = self.grid, self.covered
+        steps = np.arange(0.0, reach + 0.5 * g.h, 0.5 * g.h)
+        q = np.asarray(points, float)[:, None, :] - steps[None, :, None] * np.asarray(normals, float)[:, None, :]
+        c = np.rint((q[..., 0] - g.x0) / g.h - 0.5).astype(np.int64)
+        r = np.rint((q[..., 1] - g.y0) / g.h - 0.5).astype(np.int64)
+        inside = (c >= 0) & (c < g.nx) & (r >= 0) & (r < g.ny)
+        hit = np.zeros(c.shape, bool)
+        hit[inside] = M[r[inside], c[inside]]
+        return np.where(hit.any(axis=1), steps[np.argmax(hit, axis=1)], reach)
 
 
 def silhouette_fidelity(P: np.ndarray, F: np.ndarray, S: np.ndarray, samples: int = 1200, compiled: bool = True) -> Silhouette:
@@ -136,22 +153,23 @@ def silhouette_fidelity(P: np.ndarray, F: np.ndarray, S: np.ndarray, samples: in
     B = _boundary_samples(Ms, g)
     diag = float(np.linalg.norm(S.max(0) - S.min(0)))
     if len(B) == 0:
-        return Silhouette(iou, np.inf, np.inf)
+        return Silhouette(iou, np.inf, np.inf, Ms, g)
     # outline samples to the stroke: to its points half a cell apart, which overestimates the
     # distance to the polygon by at most a quarter cell (never under)
     d1 = float(cKDTree(_densify(S, g.h / 2)).query(B)[0].max())
     d2 = float(cKDTree(B).query(_densify(S, g.h))[0].max())
     hd = max(d1, d2)
-    return Silhouette(iou, hd, hd / diag)
+    return Silhouette(iou, hd, hd / diag, Ms, g)
 
 
 # ----------------------------------------------------------------------------- an example's figures
 
 
-def example_figures(mesh, vp, U: np.ndarray, X: np.ndarray, S: np.ndarray | None) -> dict:
+def example_figures(mesh, vp, U: np.ndarray, X: np.ndarray, S: np.ndarray | None) -> tuple[dict, Silhouette | None]:
     """The structure of an example (folds per side of the view ``vp``, inverted and flat tets)
     and, with the stroke ``S``, its silhouette fidelity, depth kept and how far its vertices
-    are outside the stroke: the fields of ``ExampleStats`` they fill.
+    are outside the stroke: the fields of ``ExampleStats`` they fill; and the silhouette
+    (None without ``S``).
 
     ``U (n, 2)``: its 2D positions (surface rows), ``X (n, 3)``: the example.
     """
@@ -170,14 +188,14 @@ def example_figures(mesh, vp, U: np.ndarray, X: np.ndarray, S: np.ndarray | None
     inv, flat = tet_orientation(X, mesh.T, mesh.volumes)
     out.update(inverted_tets=int(inv.sum()), flat_tets=int(flat.sum()))
     if S is None:
-        return out
+        return out, None
     Pn, dn = vp.camera.project(X, check=False)
     fid = silhouette_fidelity(Pn, mesh.F, S)
     sv = mesh.surface_vertices
     out.update(iou=fid.iou, hausdorff_px=fid.hausdorff, hausdorff_rel=fid.hausdorff_rel,
                depth_error_rel=float(np.max(np.abs(dn[sv] - vp.depth[sv]) / np.abs(vp.depth[sv]))),
                outside_stroke_rel=outside_polygon(Pn[np.concatenate([mesh.surface_vertices, mesh.interior_vertices])], S) / float(np.linalg.norm(S.max(0) - S.min(0))))
-    return out
+    return out, fid
 
 
 def outside_polygon(Q: np.ndarray, S: np.ndarray) -> float:

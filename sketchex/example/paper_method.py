@@ -52,7 +52,7 @@ def make_paper_example(mp, vp, S, stroke_name, options, sec, tick, evaluate) -> 
         ir = mp.interior.solve(Xs, tol=options.spring_tol, max_iter=options.spring_max_iter)
     tick("interior")
     sec["total"] = sum(sec.values())
-    figures = example_figures(mesh, vp, U, ir.X, S if evaluate else None)
+    figures, _ = example_figures(mesh, vp, U, ir.X, S if evaluate else None)
     tick("evaluate")
     stats = ExampleStats(method="paper", notes=tuple(vp.notes), contour_points=int(len(cv)), corners=0, fitted_contour_crossings=self_crossings(Q[outer]),
                          line_fallbacks=lh.fallbacks, normal_line_crossings=lh.crossings, folds_step1=int(folds1), arap_iterations=0,

@@ -142,13 +142,15 @@ class Repair:
         return tets, tris
 
     def run(self, Xv: np.ndarray, U: np.ndarray, stroke: np.ndarray, outline: np.ndarray, outline_reach: float = 0.0,
-            compiled: bool = True, margin: float = REPAIR_MARGIN, max_sweeps: int = REPAIR_SWEEPS) -> RepairResult:
+            compiled: bool = True, margin: float = REPAIR_MARGIN, max_sweeps: int = REPAIR_SWEEPS, untangle: bool = True) -> RepairResult:
         """Repair the elements of ``Xv (n, 3)`` (view positions) and ``U (n, 2)`` (screen
         positions of the same shape) below ``margin``; the boxes are around these positions.
 
         ``outline (n,) bool``: vertices on the outline, on the stroke; they move at most
         ``outline_reach`` pixels (0: they do not move). No surface vertex inside the stroke
         leaves it by more than ``outline_reach`` (the stroke grown by that much bounds them).
+        ``untangle``: what the sweeps leave goes to Garanzha's untangling (False: left, for a
+        caller with a cheaper way out).
         """
         Xv = np.ascontiguousarray(Xv, float).copy()
         U = np.ascontiguousarray(U, float).copy()
@@ -166,7 +168,7 @@ class Repair:
         sweeps, moves = sweep(*args)
         at, af = self.bad(Xv, U, margin)
         for rings in UNTANGLE_RINGS:
-            if not compiled or not (at.any() or af.any()) or (rings > UNTANGLE_RINGS[0] and not self.inverted(Xv, U)):
+            if not (compiled and untangle) or not (at.any() or af.any()) or (rings > UNTANGLE_RINGS[0] and not self.inverted(Xv, U)):
                 break  # wider neighbourhoods only for what is still turned over
             # what single and joint moves leave: Garanzha's untangling of its neighbourhood
             # (outline vertices held), then the sweeps again from there; a wider

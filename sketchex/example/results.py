@@ -44,6 +44,7 @@ class RoundStats:
     hausdorff_rel: float
     folds: int
     inverted_tets: int
+    kind: str = "fit"  # "fit", "nudge" or "retrace" (see improved_method.Round)
 
 
 @dataclass(frozen=True)
