@@ -131,6 +131,42 @@ def test_untangle_compiled_and_reference_minimisers_agree(compiled):
     np.testing.assert_allclose(E, ref.fun, rtol=1e-6)
 
 
+def test_untangle_lbfgs_is_scale_free():
+    """The same tangle in units a million times smaller (as a sliver's inverse rest edges
+    make the gradient huge): the compiled L-BFGS reaches SciPy's minimum in as many
+    iterations. Its curvature test once compared s.y with 1e-12 |y|^2, which such gradients
+    never pass: every step was steepest descent, 300 iterations a round without converging
+    (fandisk's front square stroke took 7.5 s, now under 0.1 s)."""
+    from scipy.optimize import minimize
+
+    from sketchex.example import _untangle_kernels as kernels
+    from sketchex.example.untangle import Untangler, _energy
+
+    m = mesh.sphere(2)
+    its = {}
+    for unit in (1.0, 1e-6):
+        V = m.V * unit
+        X = V.copy()
+        X[m.interior_vertices[:2]] += np.array([0.6, 0.1, 0.0]) * unit
+        dof = np.zeros((m.n, 3), bool)
+        dof[m.interior_vertices] = True
+        ut = Untangler(m.T, V)
+        rows, cols = np.nonzero(dof)
+        g = np.zeros_like(X)
+
+        def energy(z):
+            Yz = X.copy()
+            Yz[rows, cols] = z
+            return _energy(Yz, ut.S, ut.Rinv, ut.vol, 1e-2, 1 / 128, g), g[rows, cols]
+
+        ref = minimize(energy, X[rows, cols], jac=True, method="L-BFGS-B", options={"maxiter": 2000, "gtol": 1e-30, "ftol": 1e-15})
+        no_screen = (np.zeros((0, 3), np.int64), np.zeros((0, 2, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))
+        Y = X.copy()
+        E, its[unit] = kernels.untangle_lbfgs(Y, ut.S, ut.Rinv, ut.vol, rows, cols, 1e-2, 1 / 128, 300, 1e-15, 0.0, *no_screen)
+        np.testing.assert_allclose(E, ref.fun, rtol=1e-6)
+    assert its[1e-6] <= its[1.0] + 5  # the old test: 68 iterations against 51 here, steepest descent throughout
+
+
 @pytest.mark.parametrize("d", [2, 3])
 def test_untangle_kernel_matches_numpy_reference(d):
     from sketchex.example import _untangle_kernels as kernels

@@ -207,7 +207,7 @@ def untangle_lbfgs(Y, S, Rinv, vol, rows, cols, eps, theta, max_iter, ftol, gtol
         for j in range(k):
             sy += (zn[j] - z[j]) * (gn[j] - g[j])
             yy += (gn[j] - g[j]) ** 2
-        if sy > 1e-12 * yy:  # curvature condition: keep the pair
+        if sy > 2.220446049250313e-16 * yy:  # curvature condition, as L-BFGS-B tests it (scale-free: the barrier makes |y| huge)
             newest = (newest + 1) % m
             for j in range(k):
                 Sh[newest, j] = zn[j] - z[j]

@@ -172,14 +172,23 @@ class Repair:
                 break  # wider neighbourhoods only for what is still turned over
             # what single and joint moves leave: Garanzha's untangling of its neighbourhood
             # (outline vertices held), then the sweeps again from there; a wider
-            # neighbourhood while elements are left
-            Xv, U = self._untangle(Xv, U, kind, at, af, rings)
+            # neighbourhood while elements are left. Kept only if it leaves fewer elements
+            # turned over (then fewer below the margin): a neighbourhood that cannot be
+            # untangled with its outline held can end worse than it began.
+            Xn, Un = self._untangle(Xv, U, kind, at, af, rings)
             queue = np.unique(np.concatenate([self.T[at].ravel(), self.F[af].ravel()])).astype(np.int64)
             queue = queue[kind[queue] != 0]
-            s2, m2 = sweep(Xv, U, *args[2:16], queue, *args[17:])
+            s2, m2 = sweep(Xn, Un, *args[2:16], queue, *args[17:])
             sweeps, moves = sweeps + s2, moves + m2
-            at, af = self.bad(Xv, U, margin)
+            bn, fn = self.bad(Xn, Un, margin)
+            if self._defects(Xn, Un, bn, fn) < self._defects(Xv, U, at, af):
+                Xv, U, at, af = Xn, Un, bn, fn
         return RepairResult(Xv, U, int(bt.sum()), int(bf.sum()), int(at.sum()), int(af.sum()), int(sweeps), int(moves))
+
+    def _defects(self, Xv, U, bad_tets, bad_tris) -> tuple[int, int]:
+        """(elements turned over or flat, elements below the margin): smaller is better."""
+        t0, f0 = self.bad(Xv, U, 0.0)
+        return int(t0.sum() + f0.sum()), int(bad_tets.sum() + bad_tris.sum())
 
     def inverted(self, Xv: np.ndarray, U: np.ndarray) -> bool:
         """Whether a tet or an oriented surface triangle is turned over (or flat)."""
