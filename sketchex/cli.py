@@ -154,6 +154,82 @@ def view(
 
 
 @app.command()
+def draw(
+    experiment: Path = typer.Argument(..., help="experiment TOML whose views to draw in; strokes are saved into it"),
+    port: int = typer.Option(8765, "--port", help="port on 127.0.0.1 (0: any free one)"),
+    no_browser: bool = typer.Option(False, "--no-browser", help="print the address only, do not open a browser"),
+):
+    """Draw strokes over the experiment's views in a browser page (127.0.0.1 only): each
+    stroke's example at once, saved into the experiment file (the previous version kept as
+    <file>.bak). Ctrl-C stops."""
+    import time
+    import webbrowser
+
+    from .draw.server import DrawServer
+    from .draw.session import DrawSession
+
+    try:
+        with _Bar() as bar:
+            bar("loading the experiment and its mesh", 0, 1)
+            session = DrawSession(experiment)
+            bar("loading the experiment and its mesh", 1, 1)
+        server = DrawServer(session, port)
+    except _user_errors() as exc:
+        _fail(str(exc))
+    except OSError as exc:
+        _fail(f"cannot serve on 127.0.0.1:{port} ({exc.strerror or exc}); pick another --port")
+    server.start()
+    typer.echo(f"drawing {experiment} at {server.url} (Ctrl-C stops)")
+    if not no_browser:
+        webbrowser.open(server.url)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        server.stop()
+
+
+@app.command()
+def snapshot(
+    experiment: Path = typer.Argument(..., help="experiment TOML"),
+    view_name: str = typer.Option(..., "--view", help="the view to picture"),
+    out: Path = typer.Option(..., "--out", "-o", help="a .png (the picture), or an .svg (the picture as background, the silhouette and the strokes as paths)"),
+    force: bool = typer.Option(False, "--force", help="replace an existing file"),
+):
+    """Write the picture of a view to draw over, at the view's pixel size: PNG, or SVG for a
+    drawing program (a path drawn over it is a stroke in the view's pixels: strokes.svg)."""
+    import os
+    import tempfile
+
+    from .draw.picture import render_png, render_svg
+    from .example import pipeline
+
+    if out.suffix.lower() not in (".png", ".svg"):
+        _fail(f"{out}: --out must end in .png or .svg")
+    if out.exists() and not force:
+        _fail(f"{out} exists (use --force to replace it)")
+    try:
+        exp = _load(experiment)
+        names = [v.name for v in exp.views]
+        if view_name not in names:
+            _fail(f"{experiment}: no view named {view_name!r} (views: {names})")
+        mesh = exp.load_mesh()
+        vp = pipeline.prepare_view(mesh, exp.view(view_name).camera(), view_name, exp.pipeline.options())
+    except _user_errors() as exc:
+        _fail(str(exc))
+    except ValueError as exc:
+        _fail(f"{experiment}: {exc}")
+    strokes = {s.name: s.points for s in exp.strokes if s.view == view_name}
+    data = render_png(mesh, vp) if out.suffix.lower() == ".png" else render_svg(mesh, vp, strokes).encode()
+    fd, tmp = tempfile.mkstemp(dir=out.parent if str(out.parent) else ".", prefix=f".{out.name}.")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.replace(tmp, out)
+    cam = exp.view(view_name).camera()
+    typer.echo(f"wrote {out} ({cam.width} x {cam.height} px, view {view_name!r})")
+
+
+@app.command()
 def sweep(
     sweep_file: Path = typer.Argument(..., help="sweep TOML: a base experiment and a [grid] or [[points]] of dotted keys"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="sweep folder (default: runs/sweeps/<name>); an existing one is resumed"),

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..example import pipeline
 from ..example.results import Example, Stage
-from ..example.stroke import close_stroke
+from ..example.stroke import StrokeError, close_stroke
 from ..mesh import TetMesh, save_mesh
 from .cache import ExampleCache, example_key, mesh_digest
 from .schema import Experiment
@@ -178,8 +178,6 @@ def preflight(exp: Experiment, mesh: TetMesh, strokes=None) -> list[str]:
     either way, or lies wholly outside its view's image. Warned: part of the mesh or of a
     stroke outside the image. ``strokes``: those to check (default: all).
     """
-    from ..tolerances import STROKE_MIN_PX
-
     strokes = exp.strokes if strokes is None else strokes
     src = exp.source
     warnings = []
@@ -199,24 +197,31 @@ def preflight(exp: Experiment, mesh: TetMesh, strokes=None) -> list[str]:
             warnings.append(f"{where}: {100 * (1 - inside.mean()):.0f}% of the mesh's vertices are outside the image")
     for s in strokes:
         i = exp.strokes.index(s)
-        where = f"{src}: strokes[{i}] ({s.name!r})"
         try:
-            S = close_stroke(s.points)
+            _, warned = check_stroke(s.points, exp.view(s.view).camera(), s.view)
         except ValueError as exc:
-            raise RunError(f"{where}: {exc}") from None
-        ext = S.max(0) - S.min(0)
-        if min(ext) < STROKE_MIN_PX:
-            raise RunError(f"{where}: the stroke spans only {ext[0]:.1f} x {ext[1]:.1f} px (at least {STROKE_MIN_PX:g} px each way)")
-        cam = exp.view(s.view).camera()
-        inside = (S[:, 0] >= 0) & (S[:, 0] <= cam.width) & (S[:, 1] >= 0) & (S[:, 1] <= cam.height)
-        if not inside.any():
-            import shapely
-
-            if not shapely.Polygon(S).intersects(shapely.box(0, 0, cam.width, cam.height)):
-                raise RunError(f"{where}: the stroke lies wholly outside view {s.view!r}'s {cam.width} x {cam.height} image")
-        if not inside.all():
-            warnings.append(f"{where}: {int((~inside).sum())} of its {len(S)} points are outside view {s.view!r}'s image")
+            raise RunError(f"{src}: strokes[{i}] ({s.name!r}): {exc}") from None
+        warnings += [f"{src}: strokes[{i}] ({s.name!r}): {w}" for w in warned]
     return warnings
+
+
+def check_stroke(points, cam, view: str) -> tuple[np.ndarray, list[str]]:
+    """A stroke of view ``view`` (camera ``cam``) as a closed polygon, and warnings; a
+    ``ValueError`` with the one-line reason for one that cannot make an example (not a simple
+    outline, smaller than ``STROKE_MIN_PX`` either way, wholly outside the image)."""
+    from ..tolerances import STROKE_MIN_PX
+
+    S = close_stroke(points)
+    ext = S.max(0) - S.min(0)
+    if min(ext) < STROKE_MIN_PX:
+        raise StrokeError(f"the stroke spans only {ext[0]:.1f} x {ext[1]:.1f} px (at least {STROKE_MIN_PX:g} px each way)")
+    inside = (S[:, 0] >= 0) & (S[:, 0] <= cam.width) & (S[:, 1] >= 0) & (S[:, 1] <= cam.height)
+    if not inside.any():
+        import shapely
+
+        if not shapely.Polygon(S).intersects(shapely.box(0, 0, cam.width, cam.height)):
+            raise StrokeError(f"the stroke lies wholly outside view {view!r}'s {cam.width} x {cam.height} image")
+    return S, ([f"{int((~inside).sum())} of its {len(S)} points are outside view {view!r}'s image"] if not inside.all() else [])
 
 
 def _view_metrics(name: str, vp, exp: Experiment, todo: list) -> dict:

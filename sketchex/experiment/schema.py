@@ -106,11 +106,22 @@ class ViewSpec(_Model):
 
 
 class StrokeSpec(_Model):
-    """A closed outline in pixel coordinates of one view (origin top-left, y down)."""
+    """A closed outline in pixel coordinates of one view (origin top-left, y down): its
+    ``points``, or a path or polygon of an SVG file (``svg``, ``element`` its id, curves sampled
+    every ``spacing_px``), read into ``points`` when the experiment is loaded."""
 
     name: str
     view: str
-    points: list[tuple[float, float]]
+    points: list[tuple[float, float]] = Field(description="pixels, origin top-left, y down (filled from svg when that is given)")
+    svg: Optional[str] = Field(None, description="an SVG file (relative to the experiment) holding the stroke as a path or polygon")
+    element: Optional[str] = Field(None, description="svg: the id of the path or polygon (omit when the file has only one)")
+    spacing_px: float = Field(2.0, gt=0, description="svg: curves are sampled every this many pixels")
+
+    @model_validator(mode="after")
+    def _svg_keys(self):
+        if self.svg is None and (self.element is not None or "spacing_px" in self.model_fields_set):
+            raise ValueError("element and spacing_px are for a stroke read from an svg file")
+        return self
 
     @field_validator("name")
     @classmethod
@@ -310,7 +321,33 @@ def _format(exc: ValidationError, where: str) -> str:
     return f"{where}: {loc + ': ' if loc else ''}{msg}{more}"
 
 
+def _strokes_from_svg(data: dict, where: str, base_dir) -> dict:
+    """``data`` with the points of every stroke given by an svg file read from it."""
+    strokes = data.get("strokes")
+    if not isinstance(strokes, list) or not any(isinstance(s, dict) and "svg" in s for s in strokes):
+        return data
+    from .svg_stroke import SvgStrokeError, svg_stroke
+
+    out = []
+    for i, s in enumerate(strokes):
+        if isinstance(s, dict) and s.get("svg") is not None:
+            label = f"{where}: strokes[{i}]" + (f" ({s['name']!r})" if "name" in s else "")
+            if "points" in s:
+                raise ConfigError(f"{label}: give points or svg, not both")
+            if not isinstance(s["svg"], str) or not isinstance(s.get("element", ""), str) or not isinstance(s.get("spacing_px", 2.0), (int, float)) or not s.get("spacing_px", 2.0) > 0:
+                raise ConfigError(f"{label}: svg and element must be strings, spacing_px a positive number")
+            p = Path(s["svg"])
+            try:
+                pts = svg_stroke(p if p.is_absolute() else Path(base_dir) / p, s.get("element"), float(s.get("spacing_px", 2.0)))
+            except SvgStrokeError as exc:
+                raise ConfigError(f"{label}: {exc}") from None
+            s = {**s, "points": pts.tolist()}
+        out.append(s)
+    return {**data, "strokes": out}
+
+
 def experiment_from_dict(data: dict, where: str = "experiment", base_dir: str | Path = ".") -> Experiment:
+    data = _strokes_from_svg(data, where, base_dir)
     try:
         exp = Experiment.model_validate(data)
     except ValidationError as exc:

@@ -1,0 +1,385 @@
+// sketchex draw: draw a closed stroke over a view, see its example at once, save it.
+"use strict";
+
+const SPACING = 4.0;      // px between the points a stroke is resampled to
+const SMOOTHING = 2;      // passes of neighbour averaging over the raw pointer samples
+const $ = (id) => document.getElementById(id);
+
+const state = { exp: null, view: null, raw: null, points: null, result: null, history: {}, drawing: false, orbit: null };
+
+async function api(path, body) {
+  const opts = body === undefined ? {} : { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) };
+  const r = await fetch(path, opts);
+  const data = await r.json();
+  if (!r.ok) throw new Error(data.error || `HTTP ${r.status}`);
+  return data;
+}
+
+function message(text, ok = false) {
+  const m = $("message");
+  m.textContent = text;
+  m.className = ok ? "ok" : "";
+  m.dataset.error = ok ? "" : text;
+}
+
+// ------------------------------------------------------------------ the stroke
+
+const CORNER_DEG = 35;    // a turn sharper than this over CORNER_REACH px is a corner: kept, not smoothed or resampled away
+const CORNER_REACH = 8;
+
+function dedupe(P) {
+  const out = [P[0]];
+  for (const p of P.slice(1)) { const q = out[out.length - 1]; if (Math.hypot(p[0] - q[0], p[1] - q[1]) > 0.5) out.push(p); }
+  const a = out[0], z = out[out.length - 1];
+  if (out.length > 1 && Math.hypot(a[0] - z[0], a[1] - z[1]) <= 0.5) out.pop();
+  return out;
+}
+
+function corners(P) {
+  // indices where the stroke turns by more than CORNER_DEG between the points CORNER_REACH px
+  // before and after (so pointer jitter is no corner); the sharpest point of each turn
+  const n = P.length, turn = new Array(n).fill(0);
+  const step = (i, dir) => {
+    let j = i, d = 0;
+    for (let k = 0; k < n - 1 && d < CORNER_REACH; k++) { const q = (j + dir + n) % n; d += Math.hypot(P[q][0] - P[j][0], P[q][1] - P[j][1]); j = q; }
+    return j;
+  };
+  for (let i = 0; i < n; i++) {
+    const a = P[step(i, -1)], b = P[i], c = P[step(i, 1)];
+    const u = [b[0] - a[0], b[1] - a[1]], v = [c[0] - b[0], c[1] - b[1]];
+    turn[i] = Math.abs(Math.atan2(u[0] * v[1] - u[1] * v[0], u[0] * v[0] + u[1] * v[1])) * 180 / Math.PI;
+  }
+  const out = [];
+  for (let i = 0; i < n; i++) {
+    if (turn[i] < CORNER_DEG) continue;
+    let peak = true;
+    for (let k = 1; k <= 3 && peak; k++) peak = turn[i] >= turn[(i + k) % n] && turn[i] > turn[(i - k + n) % n];
+    if (peak) out.push(i);
+  }
+  return out;
+}
+
+function smooth(P, passes, keep) {
+  let Q = P;
+  const n = P.length, fixed = new Set(keep);
+  for (let k = 0; k < passes; k++) {
+    Q = Q.map((p, i) => {
+      if (fixed.has(i)) return p;
+      const a = Q[(i - 1 + n) % n], b = Q[(i + 1) % n];
+      return [(a[0] + 2 * p[0] + b[0]) / 4, (a[1] + 2 * p[1] + b[1]) / 4];
+    });
+  }
+  return Q;
+}
+
+function resampleSpan(P, spacing, out) {
+  // open polyline P: its first point and points every ~spacing px up to (not including) its last
+  const cum = [0];
+  for (let i = 1; i < P.length; i++) cum.push(cum[i - 1] + Math.hypot(P[i][0] - P[i - 1][0], P[i][1] - P[i - 1][1]));
+  const total = cum[cum.length - 1];
+  const k = Math.max(1, Math.round(total / spacing));
+  let j = 0;
+  for (let i = 0; i < k; i++) {
+    const s = (total * i) / k;
+    while (j < P.length - 2 && cum[j + 1] < s) j++;
+    const t = cum[j + 1] > cum[j] ? (s - cum[j]) / (cum[j + 1] - cum[j]) : 0;
+    out.push([P[j][0] + t * (P[j + 1][0] - P[j][0]), P[j][1] + t * (P[j + 1][1] - P[j][1])]);
+  }
+}
+
+function strokeFrom(raw) {
+  // the pointer samples as a closed stroke: jitter smoothed, corners kept, points every SPACING px
+  const P = dedupe(raw);
+  if (P.length < 3) return [];
+  const cs = corners(P);
+  const Q = smooth(P, SMOOTHING, cs);
+  const starts = cs.length ? cs : [0];
+  const out = [];
+  for (let c = 0; c < starts.length; c++) {
+    const a = starts[c], b = starts[(c + 1) % starts.length];
+    const span = [];
+    for (let i = a; ; i = (i + 1) % Q.length) { span.push(Q[i]); if (i === b && span.length > 1) break; if (span.length > Q.length + 1) break; }
+    resampleSpan(span, SPACING, out);
+  }
+  return out.map((p) => [Math.round(p[0] * 100) / 100, Math.round(p[1] * 100) / 100]);
+}
+
+function boardPoint(ev) {
+  const r = $("overlay").getBoundingClientRect();
+  const v = currentView();
+  return [((ev.clientX - r.left) * v.width) / r.width, ((ev.clientY - r.top) * v.height) / r.height];
+}
+
+function setupDrawing() {
+  const c = $("overlay");
+  c.addEventListener("pointerdown", (ev) => {
+    c.setPointerCapture(ev.pointerId);
+    state.drawing = true;
+    state.raw = [boardPoint(ev)];
+    state.result = null;
+    renderOverlay();
+  });
+  c.addEventListener("pointermove", (ev) => {
+    if (!state.drawing) return;
+    const evs = ev.getCoalescedEvents ? ev.getCoalescedEvents() : [ev];
+    for (const e of (evs.length ? evs : [ev])) state.raw.push(boardPoint(e));
+    renderOverlay();
+  });
+  const finish = (ev) => {
+    if (!state.drawing) return;
+    state.drawing = false;
+    const t0 = performance.now();
+    const pts = state.raw.length >= 3 ? strokeFrom(state.raw) : [];
+    state.raw = null;
+    if (pts.length < 3) { message("stroke too short: draw a closed outline"); renderOverlay(); return; }
+    setPoints(pts, t0);
+  };
+  c.addEventListener("pointerup", finish);
+  c.addEventListener("pointercancel", finish);
+}
+
+function setPoints(pts, t0, remember = true) {
+  const name = $("name").value;
+  if (remember && state.points) (state.history[name] = state.history[name] || []).push(state.points);
+  state.points = pts;
+  renderOverlay();
+  tryStroke(t0 === undefined ? performance.now() : t0);
+}
+
+async function tryStroke(t0) {
+  const res = $("result");
+  res.dataset.state = "busy";
+  try {
+    const r = await api("/api/try", { view: state.view, name: $("name").value, points: state.points });
+    state.result = r;
+    message("");
+    renderResult(r);
+    renderOverlay();
+    render3d();
+  } catch (e) {
+    state.result = null;
+    res.innerHTML = "<em>No example: see the message below.</em>";
+    message(e.message);
+    renderOverlay();
+  }
+  requestAnimationFrame(() => {
+    res.dataset.feedbackMs = (performance.now() - t0).toFixed(1);
+    res.dataset.state = state.result ? "done" : "refused";
+  });
+}
+
+function renderResult(r) {
+  const ok = r.failures.length === 0;
+  const cls = (good) => (good ? "good" : "bad");
+  $("result").innerHTML = `
+    <strong>${r.name}</strong> (${r.view}): <span class="${cls(ok)}" id="verdict">${ok ? "passes its checks" : "fails: " + r.failures.join("; ")}</span>
+    <table>
+      <tr><td>silhouette IoU</td><td id="iou" class="${cls(r.iou >= 0.97)}">${r.iou.toFixed(4)}</td></tr>
+      <tr><td>Hausdorff</td><td id="hausdorff">${(100 * r.hausdorff_rel).toFixed(2)}% of the stroke's diagonal</td></tr>
+      <tr><td>folded triangles</td><td id="folds" class="${cls(r.folds === 0)}">${r.folds}</td></tr>
+      <tr><td>inverted tets</td><td id="inverted" class="${cls(r.inverted_tets === 0)}">${r.inverted_tets}</td></tr>
+      <tr><td>fit rounds</td><td>${r.rounds}</td></tr>
+      <tr><td>example made in</td><td>${r.server_ms.toFixed(0)} ms</td></tr>
+    </table>
+    ${r.warnings.map((w) => `<div class="hint">${w}</div>`).join("")}`;
+  const res = $("result");
+  res.dataset.iou = r.iou;
+  res.dataset.folds = r.folds;
+  res.dataset.inverted = r.inverted_tets;
+}
+
+// ------------------------------------------------------------------ 2D overlay
+
+function poly(ctx, P, close) {
+  if (!P || P.length === 0) return;
+  ctx.beginPath();
+  ctx.moveTo(P[0][0], P[0][1]);
+  for (let i = 1; i < P.length; i++) ctx.lineTo(P[i][0], P[i][1]);
+  if (close) ctx.closePath();
+  ctx.stroke();
+}
+
+function renderOverlay() {
+  const c = $("overlay"), ctx = c.getContext("2d");
+  ctx.clearRect(0, 0, c.width, c.height);
+  ctx.lineJoin = "round";
+  ctx.strokeStyle = "rgba(120,120,120,0.8)";
+  ctx.lineWidth = 1.2;
+  for (const s of state.exp.strokes) if (s.view === state.view && s.name !== $("name").value) poly(ctx, s.points, true);
+  const r = state.result;
+  if (r) {
+    ctx.strokeStyle = "rgba(59,111,216,0.35)";
+    ctx.lineWidth = 0.6;
+    ctx.beginPath();
+    const Q = r.planar.points;
+    for (const [a, b, d] of r.planar.triangles) {
+      ctx.moveTo(Q[a][0], Q[a][1]); ctx.lineTo(Q[b][0], Q[b][1]); ctx.lineTo(Q[d][0], Q[d][1]); ctx.closePath();
+    }
+    ctx.stroke();
+  }
+  ctx.strokeStyle = state.raw ? "#d62728" : "rgba(214,39,40,0.55)";
+  ctx.lineWidth = state.raw ? 2 : 4;
+  if (state.raw) poly(ctx, state.raw, false);
+  else poly(ctx, state.points, true);
+  if (r) {  // on top: the outline's nodes where the fit put them (on the stroke)
+    ctx.strokeStyle = "#2e7d32";
+    ctx.lineWidth = 1.5;
+    poly(ctx, r.fitted, true);
+  }
+}
+
+// ------------------------------------------------------------------ 3D panel
+
+function norm(v) { const l = Math.hypot(...v) || 1; return v.map((x) => x / l); }
+function cross(a, b) { return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]; }
+function dot(a, b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+function rotate(v, axis, ang) {  // Rodrigues
+  const c = Math.cos(ang), s = Math.sin(ang), k = axis, kv = cross(k, v), kd = dot(k, v);
+  return [0, 1, 2].map((i) => v[i] * c + kv[i] * s + k[i] * kd * (1 - c));
+}
+
+function resetOrbit(turned = true) {
+  // the view's camera; turned: 30 degrees around and 15 down from it, so depth shows
+  const m = state.result && state.result.mesh3d;
+  if (!m) return;
+  let f = norm(m.target.map((t, i) => t - m.eye[i]));
+  let r = norm(cross(f, m.up)), u = cross(r, f);
+  if (turned) {
+    f = rotate(f, u, 0.52); r = rotate(r, u, 0.52);
+    f = rotate(f, r, -0.26); u = rotate(u, r, -0.26);
+  }
+  state.orbit = { f: norm(f), r: norm(r), u: norm(u) };
+}
+
+function render3d() {
+  const c = $("view3d"), ctx = c.getContext("2d");
+  ctx.clearRect(0, 0, c.width, c.height);
+  const r = state.result;
+  if (!r) return;
+  if (!state.orbit) resetOrbit();
+  const { f, r: right, u } = state.orbit;
+  const m = r.mesh3d, X = m.example, V = m.rest;
+  let lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+  for (const p of V.concat(X)) for (let i = 0; i < 3; i++) { lo[i] = Math.min(lo[i], p[i]); hi[i] = Math.max(hi[i], p[i]); }
+  const ctr = lo.map((l, i) => (l + hi[i]) / 2);
+  const rad = Math.hypot(...hi.map((h, i) => h - lo[i])) / 2 || 1;
+  const scale = (0.9 * Math.min(c.width, c.height)) / (2 * rad);
+  const proj = (p) => { const d = [p[0] - ctr[0], p[1] - ctr[1], p[2] - ctr[2]]; return [c.width / 2 + scale * dot(d, right), c.height / 2 - scale * dot(d, u), dot(d, f)]; };
+  const PV = V.map(proj), PX = X.map(proj);
+  // example: shaded triangles, far first
+  const tris = m.triangles.map((t) => [t, (PX[t[0]][2] + PX[t[1]][2] + PX[t[2]][2]) / 3]).sort((a, b) => b[1] - a[1]);
+  for (const [[a, b, d]] of tris) {
+    const e1 = [0, 1, 2].map((i) => X[b][i] - X[a][i]), e2 = [0, 1, 2].map((i) => X[d][i] - X[a][i]);
+    const n = norm(cross(e1, e2));
+    const light = 0.3 + 0.7 * Math.abs(dot(n, f));
+    ctx.fillStyle = `rgb(${Math.round(235 * light)},${Math.round(180 * light)},${Math.round(60 * light)})`;
+    ctx.beginPath();
+    ctx.moveTo(PX[a][0], PX[a][1]); ctx.lineTo(PX[b][0], PX[b][1]); ctx.lineTo(PX[d][0], PX[d][1]); ctx.closePath();
+    ctx.fill();
+  }
+  // the rest shape over it: its edges, faint
+  ctx.strokeStyle = "rgba(60,60,80,0.16)";
+  ctx.lineWidth = 0.5;
+  ctx.beginPath();
+  for (const [a, b, d] of m.triangles) { ctx.moveTo(PV[a][0], PV[a][1]); ctx.lineTo(PV[b][0], PV[b][1]); ctx.lineTo(PV[d][0], PV[d][1]); }
+  ctx.stroke();
+}
+
+function setupOrbit() {
+  const c = $("view3d");
+  let last = null;
+  c.addEventListener("pointerdown", (ev) => { c.setPointerCapture(ev.pointerId); last = [ev.clientX, ev.clientY]; });
+  c.addEventListener("pointermove", (ev) => {
+    if (!last || !state.orbit) return;
+    const dx = ev.clientX - last[0], dy = ev.clientY - last[1];
+    last = [ev.clientX, ev.clientY];
+    let { f, r, u } = state.orbit;
+    f = rotate(f, u, -dx * 0.01); r = rotate(r, u, -dx * 0.01);
+    f = rotate(f, r, -dy * 0.01); u = rotate(u, r, -dy * 0.01);
+    state.orbit = { f: norm(f), r: norm(r), u: norm(u) };
+    render3d();
+  });
+  c.addEventListener("pointerup", () => { last = null; });
+  c.addEventListener("dblclick", () => { resetOrbit(false); render3d(); });
+}
+
+// ------------------------------------------------------------------ the experiment file
+
+function currentView() { return state.exp.views.find((v) => v.name === state.view); }
+
+function renderStrokeList() {
+  const ul = $("strokes");
+  ul.innerHTML = "";
+  for (const s of state.exp.strokes) {
+    const li = document.createElement("li");
+    li.textContent = `${s.name} (${s.view}, ${s.points.length} points)`;
+    li.dataset.name = s.name;
+    if (s.name === $("name").value) li.className = "current";
+    li.addEventListener("click", () => {
+      $("name").value = s.name;
+      if (s.view !== state.view) selectView(s.view);
+      setPoints(s.points);
+      renderStrokeList();
+    });
+    ul.appendChild(li);
+  }
+}
+
+function selectView(name) {
+  state.view = name;
+  $("view").value = name;
+  const v = currentView();
+  const img = $("picture"), c = $("overlay"), board = $("board");
+  img.src = `/api/picture?view=${encodeURIComponent(name)}`;
+  img.width = v.width; img.height = v.height;
+  c.width = v.width; c.height = v.height;
+  board.style.width = `${v.width}px`; board.style.height = `${v.height}px`;
+  state.points = null; state.result = null; state.orbit = null;
+  renderOverlay();
+  render3d();
+}
+
+async function reload() {
+  state.exp = await api("/api/experiment");
+  renderStrokeList();
+}
+
+async function main() {
+  state.exp = await api("/api/experiment");
+  $("file").textContent = `${state.exp.name} (${state.exp.file})`;
+  for (const v of state.exp.views) {
+    const o = document.createElement("option");
+    o.value = o.textContent = v.name;
+    $("view").appendChild(o);
+  }
+  $("view").addEventListener("change", () => selectView($("view").value));
+  $("name").addEventListener("input", () => { renderStrokeList(); renderOverlay(); });
+  $("undo").addEventListener("click", () => {
+    const h = state.history[$("name").value];
+    if (h && h.length) setPoints(h.pop(), undefined, false);
+    else message("nothing to undo for this stroke");
+  });
+  $("clear").addEventListener("click", () => { state.points = null; state.result = null; renderOverlay(); render3d(); $("result").innerHTML = "<em>No stroke yet.</em>"; message(""); });
+  $("save").addEventListener("click", async () => {
+    if (!state.points) return message("draw a stroke first");
+    try {
+      const r = await api("/api/save", { view: state.view, name: $("name").value, points: state.points });
+      message(`saved ${r.saved} into ${r.file} (the previous version is ${r.backup})`, true);
+      await reload();
+    } catch (e) { message(e.message); }
+  });
+  $("delete").addEventListener("click", async () => {
+    try {
+      const r = await api("/api/delete", { name: $("name").value });
+      message(`deleted ${r.deleted} from ${r.file} (the previous version is ${r.backup})`, true);
+      await reload();
+      renderOverlay();
+    } catch (e) { message(e.message); }
+  });
+  setupDrawing();
+  setupOrbit();
+  selectView(state.exp.views[0].name);
+  document.body.dataset.ready = "1";
+}
+
+main().catch((e) => message(e.message));

@@ -1,0 +1,168 @@
+"""``sketchex draw``: the drawing page and its JSON API, served on loopback only.
+
+    GET  /                      the page (page.html, app.js beside this module)
+    GET  /api/experiment        views (pixel sizes) and strokes of the experiment file
+    GET  /api/picture?view=V    the view's picture to draw over (PNG, the view's pixel size)
+    POST /api/try    {view, name, points}   the stroke's example: figures, fit, 2D mesh, 3D
+    POST /api/save   {view, name, points}   into the experiment file (backup kept)
+    POST /api/delete {name}                 out of it
+
+Bad requests get a 4xx and ``{"error": one line}`` and change nothing: a body that is not
+JSON or is larger than ``MAX_BODY``, unknown keys (so no request can name another file),
+too many points, non-finite numbers, an unknown view or route. The only file ever written is
+the experiment file the server was started with (and its ``.bak``).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+import math
+import threading
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from urllib.parse import parse_qs, urlparse
+
+from .session import DrawSession, RequestError
+
+HERE = Path(__file__).parent
+STATIC = {"/": ("page.html", "text/html; charset=utf-8"), "/app.js": ("app.js", "text/javascript; charset=utf-8")}
+MAX_BODY = 1 << 20  # bytes
+KEYS = {"/api/try": {"view", "name", "points"}, "/api/save": {"view", "name", "points"}, "/api/delete": {"name"}}
+
+
+def _reject_constant(c):
+    raise ValueError(f"{c} is not a number JSON allows")
+
+
+def _json_body(raw: bytes, keys: set[str]) -> dict:
+    try:
+        data = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise RequestError(400, f"the body is not JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise RequestError(400, "the body must be a JSON object")
+    unknown = sorted(set(data) - keys)
+    if unknown:
+        raise RequestError(400, f"unknown key {unknown[0]!r} (expected {sorted(keys)})")
+    missing = sorted(keys - set(data))
+    if missing:
+        raise RequestError(400, f"missing key {missing[0]!r}")
+    return data
+
+
+def _finite_floats(x) -> bool:
+    """No number in ``x`` overflowed to infinity while parsing (``1e999``)."""
+    if isinstance(x, float):
+        return math.isfinite(x)
+    if isinstance(x, list):
+        return all(_finite_floats(v) for v in x)
+    return True
+
+
+def make_handler(session: DrawSession):
+    class Handler(BaseHTTPRequestHandler):
+        server_version = "sketchex-draw"
+
+        def log_message(self, fmt, *args):  # quiet: the terminal shows the address only
+            pass
+
+        def _send(self, status: int, body: bytes, ctype: str):
+            self.send_response(status)
+            self.send_header("Content-Type", ctype)
+            self.send_header("Content-Length", str(len(body)))
+            self.send_header("Cache-Control", "no-store")
+            self.end_headers()
+            self.wfile.write(body)
+
+        def _json(self, status: int, obj):
+            self._send(status, json.dumps(obj, allow_nan=False).encode(), "application/json")
+
+        def _error(self, status: int, reason: str):
+            self._json(status, {"error": reason})
+
+        def _loopback(self) -> bool:
+            try:
+                return ipaddress.ip_address(self.client_address[0]).is_loopback
+            except ValueError:
+                return False
+
+        def do_GET(self):
+            if not self._loopback():
+                return self._error(403, "this server answers on loopback only")
+            url = urlparse(self.path)
+            try:
+                if url.path in STATIC:
+                    name, ctype = STATIC[url.path]
+                    return self._send(200, (HERE / name).read_bytes(), ctype)
+                if url.path == "/favicon.ico":
+                    return self._send(204, b"", "image/x-icon")
+                if url.path == "/api/experiment":
+                    return self._json(200, session.describe())
+                if url.path == "/api/picture":
+                    view = parse_qs(url.query).get("view", [None])[0]
+                    if view is None:
+                        raise RequestError(400, "missing query parameter 'view'")
+                    return self._send(200, session.picture(view), "image/png")
+                raise RequestError(404, f"no such page {url.path!r}")
+            except RequestError as exc:
+                return self._error(exc.status, str(exc))
+            except Exception as exc:  # a bug, not the user's: say it in one line and keep serving
+                return self._error(500, f"{type(exc).__name__}: {exc}")
+
+        def do_POST(self):
+            if not self._loopback():
+                return self._error(403, "this server answers on loopback only")
+            url = urlparse(self.path)
+            try:
+                if url.path not in KEYS:
+                    raise RequestError(404, f"no such endpoint {url.path!r}")
+                try:
+                    n = int(self.headers.get("Content-Length", "0"))
+                except ValueError:
+                    raise RequestError(400, "bad Content-Length") from None
+                if n > MAX_BODY:
+                    raise RequestError(413, f"the body is {n} bytes (at most {MAX_BODY})")
+                data = _json_body(self.rfile.read(n), KEYS[url.path])
+                if not _finite_floats(data.get("points")):
+                    raise RequestError(400, "points must be finite numbers")
+                if url.path == "/api/try":
+                    return self._json(200, session.try_stroke(data["view"], data["name"], data["points"]))
+                if url.path == "/api/save":
+                    return self._json(200, session.save(data["view"], data["name"], data["points"]))
+                return self._json(200, session.delete(data["name"]))
+            except RequestError as exc:
+                return self._error(exc.status, str(exc))
+            except Exception as exc:
+                return self._error(500, f"{type(exc).__name__}: {exc}")
+
+    return Handler
+
+
+class DrawServer:
+    """The server on ``127.0.0.1:port`` (0: any free port), in a background thread."""
+
+    def __init__(self, session: DrawSession, port: int = 8765):
+        self.session = session
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", port), make_handler(session))
+        self.httpd.daemon_threads = True
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    @property
+    def url(self) -> str:
+        host, port = self.httpd.server_address[:2]
+        return f"http://{host}:{port}/"
+
+    def start(self) -> "DrawServer":
+        self.thread.start()
+        return self
+
+    def stop(self):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *a):
+        self.stop()

@@ -1,0 +1,172 @@
+"""A drawing session on one experiment file: its mesh and views prepared once and kept warm,
+a stroke turned into its example (with everything the page shows) in milliseconds, strokes
+saved into (or deleted from) that file and no other."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..example import pipeline
+from ..experiment.edit import delete_stroke, save_stroke
+from ..experiment.runner import check_stroke
+from ..experiment.schema import StrokeSpec, load_experiment
+
+MAX_POINTS = 5000  # a stroke with more points than this is refused (a page sends a few hundred)
+
+
+class RequestError(ValueError):
+    """A request the session refuses: ``status`` (4xx) and a one-line reason."""
+
+    def __init__(self, status: int, reason: str):
+        super().__init__(reason)
+        self.status = status
+
+
+def _rounded(a, digits: int = 4) -> list:
+    return np.round(np.asarray(a, float), digits).tolist()
+
+
+class DrawSession:
+    """Everything ``sketchex draw`` serves, for the experiment file ``path``."""
+
+    def __init__(self, path):
+        from ..warmup import warm_up
+
+        self.path = Path(path).resolve()
+        self.exp = load_experiment(self.path)  # a bad file: ConfigError, one line
+        self.mesh = self.exp.load_mesh()
+        self.options = self.exp.pipeline.options()
+        self.lock = threading.Lock()  # the pipeline's per-view state is not for two strokes at once
+        warm_up()
+        self.mp = pipeline.prepare_mesh(self.mesh, self.options)
+        self._views: dict[str, pipeline.ViewPrep] = {}
+        self._pictures: dict[str, bytes] = {}
+        self.examples: dict[str, object] = {}  # the last example made for each stroke name
+        used = np.unique(self.mesh.F)
+        self._surface = used
+        local = np.full(self.mesh.n, -1)
+        local[used] = np.arange(len(used))
+        self._faces = local[self.mesh.F].tolist()
+
+    # ------------------------------------------------------------------ what the page reads
+
+    def view_names(self) -> list[str]:
+        return [v.name for v in self.exp.views]
+
+    def _spec(self, view: str):
+        if view not in self.view_names():
+            raise RequestError(404, f"unknown view {view!r} (views: {self.view_names()})")
+        return self.exp.view(view)
+
+    def prepared(self, view: str) -> pipeline.ViewPrep:
+        """The view's preparation, made on first use and kept."""
+        spec = self._spec(view)
+        if view not in self._views:
+            self._views[view] = pipeline.prepare_view(self.mesh, spec.camera(), view, self.options)
+        return self._views[view]
+
+    def picture(self, view: str) -> bytes:
+        """The PNG to draw over (preparing the view, so the first stroke in it is warm)."""
+        from .picture import render_png
+
+        with self.lock:
+            if view not in self._pictures:
+                self._pictures[view] = render_png(self.mesh, self.prepared(view))
+            return self._pictures[view]
+
+    def describe(self) -> dict:
+        """The experiment as the page needs it: its views (pixel sizes) and its strokes."""
+        exp = load_experiment(self.path)  # as saved now
+        return {"file": self.path.name, "name": exp.name,
+                "views": [{"name": v.name, "width": v.width, "height": v.height} for v in exp.views],
+                "strokes": [{"name": s.name, "view": s.view, "points": _rounded(s.points, 3)} for s in exp.strokes],
+                "max_points": MAX_POINTS}
+
+    # ------------------------------------------------------------------ strokes
+
+    @staticmethod
+    def _check_name(name) -> str:
+        if not isinstance(name, str):
+            raise RequestError(400, "name must be a string")
+        try:
+            StrokeSpec(name=name, view="v", points=[(0, 0), (1, 0), (0, 1)])
+        except Exception as exc:
+            raise RequestError(400, str(exc.errors()[0]["msg"]).removeprefix("Value error, ") if hasattr(exc, "errors") else str(exc)) from None
+        return name
+
+    @staticmethod
+    def _check_points(points) -> list[list[float]]:
+        if not isinstance(points, list):
+            raise RequestError(400, "points must be a list of [x, y] pairs")
+        if len(points) > MAX_POINTS:
+            raise RequestError(400, f"too many points ({len(points)} > {MAX_POINTS})")
+        out = []
+        for p in points:
+            if not (isinstance(p, list) and len(p) == 2 and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p)):
+                raise RequestError(400, "points must be a list of [x, y] pairs of numbers")
+            if not all(np.isfinite(p)):
+                raise RequestError(400, "points must be finite numbers")
+            out.append([float(p[0]), float(p[1])])
+        return out
+
+    def try_stroke(self, view: str, name, points) -> dict:
+        """The example of stroke ``points`` drawn in ``view``: its figures, the fitted outline,
+        the relaxed 2D mesh and the 3D example against the rest shape. A stroke that cannot
+        make an example: ``RequestError(422)`` with the reason the CLI gives."""
+        name = self._check_name(name)
+        points = self._check_points(points)
+        spec = self._spec(view)
+        try:
+            S, warnings = check_stroke(points, spec.camera(), view)
+        except ValueError as exc:
+            raise RequestError(422, str(exc)) from None
+        t0 = time.perf_counter()
+        with self.lock:
+            vp = self.prepared(view)
+            try:
+                ex = pipeline.make_example(self.mp, vp, points, name, self.options)
+            except ValueError as exc:
+                raise RequestError(422, str(exc)) from None
+        seconds = time.perf_counter() - t0
+        self.examples[name] = ex
+        st = ex.stats
+        cam = spec.camera()
+        return {
+            "name": name, "view": view, "server_ms": 1000 * seconds,
+            "iou": st.iou, "hausdorff_rel": st.hausdorff_rel, "folds": st.folds, "inverted_tets": st.inverted_tets,
+            "failures": list(ex.failures), "warnings": warnings, "rounds": len(st.rounds),
+            "stroke": _rounded(ex.stroke, 3), "fitted": _rounded(ex.fitted, 3),
+            "planar": {"points": _rounded(ex.planar, 2), "triangles": np.asarray(ex.planar_T).tolist()},
+            "mesh3d": {"triangles": self._faces, "rest": _rounded(self.mesh.V[self._surface]), "example": _rounded(ex.X[self._surface]),
+                       "eye": list(cam.eye), "target": list(cam.target), "up": list(cam.up)},
+        }
+
+    def save(self, view: str, name, points) -> dict:
+        """Stroke ``name`` into the experiment file (replacing one of that name); the file's
+        previous version is kept as ``<file>.bak``."""
+        name = self._check_name(name)
+        points = self._check_points(points)
+        spec = self._spec(view)
+        try:
+            check_stroke(points, spec.camera(), view)
+        except ValueError as exc:
+            raise RequestError(422, str(exc)) from None
+        with self.lock:
+            backup = save_stroke(self.path, name, view, points)
+        return {"saved": name, "file": self.path.name, "backup": backup.name}
+
+    def delete(self, name) -> dict:
+        from ..experiment.schema import ConfigError
+
+        name = self._check_name(name)
+        with self.lock:
+            try:
+                backup = delete_stroke(self.path, name)
+            except ConfigError as exc:
+                raise RequestError(404, str(exc).split(": ", 1)[-1]) from None
+        self.examples.pop(name, None)
+        return {"deleted": name, "file": self.path.name, "backup": backup.name}

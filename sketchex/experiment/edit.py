@@ -1,0 +1,129 @@
+"""Writing strokes into an experiment file, keeping everything else of it as it was.
+
+The file is edited with tomlkit (a style-preserving TOML library): comments, key order,
+spacing and the other tables stay as they were; only the ``[[strokes]]`` table named is
+replaced (or appended, or removed). The new text is validated as an experiment before it is
+written, written to a temporary file beside it and renamed into place (atomic), and the
+previous version is kept as ``<file>.bak``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from .schema import ConfigError, experiment_from_dict
+
+
+def _points_array(points):
+    import tomlkit
+
+    arr = tomlkit.array()
+    for x, y in points:
+        arr.append([float(x), float(y)])
+    arr.multiline(len(points) > 6)
+    return arr
+
+
+def _trailing_trivia(table) -> list:
+    """Pop the comments and blank lines that end ``table`` (they introduce what follows it)."""
+    from tomlkit.items import Comment, Whitespace
+
+    body = table.value.body
+    out = []
+    while body and body[-1][0] is None and isinstance(body[-1][1], (Comment, Whitespace)):
+        out.insert(0, body.pop())
+    return out
+
+
+def _write(path: Path, doc) -> Path:
+    """Validate ``doc``, back the old file up, replace it atomically; the backup's path."""
+    import tomlkit
+
+    text = tomlkit.dumps(doc)
+    experiment_from_dict(tomlkit.parse(text).unwrap(), str(path), path.parent.resolve())  # never write a broken experiment
+    backup = path.with_name(path.name + ".bak")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        shutil.copy2(path, backup)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return backup
+
+
+def _load(path: Path):
+    import tomlkit
+
+    if not path.is_file():
+        raise ConfigError(f"{path}: experiment file not found")
+    try:
+        return tomlkit.parse(path.read_text())
+    except Exception as exc:  # tomlkit's parse errors
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+
+
+def save_stroke(path, name: str, view: str, points) -> Path:
+    """Put stroke ``name`` (drawn in ``view``, ``points`` in pixels) into the experiment file
+    ``path``: its table replaced if it has one (an svg source becomes these points), appended
+    otherwise. Returns the backup's path."""
+    import tomlkit
+
+    path = Path(path)
+    doc = _load(path)
+    strokes = doc.get("strokes")
+    if strokes is None:
+        strokes = tomlkit.aot()
+        doc.append("strokes", strokes)
+    for t in strokes:
+        if t.get("name") == name:
+            for k in ("svg", "element", "spacing_px"):
+                if k in t:
+                    del t[k]
+            t["view"] = view
+            t["points"] = _points_array(points)
+            break
+    else:
+        t = tomlkit.table()
+        t["name"] = name
+        t["view"] = view
+        t["points"] = _points_array(points)
+        trailing = _trailing_trivia(strokes[-1]) if len(strokes) else []
+        t.trivia.indent = "\n" if trailing else ""  # a blank line before it, as before what followed
+        if not trailing:
+            t.add(tomlkit.nl())
+        for item in trailing:  # what introduced the next table still does
+            t.value.body.append(item)
+        strokes.append(t)
+    return _write(path, doc)
+
+
+def delete_stroke(path, name: str) -> Path:
+    """Remove stroke ``name`` from the experiment file ``path``; the backup's path."""
+    path = Path(path)
+    doc = _load(path)
+    strokes = doc.get("strokes")
+    names = [t.get("name") for t in strokes] if strokes is not None else []
+    if name not in names:
+        raise ConfigError(f"{path}: no stroke named {name!r}")
+    i = names.index(name)
+    trailing = _trailing_trivia(strokes[i]) if i == len(names) - 1 else []
+    del strokes[i]
+    if len(strokes) == 0:
+        del doc["strokes"]
+    elif trailing:
+        from tomlkit.items import Comment
+
+        last = strokes[-1]
+        kept = [it for it in _trailing_trivia(last) if isinstance(it[1], Comment)]  # its blank lines: the deleted one's
+        for item in kept + trailing:  # what introduced the next table still does
+            last.value.body.append(item)
+    return _write(path, doc)

@@ -1,0 +1,209 @@
+"""Drawing: the session behind ``sketchex draw``, its server's answers to bad requests, saving
+into the experiment file, strokes from SVG files and ``sketchex snapshot``. The page itself
+is tested in a real browser in ``test_draw_browser.py``."""
+
+import json
+import shutil
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+from conftest import ROOT, TRIANGLE
+
+from sketchex.draw.server import MAX_BODY, DrawServer
+from sketchex.draw.session import MAX_POINTS, DrawSession
+from sketchex.experiment.runner import compute
+from sketchex.experiment.schema import ConfigError, load_experiment
+
+PAPER = ROOT / "experiments" / "paper_sphere_triangle.toml"
+SQUARE = [[200.0, 200.0], [400.0, 200.0], [400.0, 400.0], [200.0, 400.0]]
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("draw")
+    exp = folder / "exp.toml"
+    shutil.copy(PAPER, exp)
+    session = DrawSession(exp)
+    with DrawServer(session, port=0) as server:
+        yield server, session, exp
+
+
+def post(server, path, body, raw=False, headers=None):
+    data = body if raw else json.dumps(body).encode()
+    req = urllib.request.Request(server.url.rstrip("/") + path, data=data, method="POST", headers=headers or {"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=60) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read())
+
+
+def get(server, path):
+    try:
+        with urllib.request.urlopen(server.url.rstrip("/") + path, timeout=60) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read()
+
+
+def test_the_server_answers_on_loopback_only(served):
+    server, _, _ = served
+    assert server.httpd.server_address[0] == "127.0.0.1"
+    status, page = get(server, "/")
+    assert status == 200 and b"sketchex draw" in page
+    status, js = get(server, "/app.js")
+    assert status == 200 and b"pointerdown" in js
+
+
+def test_a_stroke_makes_its_example_with_what_the_page_shows(served):
+    server, session, _ = served
+    status, r = post(server, "/api/try", {"view": "front", "name": "t", "points": TRIANGLE})
+    assert status == 200
+    assert r["iou"] >= 0.99 and r["folds"] == 0 and r["inverted_tets"] == 0 and r["failures"] == []
+    m = session.mesh
+    assert len(r["fitted"]) > 3 and len(r["planar"]["triangles"]) > 10
+    assert len(r["mesh3d"]["rest"]) == len(r["mesh3d"]["example"]) == len(np.unique(m.F))
+    # the same example the library makes
+    ref = compute(load_experiment(PAPER)).examples["triangle"]
+    np.testing.assert_allclose(session.examples["t"].X, ref.X, atol=1e-12)
+
+
+def test_the_picture_is_the_view_at_its_pixel_size(served):
+    from io import BytesIO
+
+    from PIL import Image
+
+    server, _, _ = served
+    status, png = get(server, "/api/picture?view=front")
+    assert status == 200
+    img = np.asarray(Image.open(BytesIO(png)).convert("RGB")).astype(float)
+    assert img.shape == (600, 600, 3)
+    assert img.std() > 10  # the shaded surface over white
+    assert (img[300, 300] < 240).any() and (img[5, 5] > 250).all()  # the sphere in the middle, white in the corner
+
+
+@pytest.mark.parametrize("path, body, status, words", [
+    ("/api/try", b"{not json", 400, "not JSON"),
+    ("/api/try", b"[1, 2]", 400, "JSON object"),
+    ("/api/try", {"view": "front", "name": "s", "points": [[float(i), 1.0] for i in range(MAX_POINTS + 1)]}, 400, "too many points"),
+    ("/api/try", {"view": "side", "name": "s", "points": TRIANGLE}, 404, "unknown view"),
+    ("/api/try", b'{"view": "front", "name": "s", "points": [[NaN, 1], [2, 3], [4, 5]]}', 400, "not a number"),
+    ("/api/try", b'{"view": "front", "name": "s", "points": [[1e999, 1], [2, 3], [4, 5]]}', 400, "finite"),
+    ("/api/try", {"view": "front", "name": "s", "points": [[1, "2"], [2, 3], [4, 5]]}, 400, "pairs of numbers"),
+    ("/api/try", {"view": "front", "name": "s", "points": [[100, 100], [300, 300], [300, 100], [100, 300]]}, 422, "crosses itself"),
+    ("/api/try", {"view": "front", "name": "s", "points": [[100, 100], [102, 100], [101, 102]]}, 422, "spans only"),
+    ("/api/save", {"view": "front", "name": "s", "points": TRIANGLE, "path": "/tmp/elsewhere.toml"}, 400, "unknown key 'path'"),
+    ("/api/save", {"view": "front", "name": "../../elsewhere", "points": TRIANGLE}, 400, "plain file name"),
+    ("/api/save", {"view": "front", "points": TRIANGLE}, 400, "missing key 'name'"),
+    ("/api/save", {"view": "front", "name": "s", "points": [[100, 100], [300, 300], [300, 100], [100, 300]]}, 422, "crosses itself"),
+    ("/api/delete", {"name": "no-such-stroke"}, 404, "no stroke named"),
+    ("/api/write", {"file": "x"}, 404, "no such endpoint"),
+])
+def test_bad_requests_get_a_4xx_with_one_line_and_change_nothing(served, path, body, status, words):
+    server, _, exp = served
+    before = exp.read_bytes()
+    files = sorted(p.name for p in exp.parent.iterdir())
+    got, answer = post(server, path, body, raw=isinstance(body, bytes))
+    assert got == status, answer
+    assert words in answer["error"] and "\n" not in answer["error"]
+    assert exp.read_bytes() == before
+    assert sorted(p.name for p in exp.parent.iterdir()) == files  # no backup, no stray file
+
+
+def test_an_oversized_body_is_refused_unread(served):
+    server, _, exp = served
+    before = exp.read_bytes()
+    got, answer = post(server, "/api/try", b"{}", raw=True, headers={"Content-Length": str(MAX_BODY + 1), "Content-Type": "application/json"})
+    assert got == 413 and "at most" in answer["error"]
+    assert exp.read_bytes() == before
+
+
+def test_saving_keeps_the_file_and_run_reproduces_the_example(tmp_path):
+    exp = tmp_path / "exp.toml"
+    shutil.copy(PAPER, exp)
+    original = exp.read_text()
+    session = DrawSession(exp)
+    r = session.try_stroke("front", "square", SQUARE)
+    assert r["failures"] == []
+    saved = session.save("front", "square", SQUARE)
+    assert saved["backup"] == "exp.toml.bak" and (tmp_path / "exp.toml.bak").read_text() == original
+    text = exp.read_text()
+    for line in original.splitlines():  # comments, order and formatting of everything else kept
+        if line.strip():
+            assert line in text, line
+    assert text.index("[[strokes]]") < text.index('name = "square"') < text.index("# Dropped onto a floor") < text.index("[simulation]")
+    run = compute(load_experiment(exp))
+    assert list(run.examples) == ["triangle", "square"]
+    np.testing.assert_allclose(run.examples["square"].X, session.examples["square"].X, atol=1e-12)
+    # saving again replaces it; deleting it gives back the file as it was
+    session.save("front", "square", [[x + 5, y] for x, y in SQUARE])
+    assert exp.read_text().count('name = "square"') == 1
+    session.delete("square")
+    assert exp.read_text() == original
+
+
+def test_a_stroke_from_an_svg_drawn_over_the_snapshot_is_the_typed_stroke(tmp_path):
+    """``sketchex snapshot --out front.svg``, a polygon and a path (in a transformed group, as
+    drawing programs write them) added over it: the same points, so the same example as the
+    points typed in the TOML; a curve is sampled along its length."""
+    from typer.testing import CliRunner
+
+    from sketchex.cli import app
+
+    svg = tmp_path / "front.svg"
+    r = CliRunner().invoke(app, ["snapshot", str(PAPER), "--view", "front", "--out", str(svg)])
+    assert r.exit_code == 0, r.output
+    text = svg.read_text()
+    assert 'id="silhouette"' in text and 'id="triangle"' in text and 'viewBox="0 0 600 600"' in text
+    pts = " ".join(f"{x},{y}" for x, y in TRIANGLE)
+    moved = " ".join(f"{x - 10},{y + 20}" for x, y in TRIANGLE)
+    extra = (f'<polygon id="drawn" points="{pts}"/>\n<g transform="translate(10,-20)"><polygon id="moved" points="{moved}"/></g>\n'
+             '<path id="curvy" d="M 200 200 C 300 150 400 250 400 350 L 200 350 Z"/>\n</svg>')
+    svg.write_text(text.replace("</svg>", extra))
+    exp = tmp_path / "exp.toml"
+    src = PAPER.read_text()
+    exp.write_text(src + '\n[[strokes]]\nname = "from_svg"\nview = "front"\nsvg = "front.svg"\nelement = "drawn"\n'
+                   '\n[[strokes]]\nname = "moved"\nview = "front"\nsvg = "front.svg"\nelement = "moved"\n'
+                   '\n[[strokes]]\nname = "curvy"\nview = "front"\nsvg = "front.svg"\nelement = "curvy"\nspacing_px = 5\n')
+    e = load_experiment(exp)
+    typed, drawn, moved_s, curvy = e.strokes[0], e.strokes[1], e.strokes[2], e.strokes[3]
+    np.testing.assert_allclose(drawn.points, typed.points, atol=1e-9)
+    np.testing.assert_allclose(moved_s.points, typed.points, atol=1e-9)  # the group's transform applied
+    c = np.asarray(curvy.points)
+    assert 40 < len(c) < 80  # the cubic (about 260 px) every 5 px, and the two straight sides' corners
+    assert [200.0, 350.0] in c.tolist() and [400.0, 350.0] in c.tolist()
+    run = compute(load_experiment(exp))
+    np.testing.assert_allclose(run.examples["from_svg"].X, run.examples["triangle"].X, atol=1e-12)
+
+
+@pytest.mark.parametrize("stroke, words", [
+    ('svg = "missing.svg"', "SVG file not found"),
+    ('svg = "front.svg"\nelement = "nope"', "no element with id 'nope'"),
+    ('svg = "front.svg"\npoints = [[1.0, 2.0], [3.0, 4.0], [5.0, 1.0]]', "give points or svg, not both"),
+    ('points = [[1.0, 2.0], [3.0, 4.0], [5.0, 1.0]]\nelement = "x"', "for a stroke read from an svg file"),
+])
+def test_svg_stroke_errors_are_one_line(tmp_path, stroke, words):
+    (tmp_path / "front.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="600" height="600"><polygon id="a" points="1,1 50,1 1,50"/></svg>')
+    exp = tmp_path / "exp.toml"
+    exp.write_text(PAPER.read_text() + f'\n[[strokes]]\nname = "s"\nview = "front"\n{stroke}\n')
+    with pytest.raises(ConfigError) as e:
+        load_experiment(exp)
+    assert words in str(e.value) and "\n" not in str(e.value) and "exp.toml" in str(e.value)
+
+
+def test_snapshot_writes_the_view_size_and_refuses_to_overwrite(tmp_path):
+    from PIL import Image
+    from typer.testing import CliRunner
+
+    from sketchex.cli import app
+
+    out = tmp_path / "front.png"
+    r = CliRunner().invoke(app, ["snapshot", str(PAPER), "--view", "front", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert Image.open(out).size == (600, 600)
+    r = CliRunner().invoke(app, ["snapshot", str(PAPER), "--view", "front", "--out", str(out)])
+    assert r.exit_code == 1 and "exists" in r.output
+    r = CliRunner().invoke(app, ["snapshot", str(PAPER), "--view", "top", "--out", str(tmp_path / "x.png")])
+    assert r.exit_code == 1 and "no view named 'top'" in r.output
