@@ -156,7 +156,7 @@ def view(
 @app.command()
 def draw(
     experiment: Path = typer.Argument(..., help="experiment TOML whose views to draw in; strokes are saved into it"),
-    port: int = typer.Option(8765, "--port", help="port on 127.0.0.1 (0: any free one)"),
+    port: int = typer.Option(8765, "--port", min=0, max=65535, help="port on 127.0.0.1 (0: any free one)"),
     no_browser: bool = typer.Option(False, "--no-browser", help="print the address only, do not open a browser"),
 ):
     """Draw strokes over the experiment's views in a browser page (127.0.0.1 only): each
@@ -206,8 +206,13 @@ def snapshot(
 
     if out.suffix.lower() not in (".png", ".svg"):
         _fail(f"{out}: --out must end in .png or .svg")
+    if out.is_dir():
+        _fail(f"{out} is a folder; --out names the picture file")
     if out.exists() and not force:
         _fail(f"{out} exists (use --force to replace it)")
+    folder = out.parent if str(out.parent) else Path(".")
+    if not folder.is_dir():
+        _fail(f"{out}: folder {folder} does not exist")
     try:
         exp = _load(experiment)
         names = [v.name for v in exp.views]
@@ -221,7 +226,10 @@ def snapshot(
         _fail(f"{experiment}: {exc}")
     strokes = {s.name: s.points for s in exp.strokes if s.view == view_name}
     data = render_png(mesh, vp) if out.suffix.lower() == ".png" else render_svg(mesh, vp, strokes).encode()
-    fd, tmp = tempfile.mkstemp(dir=out.parent if str(out.parent) else ".", prefix=f".{out.name}.")
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{out.name}.")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # as a plain new file would be
     with os.fdopen(fd, "wb") as f:
         f.write(data)
     os.replace(tmp, out)

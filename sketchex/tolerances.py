@@ -20,6 +20,8 @@ STROKE_DUPLICATE_PX = 1e-6
 STROKE_MIN_REL_AREA = 1e-3
 # A stroke must span at least this many pixels each way (smaller is a slip of the pen).
 STROKE_MIN_PX = 5.0
+# ... and stay within this many pixels of the origin (further is a typo, not a drawing).
+STROKE_MAX_PX = 1e6
 
 # Stroke vertices turning by more than this are sharp corners the contour must reach.
 CORNER_ANGLE_DEG = 35.0

@@ -100,6 +100,10 @@ def test_the_picture_is_the_view_at_its_pixel_size(served):
     ("/api/save", {"view": "front", "name": "s", "points": [[100, 100], [300, 300], [300, 100], [100, 300]]}, 422, "crosses itself"),
     ("/api/delete", {"name": "no-such-stroke"}, 404, "no stroke named"),
     ("/api/write", {"file": "x"}, 404, "no such endpoint"),
+    ("/api/try", b"[" * 100000 + b"]" * 100000, 400, "nested too deeply"),
+    ("/api/try", {"view": "front", "name": "s", "points": [[1e300, 1], [2, 3e300], [4, 5]]}, 422, "keep it within"),
+    ("/api/save", {"view": "front", "name": "a\u0000b", "points": TRIANGLE}, 400, "plain file name"),
+    ("/api/save", {"view": "front", "name": " padded ", "points": TRIANGLE}, 400, "plain file name"),
 ])
 def test_bad_requests_get_a_4xx_with_one_line_and_change_nothing(served, path, body, status, words):
     server, _, exp = served
@@ -110,6 +114,21 @@ def test_bad_requests_get_a_4xx_with_one_line_and_change_nothing(served, path, b
     assert words in answer["error"] and "\n" not in answer["error"]
     assert exp.read_bytes() == before
     assert sorted(p.name for p in exp.parent.iterdir()) == files  # no backup, no stray file
+
+
+@pytest.mark.parametrize("headers, status, words", [
+    ({"Content-Type": "text/plain"}, 415, "application/json"),  # what a page of another origin can send without asking
+    ({"Content-Type": "application/json", "Origin": "http://evil.example"}, 403, "refused"),
+    ({"Content-Type": "application/json", "Origin": "http://localhost:1"}, 403, "refused"),
+    ({"Content-Type": "application/json", "Host": "evil.example:80"}, 403, "is not this server"),  # DNS rebinding
+    ({"Content-Type": "application/json", "Content-Length": "-5"}, 400, "Content-Length"),
+])
+def test_other_pages_cannot_write(served, headers, status, words):
+    server, _, exp = served
+    before = exp.read_bytes()
+    got, answer = post(server, "/api/save", {"view": "front", "name": "pwned", "points": TRIANGLE}, headers=headers)
+    assert got == status and words in answer["error"], answer
+    assert exp.read_bytes() == before
 
 
 def test_an_oversized_body_is_refused_unread(served):
@@ -142,6 +161,40 @@ def test_saving_keeps_the_file_and_run_reproduces_the_example(tmp_path):
     assert exp.read_text().count('name = "square"') == 1
     session.delete("square")
     assert exp.read_text() == original
+
+
+def test_saving_keeps_line_endings_and_permissions_and_refuses_what_breaks_the_file(tmp_path):
+    import os
+    import stat
+
+    from sketchex.experiment.edit import delete_stroke, save_stroke
+
+    exp = tmp_path / "exp.toml"
+    exp.write_bytes(PAPER.read_text().replace("[simulation]", "[simulation]\nexamples = [\"triangle\"]").replace("\n", "\r\n").encode())
+    os.chmod(exp, 0o664)
+    save_stroke(exp, "sq", "front", SQUARE)
+    assert stat.S_IMODE(os.stat(exp).st_mode) == 0o664
+    raw = exp.read_bytes()
+    assert raw.count(b"\r\n") == raw.count(b"\n")  # CRLF throughout, as it was
+    with pytest.raises(ConfigError, match="used by \\[simulation\\]"):
+        delete_stroke(exp, "triangle")  # its name would be read as a file
+    inline = tmp_path / "inline.toml"
+    inline.write_text('strokes = [{ name = "t", view = "front", points = [[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]] }]\n' + PAPER.read_text().split("[[strokes]]")[0])
+    before = inline.read_bytes()
+    with pytest.raises(ConfigError, match="inline array"):
+        save_stroke(inline, "sq", "front", SQUARE)
+    assert inline.read_bytes() == before
+
+
+def test_an_svg_in_millimetres_is_read_in_its_viewbox_units(tmp_path):
+    from sketchex.experiment.svg_stroke import svg_stroke
+
+    for size in ('width="210mm" height="210mm"', 'width="300" height="300"', ""):
+        f = tmp_path / "s.svg"
+        f.write_text(f'<svg xmlns="http://www.w3.org/2000/svg" {size} viewBox="0 0 600 600">'
+                     '<path id="silhouette" d="M 0 0 L 10 0 L 0 10 Z"/><polygon id="a" points="250,200 400,200 300,400"/></svg>')
+        np.testing.assert_allclose(svg_stroke(f, "a"), [[250, 200], [400, 200], [300, 400]], atol=1e-9)
+        np.testing.assert_allclose(svg_stroke(f), [[250, 200], [400, 200], [300, 400]], atol=1e-9)  # the one shape besides a snapshot's silhouette
 
 
 def test_a_stroke_from_an_svg_drawn_over_the_snapshot_is_the_typed_stroke(tmp_path):
@@ -207,3 +260,8 @@ def test_snapshot_writes_the_view_size_and_refuses_to_overwrite(tmp_path):
     assert r.exit_code == 1 and "exists" in r.output
     r = CliRunner().invoke(app, ["snapshot", str(PAPER), "--view", "top", "--out", str(tmp_path / "x.png")])
     assert r.exit_code == 1 and "no view named 'top'" in r.output
+    (tmp_path / "d.png").mkdir()
+    for bad, words in ((tmp_path / "no" / "x.png", "does not exist"), (tmp_path / "d.png", "is a folder")):
+        r = CliRunner().invoke(app, ["snapshot", str(PAPER), "--view", "front", "--out", str(bad), "--force"])
+        assert r.exit_code == 1 and words in r.output and "Traceback" not in r.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.png", "front.png"] and not any((tmp_path / "d.png").iterdir())  # nothing half-written

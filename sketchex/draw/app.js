@@ -138,10 +138,14 @@ function setupDrawing() {
   c.addEventListener("pointercancel", finish);
 }
 
+function strokeKey() { return `${state.view}\u0000${$("name").value}`; }
+
 function setPoints(pts, t0, remember = true) {
-  const name = $("name").value;
-  if (remember && state.points) (state.history[name] = state.history[name] || []).push(state.points);
+  // the points before are this stroke's previous version only if they were this stroke's
+  const key = strokeKey();
+  if (remember && state.points && state.pointsKey === key) (state.history[key] = state.history[key] || []).push(state.points);
   state.points = pts;
+  state.pointsKey = key;
   renderOverlay();
   tryStroke(t0 === undefined ? performance.now() : t0);
 }
@@ -334,9 +338,19 @@ function selectView(name) {
   img.width = v.width; img.height = v.height;
   c.width = v.width; c.height = v.height;
   board.style.width = `${v.width}px`; board.style.height = `${v.height}px`;
-  state.points = null; state.result = null; state.orbit = null;
+  state.points = null; state.result = null; state.orbit = null; state.pointsKey = null;
+  $("result").innerHTML = "<em>No stroke yet.</em>";
+  delete $("result").dataset.state;
+  message("");
   renderOverlay();
   render3d();
+}
+
+function freshName() {
+  const taken = new Set(state.exp.strokes.map((s) => s.name));
+  let i = 1;
+  while (taken.has(`stroke${i}`)) i++;
+  return `stroke${i}`;
 }
 
 async function reload() {
@@ -346,6 +360,7 @@ async function reload() {
 
 async function main() {
   state.exp = await api("/api/experiment");
+  $("name").value = freshName();
   $("file").textContent = `${state.exp.name} (${state.exp.file})`;
   for (const v of state.exp.views) {
     const o = document.createElement("option");
@@ -355,13 +370,16 @@ async function main() {
   $("view").addEventListener("change", () => selectView($("view").value));
   $("name").addEventListener("input", () => { renderStrokeList(); renderOverlay(); });
   $("undo").addEventListener("click", () => {
-    const h = state.history[$("name").value];
+    const h = state.history[strokeKey()];
     if (h && h.length) setPoints(h.pop(), undefined, false);
     else message("nothing to undo for this stroke");
   });
   $("clear").addEventListener("click", () => { state.points = null; state.result = null; renderOverlay(); render3d(); $("result").innerHTML = "<em>No stroke yet.</em>"; message(""); });
   $("save").addEventListener("click", async () => {
     if (!state.points) return message("draw a stroke first");
+    const name = $("name").value, there = state.exp.strokes.find((s) => s.name === name);
+    if (there && (there.view !== state.view || there.svg) && !confirm(`Stroke ${name} is in the file already (${there.svg ? "read from " + there.svg : "in view " + there.view}): replace it?`)) return message("not saved");
+    if (state.result && state.result.failures.length && !confirm(`This example fails its checks (${state.result.failures.join("; ")}): sketchex run will stop on it. Save anyway?`)) return message("not saved");
     try {
       const r = await api("/api/save", { view: state.view, name: $("name").value, points: state.points });
       message(`saved ${r.saved} into ${r.file} (the previous version is ${r.backup})`, true);

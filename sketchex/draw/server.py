@@ -9,8 +9,12 @@
 
 Bad requests get a 4xx and ``{"error": one line}`` and change nothing: a body that is not
 JSON or is larger than ``MAX_BODY``, unknown keys (so no request can name another file),
-too many points, non-finite numbers, an unknown view or route. The only file ever written is
-the experiment file the server was started with (and its ``.bak``).
+too many points, non-finite numbers, an unknown view or route. Other web pages cannot use it:
+a POST must say ``Content-Type: application/json`` (which a page of another origin cannot
+send without the browser asking first, and this server never says yes), any ``Origin`` must
+be this server's own, and the ``Host`` must be the loopback address it listens on (no DNS
+rebinding). The only file ever written is the experiment file the server was started with
+(and its ``.bak``).
 """
 
 from __future__ import annotations
@@ -40,6 +44,8 @@ def _json_body(raw: bytes, keys: set[str]) -> dict:
         data = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
     except (UnicodeDecodeError, ValueError) as exc:
         raise RequestError(400, f"the body is not JSON ({exc})") from None
+    except RecursionError:
+        raise RequestError(400, "the body is not JSON this server reads (nested too deeply)") from None
     if not isinstance(data, dict):
         raise RequestError(400, "the body must be a JSON object")
     unknown = sorted(set(data) - keys)
@@ -87,9 +93,22 @@ def make_handler(session: DrawSession):
             except ValueError:
                 return False
 
+        def _own(self) -> str | None:
+            """Why this request is not from this server's own page (None: it is)."""
+            port = self.server.server_address[1]
+            hosts = {f"127.0.0.1:{port}", f"localhost:{port}"}
+            if self.headers.get("Host") not in hosts:
+                return f"Host {self.headers.get('Host')!r} is not this server ({sorted(hosts)[0]})"
+            origin = self.headers.get("Origin")
+            if origin is not None and origin not in {f"http://{h}" for h in hosts}:
+                return f"requests from {origin!r} are refused: only this server's own page may write"
+            return None
+
         def do_GET(self):
             if not self._loopback():
                 return self._error(403, "this server answers on loopback only")
+            if (why := self._own()) is not None:
+                return self._error(403, why)
             url = urlparse(self.path)
             try:
                 if url.path in STATIC:
@@ -113,14 +132,20 @@ def make_handler(session: DrawSession):
         def do_POST(self):
             if not self._loopback():
                 return self._error(403, "this server answers on loopback only")
+            if (why := self._own()) is not None:
+                return self._error(403, why)
             url = urlparse(self.path)
             try:
                 if url.path not in KEYS:
                     raise RequestError(404, f"no such endpoint {url.path!r}")
+                if (self.headers.get("Content-Type") or "").split(";")[0].strip().lower() != "application/json":
+                    raise RequestError(415, "the body must be sent as Content-Type: application/json")
                 try:
                     n = int(self.headers.get("Content-Length", "0"))
                 except ValueError:
                     raise RequestError(400, "bad Content-Length") from None
+                if n < 0:
+                    raise RequestError(400, "bad Content-Length")
                 if n > MAX_BODY:
                     raise RequestError(413, f"the body is {n} bytes (at most {MAX_BODY})")
                 data = _json_body(self.rfile.read(n), KEYS[url.path])

@@ -83,7 +83,7 @@ class DrawSession:
         exp = load_experiment(self.path)  # as saved now
         return {"file": self.path.name, "name": exp.name,
                 "views": [{"name": v.name, "width": v.width, "height": v.height} for v in exp.views],
-                "strokes": [{"name": s.name, "view": s.view, "points": _rounded(s.points, 3)} for s in exp.strokes],
+                "strokes": [{"name": s.name, "view": s.view, "svg": s.svg, "points": [[float(x), float(y)] for x, y in s.points]} for s in exp.strokes],
                 "max_points": MAX_POINTS}
 
     # ------------------------------------------------------------------ strokes

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import stat
 import tempfile
 from pathlib import Path
 
@@ -44,10 +45,13 @@ def _write(path: Path, doc) -> Path:
 
     text = tomlkit.dumps(doc)
     experiment_from_dict(tomlkit.parse(text).unwrap(), str(path), path.parent.resolve())  # never write a broken experiment
+    if b"\r\n" in path.read_bytes():  # the file's line endings kept
+        text = text.replace("\r\n", "\n").replace("\n", "\r\n")
     backup = path.with_name(path.name + ".bak")
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as f:
+        os.chmod(tmp, stat.S_IMODE(os.stat(path).st_mode))  # its permissions too
+        with os.fdopen(fd, "w", newline="") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
@@ -66,9 +70,13 @@ def _load(path: Path):
     if not path.is_file():
         raise ConfigError(f"{path}: experiment file not found")
     try:
-        return tomlkit.parse(path.read_text())
+        doc = tomlkit.parse(path.read_text())
     except Exception as exc:  # tomlkit's parse errors
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    strokes = doc.get("strokes")
+    if strokes is not None and not isinstance(strokes, tomlkit.items.AoT):
+        raise ConfigError(f"{path}: strokes is written as an inline array; write them as [[strokes]] tables to draw into this file")
+    return doc
 
 
 def save_stroke(path, name: str, view: str, points) -> Path:
@@ -83,6 +91,7 @@ def save_stroke(path, name: str, view: str, points) -> Path:
     if strokes is None:
         strokes = tomlkit.aot()
         doc.append("strokes", strokes)
+    fresh = len(strokes) == 0
     for t in strokes:
         if t.get("name") == name:
             for k in ("svg", "element", "spacing_px"):
@@ -97,7 +106,7 @@ def save_stroke(path, name: str, view: str, points) -> Path:
         t["view"] = view
         t["points"] = _points_array(points)
         trailing = _trailing_trivia(strokes[-1]) if len(strokes) else []
-        t.trivia.indent = "\n" if trailing else ""  # a blank line before it, as before what followed
+        t.trivia.indent = "\n" if trailing or fresh else ""  # a blank line before it, as before what followed
         if not trailing:
             t.add(tomlkit.nl())
         for item in trailing:  # what introduced the next table still does
@@ -107,21 +116,30 @@ def save_stroke(path, name: str, view: str, points) -> Path:
 
 
 def delete_stroke(path, name: str) -> Path:
-    """Remove stroke ``name`` from the experiment file ``path``; the backup's path."""
+    """Remove stroke ``name`` from the experiment file ``path``; the backup's path. A stroke the
+    simulation names (``examples``, ``start``) is not removed: the name would be read as a file."""
+    from tomlkit.items import Comment
+
     path = Path(path)
     doc = _load(path)
     strokes = doc.get("strokes")
     names = [t.get("name") for t in strokes] if strokes is not None else []
     if name not in names:
         raise ConfigError(f"{path}: no stroke named {name!r}")
+    sim = doc.get("simulation") or {}
+    if name in [e for e in (sim.get("examples") or []) if isinstance(e, str)] or sim.get("start") == name:
+        raise ConfigError(f"{path}: stroke {name!r} is used by [simulation] (examples or start); take it out there first")
     i = names.index(name)
     trailing = _trailing_trivia(strokes[i]) if i == len(names) - 1 else []
+    comments = [it for it in trailing if isinstance(it[1], Comment)]
     del strokes[i]
     if len(strokes) == 0:
+        body = doc.body
+        at = next(k for k, (key, _) in enumerate(body) if key is not None and key.key == "strokes")
         del doc["strokes"]
+        for j, item in enumerate(comments):  # what introduced the next table still does
+            body.insert(at + j, item)
     elif trailing:
-        from tomlkit.items import Comment
-
         last = strokes[-1]
         kept = [it for it in _trailing_trivia(last) if isinstance(it[1], Comment)]  # its blank lines: the deleted one's
         for item in kept + trailing:  # what introduced the next table still does

@@ -209,8 +209,12 @@ def check_stroke(points, cam, view: str) -> tuple[np.ndarray, list[str]]:
     """A stroke of view ``view`` (camera ``cam``) as a closed polygon, and warnings; a
     ``ValueError`` with the one-line reason for one that cannot make an example (not a simple
     outline, smaller than ``STROKE_MIN_PX`` either way, wholly outside the image)."""
-    from ..tolerances import STROKE_MIN_PX
+    from ..tolerances import STROKE_MAX_PX, STROKE_MIN_PX
 
+    P = np.asarray(points, dtype=np.float64)
+    far = float(np.abs(P).max()) if P.size and np.isfinite(P).all() else 0.0
+    if far > STROKE_MAX_PX:
+        raise StrokeError(f"the stroke reaches {far:.3g} px; keep it within {STROKE_MAX_PX:g} px of view {view!r}'s image")
     S = close_stroke(points)
     ext = S.max(0) - S.min(0)
     if min(ext) < STROKE_MIN_PX:

@@ -126,8 +126,8 @@ class StrokeSpec(_Model):
     @field_validator("name")
     @classmethod
     def _safe_name(cls, v):
-        if not v or any(c in v for c in '/\\:*?"<>|') or v.startswith("."):
-            raise ValueError(f"stroke name {v!r} must be a plain file name")
+        if not v.strip() or v != v.strip() or any(c in v for c in '/\\:*?"<>|') or v.startswith(".") or not v.isprintable():
+            raise ValueError(f"stroke name {v!r} must be a plain file name (printable, no path separators, no leading dot or outer spaces)")
         return v
 
 

@@ -1,7 +1,7 @@
 """Strokes from SVG files: a path or polygon by id, the file's transforms applied, in the
-file's user units (``sketchex snapshot --out VIEW.svg`` writes a picture whose user units are
-the view's pixels), straight segments kept as they are, curves sampled every ``spacing``
-pixels. Read with svgelements (a well-kept pure-Python SVG parser: transforms, units,
+user units of its ``viewBox`` whatever its printed size (``sketchex snapshot --out VIEW.svg``
+writes a picture whose user units are the view's pixels), straight segments kept as they
+are, curves sampled every ``spacing`` pixels. Read with svgelements (a well-kept pure-Python SVG parser: transforms, units,
 viewBox, every path command, shapes as paths)."""
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ def svg_stroke(path, element: str | None = None, spacing: float = 2.0) -> np.nda
         svg = se.SVG.parse(str(path), reify=True)
     except Exception as exc:  # svgelements raises whatever the XML parser raised
         raise SvgStrokeError(f"{path}: not a readable SVG ({type(exc).__name__}: {exc})") from None
-    if element is None:
-        shapes = [e for e in _shapes(svg) if not isinstance(e, se.Image)]
+    if element is None:  # the one shape drawn: not the snapshot's picture nor its silhouette
+        shapes = [e for e in _shapes(svg) if not isinstance(e, se.Image) and e.id != "silhouette"]
         if len(shapes) != 1:
             ids = [e.id for e in shapes if e.id]
             raise SvgStrokeError(f"{path}: {len(shapes)} shapes, name one with element = (ids: {ids[:8]})")
@@ -46,7 +46,7 @@ def svg_stroke(path, element: str | None = None, spacing: float = 2.0) -> np.nda
             ids = [e.id for e in _shapes(svg) if e.id]
             raise SvgStrokeError(f"{path}: no element with id {element!r} (ids: {ids[:8]})")
         if not isinstance(shape, se.Shape):
-            raise SvgStrokeError(f"{path}: element {element!r} is a {type(shape).__name__}, not a path or shape")
+            raise SvgStrokeError(f"{path}: element {element!r} is a {type(shape).__name__}, not a path, polygon or other shape (name the shape itself)")
     p = shape if isinstance(shape, se.Path) else se.Path(shape)
     pts: list[tuple[float, float]] = []
     subpaths = 0
@@ -66,6 +66,9 @@ def svg_stroke(path, element: str | None = None, spacing: float = 2.0) -> np.nda
                 q = seg.point(float(t))
                 pts.append((q.x, q.y))
     S = np.asarray(pts, float)
+    if svg.viewbox is not None:  # from the printed size (mm, a scaled width) back to viewBox units
+        inv = ~se.Matrix(svg.viewbox_transform)
+        S = np.round(np.array([tuple(inv.point_in_matrix_space(se.Point(x, y))) for x, y in S], float), 9)
     if len(S) > 1 and np.allclose(S[0], S[-1]):
         S = S[:-1]  # closed by its last segment
     if len(S) < 3:
