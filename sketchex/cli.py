@@ -238,6 +238,24 @@ def snapshot(
 
 
 @app.command()
+def export(
+    run_dir: Path = typer.Argument(..., help="a run folder (sketchex run's output)"),
+    fmt: str = typer.Option("pvd", "--format", "-f", help="pvd (ParaView time series), gltf (Blender: morph-target animation, .glb), vtu, msh or node (the rest mesh and the examples)"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="folder to write (default: RUN/export/FORMAT)"),
+    force: bool = typer.Option(False, "--force", help="replace an existing export"),
+):
+    """Write a run's simulation and examples in other programs' formats."""
+    from .experiment.export import ExportError
+    from .experiment.export import export as do_export
+
+    try:
+        folder = do_export(run_dir, fmt, out, force)
+    except ExportError as exc:
+        _fail(str(exc))
+    typer.echo(f"wrote {folder}")
+
+
+@app.command()
 def sweep(
     sweep_file: Path = typer.Argument(..., help="sweep TOML: a base experiment and a [grid] or [[points]] of dotted keys"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="sweep folder (default: runs/sweeps/<name>); an existing one is resumed"),

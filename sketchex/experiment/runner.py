@@ -313,8 +313,7 @@ def write_outputs(res: RunResult, folder: Path) -> None:
     for name, ex in res.examples.items():
         save_mesh(folder / "examples" / f"{name}.vtu", ex.X, res.mesh.T)
     (folder / "config.json").write_text(json.dumps(exp.model_dump(mode="json"), indent=2))
-    if exp.tetrahedralized is not None:  # the tet mesh made from the surface file: the examples' tets
-        save_mesh(folder / "mesh.vtu", res.mesh.V, res.mesh.T)
+    save_mesh(folder / "mesh.vtu", res.mesh.V, res.mesh.T)  # the rest mesh: the examples' and frames' tets (made from a surface file, or as read)
     if res.simulation is not None:
         sim = res.simulation
         np.savez_compressed(folder / "simulation.npz", times=sim.times, positions=sim.positions, weights=sim.weights, kinetic=sim.kinetic, potential=sim.potential, elastic=sim.elastic, examples=np.array(["rest"] + res.extras["example_names"]))

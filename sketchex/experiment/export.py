@@ -1,0 +1,174 @@
+"""A run's results in other programs' formats (``sketchex export``).
+
+- ``pvd``: the simulation as a VTK time series ParaView opens: ``simulation.pvd`` listing one
+  ``.vtu`` per recorded frame (the tets at that frame's positions, each example's weight at
+  that frame as cell data), its time as each frame's timestep; the examples beside it.
+- ``gltf``: the simulation as a glTF 2.0 binary (``simulation.glb``) that Blender imports as an
+  animation: the surface of the rest mesh, one morph target per frame (its displacement from
+  rest), and an animation of the morph weights (one at a time, linear in between); written
+  with pygltflib (maintained, the glTF 2.0 schema as dataclasses: the JSON, buffers and
+  accessors a hand-written writer gets wrong first).
+- ``vtu``, ``msh``, ``node``: the rest mesh and each example as a tet mesh (VTK, Gmsh, TetGen
+  ``.node``/``.ele``), same point order and tets.
+
+Everything is written into a temporary folder and renamed into place: an existing export is
+only replaced with ``force``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+FORMATS = ("pvd", "gltf", "vtu", "msh", "node")
+MESH_FORMATS = {"vtu": ("vtu", "vtu"), "msh": ("msh", "gmsh22"), "node": ("node", "tetgen")}
+GLTF_MAX_FRAMES = 400  # more recorded frames are evenly thinned (each is a morph target of every surface point)
+
+
+class ExportError(ValueError):
+    """A run folder that cannot be exported as asked (one-line message)."""
+
+
+def _read_run(run: Path):
+    from ..mesh import MeshError, load_mesh
+
+    run = Path(run)
+    if not (run / "metrics.json").is_file():
+        raise ExportError(f"{run}: not a run folder (no metrics.json); give the folder `sketchex run` wrote")
+    try:
+        rest = load_mesh(run / "mesh.vtu") if (run / "mesh.vtu").is_file() else None
+    except MeshError as exc:
+        raise ExportError(str(exc)) from None
+    examples = {}
+    for f in sorted((run / "examples").glob("*.vtu")) if (run / "examples").is_dir() else []:
+        try:
+            examples[f.stem] = load_mesh(f)
+        except MeshError as exc:
+            raise ExportError(str(exc)) from None
+    if rest is None:
+        raise ExportError(f"{run}: no mesh.vtu (runs before sketchex 0.1 wrote it only for surface files); run the experiment again")
+    sim = None
+    if (run / "simulation.npz").is_file():
+        with np.load(run / "simulation.npz") as z:
+            sim = {k: z[k] for k in z.files}
+    return rest, examples, sim
+
+
+def _frames_pvd(folder: Path, rest, sim) -> None:
+    import meshio
+
+    (folder / "frames").mkdir()
+    names = [str(n) for n in sim["examples"]]
+    entries = []
+    for k, (t, X) in enumerate(zip(sim["times"], sim["positions"])):
+        f = f"frames/frame_{k:05d}.vtu"
+        # each example's weight at this frame, on every tet (VTU keeps no field data through meshio): ParaView colours by it
+        weights = {f"weight_{n}": [np.full(len(rest.T), float(w))] for n, w in zip(names, sim["weights"][k])} if sim["weights"].shape[1] == len(names) else {}
+        meshio.write(folder / f, meshio.Mesh(np.asarray(X, np.float64), [("tetra", rest.T)], cell_data=weights))
+        entries.append(f'    <DataSet timestep="{float(t):.9g}" group="" part="0" file="{f}"/>')
+    (folder / "simulation.pvd").write_text('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n  <Collection>\n'
+                                           + "\n".join(entries) + "\n  </Collection>\n</VTKFile>\n")
+
+
+def _gltf(folder: Path, rest, sim) -> None:
+    import pygltflib as g
+
+    used = np.unique(rest.F)
+    local = np.full(rest.n, -1)
+    local[used] = np.arange(len(used))
+    faces = local[rest.F].astype(np.uint32)
+    base = rest.V[used].astype(np.float32)
+    keep = np.unique(np.linspace(0, len(sim["times"]) - 1, min(len(sim["times"]), GLTF_MAX_FRAMES)).round().astype(int))
+    times = sim["times"][keep].astype(np.float32)
+    times = times - times[0]
+    deltas = [(sim["positions"][k][used] - rest.V[used]).astype(np.float32) for k in keep]
+    F = len(keep)
+    weights = np.eye(F, dtype=np.float32)  # at frame k, target k alone
+
+    blob = bytearray()
+    views, accessors = [], []
+
+    def add(arr: np.ndarray, kind: str, ctype: int, target=None, bounds=False):
+        data = np.ascontiguousarray(arr).tobytes()
+        while len(blob) % 4:
+            blob.append(0)
+        views.append(g.BufferView(buffer=0, byteOffset=len(blob), byteLength=len(data), target=target))
+        blob.extend(data)
+        acc = g.Accessor(bufferView=len(views) - 1, componentType=ctype, count=len(arr), type=kind)
+        if bounds:
+            acc.min = np.atleast_1d(np.asarray(arr).min(axis=0)).astype(float).tolist()
+            acc.max = np.atleast_1d(np.asarray(arr).max(axis=0)).astype(float).tolist()
+        accessors.append(acc)
+        return len(accessors) - 1
+
+    idx = add(faces.ravel(), g.SCALAR, g.UNSIGNED_INT, g.ELEMENT_ARRAY_BUFFER)
+    pos = add(base, g.VEC3, g.FLOAT, g.ARRAY_BUFFER, bounds=True)
+    targets = [{"POSITION": add(d, g.VEC3, g.FLOAT, g.ARRAY_BUFFER, bounds=True)} for d in deltas]
+    t_in = add(times, g.SCALAR, g.FLOAT, bounds=True)
+    w_out = add(weights.ravel(), g.SCALAR, g.FLOAT)
+    prim = g.Primitive(attributes=g.Attributes(POSITION=pos), indices=idx, targets=targets, mode=g.TRIANGLES)
+    doc = g.GLTF2(
+        asset=g.Asset(generator="sketchex export", version="2.0"),
+        scene=0, scenes=[g.Scene(nodes=[0])], nodes=[g.Node(mesh=0, name="sketchex")],
+        meshes=[g.Mesh(primitives=[prim], weights=[1.0] + [0.0] * (F - 1), extras={"frame_times": times.astype(float).tolist()})],
+        animations=[g.Animation(name="simulation", samplers=[g.AnimationSampler(input=t_in, output=w_out, interpolation="LINEAR")],
+                                channels=[g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=0, path="weights"))])],
+        accessors=accessors, bufferViews=views, buffers=[g.Buffer(byteLength=len(blob))])
+    doc.set_binary_blob(bytes(blob))
+    doc.save_binary(str(folder / "simulation.glb"))
+
+
+def _meshes(folder: Path, rest, examples, fmt: str) -> None:
+    import meshio
+
+    ext, name = MESH_FORMATS[fmt]
+    (folder / "examples").mkdir()
+
+    def mesh(m):
+        tags = {"gmsh:physical": [np.zeros(len(m.T), int)], "gmsh:geometrical": [np.zeros(len(m.T), int)]} if fmt == "msh" else None
+        return meshio.Mesh(m.V, [("tetra", m.T)], cell_data=tags)
+
+    meshio.write(folder / f"rest.{ext}", mesh(rest), file_format=name)
+    for n, m in examples.items():
+        meshio.write(folder / "examples" / f"{n}.{ext}", mesh(m), file_format=name)
+
+
+def export(run, fmt: str, out=None, force: bool = False) -> Path:
+    """Export the run folder ``run`` as ``fmt`` (:data:`FORMATS`) into ``out`` (default
+    ``RUN/export/FMT``); the folder written."""
+    if fmt not in FORMATS:
+        raise ExportError(f"unknown format {fmt!r} (one of {', '.join(FORMATS)})")
+    run = Path(run)
+    rest, examples, sim = _read_run(run)
+    if fmt in ("pvd", "gltf") and sim is None:
+        raise ExportError(f"{run}: no simulation.npz (the experiment has no [simulation]); export its examples as vtu, msh or node")
+    out = Path(out) if out is not None else run / "export" / fmt
+    if out.exists() and not force:
+        raise ExportError(f"{out} exists (use --force to replace it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # as a plain new folder would be
+    try:
+        if fmt == "pvd":
+            _frames_pvd(tmp, rest, sim)
+            _meshes(tmp, rest, examples, "vtu")
+        elif fmt == "gltf":
+            _gltf(tmp, rest, sim)
+        else:
+            _meshes(tmp, rest, examples, fmt)
+        (tmp / "export.json").write_text(json.dumps({"run": str(run.resolve()), "format": fmt, "examples": list(examples),
+                                                     "frames": None if sim is None else int(len(sim["times"]))}, indent=2))
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
