@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from conftest import FRONT
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from test_cli import sx
 
@@ -90,6 +90,7 @@ def test_random_cameras_prepare_or_refuse(paper_sphere, direction, distance, fov
 
 @SETTINGS
 @given(st.floats(1 / 1000, 1 / 20), st.floats(0.0, 1.0), st.floats(0.9, 1.0), st.sampled_from(["rest", "inverted", "collapsed"]))
+@example(dt=0.03125, alpha=1.1125369292536007e-308, beta=1.0, start="collapsed")  # found by hypothesis: a subnormal F's inverse overflowed in the compiled polar
 def test_random_simulation_parameters_stay_finite(paper_sphere, dt, alpha, beta, start):
     m = paper_sphere
     X0 = {"rest": m.V, "inverted": m.V * [1, 1, -1], "collapsed": np.zeros_like(m.V)}[start]

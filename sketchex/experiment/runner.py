@@ -277,14 +277,38 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
         except ValueError as exc:
             raise RunError(f"simulation.examples: {name}: {exc}") from None
         names.append(name)
-    sim = Simulator(mesh.V, mesh.T, shapes, spec.params())
+    sim = Simulator(mesh.V, mesh.T, shapes, spec.params(), scene=scene_of(spec, mesh))
     start = mesh.V if spec.start == "rest" else shapes[names.index(spec.start)]
-    sim.reset(start + np.asarray(spec.offset), np.tile(np.asarray(spec.initial_velocity, float), (mesh.n, 1)))
+    X0 = start + np.asarray(spec.offset)
+    Vel = np.tile(np.asarray(spec.initial_velocity, float), (mesh.n, 1))
+    if any(spec.initial_angular_velocity):  # a spin about the start shape's centre of mass
+        c = (sim.mass[:, None] * X0).sum(0) / sim.mass.sum()
+        Vel += np.cross(np.asarray(spec.initial_angular_velocity, float), X0 - c)
+    sim.reset(X0, Vel)
     try:
         result = sim.run(spec.steps, spec.record_every, progress, spec.stop_at_rest)
     except FloatingPointError as exc:
         raise RunError(f"simulation: {exc}") from None
     return result, names
+
+
+def scene_of(spec, mesh: TetMesh):
+    """The simulation table's scene (gravity, planes, pins, handles: ``sim.scene``); pins and
+    handles select vertices of the rest mesh. A selection of no vertex is a RunError."""
+    from ..sim.scene import make_scene
+
+    handles = []
+    for kind, items in (("pins", spec.pins), ("handles", spec.handles)):
+        for i, sel in enumerate(items):
+            try:
+                verts = sel.select(mesh.V)
+            except ValueError as exc:
+                raise RunError(f"simulation.{kind}[{i}]: {exc}") from None
+            if len(verts) == 0:
+                raise RunError(f"simulation.{kind}[{i}]: selects no vertex of the mesh (its box is {np.round(mesh.V.min(0), 3).tolist()} to {np.round(mesh.V.max(0), 3).tolist()})")
+            handles.append((verts, [(0.0, (0.0, 0.0, 0.0))] if kind == "pins" else sel.keyframes))
+    planes = [(q.point, q.normal, q.friction, q.restitution) for q in spec.planes]
+    return make_scene(mesh.n, spec.params().gravity_vector, planes, handles)
 
 
 def _prepare_out(out: Path, force: bool) -> Path:

@@ -197,6 +197,53 @@ ExampleItem = typing.Annotated[
 ]
 
 
+class PlaneSpec(_Model):
+    """A collision plane: the body stays on the side its normal points to."""
+
+    point: Vec3
+    normal: Vec3
+    friction: float = Field(0.5, ge=0, le=1, description="fraction of tangential velocity lost on contact")
+    restitution: float = Field(0.2, ge=0, le=1, description="bounce: fraction of normal velocity kept")
+
+    @field_validator("normal")
+    @classmethod
+    def _nonzero(cls, v):
+        if not sum(x * x for x in v) > 0:
+            raise ValueError("a plane's normal must not be zero")
+        return v
+
+
+class HalfSpace(_Model):
+    point: Vec3
+    normal: Vec3
+
+
+class SelectionSpec(_Model):
+    """Vertices of the rest mesh: in a box, behind a plane (the side its normal points away
+    from), or listed; the union of those given."""
+
+    box: Optional[tuple[Vec3, Vec3]] = Field(None, description="[[x0, y0, z0], [x1, y1, z1]]: the vertices inside")
+    plane: Optional[HalfSpace] = Field(None, description="{point, normal}: the vertices on the side the normal points away from")
+    vertices: Optional[list[int]] = Field(None, description="vertex indices")
+
+    @model_validator(mode="after")
+    def _some(self):
+        if self.box is None and self.plane is None and self.vertices is None:
+            raise ValueError("give box, plane or vertices")
+        return self
+
+    def select(self, V):
+        from ..sim.scene import select
+
+        return select(V, self.box, None if self.plane is None else (self.plane.point, self.plane.normal), self.vertices)
+
+
+class HandleSpec(SelectionSpec):
+    """Vertices moved along a keyframed path (offsets from where they start), as if dragged."""
+
+    keyframes: list[tuple[float, Vec3]] = Field(min_length=1, description="[[t seconds, [dx, dy, dz]], ...]: offsets from the start, linear in between, held after the last")
+
+
 class _SimulationTable(_Model):
     """What a run does with the simulation (the physics: ``sim.params.Params``)."""
 
@@ -206,6 +253,10 @@ class _SimulationTable(_Model):
     start: str = Field("rest", description="'rest' or the name of an example (a stroke, or a file's stem)")
     offset: Vec3 = Field((0.0, 0.0, 0.0), description="translation applied to the start shape")
     initial_velocity: Vec3 = Field((0.0, 0.0, 0.0), description="initial velocity of every vertex")
+    initial_angular_velocity: Vec3 = Field((0.0, 0.0, 0.0), description="initial spin (rad/s) about the start shape's centre of mass")
+    planes: list[PlaneSpec] = Field(default_factory=list, description="collision planes at any orientation (beside floor_height)")
+    pins: list[SelectionSpec] = Field(default_factory=list, description="vertices held where they start")
+    handles: list[HandleSpec] = Field(default_factory=list, description="vertices moved along keyframed paths")
     record_every: int = Field(5, ge=1, description="record a frame every this many steps")
     stop_at_rest: Optional[float] = Field(None, gt=0, description="stop early once every speed is below this (m/s)")
 

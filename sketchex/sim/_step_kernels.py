@@ -74,13 +74,34 @@ def extract_rotation(A, q, R, max_iter, tol):
 
 
 @njit(cache=True, error_model="numpy")
-def sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitution, resting, vcap):
-    """Rigid-motion-preserving damping (Mueller 2007), position update and the floor plane,
-    serial (fixed summation order: runs are bit-reproducible). ``vy0`` is each point's
-    vertical velocity at the start of the step (before the goal pull), which tells an impact
-    from a resting contact. Reference: ``shape_matching.rigid_damping`` and
-    ``collide_floor``. Speeds above ``vcap`` are scaled down to it first. Returns (contacts,
-    capped points, max speed)."""
+def _handle_offset(k, t, key_ptr, key_t, key_off, out):
+    """Handle ``k``'s offset at time ``t``: linear between its keyframes, held outside them
+    (reference: ``scene.handle_offsets``)."""
+    a, b = key_ptr[k], key_ptr[k + 1]
+    if t <= key_t[a]:
+        for j in range(3):
+            out[j] = key_off[a, j]
+        return
+    for r in range(a, b - 1):
+        if t <= key_t[r + 1]:
+            f = (t - key_t[r]) / (key_t[r + 1] - key_t[r])
+            for j in range(3):
+                out[j] = key_off[r, j] + f * (key_off[r + 1, j] - key_off[r, j])
+            return
+    for j in range(3):
+        out[j] = key_off[b - 1, j]
+
+
+@njit(cache=True, error_model="numpy")
+def sm_finish(X, Vel, vel0, mass, k_damp, h, pn, pc, pf, pr, resting, vcap, handle, key_ptr, key_t, key_off, base, t):
+    """Rigid-motion-preserving damping (Mueller 2007), the handles, the collision planes and
+    the position update, serial (fixed summation order: runs are bit-reproducible). ``vel0`` is
+    each point's velocity at the start of the step (before the goal pull), which tells an
+    impact from a resting contact. A handled point goes where its handle puts it at ``t + h``
+    (from ``base``, its start position); planes ``pn . x >= pc`` (friction ``pf``, restitution
+    ``pr``). Reference: ``shape_matching.rigid_damping``, ``collide_planes``, ``move_handles``.
+    Speeds above ``vcap`` are scaled down to it first. Returns (contacts, capped points, max
+    speed)."""
     n = X.shape[0]
     if k_damp > 0:
         M = 0.0
@@ -139,6 +160,11 @@ def sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitu
     contacts = 0
     capped = 0
     vmax = 0.0
+    P = pc.shape[0]
+    H = key_ptr.shape[0] - 1
+    offs = np.zeros((max(H, 1), 3))
+    for k in range(H):
+        _handle_offset(k, t + h, key_ptr, key_t, key_off, offs[k])
     for i in range(n):
         sp2 = Vel[i, 0] ** 2 + Vel[i, 1] ** 2 + Vel[i, 2] ** 2
         if sp2 > vcap * vcap:  # stability guard: no point moves more than the cap in one step
@@ -147,20 +173,35 @@ def sm_finish(X, Vel, vy0, mass, k_damp, h, floor_on, floor_y, friction, restitu
             Vel[i, 1] *= f
             Vel[i, 2] *= f
             capped += 1
-        if floor_on and X[i, 1] + h * Vel[i, 1] < floor_y:
-            # contact (velocity level): an impact (already falling fast before this step's goal
-            # pull) bounces, a resting contact lands on the plane
-            contacts += 1
-            if vy0[i] < -resting:
-                Vel[i, 1] = -restitution * Vel[i, 1]
-            else:
-                Vel[i, 1] = (floor_y - X[i, 1]) / h
-            Vel[i, 0] *= 1 - friction
-            Vel[i, 2] *= 1 - friction
-        for a in range(3):
-            X[i, a] += h * Vel[i, a]
-        if floor_on and X[i, 1] < floor_y:
-            X[i, 1] = floor_y
+        k = handle[i]
+        if k >= 0:  # moved by its handle: exactly where it puts it, with the velocity that takes it there
+            for a in range(3):
+                target = base[i, a] + offs[k, a]
+                Vel[i, a] = (target - X[i, a]) / h
+                X[i, a] = target
+        else:
+            for q in range(P):
+                nx, ny, nz = pn[q, 0], pn[q, 1], pn[q, 2]
+                if nx * (X[i, 0] + h * Vel[i, 0]) + ny * (X[i, 1] + h * Vel[i, 1]) + nz * (X[i, 2] + h * Vel[i, 2]) < pc[q]:
+                    # contact (velocity level): an impact (already moving into the plane fast before
+                    # this step's goal pull) bounces, a resting contact lands on the plane
+                    contacts += 1
+                    vn = nx * Vel[i, 0] + ny * Vel[i, 1] + nz * Vel[i, 2]
+                    if nx * vel0[i, 0] + ny * vel0[i, 1] + nz * vel0[i, 2] < -resting:
+                        vn_new = -pr[q] * vn
+                    else:
+                        vn_new = (pc[q] - (nx * X[i, 0] + ny * X[i, 1] + nz * X[i, 2])) / h
+                    keep = 1.0 - pf[q]
+                    Vel[i, 0] = (Vel[i, 0] - vn * nx) * keep + vn_new * nx
+                    Vel[i, 1] = (Vel[i, 1] - vn * ny) * keep + vn_new * ny
+                    Vel[i, 2] = (Vel[i, 2] - vn * nz) * keep + vn_new * nz
+            for a in range(3):
+                X[i, a] += h * Vel[i, a]
+            for q in range(P):
+                d = pc[q] - (pn[q, 0] * X[i, 0] + pn[q, 1] * X[i, 1] + pn[q, 2] * X[i, 2])
+                if d > 0:
+                    for a in range(3):
+                        X[i, a] += d * pn[q, a]
         sp2 = Vel[i, 0] ** 2 + Vel[i, 1] ** 2 + Vel[i, 2] ** 2
         if sp2 > vmax:
             vmax = sp2
@@ -328,8 +369,11 @@ def _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch_out, rot_out,
     f22 = a20 * B[0, 2] + a21 * B[1, 2] + a22 * B[2, 2]
     qw, qx, qy, qz = quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3]
     # the rotation of F is that of F / |F|max: scaled, a collapsed cluster (F of 1e-200) does
-    # not underflow in the iterations; F = 0 says nothing and keeps last step's rotation
+    # not underflow in the iterations; F = 0 (or subnormal, whose inverse overflows) says
+    # nothing and keeps last step's rotation
     sc = max(abs(f00), abs(f01), abs(f02), abs(f10), abs(f11), abs(f12), abs(f20), abs(f21), abs(f22))
+    if not sc > 1e-290:
+        sc = 0.0
     si = 1.0 / sc if sc > 0 else 0.0
     g00, g01, g02, g10, g11, g12, g20, g21, g22 = f00 * si, f01 * si, f02 * si, f10 * si, f11 * si, f12 * si, f20 * si, f21 * si, f22 * si
     if sc > 0:
@@ -445,8 +489,10 @@ def _weights(rhs, normal_inv, K, clamp, beta, w):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp):
-    vy0[i] = Vel[i, 1]
+def _integrate(i, X, Vel, vel0, gm, vptr, vrows, alpha, h, g, lin_damp):
+    vel0[i, 0] = Vel[i, 0]
+    vel0[i, 1] = Vel[i, 1]
+    vel0[i, 2] = Vel[i, 2]
     gx = gy = gz = 0.0
     for j in range(vptr[i], vptr[i + 1]):
         r = vrows[j]
@@ -454,9 +500,9 @@ def _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp):
         gy += gm[r, 1]
         gz += gm[r, 2]
     cnt = vptr[i + 1] - vptr[i]
-    Vel[i, 0] = (Vel[i, 0] + alpha * (gx / cnt - X[i, 0]) / h) * lin_damp
-    Vel[i, 1] = (Vel[i, 1] + alpha * (gy / cnt - X[i, 1]) / h - h * gravity) * lin_damp
-    Vel[i, 2] = (Vel[i, 2] + alpha * (gz / cnt - X[i, 2]) / h) * lin_damp
+    Vel[i, 0] = (Vel[i, 0] + alpha * (gx / cnt - X[i, 0]) / h + h * g[0]) * lin_damp
+    Vel[i, 1] = (Vel[i, 1] + alpha * (gy / cnt - X[i, 1]) / h + h * g[1]) * lin_damp
+    Vel[i, 2] = (Vel[i, 2] + alpha * (gz / cnt - X[i, 2]) / h + h * g[2]) * lin_damp
 
 
 class Model(NamedTuple):
@@ -481,8 +527,15 @@ class Model(NamedTuple):
     residual: np.ndarray  # (M, K, 3) members' offsets from their cluster's linear fit
     lin_damp: float  # per-step velocity factor of the air drag
     k_damp: float  # per-step factor of the rigid-motion damping
-    floor_on: bool
-    floor_y: float
+    gravity: np.ndarray  # (3,) the scene's (sim.scene.Scene)
+    pn: np.ndarray  # (P, 3) planes' unit normals
+    pc: np.ndarray  # (P,) and offsets: the allowed side is pn . x >= pc
+    pf: np.ndarray  # (P,) friction
+    pr: np.ndarray  # (P,) restitution
+    handle: np.ndarray  # (n,) handle moving each vertex, -1 for none
+    key_ptr: np.ndarray  # (H + 1,) handle -> keyframe rows
+    key_t: np.ndarray  # (keys,) seconds
+    key_off: np.ndarray  # (keys, 3) offsets from the start positions
     resting: float  # normal speed below which a contact is resting
     vcap: float  # speed cap (stability guard)
     max_iter: int  # rotation iterations at most
@@ -495,7 +548,9 @@ class State(NamedTuple):
 
     X: np.ndarray
     Vel: np.ndarray
-    vy0: np.ndarray
+    vel0: np.ndarray  # (n, 3) velocity at the start of the step
+    base: np.ndarray  # (n, 3) start positions (the handles' offsets are from them)
+    t: np.ndarray  # (1,) time
     quat: np.ndarray
     w: np.ndarray
     stretch: np.ndarray
@@ -512,11 +567,11 @@ def _sm_step(n_steps, m, s):
     and the rigid damping / floor serially. Several steps per call spare the call's cost.
     Returns (clamped, contacts, capped, max speed) summed / maxed."""
     p = m.p
-    X, Vel, vy0, quat, w, stretch, rot, centre, rhs, gm = s
+    X, Vel, vel0, base, t, quat, w, stretch, rot, centre, rhs, gm = s
     # plain locals: the threaded loops cannot take the bundles themselves
     ptr, members, wn, mwq, Aqq, K, D, q, U, residual, vptr, vrows = m.ptr, m.members, m.wn, m.mwq, m.Aqq, m.K, m.D, m.q, m.U, m.residual, m.vptr, m.vrows
     max_iter, tol, lin_damp = m.max_iter, m.tol, m.lin_damp
-    alpha, h, gravity, residual_on = p.alpha, p.dt, p.gravity, p.example_residuals
+    alpha, h, g, residual_on = p.alpha, p.dt, m.gravity, p.example_residuals
     C = ptr.shape[0] - 1
     n = X.shape[0]
     clamped = 0
@@ -531,8 +586,9 @@ def _sm_step(n_steps, m, s):
         for c in prange(C):
             _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm)
         for i in prange(n):
-            _integrate(i, X, Vel, vy0, gm, vptr, vrows, alpha, h, gravity, lin_damp)
-        cn, cp, vm = sm_finish(X, Vel, vy0, m.mass, m.k_damp, h, m.floor_on, m.floor_y, p.friction, p.restitution, m.resting, m.vcap)
+            _integrate(i, X, Vel, vel0, gm, vptr, vrows, alpha, h, g, lin_damp)
+        cn, cp, vm = sm_finish(X, Vel, vel0, m.mass, m.k_damp, h, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0])
+        t[0] += h
         contacts += cn
         capped += cp
         vmax = max(vmax, vm)
@@ -547,7 +603,7 @@ def sm_part(part, reps, m, s):
     """One part of the fused step (``PARTS[part]``), serially, ``reps`` times: the benchmark's
     per-part costs of the compiled step. The state moves on as the parts run."""
     p = m.p
-    X, Vel, vy0, quat, w, stretch, rot, centre, rhs, gm = s
+    X, Vel, vel0, base, t, quat, w, stretch, rot, centre, rhs, gm = s
     C = m.ptr.shape[0] - 1
     n = X.shape[0]
     for _ in range(reps):
@@ -562,9 +618,10 @@ def sm_part(part, reps, m, s):
                 _goals(c, m.ptr, m.q, rot, centre, w, m.U, p.example_residuals, m.residual, m.K, gm)
         elif part == 3:
             for i in range(n):
-                _integrate(i, X, Vel, vy0, gm, m.vptr, m.vrows, p.alpha, p.dt, p.gravity, m.lin_damp)
+                _integrate(i, X, Vel, vel0, gm, m.vptr, m.vrows, p.alpha, p.dt, m.gravity, m.lin_damp)
         else:
-            sm_finish(X, Vel, vy0, m.mass, m.k_damp, p.dt, m.floor_on, m.floor_y, p.friction, p.restitution, m.resting, m.vcap)
+            sm_finish(X, Vel, vel0, m.mass, m.k_damp, p.dt, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0])
+            t[0] += p.dt
 
 
 # The step reads the parameters by name. The class is defined here, at import, from
@@ -574,8 +631,9 @@ ParamsTuple = namedtuple("ParamsTuple", [f.name for f in dataclasses.fields(Para
 
 
 def typed_params(params: Params) -> ParamsTuple:
-    """``params`` as the named tuple the compiled step reads; an omitted value (None) becomes NaN."""
-    return ParamsTuple(*[float("nan") if getattr(params, k) is None else getattr(params, k) for k in ParamsTuple._fields])
+    """``params`` as the named tuple the compiled step reads; an omitted value (None) becomes
+    NaN, and so does a vector (gravity: the step reads the scene's, ``Model.gravity``)."""
+    return ParamsTuple(*[float("nan") if getattr(params, k) is None or isinstance(getattr(params, k), tuple) else getattr(params, k) for k in ParamsTuple._fields])
 
 
 # two builds: threaded (prange over both cores) for large meshes, serial for small ones,

@@ -17,7 +17,7 @@ class Params:
     dt: float = setting(1 / 300, "time step, seconds", gt=0, le=0.1)
     alpha: float = setting(0.2, "shape-matching stiffness", ge=0, le=1)
     beta: float = setting(0.98, "weight blend toward the rest shape (1: examples only)", ge=0, le=1)
-    gravity: float = setting(9.8, "acceleration along -y")
+    gravity: float | tuple[float, float, float] = setting(9.8, "acceleration: a number (along -y) or a vector [x, y, z]")
     damping: float = setting(3.0, "rigid-motion-preserving damping rate, 1/s (Mueller 2007)", ge=0)
     linear_damping: float = setting(0.5, "uniform velocity damping rate (air drag), 1/s; stops rolling", ge=0)
     floor_height: float | None = setting(None, "collision plane y = floor_height (omitted: no floor)")
@@ -33,3 +33,8 @@ class Params:
 
     def __post_init__(self):
         check_bounds(self)
+
+    @property
+    def gravity_vector(self) -> tuple[float, float, float]:
+        g = self.gravity
+        return (0.0, -float(g), 0.0) if isinstance(g, (int, float)) else tuple(float(x) for x in g)

@@ -302,10 +302,17 @@ def goals(X: np.ndarray, cl: Clusters, w: np.ndarray | None = None, ex: Examples
     return cl.Avg @ member_goals(c, R, cl, w, ex, residuals)
 
 
-def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters, ex: Examples | None, p: Params, speed_cap: float = np.inf) -> State:
-    """One time step, plain numpy (the readable reference for the compiled step)."""
+def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters, ex: Examples | None, p: Params, speed_cap: float = np.inf,
+                   scene: "Scene | None" = None, base: np.ndarray | None = None, t: float = 0.0) -> State:
+    """One time step at time ``t``, plain numpy (the readable reference for the compiled
+    step). ``scene`` (:mod:`sim.scene`): gravity, planes and handles (None: gravity along -y
+    and the floor of ``p``); ``base``: the start positions the handles' offsets are from."""
+    from .scene import make_scene
+
+    if scene is None:
+        scene = make_scene(len(V0), p.gravity_vector, [((0.0, p.floor_height, 0.0), (0.0, 1.0, 0.0), p.friction, p.restitution)] if p.floor_height is not None else [])
     X, Vel = state.X, state.Vel
-    vy0 = Vel[:, 1].copy()
+    vel0 = Vel.copy()
     h = p.dt
     clamped = 0
     c, _, R, U = cluster_frames(X, cl)
@@ -314,8 +321,7 @@ def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters,
     else:
         w = state.w
     goal = cl.Avg @ member_goals(c, R, cl, w, ex, p.example_residuals)
-    Vel = Vel + p.alpha * (goal - X) / h
-    Vel[:, 1] -= h * p.gravity
+    Vel = Vel + p.alpha * (goal - X) / h + h * scene.gravity
     if p.linear_damping > 0:
         Vel = Vel * max(0.0, 1 - p.linear_damping * h)
     Vel = rigid_damping(X, Vel, mass, 1 - np.exp(-p.damping * h))
@@ -324,36 +330,57 @@ def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters,
     if fast.any():
         Vel = Vel.copy()
         Vel[fast] *= (speed_cap / speed[fast])[:, None]
-    if p.floor_height is not None:
-        Xn, Vel = collide_floor(X, Vel, vy0, p.floor_height, p.friction, p.restitution, resting_speed(p), h)
-    else:
-        Xn = X + h * Vel
-    return State(Xn, Vel, w, clamped, {"capped": int(fast.sum())})
+    free = scene.handle < 0
+    Xn, Vel, contacts = collide_planes(X, Vel, vel0, scene, resting_speed(scene.gravity, h), h, free)
+    if not free.all():
+        Xn, Vel = move_handles(Xn, Vel, X, scene, V0 if base is None else base, t + h, h)
+    return State(Xn, Vel, w, clamped, {"capped": int(fast.sum()), "contacts": contacts})
 
 
-def resting_speed(p: "Params") -> float:
-    """Normal speed below which a floor contact is resting, not an impact: what gravity adds
-    in two steps."""
-    return 2.0 * abs(p.gravity) * p.dt
+def resting_speed(gravity, dt: float) -> float:
+    """Normal speed below which a plane contact is resting, not an impact: what gravity
+    (a vector, or its size) adds in two steps."""
+    return 2.0 * float(np.linalg.norm(gravity)) * dt
 
 
-def collide_floor(X: np.ndarray, Vel: np.ndarray, vy0: np.ndarray, y0: float, friction: float, restitution: float, resting_speed: float, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Velocity-level contact with the plane y = y0, then the position update.
+def collide_planes(X: np.ndarray, Vel: np.ndarray, vel0: np.ndarray, scene, resting: float, h: float, free: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Velocity-level contact with each plane ``n . x >= c`` of ``scene`` in turn, then the
+    position update (``free`` points only; the others are the handles').
 
-    A point whose next position would pass the plane either bounces (an impact: falling
-    faster than ``resting_speed`` already before this step's goal pull, ``vy0``; normal
-    velocity reflected by ``restitution``)
-    or lands exactly on the plane (a resting contact, such as a point whose goal lies below
-    the floor: no kick up, so a body can come to rest); its tangential
-    velocity is reduced by ``friction``. Returns the new positions and velocities.
+    A point whose next position would pass a plane either bounces (an impact: moving into it
+    faster than ``resting`` already before this step's goal pull, ``vel0``; normal velocity
+    reflected by the plane's restitution) or lands exactly on the plane (a resting contact,
+    such as a point whose goal lies below the floor: no kick up, so a body can come to rest);
+    its tangential velocity is reduced by the plane's friction. Points left behind a plane by
+    another plane's response are put back on it. Returns positions, velocities, contacts.
     """
     Vel = Vel.copy()
-    hit = X[:, 1] + h * Vel[:, 1] < y0
-    vy = Vel[hit, 1]
-    impact = vy0[hit] < -resting_speed
-    Vel[hit, 1] = np.where(impact, -restitution * vy, (y0 - X[hit, 1]) / h)
-    Vel[hit, 0] *= 1 - friction
-    Vel[hit, 2] *= 1 - friction
+    contacts = 0
+    for q in range(scene.planes):
+        nn, c = scene.normal[q], scene.offset[q]
+        hit = free & ((X + h * Vel) @ nn < c)
+        contacts += int(hit.sum())
+        vn = Vel[hit] @ nn
+        impact = vel0[hit] @ nn < -resting
+        vn_new = np.where(impact, -scene.restitution[q] * vn, (c - X[hit] @ nn) / h)
+        Vel[hit] = (Vel[hit] - vn[:, None] * nn) * (1 - scene.friction[q]) + vn_new[:, None] * nn
     Xn = X + h * Vel
-    Xn[:, 1] = np.maximum(Xn[:, 1], y0)
+    for q in range(scene.planes):
+        nn, c = scene.normal[q], scene.offset[q]
+        d = c - Xn @ nn
+        back = free & (d > 0)
+        Xn[back] += d[back, None] * nn
+    return Xn, Vel, contacts
+
+
+def move_handles(Xn: np.ndarray, Vel: np.ndarray, X: np.ndarray, scene, base: np.ndarray, t_next: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Handled points where their handles put them at ``t_next``, with the velocity that takes
+    them there from ``X`` in one step."""
+    from .scene import handle_offsets
+
+    Xn, Vel = Xn.copy(), Vel.copy()
+    held = scene.handle >= 0
+    target = base[held] + handle_offsets(scene, t_next)[scene.handle[held]]
+    Vel[held] = (target - X[held]) / h
+    Xn[held] = target
     return Xn, Vel

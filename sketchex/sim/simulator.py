@@ -18,6 +18,7 @@ import numpy as np
 from ..mesh import signed_volumes
 from . import _step_kernels as kernels
 from . import shape_matching as sm
+from .scene import Scene, make_scene
 
 ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
 ROTATION_TOL = 1e-14
@@ -87,8 +88,11 @@ class SimResult:
 
 
 class Simulator:
-    def __init__(self, V, T, examples: list[np.ndarray], params: sm.Params = sm.Params(), rings: int | None = None, density: float | None = None, fast: bool | None = None):
-        """``rings``, ``density``, ``fast`` override ``params.cluster_rings``, ``density``, ``compiled``."""
+    def __init__(self, V, T, examples: list[np.ndarray], params: sm.Params = sm.Params(), rings: int | None = None, density: float | None = None, fast: bool | None = None,
+                 scene: Scene | None = None):
+        """``rings``, ``density``, ``fast`` override ``params.cluster_rings``, ``density``, ``compiled``.
+        ``scene`` (:mod:`sim.scene`): gravity, planes, pins and handles; None: gravity
+        ``params.gravity`` along -y. The floor of ``params.floor_height`` is one more plane."""
         rings = params.cluster_rings if rings is None else rings
         density = params.density if density is None else density
         fast = params.compiled if fast is None else fast
@@ -96,6 +100,7 @@ class Simulator:
         self.V = np.asarray(V, float)
         self.T = np.asarray(T, np.int64)
         self.p = params
+        self.scene = _with_floor(scene if scene is not None else make_scene(len(self.V), params.gravity_vector), params)
         self.mass = sm.vertex_masses(self.V, self.T, density)
         self.cl = sm.build_clusters(self.V, self.T, self.mass, rings)
         self.ex = sm.prepare_examples(examples, self.cl) if examples else None
@@ -116,7 +121,9 @@ class Simulator:
         self._stretch = np.zeros((C, 3, 3))
         self._rhs = np.zeros((C, max(self.K - 1, 1)))
         self._gm = np.zeros((len(cl.members), 3))
-        self._vy0 = np.zeros(len(self.V))
+        self._vel0 = np.zeros_like(self.V)
+        self._base = self.V.copy()
+        self._t = np.zeros(1)
         self._U = self.ex.U if self.ex is not None else np.zeros((1, C, 3, 3))
         self._D = np.ascontiguousarray(self.ex.D) if self.ex is not None else np.zeros((C, 9, 1))  # contiguous: numba compiles a faster C-layout build
         # member-major (M, K, 3): the goal kernel reads all examples of one member together
@@ -127,27 +134,37 @@ class Simulator:
         self.speed_cap = params.max_step * float(np.linalg.norm(self.V.max(0) - self.V.min(0))) / params.dt
         self.contacts = 0
         self.vmax = 0.0
-        floor = params.floor_height is not None
         ex = self.ex
+        sc = self.scene
         # the compiled step's read-only bundle, built once: a new parameter is a field of
         # Params (read by name in the kernel as m.p.<name>), nothing here
         self.model = kernels.Model(
             p=kernels.typed_params(params), mass=self.mass, ptr=cl.ptr, members=cl.members, wn=self.wn, mwq=cl.mw[:, None] * cl.q, q=cl.q, Aqq=cl.Aqq,
             vptr=self.vptr, vrows=self.vrows, K=self.K, U=self._U, D=self._D, normal_inv=ex.normal_inv if ex is not None else np.zeros((1, 1)),
             residual=self._res, lin_damp=max(0.0, 1 - params.linear_damping * params.dt), k_damp=1 - np.exp(-params.damping * params.dt),
-            floor_on=floor, floor_y=params.floor_height if floor else 0.0, resting=sm.resting_speed(params), vcap=self.speed_cap,
+            gravity=sc.gravity, pn=sc.normal, pc=sc.offset, pf=sc.friction, pr=sc.restitution, handle=sc.handle, key_ptr=sc.key_ptr, key_t=sc.key_t,
+            key_off=sc.key_offset, resting=sm.resting_speed(sc.gravity, params.dt), vcap=self.speed_cap,
             max_iter=ROTATION_MAX_ITER, tol=ROTATION_TOL)
         self.use_threads(len(self.V) >= PARALLEL_FROM)
         self.setup_seconds = time.perf_counter() - t0
         self.reset(self.V.copy())
 
     def reset(self, X: np.ndarray, Vel: np.ndarray | None = None) -> None:
+        """Start again from positions ``X`` (the handles' offsets are from these) at time 0."""
         w = np.zeros(self.K)
         w[0] = 1.0
         self.state = sm.State(np.asarray(X, float).copy(), np.zeros_like(self.V) if Vel is None else np.asarray(Vel, float).copy(), w)
+        held = self.scene.handle >= 0
+        self.state.Vel[held] = 0.0  # pinned and handled points start still
         self.quat[:] = [1.0, 0.0, 0.0, 0.0]
+        self._base[:] = self.state.X
+        self._t[0] = 0.0
         st = self.state  # the compiled step's moving bundle: the same arrays
-        self.kstate = kernels.State(st.X, st.Vel, self._vy0, self.quat, st.w, self._stretch, self._rot, self._centre, self._rhs, self._gm)
+        self.kstate = kernels.State(st.X, st.Vel, self._vel0, self._base, self._t, self.quat, st.w, self._stretch, self._rot, self._centre, self._rhs, self._gm)
+
+    @property
+    def time(self) -> float:
+        return float(self._t[0])
 
     def use_threads(self, on: bool) -> None:
         """The threaded build of the compiled step (both cores) or the serial one; by default
@@ -162,9 +179,11 @@ class Simulator:
         """``n_steps`` time steps (the compiled step runs them in one call)."""
         if not self.fast:
             for _ in range(n_steps):
-                self.state = sm.step_reference(self.state, self.V, self.mass, self.cl, self.ex, self.p, self.speed_cap)
+                self.state = sm.step_reference(self.state, self.V, self.mass, self.cl, self.ex, self.p, self.speed_cap, self.scene, self._base, self._t[0])
+                self._t[0] += self.p.dt
                 self.clamped_total += self.state.clamped
                 self.capped += self.state.extras.get("capped", 0)
+                self.contacts += self.state.extras.get("contacts", 0)
                 Vel = self.state.Vel
                 self.vmax = max(self.vmax, float(np.sqrt((Vel**2).sum(1)).max()))
             return
@@ -193,8 +212,8 @@ class Simulator:
         """(kinetic, gravitational potential, shape-matching elastic) of the current state."""
         st = self.state
         kin = 0.5 * float(np.sum(self.mass * (st.Vel**2).sum(1)))
-        floor = self.p.floor_height or 0.0
-        pot = float(np.sum(self.mass * self.p.gravity * (st.X[:, 1] - floor)))
+        floor = np.array([0.0, self.p.floor_height or 0.0, 0.0])  # heights above the floor, when there is one
+        pot = -float(np.sum(self.mass * ((st.X - floor) @ self.scene.gravity)))
         g = sm.goals(st.X, self.cl, st.w, self.ex, self.p.example_residuals)  # the goals the step uses
         el = 0.5 * self.p.alpha / self.p.dt**2 * float(np.sum(self.mass * ((g - st.X) ** 2).sum(1)))
         return kin, pot, el
@@ -227,8 +246,10 @@ class Simulator:
             k += chunk
             if not np.isfinite(self.state.X).all():
                 raise FloatingPointError(f"simulation diverged before step {k}")
-            if self.p.floor_height is not None:
-                max_pen = max(max_pen, float(self.p.floor_height - self.state.X[:, 1].min()))
+            sc = self.scene
+            if sc.planes:
+                free = sc.handle < 0
+                max_pen = max(max_pen, float((sc.offset[None, :] - self.state.X[free] @ sc.normal.T).max()) if free.any() else 0.0)
             record(k)
             if progress:
                 progress("simulation", k, steps)
@@ -237,7 +258,7 @@ class Simulator:
                 break
         wall = time.perf_counter() - t0
         E = np.array(energies)
-        floor = self.p.floor_height is not None
+        floor = self.scene.planes > 0
         stages = SimStages(weights=Stage.RAN if self.K > 1 else Stage.SKIPPED, collisions=Stage.RAN if floor else Stage.SKIPPED,
                            early_stop=(EarlyStop.STOPPED if done < steps else EarlyStop.RAN_TO_END) if stop_at_rest is not None else EarlyStop.OFF)
         stats = SimStats(steps=done, stopped_at_rest=done < steps, frames=len(frames), seconds=wall, stepping_seconds=stepping,
@@ -246,3 +267,13 @@ class Simulator:
                          weights_clamped=self.clamped_total, speed_capped=self.capped, step="compiled" if self.fast else "numpy reference",
                          clusters=self.cl.C, example_count=self.K - 1, stages=stages)
         return SimResult(np.array(times), np.array(frames), np.array(weights), E[:, 0], E[:, 1], E[:, 2], stats)
+
+
+def _with_floor(scene: Scene, params) -> Scene:
+    """``scene`` with the plane y = ``params.floor_height`` (its friction and restitution) added."""
+    if params.floor_height is None:
+        return scene
+    import dataclasses as dc
+
+    return dc.replace(scene, normal=np.vstack([scene.normal, [0.0, 1.0, 0.0]]), offset=np.append(scene.offset, params.floor_height),
+                      friction=np.append(scene.friction, params.friction), restitution=np.append(scene.restitution, params.restitution))

@@ -161,12 +161,16 @@ def _part_costs(box, shapes, log) -> list[Row]:
     R = polar_rotations(F)
     U = np.swapaxes(R, 1, 2) @ F
     w, _ = sm.estimate_weights(U, ex)
+    from ..sim.scene import make_scene
+
+    floor = make_scene(len(X), planes=[((0.0, -0.3, 0.0), (0.0, 1.0, 0.0), 0.5, 0.2)])
+    free = np.ones(len(X), bool)
     parts = {
         "clusters (centres, A_pq A_qq)": lambda: sm.cluster_deformation(X, cl),
         "polar decomposition (SVD)": lambda: polar_rotations(F),
         "weights (least squares, clamp)": lambda: sm.estimate_weights(U, ex),
         "goals (blend, rotate, average)": lambda: cl.Avg @ sm.member_goals(c, R, cl, w, ex),
-        "damping + floor": lambda: sm.collide_floor(X, sm.rigid_damping(X, X * 0, mass, 0.01), X[:, 1] * 0, -0.3, 0.5, 0.2, 0.06, 1 / 300),
+        "damping + floor": lambda: sm.collide_planes(X, sm.rigid_damping(X, X * 0, mass, 0.01), X * 0, floor, 0.06, 1 / 300, free),
     }
     rows = []
     for name, f in parts.items():
