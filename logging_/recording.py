@@ -111,6 +111,14 @@ def _log_simulation(rec, res) -> None:
     for n, vals in (("kinetic", sim.kinetic), ("potential", sim.potential), ("elastic", sim.elastic)):
         rec.log(f"metrics/energy/{n}", rr.SeriesLines(names=n), static=True)
         rec.send_columns(f"metrics/energy/{n}", indexes=idx, columns=rr.Scalars.columns(scalars=vals))
+    # the body's volume over rest, frame by frame (pipeline.volume: a squashed example that
+    # loses volume makes the motion lose it too)
+    from sketchex.mesh import signed_volumes
+
+    rest = float(mesh.volumes.sum())
+    volume = np.array([signed_volumes(X, mesh.T).sum() / rest for X in sim.positions])
+    rec.log("metrics/volume/body", rr.SeriesLines(names="volume / rest volume"), static=True)
+    rec.send_columns("metrics/volume/body", indexes=idx, columns=rr.Scalars.columns(scalars=volume))
 
 
 def _summary(res) -> str:
@@ -119,10 +127,11 @@ def _summary(res) -> str:
              f"{len(res.examples)} strokes (one tab each)", ""]
     if res.examples:
         # no timings: equal runs give equal recordings (they are in metrics.json)
-        lines += ["| stroke | view | IoU | Hausdorff | folds | inverted tets | rounds | checks |", "|---|---|---|---|---|---|---|---|"]
+        lines += ["| stroke | view | IoU | Hausdorff | folds | inverted tets | rounds | volume / rest (tets: min, max) | checks |", "|---|---|---|---|---|---|---|---|---|"]
         for n, ex in res.examples.items():
             s = ex.stats
-            lines.append(f"| {n} | {ex.view} | {s.iou:.4f} | {100 * s.hausdorff_rel:.2f}% | {s.folds} | {s.inverted_tets} | {max(1, len(s.rounds))} | "
+            vol = f"{s.volume_ratio:.3f} ({s.tet_volume_ratio_min:.2f}, {s.tet_volume_ratio_max:.2f}), {s.volume}" if s.volume_ratio is not None else "-"
+            lines.append(f"| {n} | {ex.view} | {s.iou:.4f} | {100 * s.hausdorff_rel:.2f}% | {s.folds} | {s.inverted_tets} | {max(1, len(s.rounds))} | {vol} | "
                          f"{'; '.join(ex.failures) or 'pass'} |")
     if m.get("warnings"):
         lines += ["", "**Warnings**", ""] + [f"- {w}" for w in m["warnings"]]
@@ -155,7 +164,8 @@ def blueprint(res, active_tab: int = 0) -> rrb.Blueprint:
     if res.simulation is not None:
         first = next(iter(views.values()))
         sim = rrb.Vertical(rrb.Spatial3DView(origin="/world", contents=["/world/sim/**"], name="simulation", eye_controls=_eye(first)),
-                           rrb.Horizontal(rrb.TimeSeriesView(origin="/metrics/weights", name="example weights"), rrb.TimeSeriesView(origin="/metrics/energy", name="energies")),
+                           rrb.Horizontal(rrb.TimeSeriesView(origin="/metrics/weights", name="example weights"), rrb.TimeSeriesView(origin="/metrics/energy", name="energies"),
+                                          rrb.TimeSeriesView(origin="/metrics/volume", name="volume / rest volume")),
                            row_shares=[3, 2])
         overview.append(sim)
     tabs = [rrb.Horizontal(*overview, name="overview", column_shares=[2, 3] if len(overview) > 1 else None)]

@@ -55,7 +55,7 @@ def test_recording_holds_every_stage(runs, name):
         assert {f"/world/examples/{s.name}/backprojected", f"/world/examples/{s.name}/relaxed"} <= ent
     if exp.simulation is not None:
         sim = np.load(run / "simulation.npz")
-        assert {"/world/sim/mesh", "/metrics/energy/kinetic"} <= ent
+        assert {"/world/sim/mesh", "/metrics/energy/kinetic", "/metrics/volume/body"} <= ent
         for n in sim["examples"]:
             assert f"/metrics/weights/{n}" in ent
         if exp.simulation.floor_height is not None:

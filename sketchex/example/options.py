@@ -26,6 +26,7 @@ class Options:
     planar_nodes: int = setting(1500, "improved: most nodes of the outline region's mesh", ge=50, le=20000)
     outline_reach: float = setting(OUTLINE_REACH_REL, "improved: how far (fraction of the stroke's diagonal) the repair may move outline vertices, and any surface vertex beyond the stroke", ge=0, le=0.05)
     max_rounds: int = setting(5, "improved: fit rounds while the example's silhouette misses the stroke (the first fit, then nudges of the last map and re-traces of the example's own outline, in turn)", ge=1, le=10)
+    volume: Literal["keep_depth", "preserve"] = setting("keep_depth", "'keep_depth': every surface vertex keeps its depth (the paper); 'preserve': depths scaled along the view rays to give the rest volume back, the silhouette unchanged")
     min_iou: float = setting(0.95, "an example whose silhouette IoU is below this fails its checks (so do non-finite positions, inverted tets and folded triangles)", ge=0, le=1)
 
     def __post_init__(self):

@@ -18,6 +18,8 @@ Work that depends only on the mesh (:class:`MeshPrep`) or on the mesh and the vi
 
 from __future__ import annotations
 
+import dataclasses
+
 import time
 from dataclasses import dataclass, field
 
@@ -173,6 +175,27 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
     tick("stroke")
     run = make_paper_example if options.method == "paper" else make_improved_example
     ex = run(mp, vp, S, stroke_name, options, sec, tick, evaluate)
+    if options.volume == "preserve":
+        from .metrics import example_figures
+        from .volume import preserve_volume
+
+        X, s = preserve_volume(ex.X, mp.mesh, vp.camera, mp.active)
+        U = ex.U2d
+        if vp.repair is not None and vp.camera.projection == "perspective":
+            # straight tets across diverging rays: the few a large scale turns over are mended
+            # at their new depths, as the improved method mends the map's (screen positions kept)
+            from .improved_method import repair
+
+            U, X, _ = repair(mp.mesh, vp, vp.picture, U, X, S, options.outline_reach)
+        sec["volume"] = 0.0
+        tick("volume")
+        sec["total"] = sum(v for k, v in sec.items() if k not in ("evaluate", "total"))
+        figures, _ = example_figures(mp.mesh, vp, U, X, S if evaluate else None)
+        ex = _with_stats(dataclasses.replace(ex, X=X, U2d=U), ex.stats.replace(**figures, volume="preserve", depth_scale=s))
+    if evaluate:
+        from .volume import volume_figures
+
+        ex = _with_stats(ex, ex.stats.replace(**volume_figures(ex.X, mp.mesh)))
     if evaluate:
         ex = _with_stats(ex, ex.stats.replace(failed=tuple(failures(ex.X, ex.stats, options.min_iou))))
     return ex

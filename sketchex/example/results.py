@@ -94,6 +94,14 @@ class ExampleStats:
     repair: RepairStats | None = None
     rounds: tuple[RoundStats, ...] = ()
     round_kept: int | None = None
+    # volume (example.volume): for either setting of pipeline.volume
+    volume: str = "keep_depth"
+    rest_volume: float | None = None
+    example_volume: float | None = None
+    volume_ratio: float | None = None  # example over rest
+    tet_volume_ratio_min: float | None = None
+    tet_volume_ratio_max: float | None = None
+    depth_scale: float | None = None  # preserve: the scale of the depths about their mean
 
     def replace(self, **changes) -> "ExampleStats":
         return dataclasses.replace(self, **changes)
