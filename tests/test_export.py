@@ -103,4 +103,10 @@ def test_export_errors_are_one_line(run_dir, tmp_path):
     export(run_dir, "vtu", "--force")
     r = CliRunner().invoke(app, ["export", str(run_dir), "--format", "vtu"])
     assert r.exit_code == 1 and "exists" in r.output
+    (tmp_path / "afile").write_text("x")
+    for out, words in ((run_dir, "run folder itself"), (run_dir.parent, "run folder itself"), (run_dir / "export", "not an export"),
+                       (tmp_path / "afile", "is a file"), (tmp_path / "afile" / "sub", "is a file")):
+        r = CliRunner().invoke(app, ["export", str(run_dir), "--format", "vtu", "--out", str(out), "--force"])
+        assert r.exit_code == 1 and words in r.output and "Traceback" not in r.output, r.output
+    assert (run_dir / "simulation.npz").is_file() and (run_dir / "export" / "pvd").is_dir()  # nothing replaced
     assert not [p for p in (run_dir / "export").iterdir() if p.name.startswith(".")]  # no temp folder left

@@ -142,9 +142,45 @@ def test_scene_mistakes_are_one_line():
     with pytest.raises(RunError, match=r"simulation.pins\[0\]: selects no vertex"):
         scene_of(exp.simulation, exp.load_mesh())
     for bad, words in (({"planes": [{"point": [0, 0, 0], "normal": [0, 0, 0]}]}, "normal must not be zero"), ({"pins": [{}]}, "give box, plane or vertices"),
-                       ({"handles": [{"vertices": [0], "keyframes": []}]}, "keyframes")):
+                       ({"pins": [{"plane": {"point": [0, 0, 0], "normal": [0, 0, 0]}}]}, "normal must not be zero"),
+                       ({"handles": [{"vertices": [0], "keyframes": []}]}, "keyframes"),
+                       ({"handles": [{"vertices": [0], "keyframes": [[0.5, [0, 0, 0]], [1.0, [1, 0, 0]]]}]}, "first keyframe must be"),
+                       ({"handles": [{"vertices": [0], "keyframes": [[0.0, [0, 0, 0]], [1.0, [1, 0, 0]], [1.0, [2, 0, 0]]]}]}, "times must increase"),
+                       ({"gravity": float("nan")}, "finite"), ({"planes": [{"point": [0, float("inf"), 0], "normal": [0, 1, 0]}]}, "finite")):
         d = copy.deepcopy(PAPER_EXPERIMENT)
         d["simulation"].update(bad)
         with pytest.raises(ConfigError, match=words) as e:
             experiment_from_dict(d)
         assert "\n" not in str(e.value)
+
+
+def test_a_run_waits_for_its_handles_and_refuses_a_start_behind_a_plane():
+    import copy
+
+    from sketchex.experiment.runner import RunError, _simulate
+    from sketchex.experiment.schema import PAPER_EXPERIMENT, experiment_from_dict
+
+    d = copy.deepcopy(PAPER_EXPERIMENT)
+    d["strokes"] = []
+    d["simulation"] = {"steps": 900, "gravity": 0.0, "stop_at_rest": 0.01, "handles": [{"vertices": [0], "keyframes": [[0, [0, 0, 0]], [1.0, [0, 0, 0]], [2.0, [0.5, 0, 0]]]}]}
+    exp = experiment_from_dict(d)
+    m = exp.load_mesh()
+    r, _ = _simulate(exp, m, {}, lambda *a: None)
+    assert r.stats.steps == 900 or r.times[-1] > 2.0  # at rest at first, but the drag is still to come
+    assert r.positions[-1][0][0] == pytest.approx(m.V[0][0] + 0.5)
+    d["simulation"] = {"steps": 10, "planes": [{"point": [0, 0.5, 0], "normal": [0, 1, 0]}]}
+    exp = experiment_from_dict(d)
+    with pytest.raises(RunError, match=r"simulation.planes\[0\]: \d+ vertices of the start shape are behind it"):
+        _simulate(exp, m, {}, lambda *a: None)
+
+
+def test_validate_refuses_a_pin_that_selects_nothing(tmp_path):
+    from conftest import ROOT
+    from typer.testing import CliRunner
+
+    from sketchex.cli import app
+
+    exp = tmp_path / "e.toml"
+    exp.write_text((ROOT / "experiments" / "paper_sphere_triangle.toml").read_text() + "\n[[simulation.pins]]\nvertices = [100000]\n")
+    r = CliRunner().invoke(app, ["validate", str(exp)])
+    assert r.exit_code == 1 and "simulation.pins[0]" in r.output and "e.toml" in r.output and "Traceback" not in r.output

@@ -148,8 +148,21 @@ def export(run, fmt: str, out=None, force: bool = False) -> Path:
     if fmt in ("pvd", "gltf") and sim is None:
         raise ExportError(f"{run}: no simulation.npz (the experiment has no [simulation]); export its examples as vtu, msh or node")
     out = Path(out) if out is not None else run / "export" / fmt
-    if out.exists() and not force:
-        raise ExportError(f"{out} exists (use --force to replace it)")
+    o, r = out.resolve(), run.resolve()
+    if o == r or o in r.parents:
+        raise ExportError(f"{out}: --out would replace the run folder itself; name a folder of its own")
+    if out.exists():
+        if not out.is_dir():
+            raise ExportError(f"{out} is a file; --out names a folder")
+        if not force:
+            raise ExportError(f"{out} exists (use --force to replace it)")
+        if not (out / "export.json").is_file():
+            raise ExportError(f"{out} exists and is not an export (no export.json): not replaced, even with --force")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ExportError(f"{out}: {parent} is a file, not a folder")
+            break
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
     umask = os.umask(0)

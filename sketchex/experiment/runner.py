@@ -180,6 +180,8 @@ def preflight(exp: Experiment, mesh: TetMesh, strokes=None) -> list[str]:
     """
     strokes = exp.strokes if strokes is None else strokes
     src = exp.source
+    if exp.simulation is not None:
+        scene_of(exp.simulation, mesh, src)  # a pin or handle that selects nothing: before any work
     warnings = []
     used = np.unique(mesh.T)
     for i, v in enumerate(exp.views):
@@ -277,9 +279,17 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
         except ValueError as exc:
             raise RunError(f"simulation.examples: {name}: {exc}") from None
         names.append(name)
-    sim = Simulator(mesh.V, mesh.T, shapes, spec.params(), scene=scene_of(spec, mesh))
+    sim = Simulator(mesh.V, mesh.T, shapes, spec.params(), scene=scene_of(spec, mesh, exp.source))
     start = mesh.V if spec.start == "rest" else shapes[names.index(spec.start)]
     X0 = start + np.asarray(spec.offset)
+    sc = sim.scene
+    free = sc.handle < 0
+    for q in range(sc.planes):  # a body that starts behind a plane would be slammed onto it
+        behind = sc.offset[q] - X0[free] @ sc.normal[q]
+        if behind.max(initial=0.0) > 1e-9 * mesh.diagonal:
+            key = f"simulation.planes[{q}]" if q < len(spec.planes) else "simulation.floor_height"
+            raise RunError(f"{exp.source}: {key}: {int((behind > 1e-9 * mesh.diagonal).sum())} vertices of the start shape are behind it (up to {behind.max():.3g}); "
+                           "move it or the start (simulation.offset)")
     Vel = np.tile(np.asarray(spec.initial_velocity, float), (mesh.n, 1))
     if any(spec.initial_angular_velocity):  # a spin about the start shape's centre of mass
         c = (sim.mass[:, None] * X0).sum(0) / sim.mass.sum()
@@ -292,9 +302,10 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
     return result, names
 
 
-def scene_of(spec, mesh: TetMesh):
+def scene_of(spec, mesh: TetMesh, where: str = "experiment"):
     """The simulation table's scene (gravity, planes, pins, handles: ``sim.scene``); pins and
-    handles select vertices of the rest mesh. A selection of no vertex is a RunError."""
+    handles select vertices of the rest mesh. A selection of no vertex is a RunError naming
+    ``where`` (the file) and the key."""
     from ..sim.scene import make_scene
 
     handles = []
@@ -303,9 +314,9 @@ def scene_of(spec, mesh: TetMesh):
             try:
                 verts = sel.select(mesh.V)
             except ValueError as exc:
-                raise RunError(f"simulation.{kind}[{i}]: {exc}") from None
+                raise RunError(f"{where}: simulation.{kind}[{i}]: {exc}") from None
             if len(verts) == 0:
-                raise RunError(f"simulation.{kind}[{i}]: selects no vertex of the mesh (its box is {np.round(mesh.V.min(0), 3).tolist()} to {np.round(mesh.V.max(0), 3).tolist()})")
+                raise RunError(f"{where}: simulation.{kind}[{i}]: selects no vertex of the mesh (its box is {np.round(mesh.V.min(0), 3).tolist()} to {np.round(mesh.V.max(0), 3).tolist()})")
             handles.append((verts, [(0.0, (0.0, 0.0, 0.0))] if kind == "pins" else sel.keyframes))
     planes = [(q.point, q.normal, q.friction, q.restitution) for q in spec.planes]
     return make_scene(mesh.n, spec.params().gravity_vector, planes, handles)

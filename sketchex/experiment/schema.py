@@ -25,7 +25,7 @@ class ConfigError(ValueError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)  # NaN or infinity anywhere is a mistake
 
 
 Vec3 = tuple[float, float, float]
@@ -197,6 +197,13 @@ ExampleItem = typing.Annotated[
 ]
 
 
+def _nonzero_normal(v):
+    big = max(abs(x) for x in v)
+    if not big > 0 or not sum((x / big) ** 2 for x in v) > 0:
+        raise ValueError("a plane's normal must not be zero")
+    return v
+
+
 class PlaneSpec(_Model):
     """A collision plane: the body stays on the side its normal points to."""
 
@@ -208,14 +215,17 @@ class PlaneSpec(_Model):
     @field_validator("normal")
     @classmethod
     def _nonzero(cls, v):
-        if not sum(x * x for x in v) > 0:
-            raise ValueError("a plane's normal must not be zero")
-        return v
+        return _nonzero_normal(v)
 
 
 class HalfSpace(_Model):
     point: Vec3
     normal: Vec3
+
+    @field_validator("normal")
+    @classmethod
+    def _nonzero(cls, v):
+        return _nonzero_normal(v)
 
 
 class SelectionSpec(_Model):
@@ -241,7 +251,17 @@ class SelectionSpec(_Model):
 class HandleSpec(SelectionSpec):
     """Vertices moved along a keyframed path (offsets from where they start), as if dragged."""
 
-    keyframes: list[tuple[float, Vec3]] = Field(min_length=1, description="[[t seconds, [dx, dy, dz]], ...]: offsets from the start, linear in between, held after the last")
+    keyframes: list[tuple[float, Vec3]] = Field(min_length=1, description="[[t seconds, [dx, dy, dz]], ...]: from [0, [0, 0, 0]] (where the vertices start), times increasing; linear in between, held after the last")
+
+    @field_validator("keyframes")
+    @classmethod
+    def _a_path(cls, v):
+        t0, o0 = v[0]
+        if t0 != 0 or any(o0):
+            raise ValueError("the path starts where the vertices are: the first keyframe must be [0.0, [0.0, 0.0, 0.0]]")
+        if any(b[0] <= a[0] for a, b in zip(v, v[1:])):
+            raise ValueError("keyframe times must increase")
+        return v
 
 
 class _SimulationTable(_Model):

@@ -49,10 +49,11 @@ def make_scene(n: int, gravity=(0.0, -9.8, 0.0), planes=(), handles=()) -> Scene
     N, c, fr, rs = [], [], [], []
     for point, normal, friction, restitution in planes:
         nn = np.asarray(normal, float)
-        length = float(np.linalg.norm(nn))
-        if not length > 0:
-            raise ValueError("a plane's normal must not be zero")
-        nn = nn / length
+        big = float(np.abs(nn).max())
+        if not (big > 0 and np.isfinite(big)):
+            raise ValueError("a plane's normal must be finite and not zero")
+        nn = nn / big  # scaled first: tiny or huge normals are fine
+        nn = nn / np.linalg.norm(nn)
         N.append(nn)
         c.append(float(nn @ np.asarray(point, float)))
         fr.append(float(friction))

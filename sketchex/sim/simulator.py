@@ -159,6 +159,8 @@ class Simulator:
         self.quat[:] = [1.0, 0.0, 0.0, 0.0]
         self._base[:] = self.state.X
         self._t[0] = 0.0
+        self.clamped_total = self.capped = self.contacts = 0  # the figures are this run's
+        self.vmax = 0.0
         st = self.state  # the compiled step's moving bundle: the same arrays
         self.kstate = kernels.State(st.X, st.Vel, self._vel0, self._base, self._t, self.quat, st.w, self._stretch, self._rot, self._centre, self._rhs, self._gm)
 
@@ -253,7 +255,8 @@ class Simulator:
             record(k)
             if progress:
                 progress("simulation", k, steps)
-            if stop_at_rest is not None and k > 10 * record_every and float(np.sqrt((self.state.Vel**2).sum(1)).max()) < stop_at_rest:
+            moving_later = self.scene.handles > 0 and self.time < float(self.scene.key_t.max())  # a handle has a move still to make
+            if stop_at_rest is not None and k > 10 * record_every and not moving_later and float(np.sqrt((self.state.Vel**2).sum(1)).max()) < stop_at_rest:
                 done = k
                 break
         wall = time.perf_counter() - t0
