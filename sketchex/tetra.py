@@ -175,7 +175,13 @@ def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = 
         return m, Tetrahedralized(str(path), edge, True, time.perf_counter() - t, str(hit), info.get("surface_triangles"), info.get("removed_tets"))
     V, F = read_surface(path, raw)
     tw = _tetwild()
-    Vt, Tt = tw.tetrahedralize(V.astype(np.float64), F.astype(np.int32), edge_length_fac=edge, quiet=True, num_threads=1)  # one thread: the same tets every time
+    with tempfile.TemporaryDirectory() as work:  # fTetWild writes __tracked_surface.stl where it runs: not in the user's folder
+        here = os.getcwd()
+        os.chdir(work)
+        try:
+            Vt, Tt = tw.tetrahedralize(V.astype(np.float64), F.astype(np.int32), edge_length_fac=edge, quiet=True, num_threads=1)  # one thread: the same tets every time
+        finally:
+            os.chdir(here)
     Vt, Tt = np.asarray(Vt, float), np.asarray(Tt, np.int64)
     if len(Tt) == 0:
         raise MeshError(f"{path}: fTetWild made no tets (is the surface closed and does it enclose a volume?)")

@@ -49,10 +49,13 @@ def test_a_closed_surface_becomes_tets_and_an_example_and_is_cached(tmp_path, mo
     obj, _ = creature_surface(tmp_path)
     p = write(tmp_path, EXPERIMENT)
     runs = []
+    work = tmp_path / "cwd"
+    work.mkdir()
     for k in range(2):
-        r = sx("run", p, "--no-record", "--out", tmp_path / f"o{k}")
+        r = sx("run", p, "--no-record", "--out", tmp_path / f"o{k}", cwd=work)
         assert r.returncode == 0, r.stderr
         runs.append(json.loads((tmp_path / f"o{k}" / "metrics.json").read_text()))
+    assert list(work.iterdir()) == []  # fTetWild's scratch file (__tracked_surface.stl) is not left where the user runs
     first, second = (m["mesh"]["tetrahedralized"] for m in runs)
     assert first["cached"] is False and second["cached"] is True and first["cache_file"] == second["cache_file"]
     assert second["surface_triangles"] == first["surface_triangles"]  # kept beside the cached tets, not read again
