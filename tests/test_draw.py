@@ -265,3 +265,16 @@ def test_snapshot_writes_the_view_size_and_refuses_to_overwrite(tmp_path):
         r = CliRunner().invoke(app, ["snapshot", str(PAPER), "--view", "front", "--out", str(bad), "--force"])
         assert r.exit_code == 1 and words in r.output and "Traceback" not in r.output
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.png", "front.png"] and not any((tmp_path / "d.png").iterdir())  # nothing half-written
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "experiments").glob("*.toml")), ids=lambda p: p.stem)
+def test_saving_then_deleting_a_stroke_gives_every_shipped_file_back_byte_for_byte(tmp_path, path):
+    from sketchex.experiment.edit import delete_stroke, save_stroke
+
+    exp = tmp_path / path.name
+    shutil.copy(path, exp)
+    view = load_experiment(exp).views[0].name
+    save_stroke(exp, "zz_new", view, SQUARE)
+    assert load_experiment(exp).strokes[-1].name == "zz_new"
+    delete_stroke(exp, "zz_new")
+    assert exp.read_bytes() == path.read_bytes()

@@ -39,11 +39,14 @@ def _trailing_trivia(table) -> list:
     return out
 
 
-def _write(path: Path, doc) -> Path:
-    """Validate ``doc``, back the old file up, replace it atomically; the backup's path."""
+def _write(path: Path, doc, tidy_end: bool = False) -> Path:
+    """Validate ``doc``, back the old file up, replace it atomically; the backup's path.
+    ``tidy_end``: the text ends in one newline (what a removed last table left is dropped)."""
     import tomlkit
 
     text = tomlkit.dumps(doc)
+    if tidy_end:
+        text = text.rstrip("\n") + "\n"
     experiment_from_dict(tomlkit.parse(text).unwrap(), str(path), path.parent.resolve())  # never write a broken experiment
     if b"\r\n" in path.read_bytes():  # the file's line endings kept
         text = text.replace("\r\n", "\n").replace("\n", "\r\n")
@@ -133,9 +136,11 @@ def delete_stroke(path, name: str) -> Path:
     trailing = _trailing_trivia(strokes[i]) if i == len(names) - 1 else []
     comments = [it for it in trailing if isinstance(it[1], Comment)]
     del strokes[i]
+    tidy = False
     if len(strokes) == 0:
         body = doc.body
         at = next(k for k, (key, _) in enumerate(body) if key is not None and key.key == "strokes")
+        tidy = at == len(body) - 1 and not comments  # it ended the file
         del doc["strokes"]
         for j, item in enumerate(comments):  # what introduced the next table still does
             body.insert(at + j, item)
@@ -144,4 +149,4 @@ def delete_stroke(path, name: str) -> Path:
         kept = [it for it in _trailing_trivia(last) if isinstance(it[1], Comment)]  # its blank lines: the deleted one's
         for item in kept + trailing:  # what introduced the next table still does
             last.value.body.append(item)
-    return _write(path, doc)
+    return _write(path, doc, tidy_end=tidy)
