@@ -87,14 +87,14 @@ def make_handler(session: DrawSession):
         def _error(self, status: int, reason: str):
             self._json(status, {"error": reason})
 
-        def _loopback(self) -> bool:
+        def _refused(self) -> str | None:
+            """Why this request is not answered (None: it is): not from loopback, or not from
+            this server's own page (its Host, its Origin)."""
             try:
-                return ipaddress.ip_address(self.client_address[0]).is_loopback
+                if not ipaddress.ip_address(self.client_address[0]).is_loopback:
+                    return "this server answers on loopback only"
             except ValueError:
-                return False
-
-        def _own(self) -> str | None:
-            """Why this request is not from this server's own page (None: it is)."""
+                return "this server answers on loopback only"
             port = self.server.server_address[1]
             hosts = {f"127.0.0.1:{port}", f"localhost:{port}"}
             if self.headers.get("Host") not in hosts:
@@ -104,62 +104,59 @@ def make_handler(session: DrawSession):
                 return f"requests from {origin!r} are refused: only this server's own page may write"
             return None
 
-        def do_GET(self):
-            if not self._loopback():
-                return self._error(403, "this server answers on loopback only")
-            if (why := self._own()) is not None:
+        def _answer(self, route):
+            """``route(url)`` answers the request; refusals and errors as one-line JSON."""
+            if (why := self._refused()) is not None:
                 return self._error(403, why)
-            url = urlparse(self.path)
             try:
-                if url.path in STATIC:
-                    name, ctype = STATIC[url.path]
-                    return self._send(200, (HERE / name).read_bytes(), ctype)
-                if url.path == "/favicon.ico":
-                    return self._send(204, b"", "image/x-icon")
-                if url.path == "/api/experiment":
-                    return self._json(200, session.describe())
-                if url.path == "/api/picture":
-                    view = parse_qs(url.query).get("view", [None])[0]
-                    if view is None:
-                        raise RequestError(400, "missing query parameter 'view'")
-                    return self._send(200, session.picture(view), "image/png")
-                raise RequestError(404, f"no such page {url.path!r}")
+                route(urlparse(self.path))
             except RequestError as exc:
-                return self._error(exc.status, str(exc))
+                self._error(exc.status, str(exc))
             except Exception as exc:  # a bug, not the user's: say it in one line and keep serving
-                return self._error(500, f"{type(exc).__name__}: {exc}")
+                self._error(500, f"{type(exc).__name__}: {exc}")
+
+        def _get(self, url):
+            if url.path in STATIC:
+                name, ctype = STATIC[url.path]
+                return self._send(200, (HERE / name).read_bytes(), ctype)
+            if url.path == "/favicon.ico":
+                return self._send(204, b"", "image/x-icon")
+            if url.path == "/api/experiment":
+                return self._json(200, session.describe())
+            if url.path == "/api/picture":
+                view = parse_qs(url.query).get("view", [None])[0]
+                if view is None:
+                    raise RequestError(400, "missing query parameter 'view'")
+                return self._send(200, session.picture(view), "image/png")
+            raise RequestError(404, f"no such page {url.path!r}")
+
+        def _post(self, url):
+            if url.path not in KEYS:
+                raise RequestError(404, f"no such endpoint {url.path!r}")
+            if (self.headers.get("Content-Type") or "").split(";")[0].strip().lower() != "application/json":
+                raise RequestError(415, "the body must be sent as Content-Type: application/json")
+            try:
+                n = int(self.headers.get("Content-Length", "0"))
+            except ValueError:
+                raise RequestError(400, "bad Content-Length") from None
+            if n < 0:
+                raise RequestError(400, "bad Content-Length")
+            if n > MAX_BODY:
+                raise RequestError(413, f"the body is {n} bytes (at most {MAX_BODY})")
+            data = _json_body(self.rfile.read(n), KEYS[url.path])
+            if not _finite_floats(data.get("points")):
+                raise RequestError(400, "points must be finite numbers")
+            if url.path == "/api/try":
+                return self._json(200, session.try_stroke(data["view"], data["name"], data["points"]))
+            if url.path == "/api/save":
+                return self._json(200, session.save(data["view"], data["name"], data["points"]))
+            return self._json(200, session.delete(data["name"]))
+
+        def do_GET(self):
+            self._answer(self._get)
 
         def do_POST(self):
-            if not self._loopback():
-                return self._error(403, "this server answers on loopback only")
-            if (why := self._own()) is not None:
-                return self._error(403, why)
-            url = urlparse(self.path)
-            try:
-                if url.path not in KEYS:
-                    raise RequestError(404, f"no such endpoint {url.path!r}")
-                if (self.headers.get("Content-Type") or "").split(";")[0].strip().lower() != "application/json":
-                    raise RequestError(415, "the body must be sent as Content-Type: application/json")
-                try:
-                    n = int(self.headers.get("Content-Length", "0"))
-                except ValueError:
-                    raise RequestError(400, "bad Content-Length") from None
-                if n < 0:
-                    raise RequestError(400, "bad Content-Length")
-                if n > MAX_BODY:
-                    raise RequestError(413, f"the body is {n} bytes (at most {MAX_BODY})")
-                data = _json_body(self.rfile.read(n), KEYS[url.path])
-                if not _finite_floats(data.get("points")):
-                    raise RequestError(400, "points must be finite numbers")
-                if url.path == "/api/try":
-                    return self._json(200, session.try_stroke(data["view"], data["name"], data["points"]))
-                if url.path == "/api/save":
-                    return self._json(200, session.save(data["view"], data["name"], data["points"]))
-                return self._json(200, session.delete(data["name"]))
-            except RequestError as exc:
-                return self._error(exc.status, str(exc))
-            except Exception as exc:
-                return self._error(500, f"{type(exc).__name__}: {exc}")
+            self._answer(self._post)
 
     return Handler
 
