@@ -46,8 +46,8 @@ def _cases(folder: Path) -> list[tuple[str, Path, dict]]:
     paper = folder / "paper_sphere_triangle.toml"
     shutil.copy(ROOT / "experiments" / "paper_sphere_triangle.toml", paper) if (ROOT / "experiments").exists() else None
     t = 2 * np.pi * np.arange(48) / 48
-    sphere_strokes = {"triangle": polyline([(300, 120), (470, 420), (130, 420)]), "square": polyline([(200, 200), (400, 200), (400, 400), (200, 400)]),
-                      "ellipse": np.column_stack([300 + 160 * np.cos(t), 300 + 110 * np.sin(t)]).tolist()}
+    sphere_strokes = {"square": polyline([(200, 200), (400, 200), (400, 400), (200, 400)]), "ellipse": np.column_stack([300 + 160 * np.cos(t), 300 + 110 * np.sin(t)]).tolist(),
+                      "triangle": polyline([(300, 120), (470, 420), (130, 420)])}  # the paper's stroke last: the screenshot shows it
     creature = folder / "creature_10k.toml"
     creature.write_text(CREATURE_TOML)
     exp = load_experiment(creature)
