@@ -19,7 +19,6 @@ Work that depends only on the mesh (:class:`MeshPrep`) or on the mesh and the vi
 from __future__ import annotations
 
 import dataclasses
-
 import time
 from dataclasses import dataclass, field
 
@@ -187,7 +186,6 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
             from .improved_method import repair
 
             U, X, _ = repair(mp.mesh, vp, vp.picture, U, X, S, options.outline_reach)
-        sec["volume"] = 0.0
         tick("volume")
         sec["total"] = sum(v for k, v in sec.items() if k not in ("evaluate", "total"))
         figures, _ = example_figures(mp.mesh, vp, U, X, S if evaluate else None)
@@ -195,9 +193,8 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
     if evaluate:
         from .volume import volume_figures
 
-        ex = _with_stats(ex, ex.stats.replace(**volume_figures(ex.X, mp.mesh)))
-    if evaluate:
-        ex = _with_stats(ex, ex.stats.replace(failed=tuple(failures(ex.X, ex.stats, options.min_iou))))
+        stats = ex.stats.replace(**volume_figures(ex.X, mp.mesh))
+        ex = _with_stats(ex, stats.replace(failed=tuple(failures(ex.X, stats, options.min_iou))))
     return ex
 
 
