@@ -116,13 +116,18 @@ def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[R
         cases.append((f"box {m.n:,}, plain", m, [], peer_at.get(n)))
     for name, m, shapes, peer in cases:
         p = sm.Params(floor_height=-0.6)
-        for fast in (True, False):
+        # the compiled step as a run picks it (threads from PARALLEL_FROM vertices), the serial
+        # build on one thread, and the numpy reference
+        for variant in ("compiled", "one thread", "numpy"):
+            fast = variant != "numpy"
             s = Simulator(m.V, m.T, shapes, p, fast=fast)
+            if variant == "one thread":
+                s.use_threads(False)
             steps = (3000 if m.n < 1000 else 300 if m.n < 20000 else 60) if fast else (300 if m.n < 1000 else 20 if m.n < 20000 else 5)
             sps = _steps_per_second(s, steps)
-            rows.append(Row("simulation", "speed", f"{name}, {'compiled' if fast else 'numpy reference'}", case=name, variant="compiled" if fast else "numpy",
-                            vertices=m.n, examples=len(shapes), steps_per_second=sps, seconds=1 / sps, peer_steps_per_second=peer))
-            log(f"simulation {name:22s} {'compiled' if fast else 'numpy':8s}: {sps:9.0f} steps/s" + (f" (peer C++ {peer})" if peer else ""))
+            rows.append(Row("simulation", "speed", f"{name}, {variant}", case=name, variant=variant, vertices=m.n, examples=len(shapes), steps_per_second=sps, seconds=1 / sps,
+                            peer_steps_per_second=peer))
+            log(f"simulation {name:22s} {variant:10s}: {sps:9.0f} steps/s" + (f" (peer C++ {peer})" if peer else ""))
     for k, v in PEER.items():
         rows.append(Row("simulation", "peer", f"peer C++: {k}", case=k, variant="peer", steps_per_second=v, seconds=1 / v))
     rows.append(_koyama_demo("analytic examples, project's box", *analytic, 1.1, log))

@@ -98,9 +98,12 @@ def _simulation(rows) -> list[str]:
             if r.variant != "compiled":
                 continue
             ref = next((x for x in speed if x.case == r.case and x.variant == "numpy"), None)
-            body.append(f"| {r.case} | {_n(r.steps_per_second)} | {_n(ref.steps_per_second) if ref else ''} | {_n(r.peer_steps_per_second) if r.peer_steps_per_second else ''} |")
-        out += _table("**Simulation** (steps per second, dt = 1/300 s, a drop onto a floor; the compiled step advances 5 steps per call as a run does):",
-                      ["mesh", "compiled", "numpy reference", "Koyama's C++"], body)
+            one = next((x for x in speed if x.case == r.case and x.variant == "one thread"), None)
+            body.append(f"| {r.case} | {_n(r.steps_per_second)} | {_n(one.steps_per_second) if one else ''} | {_n(ref.steps_per_second) if ref else ''} | "
+                        f"{_n(r.peer_steps_per_second) if r.peer_steps_per_second else ''} |")
+        out += _table("**Simulation** (steps per second, dt = 1/300 s, a drop onto a floor; the compiled step advances 5 steps per call as a run does; "
+                      "compiled: as a run picks it, both cores from 64 vertices; one thread: its serial build):",
+                      ["mesh", "compiled", "compiled, one thread", "numpy reference", "Koyama's C++"], body)
         line = []
         loop = [r for r in sim if r.knob == "baseline"]
         if loop:
@@ -223,12 +226,12 @@ def _plots(rows, out: Path) -> list[Path]:
     speed = [r for r in rows if r.section == "simulation" and r.knob in ("speed", "peer", "baseline")]
     if speed:
         fig, ax = plt.subplots(figsize=(8, 4.5))
-        colour = {"peer": "tab:gray", "numpy": "tab:orange", "loop": "tab:orange", "compiled": "tab:green"}
+        colour = {"peer": "tab:gray", "numpy": "tab:orange", "loop": "tab:orange", "compiled": "tab:green", "one thread": "tab:olive"}
         ax.barh(range(len(speed)), [r.steps_per_second for r in speed], color=[colour[r.variant] for r in speed])
         ax.set_yticks(range(len(speed)), [r.setting for r in speed], fontsize=7)
         ax.set_xscale("log")
         ax.set_xlabel("steps per second")
-        ax.set_title("simulation speed: compiled (green), numpy (orange), Koyama's C++ (grey)")
+        ax.set_title("simulation speed: compiled (green), one thread (olive), numpy (orange), Koyama's C++ (grey)")
         fig.tight_layout()
         p = out / "bench_speed.png"
         fig.savefig(p, dpi=110)
