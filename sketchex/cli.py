@@ -203,6 +203,7 @@ def snapshot(
 
     from .draw.picture import render_png, render_svg
     from .example import pipeline
+    from .settings import plain_mode
 
     if out.suffix.lower() not in (".png", ".svg"):
         _fail(f"{out}: --out must end in .png or .svg")
@@ -227,9 +228,7 @@ def snapshot(
     strokes = {s.name: s.points for s in exp.strokes if s.view == view_name}
     data = render_png(mesh, vp) if out.suffix.lower() == ".png" else render_svg(mesh, vp, strokes).encode()
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{out.name}.")
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # as a plain new file would be
+    plain_mode(tmp)
     with os.fdopen(fd, "wb") as f:
         f.write(data)
     os.replace(tmp, out)

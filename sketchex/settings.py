@@ -39,3 +39,11 @@ def cache_root() -> Path:
     """Where the user's caches live: ``$SKETCHEX_CACHE``, else ``$XDG_CACHE_HOME/sketchex``, else
     ``~/.cache/sketchex`` (examples under ``examples/``, tet meshes under ``tetra/``)."""
     return Path(os.environ.get("SKETCHEX_CACHE") or os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "sketchex"))
+
+
+def plain_mode(path, folder: bool = False) -> None:
+    """Give ``path`` (a temporary file or folder, made private by ``tempfile``) the permissions
+    a plain new file or folder gets under the process's umask, before it is renamed into place."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, (0o777 if folder else 0o666) & ~umask)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import base64
 import io
+from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
@@ -84,10 +85,6 @@ def render_svg(mesh, vp, strokes: dict | None = None) -> str:
     if vp.outline is not None:
         parts.append(f'  <path id="silhouette" d="{_path(vp.outline.points)}" fill="none" stroke="#1b1f27" stroke-width="1.5"/>')
     for name, S in (strokes or {}).items():
-        parts.append(f'  <path id="{_xml(name)}" d="{_path(np.asarray(S, float))}" fill="none" stroke="#d62728" stroke-width="1.5"/>')
+        parts.append(f'  <path id={quoteattr(name)} d="{_path(np.asarray(S, float))}" fill="none" stroke="#d62728" stroke-width="1.5"/>')
     parts.append("</svg>")
     return "\n".join(parts) + "\n"
-
-
-def _xml(s: str) -> str:
-    return s.replace("&", "&amp;").replace('"', "&quot;").replace("<", "&lt;").replace(">", "&gt;")

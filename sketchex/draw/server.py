@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import ipaddress
 import json
-import math
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -55,15 +54,6 @@ def _json_body(raw: bytes, keys: set[str]) -> dict:
     if missing:
         raise RequestError(400, f"missing key {missing[0]!r}")
     return data
-
-
-def _finite_floats(x) -> bool:
-    """No number in ``x`` overflowed to infinity while parsing (``1e999``)."""
-    if isinstance(x, float):
-        return math.isfinite(x)
-    if isinstance(x, list):
-        return all(_finite_floats(v) for v in x)
-    return True
 
 
 def make_handler(session: DrawSession):
@@ -144,8 +134,6 @@ def make_handler(session: DrawSession):
             if n > MAX_BODY:
                 raise RequestError(413, f"the body is {n} bytes (at most {MAX_BODY})")
             data = _json_body(self.rfile.read(n), KEYS[url.path])
-            if not _finite_floats(data.get("points")):
-                raise RequestError(400, "points must be finite numbers")
             if url.path == "/api/try":
                 return self._json(200, session.try_stroke(data["view"], data["name"], data["points"]))
             if url.path == "/api/save":

@@ -18,12 +18,13 @@ only replaced with ``force``.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from ..settings import plain_mode
 
 FORMATS = ("pvd", "gltf", "vtu", "msh", "node")
 MESH_FORMATS = {"vtu": ("vtu", "vtu"), "msh": ("msh", "gmsh22"), "node": ("node", "tetgen")}
@@ -165,9 +166,7 @@ def export(run, fmt: str, out=None, force: bool = False) -> Path:
             break
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)  # as a plain new folder would be
+    plain_mode(tmp, folder=True)
     try:
         if fmt == "pvd":
             _frames_pvd(tmp, rest, sim)

@@ -72,6 +72,19 @@ def make_scene(n: int, gravity=(0.0, -9.8, 0.0), planes=(), handles=()) -> Scene
                  np.asarray(ptr, np.int64), np.asarray(kt, float), np.asarray(ko, float).reshape(-1, 3))
 
 
+def scene_for(n: int, params, scene: Scene | None = None) -> Scene:
+    """The scene a simulation of ``n`` points runs in: ``scene`` (None: gravity
+    ``params.gravity`` and nothing else) with the plane y = ``params.floor_height`` (its
+    friction and restitution) added."""
+    scene = scene if scene is not None else make_scene(n, params.gravity_vector)
+    if params.floor_height is None:
+        return scene
+    import dataclasses
+
+    return dataclasses.replace(scene, normal=np.vstack([scene.normal, [0.0, 1.0, 0.0]]), offset=np.append(scene.offset, params.floor_height),
+                               friction=np.append(scene.friction, params.friction), restitution=np.append(scene.restitution, params.restitution))
+
+
 def handle_offsets(scene: Scene, t: float) -> np.ndarray:
     """``(H, 3)``: each handle's offset at time ``t`` (numpy reference of the kernel's)."""
     out = np.zeros((scene.handles, 3))

@@ -307,10 +307,10 @@ def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters,
     """One time step at time ``t``, plain numpy (the readable reference for the compiled
     step). ``scene`` (:mod:`sim.scene`): gravity, planes and handles (None: gravity along -y
     and the floor of ``p``); ``base``: the start positions the handles' offsets are from."""
-    from .scene import make_scene
+    from .scene import scene_for
 
     if scene is None:
-        scene = make_scene(len(V0), p.gravity_vector, [((0.0, p.floor_height, 0.0), (0.0, 1.0, 0.0), p.friction, p.restitution)] if p.floor_height is not None else [])
+        scene = scene_for(len(V0), p)
     X, Vel = state.X, state.Vel
     vel0 = Vel.copy()
     h = p.dt

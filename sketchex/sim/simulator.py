@@ -18,7 +18,7 @@ import numpy as np
 from ..mesh import signed_volumes
 from . import _step_kernels as kernels
 from . import shape_matching as sm
-from .scene import Scene, make_scene
+from .scene import Scene, scene_for
 
 ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
 ROTATION_TOL = 1e-14
@@ -100,7 +100,7 @@ class Simulator:
         self.V = np.asarray(V, float)
         self.T = np.asarray(T, np.int64)
         self.p = params
-        self.scene = _with_floor(scene if scene is not None else make_scene(len(self.V), params.gravity_vector), params)
+        self.scene = scene_for(len(self.V), params, scene)
         self.mass = sm.vertex_masses(self.V, self.T, density)
         self.cl = sm.build_clusters(self.V, self.T, self.mass, rings)
         self.ex = sm.prepare_examples(examples, self.cl) if examples else None
@@ -270,13 +270,3 @@ class Simulator:
                          weights_clamped=self.clamped_total, speed_capped=self.capped, step="compiled" if self.fast else "numpy reference",
                          clusters=self.cl.C, example_count=self.K - 1, stages=stages)
         return SimResult(np.array(times), np.array(frames), np.array(weights), E[:, 0], E[:, 1], E[:, 2], stats)
-
-
-def _with_floor(scene: Scene, params) -> Scene:
-    """``scene`` with the plane y = ``params.floor_height`` (its friction and restitution) added."""
-    if params.floor_height is None:
-        return scene
-    import dataclasses as dc
-
-    return dc.replace(scene, normal=np.vstack([scene.normal, [0.0, 1.0, 0.0]]), offset=np.append(scene.offset, params.floor_height),
-                      friction=np.append(scene.friction, params.friction), restitution=np.append(scene.restitution, params.restitution))
