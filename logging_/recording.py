@@ -56,6 +56,25 @@ def _log_view(rec, name: str, vp, examples: dict) -> None:
         rec.log(f"{b}/relaxed", rr.LineStrips2D(_segments(ex.U2d, vp.F), colors=[60, 60, 200], radii=0.4), static=True)
 
 
+def _log_multiview(rec, res) -> None:
+    """Each multi-view example: in every one of its views the stroke, the example's projected
+    surface and its outline against the stroke; in 3D the example; a table of the residuals."""
+    mesh = res.mesh
+    for name, mv in res.multiview.items():
+        for fit in mv.fits:
+            vp, ex = res.views[fit.view], res.examples[fit.stroke]
+            b = f"views/{fit.view}/examples/{name}"
+            P = vp.camera.project(mv.X, check=False)[0]
+            rec.log(f"{b}/stroke", rr.LineStrips2D([_closed(ex.stroke)], colors=STROKE, radii=1.5), static=True)
+            rec.log(f"{b}/surface", rr.LineStrips2D(_segments(P, mesh.F), colors=[60, 60, 200], radii=0.4), static=True)
+        rec.log(f"world/examples/{name}/combined", _mesh(mv.X, mesh.F, EXAMPLE), static=True)
+        rows = [f"| {f.view} | {f.stroke} | {f.iou:.4f} | {f.single_view_iou:.4f} | {100 * f.hausdorff_rel:.2f}% | {f.folds} |" for f in mv.fits]
+        text = [f"# {name}: one example from {len(mv.views)} views", "", f"outline weight W = {mv.outline_weight:g}, {mv.inverted_tets} inverted tets, "
+                f"volume / rest {mv.volume['volume_ratio']:.3f}; checks: {'; '.join(mv.failures) or 'pass'}", "",
+                "| view | stroke | IoU | its own example's IoU | Hausdorff | triangles turned in the picture |", "|---|---|---|---|---|---|"] + rows
+        rec.log(f"examples/{name}/residuals", rr.TextDocument("\n".join(text), media_type=rr.MediaType.MARKDOWN), static=True)
+
+
 def _log_camera(rec, name: str, cam) -> None:
     R = cam.rotation  # world -> view rows
     if cam.projection == "perspective":
@@ -133,6 +152,10 @@ def _summary(res) -> str:
             vol = f"{s.volume_ratio:.3f} ({s.tet_volume_ratio_min:.2f}, {s.tet_volume_ratio_max:.2f}), {s.volume}" if s.volume_ratio is not None else "-"
             lines.append(f"| {n} | {ex.view} | {s.iou:.4f} | {100 * s.hausdorff_rel:.2f}% | {s.folds} | {s.inverted_tets} | {max(1, len(s.rounds))} | {vol} | "
                          f"{'; '.join(ex.failures) or 'pass'} |")
+    if res.multiview:
+        lines += ["", "| example | views | IoU per view | inverted tets | volume / rest | checks |", "|---|---|---|---|---|---|"]
+        for n, mv in res.multiview.items():
+            lines.append(f"| {n} | {', '.join(mv.views)} | {', '.join(f'{f.iou:.4f}' for f in mv.fits)} | {mv.inverted_tets} | {mv.volume['volume_ratio']:.3f} | {'; '.join(mv.failures) or 'pass'} |")
     if m.get("warnings"):
         lines += ["", "**Warnings**", ""] + [f"- {w}" for w in m["warnings"]]
     if res.simulation is not None:
@@ -158,7 +181,8 @@ def _bounds(*pts: np.ndarray, margin: float = 0.08) -> rrb.VisualBounds2D:
 def blueprint(res, active_tab: int = 0) -> rrb.Blueprint:
     """Tabs that scale with the experiment: an overview (the summary of every stroke and the
     simulation), one tab per stroke (its 2D stages and its 3D example against the rest shape,
-    seen from its view's camera), one per view (projection and contour)."""
+    seen from its view's camera), one per multi-view example (the example in each of its
+    views against the stroke, in 3D, its residuals), one per view (projection and contour)."""
     views = {v.name: v.camera() for v in res.experiment.views}
     overview = [rrb.TextDocumentView(origin="/summary", name="summary: every stroke")]
     if res.simulation is not None:
@@ -178,6 +202,13 @@ def blueprint(res, active_tab: int = 0) -> rrb.Blueprint:
                              rrb.Spatial2DView(origin=b, contents=[f"{sb}/planar", f"{sb}/relaxed", f"{sb}/stroke"], name=f"{s} ({v}): relaxed 2D mesh", visual_bounds=_bounds(ex.stroke, ex.U2d[res.mesh.surface_vertices])))
         three_d = rrb.Spatial3DView(origin="/world", contents=["/world/rest", f"/world/examples/{s}/relaxed"], name=f"{s} ({v}): example (gold) against the rest shape", eye_controls=_eye(views[v]))
         tabs.append(rrb.Horizontal(two_d, three_d, name=f"{s} ({v})"))
+    for name, mv in res.multiview.items():
+        per_view = [rrb.Spatial2DView(origin=f"/views/{f.view}", contents=[f"/views/{f.view}/rest/front", f"/views/{f.view}/examples/{name}/**"],
+                                      name=f"{name} in {f.view}: stroke (red), example (blue)") for f in mv.fits]
+        three_d = rrb.Spatial3DView(origin="/world", contents=["/world/rest", f"/world/examples/{name}/combined"], name=f"{name}: example (gold) against the rest shape",
+                                    eye_controls=_eye(views[mv.views[0]]))
+        tabs.append(rrb.Horizontal(rrb.Vertical(*per_view), rrb.Vertical(three_d, rrb.TextDocumentView(origin=f"/examples/{name}/residuals", name="residual per view"), row_shares=[3, 1]),
+                                   name=f"{name} ({len(mv.views)} views)"))
     for name in res.views:
         b = f"/views/{name}"
         tabs.append(rrb.Spatial2DView(origin=b, contents=[f"{b}/rest/**", f"{b}/contour/**", f"{b}/outline"], name=f"view {name}: projection, contour, outline"))
@@ -202,6 +233,7 @@ def record_run(res, path, active_tab: int = 0) -> Path:
         for v in res.experiment.views:  # cameras of views nobody drew in
             if v.name not in res.views:
                 _log_camera(rec, v.name, v.camera())
+        _log_multiview(rec, res)
         for sname, ex in res.examples.items():
             rec.log(f"world/examples/{sname}/backprojected", _mesh(ex.X_surface, mesh.F, FRONT + [140]), static=True)
             rec.log(f"world/examples/{sname}/relaxed", _mesh(ex.X, mesh.F, EXAMPLE), static=True)

@@ -130,12 +130,20 @@ def screenshot(path: Path, out: Path, size: str = "1920x1080", frame: int | None
                 if time.perf_counter() - t0 > timeout:
                     raise ViewerError("the headless viewer did not start; on Linux without a GPU install mesa-vulkan-drivers") from None
                 time.sleep(0.3)
-        v.open(str(Path(path).resolve()))
-        time.sleep(1.0)  # let the file load before moving the time cursor
-        if frame is not None:
-            v.set_time("frame", sequence=int(frame), play_state="paused")
-            time.sleep(1.0)
-        v.save_screenshot(str(out))
+        try:
+            v.open(str(Path(path).resolve()))
+            time.sleep(1.0)  # let the file load before moving the time cursor
+            if frame is not None:
+                v.set_time("frame", sequence=int(frame), play_state="paused")
+                time.sleep(1.0)
+            v.save_screenshot(str(out))
+        except ConnectionError as exc:  # the viewer quit: usually no Vulkan driver to render with
+            try:
+                code = proc.wait(timeout=3)
+            except subprocess.TimeoutExpired:
+                code = None
+            why = _why(code, proc.stderr.read() if proc.stderr else "") if code is not None else f"the headless viewer stopped answering ({exc})"
+            raise ViewerError(why if "install" in why else f"{why}; on Linux without a GPU install mesa-vulkan-drivers libvulkan1") from None
     finally:
         try:
             os.killpg(proc.pid, signal.SIGTERM)

@@ -78,7 +78,8 @@ def run(
     """Generate the examples of an experiment (and its simulation) into a run folder.
 
     Every example is checked (finite, no inverted tet, no folded triangle, IoU at least
-    pipeline.min_iou); one that fails ends the run with one line per stroke, exit 1.
+    pipeline.min_iou; an example from several views: IoU in each of them, no inverted tet);
+    one that fails ends the run with one line per stroke or example, exit 1.
     """
     from .experiment.cache import ExampleCache
     from .experiment.runner import CheckError
@@ -106,6 +107,9 @@ def run(
         cached = " (cached)" if name in res.cached else ""
         typer.echo(f"{name}{cached}: IoU {s.iou:.4f}, Hausdorff {100 * s.hausdorff_rel:.2f}% of stroke diagonal, "
                    f"{s.folds} folded triangles, {s.inverted_tets} inverted tets, {1000 * ex.seconds['total']:.1f} ms")
+    for name, mv in res.multiview.items():
+        fits = ", ".join(f"{f.view} IoU {f.iou:.4f} Hausdorff {100 * f.hausdorff_rel:.2f}%" for f in mv.fits)
+        typer.echo(f"{name} (from {len(mv.views)} views): {fits}; {mv.inverted_tets} inverted tets, {1000 * mv.seconds['combine']:.1f} ms to combine")
     if res.simulation is not None:
         s = res.simulation.stats
         typer.echo(f"simulation: {s.steps} steps ({s.frames} frames) at {s.steps_per_second:.0f} steps/s with {len(res.extras['example_names'])} examples, "

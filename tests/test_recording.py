@@ -53,6 +53,11 @@ def test_recording_holds_every_stage(runs, name):
         for stage in stages:
             assert f"{b}/strokes/{s.name}/{stage}" in ent
         assert {f"/world/examples/{s.name}/backprojected", f"/world/examples/{s.name}/relaxed"} <= ent
+    for e in exp.examples:  # a multi-view example: in each of its views, in 3D, its residuals
+        assert {f"/world/examples/{e.name}/combined", f"/examples/{e.name}/residuals"} <= ent
+        views = {s.name: s.view for s in exp.strokes}
+        for n in e.strokes:
+            assert {f"/views/{views[n]}/examples/{e.name}/stroke", f"/views/{views[n]}/examples/{e.name}/surface"} <= ent
     if exp.simulation is not None:
         sim = np.load(run / "simulation.npz")
         assert {"/world/sim/mesh", "/metrics/energy/kinetic", "/metrics/volume/body"} <= ent

@@ -44,9 +44,9 @@ class CheckError(RunError):
 
 
 def failure_lines(exp: Experiment, failures: dict[str, list[str]]) -> list[str]:
-    """One line per stroke whose example failed its checks, naming the stroke and what failed."""
-    index = {s.name: i for i, s in enumerate(exp.strokes)}
-    return [f"strokes[{index[n]}] ({n!r}): example fails its checks: {'; '.join(why)}" for n, why in failures.items()]
+    """One line per stroke or multi-view example whose example failed its checks, naming it and what failed."""
+    index = {s.name: f"strokes[{i}]" for i, s in enumerate(exp.strokes)} | {e.name: f"examples[{i}]" for i, e in enumerate(exp.examples)}
+    return [f"{index[n]} ({n!r}): example fails its checks: {'; '.join(why)}" for n, why in failures.items()]
 
 
 @dataclass
@@ -60,11 +60,12 @@ class RunResult:
     simulation: object | None = None
     extras: dict = field(default_factory=dict)
     cached: frozenset = frozenset()  # strokes whose examples came from the cache
+    multiview: dict = field(default_factory=dict)  # name -> example.multiview.MultiViewExample
 
     @property
     def failures(self) -> dict[str, list[str]]:
-        """Strokes whose examples fail their own checks, with what failed."""
-        return {n: ex.failures for n, ex in self.examples.items() if ex.failures}
+        """Strokes and multi-view examples whose examples fail their own checks, with what failed."""
+        return {n: ex.failures for n, ex in (self.examples | self.multiview).items() if ex.failures}
 
 
 def _jsonable(x):
@@ -136,13 +137,14 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
         done += 1
     examples = {s.name: examples[s.name] for s in exp.strokes}  # the file's order
     progress("examples", total, total)
-    failed = {n: ex.failures for n, ex in examples.items() if ex.failures}
+    multiview = _multiview(exp, mesh, examples, views, opts)
+    failed = {n: ex.failures for n, ex in (examples | multiview).items() if ex.failures}
     if failed and not keep_failed:
         raise CheckError(failure_lines(exp, failed))
     simulation = None
     sim_names: list[str] = []
     if exp.simulation is not None:
-        simulation, sim_names = _simulate(exp, mesh, examples, progress)
+        simulation, sim_names = _simulate(exp, mesh, examples | multiview, progress)
     metrics = {
         "experiment": exp.name,
         "status": "failed" if failed else "ok",
@@ -154,6 +156,7 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
                  "tetrahedralized": exp.tetrahedralized.as_dict() if exp.tetrahedralized is not None else None},
         "views": {v.name: _view_metrics(v.name, views.get(v.name), exp, todo) for v in exp.views},
         "strokes": {},
+        "examples": {n: ex.as_dict() for n, ex in multiview.items()},
     }
     generated = {s.name for s in todo}
     for name, ex in examples.items():
@@ -164,9 +167,30 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
         metrics["simulation"] = {"examples": sim_names, **simulation.stats.as_dict()}
     else:
         metrics["simulation"] = None
-    res = RunResult(exp, mesh, mp, views, examples, metrics, simulation, cached=frozenset(examples) - generated)
+    res = RunResult(exp, mesh, mp, views, examples, metrics, simulation, cached=frozenset(examples) - generated, multiview=multiview)
     res.extras["example_names"] = sim_names
     return res
+
+
+def _multiview(exp: Experiment, mesh: TetMesh, examples: dict[str, Example], views: dict, opts) -> dict:
+    """The multi-view examples of ``exp`` from their strokes' single-view examples; a view they
+    are judged in is prepared (into ``views``) if its strokes all came from the cache."""
+    from ..example.multiview import combine_views
+
+    if not exp.examples:
+        return {}
+    active = np.zeros(mesh.n, bool)
+    active[mesh.T.ravel()] = True
+    out = {}
+    for spec in exp.examples:
+        parts = []
+        for n in spec.strokes:
+            ex = examples[n]
+            if ex.view not in views:
+                views[ex.view] = pipeline.prepare_view(mesh, exp.view(ex.view).camera(), ex.view, opts)
+            parts.append((views[ex.view], ex))
+        out[spec.name] = combine_views(spec.name, mesh, parts, opts.min_iou, active)
+    return out
 
 
 def preflight(exp: Experiment, mesh: TetMesh, strokes=None) -> list[str]:
@@ -275,7 +299,7 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
             if isinstance(src, DeformationSpec):
                 shapes.append(src.shape(mesh.V))
             else:
-                shapes.append(examples[name].X if src == "stroke" else load_points(exp.resolve(src), mesh.n))
+                shapes.append(examples[name].X if src in ("stroke", "views") else load_points(exp.resolve(src), mesh.n))
         except ValueError as exc:
             raise RunError(f"simulation.examples: {name}: {exc}") from None
         names.append(name)
@@ -345,7 +369,7 @@ def _commit(tmp: Path, out: Path) -> None:
 def write_outputs(res: RunResult, folder: Path) -> None:
     exp = res.experiment
     (folder / "examples").mkdir()
-    for name, ex in res.examples.items():
+    for name, ex in (res.examples | res.multiview).items():
         save_mesh(folder / "examples" / f"{name}.vtu", ex.X, res.mesh.T)
     (folder / "config.json").write_text(json.dumps(exp.model_dump(mode="json"), indent=2))
     save_mesh(folder / "mesh.vtu", res.mesh.V, res.mesh.T)  # the rest mesh: the examples' and frames' tets (made from a surface file, or as read)

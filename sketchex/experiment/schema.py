@@ -126,9 +126,27 @@ class StrokeSpec(_Model):
     @field_validator("name")
     @classmethod
     def _safe_name(cls, v):
-        if not v.strip() or v != v.strip() or any(c in v for c in '/\\:*?"<>|') or v.startswith(".") or not v.isprintable():
-            raise ValueError(f"stroke name {v!r} must be a plain file name (printable, no path separators, no leading dot or outer spaces)")
-        return v
+        return _file_name(v, "stroke")
+
+
+def _file_name(v: str, kind: str) -> str:
+    """``v`` if it can name a file (an example's mesh is written under it)."""
+    if not v.strip() or v != v.strip() or any(c in v for c in '/\\:*?"<>|') or v.startswith(".") or not v.isprintable():
+        raise ValueError(f"{kind} name {v!r} must be a plain file name (printable, no path separators, no leading dot or outer spaces)")
+    return v
+
+
+class MultiViewSpec(_Model):
+    """One example from strokes in several views (``example.multiview``): its silhouette in
+    each of those views matches that view's stroke."""
+
+    name: str = Field(description="the example's name (for simulation.examples, simulation.start and the outputs)")
+    strokes: list[str] = Field(min_length=1, description="strokes, one per view, that the example's silhouettes match")
+
+    @field_validator("name")
+    @classmethod
+    def _safe_name(cls, v):
+        return _file_name(v, "example")
 
 
 def _fields_of(cls) -> dict:
@@ -295,6 +313,7 @@ class Experiment(_Model):
     mesh: MeshSpec
     views: list[ViewSpec] = Field(min_length=1)
     strokes: list[StrokeSpec] = Field(default_factory=list)
+    examples: list[MultiViewSpec] = Field(default_factory=list, description="examples from strokes in several views; a stroke named here is still made (and written) as its own view's example, but the simulation uses it only if simulation.examples names it")
     pipeline: PipelineSpec = PipelineSpec()
     simulation: Optional[SimulationSpec] = None
     _base_dir: str = PrivateAttr(".")  # folder relative paths are resolved against
@@ -313,6 +332,22 @@ class Experiment(_Model):
         for i, s in enumerate(self.strokes):
             if s.view not in views:
                 raise ValueError(f"strokes[{i}] ({s.name!r}) names view {s.view!r}, not one of {sorted(views)}")
+        strokes = {s.name: s for s in self.strokes}
+        seen = set()
+        for i, e in enumerate(self.examples):
+            where = f"examples[{i}] ({e.name!r})"
+            if e.name in seen or e.name in strokes:
+                raise ValueError(f"{where}: the name is already {'a stroke' if e.name in strokes else 'another example'}'s")
+            seen.add(e.name)
+            missing = [n for n in e.strokes if n not in strokes]
+            if missing:
+                raise ValueError(f"{where}: no stroke named {missing[0]!r} (strokes: {sorted(strokes)})")
+            in_view: dict = {}
+            for n in e.strokes:
+                v = strokes[n].view
+                if v in in_view:
+                    raise ValueError(f"{where}: strokes {in_view[v]!r} and {n!r} are both in view {v!r}; give one stroke per view")
+                in_view[v] = n
         if self.simulation is not None:
             sim = self.simulation
             names = self.example_names()
@@ -328,8 +363,14 @@ class Experiment(_Model):
         if self.simulation is None:
             return []
         strokes = {s.name for s in self.strokes}
-        items = self.simulation.examples if self.simulation.examples is not None else [s.name for s in self.strokes]
-        return [(it.name, it) if isinstance(it, DeformationSpec) else (it, "stroke") if it in strokes else (Path(it).stem, it) for it in items]
+        multi = {e.name for e in self.examples}
+        items = self.simulation.examples if self.simulation.examples is not None else self.default_examples()
+        return [(it.name, it) if isinstance(it, DeformationSpec) else (it, "stroke") if it in strokes else (it, "views") if it in multi else (Path(it).stem, it) for it in items]
+
+    def default_examples(self) -> list[str]:
+        """The examples a run makes: every multi-view example, and every stroke no multi-view example uses."""
+        used = {n for e in self.examples for n in e.strokes}
+        return [e.name for e in self.examples] + [s.name for s in self.strokes if s.name not in used]
 
     def example_names(self) -> list[str]:
         return [n for n, _ in self.example_sources()]

@@ -7,7 +7,8 @@ the plots, :func:`logging_.bench.record_bench` into a recording.
 Sections: ``examples`` (the paper's sphere across resolutions, both methods, per stage; the
 knobs that trade time for accuracy), ``methods`` (both methods on the shipped strokes and
 non-convex meshes), ``real`` (meshes with self-occluding parts: the creature, and cow,
-fandisk, Spot when the data is there), ``simulation`` (steps per second against Koyama's
+fandisk, Spot when the data is there), ``volume`` and ``multiview`` (the paper's open
+problems: :mod:`.bench_future`), ``simulation`` (steps per second against Koyama's
 C++ and the numpy reference, per part, accuracy against time step), ``cache`` (work a scene
 does not need).
 """
@@ -24,6 +25,7 @@ from .. import mesh as mesh_mod
 from ..camera import Camera
 from ..example import pipeline
 from ..example.stroke import outline_strokes
+from .bench_future import bench_multiview, bench_volume
 from .bench_sim import bench_simulation
 from .rows import Row, best_of
 
@@ -235,6 +237,8 @@ def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None =
     rows += bench_examples(quick, log)
     rows += bench_methods(log)
     rows += bench_real(quick, log, data_dir)
+    rows += bench_volume(quick, log)
+    rows += bench_multiview(quick, log)
     rows += bench_simulation(quick, log, box_dir)
     rows += bench_cache(log)
     rows.append(Row("setup", "total", "benchmark wall time", seconds=time.perf_counter() - t))

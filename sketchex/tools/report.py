@@ -66,6 +66,37 @@ def _real(rows) -> list[str]:
                      ["mesh, view", *stages, "evaluation", "most rounds"], stage_body))
 
 
+def _volume(rows) -> list[str]:
+    vol = [r for r in rows if r.section == "volume"]
+    if not vol:
+        return []
+    body = []
+    for r in (r for r in vol if r.variant == "keep_depth"):
+        p = next(q for q in vol if q.variant == "preserve" and (q.mesh, q.view, q.stroke) == (r.mesh, r.view, r.stroke))
+        body.append(f"| {r.mesh} ({_n(r.tets)} tets) | {r.view} | {r.stroke} | {r.volume_ratio:.3f} / {r.tet_volume_ratio_min:.2f} / {r.iou:.4f} / {1000 * r.seconds:.0f} | "
+                    f"{p.volume_ratio:.4f} / {p.tet_volume_ratio_min:.2f} / {p.iou:.4f} / {p.inverted_tets} / {1000 * p.seconds:.0f} | {p.seconds / r.seconds:.1f}x |")
+    return _table("**Volume** (`pipeline.volume`; strokes made from the front view's outline, squashed 0.7 and inflated 1.1; ms per example without its checks, best of 3):",
+                  ["mesh", "view", "stroke", "keep_depth: volume / rest, smallest tet ratio, IoU, ms", "preserve: volume / rest, smallest tet ratio, IoU, inverted, ms", "time, preserve / keep_depth"], body)
+
+
+def _checks(r) -> str:
+    if not r.failed:
+        return "pass"
+    low = [v for v, i in r.series["iou"].items() if i < 0.97]
+    return f"fails: IoU below 0.97 in {', '.join(low)}" if low and r.inverted_tets == 0 else f"fails: {r.failed}"
+
+
+def _multiview(rows) -> list[str]:
+    mv = [r for r in rows if r.section == "multiview"]
+    if not mv:
+        return []
+    body = [f"| {r.mesh} ({_n(r.tets)} tets) | {r.view} | {r.stroke} | " + ", ".join(f"{v} {i:.4f}" for v, i in r.series["iou"].items())
+            + f" | {r.inverted_tets} | {1000 * r.stages['single_view_examples']:.0f} + {1000 * r.stages['combine']:.1f} | {_checks(r)} |" for r in mv]
+    return _table("**Several views, one example** (each view's stroke is its outline scaled (horizontally, vertically) about its centre: narrower in front "
+                  "(0.75, 1), longer from the side (1.25, 1), from the top (0.75, 1.25); contradicting: the side's 20% lower than the front's; checks at IoU 0.97):",
+                  ["mesh", "views", "strokes", "IoU per view", "inverted tets", "ms: single-view examples + combining", "checks"], body)
+
+
 def _examples(rows) -> list[str]:
     res = [r for r in rows if r.section == "examples" and r.knob == "resolution"]
     if not res:
@@ -141,7 +172,7 @@ def _simulation(rows) -> list[str]:
 
 def bench_markdown(rows) -> str:
     """The README's tables (method comparison, real meshes, speed and accuracy) from benchmark rows."""
-    out = _methods(rows) + _real(rows) + _examples(rows) + _simulation(rows)
+    out = _methods(rows) + _real(rows) + _volume(rows) + _multiview(rows) + _examples(rows) + _simulation(rows)
     kern, cold = [r for r in rows if r.knob == "kernels"], [r for r in rows if r.knob == "compile"]
     if kern:
         first = f"; the first compile, with an empty cache, took {cold[0].seconds:.1f} s" if cold else ""

@@ -15,7 +15,7 @@ class Row:
     """One measured figure. ``section`` and ``knob`` say what was measured, ``setting`` is a
     label for people; every other field is None where it does not apply."""
 
-    section: str  # setup, examples, methods, real, simulation, cache
+    section: str  # setup, examples, methods, real, volume, multiview, simulation, cache
     knob: str  # which series in the section (resolution, speed, part, dt, ...)
     setting: str
     seconds: float | None = None  # per stroke, per step, or in all
@@ -50,6 +50,8 @@ class Row:
     exponent: float | None = None
     seconds_per_example: float | None = None
     seconds_at_zero: float | None = None
+    volume_ratio: float | None = None  # example volume over rest volume
+    tet_volume_ratio_min: float | None = None
     series: dict = field(default_factory=dict)  # time series for plots (not in the CSV)
 
     def as_dict(self) -> dict:

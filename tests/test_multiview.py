@@ -1,0 +1,174 @@
+"""One example from strokes in several views (``example.multiview``, ``[[examples]]``)."""
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from sketchex import mesh
+from sketchex.camera import Camera
+from sketchex.example import pipeline
+from sketchex.example.multiview import combine_views, nearest_to_rays, view_rays
+from sketchex.experiment.schema import ConfigError, experiment_from_dict
+
+
+def cam(projection, direction, up=(0.0, 1.0, 0.0)):
+    eye = tuple(5.0 * np.asarray(direction, float) / np.linalg.norm(direction))
+    if projection == "perspective":
+        return Camera(eye=eye, target=(0.0, 0.0, 0.0), up=up, fov_y_deg=40.0)
+    return Camera(eye=eye, target=(0.0, 0.0, 0.0), up=up, projection="orthographic", ortho_height=3.0)
+
+
+VIEW_SETS = {
+    "front perspective + side orthographic": {"front": cam("perspective", (0, 0, 1)), "side": cam("orthographic", (1, 0, 0))},
+    "front orthographic + side perspective": {"front": cam("orthographic", (0, 0, 1)), "side": cam("perspective", (1, 0, 0))},
+    "oblique pair, perspective": {"front": cam("perspective", (0, 0, 1)), "side": cam("perspective", (1, 0, 1))},
+    "front, side, top": {"front": cam("orthographic", (0, 0, 1)), "side": cam("orthographic", (1, 0, 0)), "top": cam("orthographic", (0, 1, 0), up=(0, 0, -1))},
+    "front, side, top, perspective": {"front": cam("perspective", (0, 0, 1)), "side": cam("perspective", (1, 0, 0)), "top": cam("perspective", (0, 1, 0), up=(0, 0, -1))},
+}
+# (horizontal, vertical) scale of each view's outline about its centroid
+SQUASH_STRETCH = {"front": (0.75, 1.0), "side": (1.25, 1.0), "top": (0.75, 1.25)}  # narrower from the front, longer from the side
+CONTRADICT = {"front": (1.0, 1.0), "side": (1.0, 0.8), "top": (1.0, 1.0)}  # the side says lower than the front
+MESHES = {"sphere": lambda: mesh.sphere(4), "box": lambda: mesh.box(cells=(6, 6, 6)), "creature": lambda: mesh.creature(16)}
+
+
+def _parts(m, views, scales):
+    mp = pipeline.prepare_mesh(m)
+    parts = []
+    for name, c in views.items():
+        vp = pipeline.prepare_view(m, c, name)
+        O = vp.outline.points
+        S = O.mean(0) + (O - O.mean(0)) * np.asarray(scales[name])
+        ex = pipeline.make_example(mp, vp, S, f"{name}_stroke")
+        assert ex.failures == [], (name, ex.failures)
+        parts.append((vp, ex))
+    return parts
+
+
+@pytest.fixture(scope="module", params=list(MESHES))
+def body(request):
+    return request.param, MESHES[request.param]()
+
+
+@pytest.mark.parametrize("views", list(VIEW_SETS))
+def test_every_view_matches_its_stroke(body, views):
+    name, m = body
+    parts = _parts(m, VIEW_SETS[views], SQUASH_STRETCH)
+    mv = combine_views("e", m, parts, min_iou=0.97)
+    assert mv.failures == [] and mv.inverted_tets == 0 and np.isfinite(mv.X).all()
+    assert [f.view for f in mv.fits] == list(VIEW_SETS[views])
+    for f in mv.fits:
+        assert f.iou >= 0.97 and f.hausdorff_rel <= 0.03, (name, views, f)
+    # depth is not kept: each view's depth comes from the others (the side stroke widens the body along the front's rays)
+    front = next(ex for vp, ex in parts if vp.name == "front")
+    d_front = VIEW_SETS[views]["front"].project(mv.X)[1] - VIEW_SETS[views]["front"].project(front.X)[1]
+    assert np.abs(d_front).max() > 0.05 * m.diagonal
+
+
+def test_contradicting_strokes_give_a_bounded_compromise_with_residuals(body):
+    """Front and side disagree on the height: finite, between the two, each view's residual in a
+    note, and below min_iou it fails its checks naming the view (never a blow-up)."""
+    name, m = body
+    views = VIEW_SETS["front perspective + side orthographic"]
+    parts = _parts(m, views, CONTRADICT)
+    mv = combine_views("e", m, parts, min_iou=0.95)
+    assert np.isfinite(mv.X).all() and mv.inverted_tets == 0
+    h_rest = np.ptp(m.V[:, 1])
+    h = np.ptp(mv.X[:, 1])
+    assert 0.8 * h_rest < h < h_rest  # between the side's height and the front's
+    assert len(mv.notes) == 2 and all("IoU" in n and "Hausdorff" in n for n in mv.notes)
+    assert all(0.8 < f.iou < 0.97 for f in mv.fits)
+    assert any("below pipeline.min_iou" in w and "'side'" in w for w in mv.failures)
+    assert np.abs(mv.X).max() < 2 * np.abs(m.V).max()
+
+
+def test_one_view_is_that_views_example():
+    m = mesh.sphere(3)
+    parts = _parts(m, {"front": cam("perspective", (0, 0, 1))}, SQUASH_STRETCH)
+    mv = combine_views("e", m, parts, min_iou=0.95)
+    np.testing.assert_allclose(mv.X, parts[0][1].X, atol=1e-9)
+    assert mv.fits[0].iou == pytest.approx(parts[0][1].stats.iou, abs=1e-9)
+
+
+def test_nearest_to_rays_intersects_consistent_rays():
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(50, 3))
+    dirs = [rng.normal(size=(50, 3)) for _ in range(3)]
+    dirs = [d / np.linalg.norm(d, axis=1, keepdims=True) for d in dirs]
+    points = [X + rng.normal(size=(50, 1)) * d for d in dirs]  # somewhere on each ray through X
+    w = [rng.uniform(0.5, 5, 50) for _ in range(3)]
+    np.testing.assert_allclose(nearest_to_rays(points, dirs, w, np.zeros((50, 3))), X, atol=1e-4)  # the faint pull toward the reference: ~1e-6 / (1 - cos) of the rays' angle
+    c = cam("perspective", (0, 0, 1))
+    d = view_rays(c, X)
+    np.testing.assert_allclose(np.cross(d, X - np.asarray(c.eye)), 0, atol=1e-12)  # through the eye
+    assert np.allclose(view_rays(cam("orthographic", (1, 0, 0)), X), [-1, 0, 0])
+
+
+BASE = {"mesh": {"primitive": "sphere", "resolution": 2},
+        "views": [{"name": "front", "eye": [0, 0, 5]}, {"name": "side", "eye": [5, 0, 0]}],
+        "strokes": [{"name": "a", "view": "front", "points": [[200, 200], [400, 200], [400, 400], [200, 400]]},
+                    {"name": "b", "view": "side", "points": [[200, 200], [400, 200], [400, 400], [200, 400]]},
+                    {"name": "c", "view": "front", "points": [[250, 250], [350, 250], [350, 350]]}]}
+
+
+@pytest.mark.parametrize("examples, message", [
+    ([{"name": "e", "strokes": ["a", "zz"]}], "examples[0] ('e'): no stroke named 'zz'"),
+    ([{"name": "e", "strokes": ["a", "c"]}], "strokes 'a' and 'c' are both in view 'front'; give one stroke per view"),
+    ([{"name": "a", "strokes": ["a", "b"]}], "examples[0] ('a'): the name is already a stroke's"),
+    ([{"name": "e", "strokes": ["a", "b"]}, {"name": "e", "strokes": ["b", "c"]}], "the name is already another example's"),
+    ([{"name": "e", "strokes": []}], "examples[0].strokes"),
+    ([{"name": "e/1", "strokes": ["a", "b"]}], "example name 'e/1' must be a plain file name"),
+    ([{"name": "e", "strokes": ["a", "b"], "stroke": "a"}], "examples[0].stroke: unknown key"),
+])
+def test_bad_examples_tables_are_one_line(examples, message):
+    with pytest.raises(ConfigError) as e:
+        experiment_from_dict({**BASE, "examples": examples}, "exp.toml")
+    assert message in str(e.value) and "\n" not in str(e.value) and str(e.value).startswith("exp.toml: ")
+
+
+def test_the_simulation_uses_the_multiview_example_and_the_strokes_it_leaves():
+    exp = experiment_from_dict({**BASE, "examples": [{"name": "e", "strokes": ["a", "b"]}], "simulation": {"steps": 5}})
+    assert exp.example_sources() == [("e", "views"), ("c", "stroke")]
+    exp = experiment_from_dict({**BASE, "examples": [{"name": "e", "strokes": ["a", "b"]}], "simulation": {"steps": 5, "examples": ["a", "e"], "start": "e"}})
+    assert exp.example_sources() == [("a", "stroke"), ("e", "views")]
+
+
+def test_the_shipped_two_view_experiment(tmp_path):
+    """Runs as a user runs it: the combined example in metrics.json and examples/, the
+    simulation deforming toward it, every view's residual reported."""
+    import json
+
+    from sketchex.experiment.runner import run
+    from sketchex.experiment.schema import load_experiment
+    from sketchex.mesh import load_mesh
+
+    exp = load_experiment(ROOT / "experiments" / "two_view_example.toml")
+    res = run(exp, tmp_path / "r", record=False)
+    metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    e = metrics["examples"]["flat_pebble"]
+    assert e["views"] == ["front", "side"] and e["failed"] == [] and e["inverted_tets"] == 0
+    assert all(f["iou"] >= 0.97 for f in e["fits"].values())
+    assert metrics["simulation"]["examples"] == ["flat_pebble"]
+    X = load_mesh(tmp_path / "r" / "examples" / "flat_pebble.vtu").V
+    np.testing.assert_allclose(X, res.multiview["flat_pebble"].X, atol=1e-9)
+    # the body deforms toward it: the example's weight rises above 0.8, and then the body's
+    # shape (up to a translation) is nearer the example than the rest shape
+    sim = res.simulation
+    k = int(np.argmax(sim.weights[:, 1]))
+    assert sim.weights[k, 1] > 0.8
+
+    def shape_gap(A, B):
+        return np.linalg.norm((A - A.mean(0)) - (B - B.mean(0)))
+
+    assert shape_gap(sim.positions[k], X) < 0.5 * shape_gap(sim.positions[k], exp.load_mesh().V)
+
+
+def test_a_failing_multiview_example_is_one_line_and_exit_1(tmp_path):
+    from test_cli import sx
+
+    text = (ROOT / "experiments" / "two_view_example.toml").read_text().replace('name = "two-view-example"', 'name = "two-view-example"\n\n[pipeline]\nmin_iou = 0.999')
+    p = tmp_path / "e.toml"
+    p.write_text(text)
+    r = sx("run", p, "--out", tmp_path / "out", "--no-record")
+    assert r.returncode == 1 and not (tmp_path / "out").exists()
+    lines = [ln for ln in r.stderr.splitlines() if "examples[0] ('flat_pebble')" in ln]
+    assert len(lines) == 1 and "view 'front': IoU" in lines[0] and "below pipeline.min_iou = 0.999" in lines[0]
