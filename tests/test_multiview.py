@@ -172,3 +172,18 @@ def test_a_failing_multiview_example_is_one_line_and_exit_1(tmp_path):
     assert r.returncode == 1 and not (tmp_path / "out").exists()
     lines = [ln for ln in r.stderr.splitlines() if "examples[0] ('flat_pebble')" in ln]
     assert len(lines) == 1 and "view 'front': IoU" in lines[0] and "below pipeline.min_iou = 0.999" in lines[0]
+
+
+def test_rounds_remake_each_view_from_the_combination():
+    """Three perspective views of the 5,634-tet creature: the views' own examples (from the
+    rest shape) disagree where another view moves a vertex along a ray; remade from the
+    combination they agree better (the first combination is below 0.97 in some view, the
+    kept one above it in every view)."""
+    m = mesh.creature(24)
+    parts = _parts(m, VIEW_SETS["front, side, top, perspective"], SQUASH_STRETCH)
+    once = combine_views("e", m, parts, min_iou=0.97, max_rounds=1)
+    mv = combine_views("e", m, parts, min_iou=0.97)
+    assert len(once.rounds) == 1 and once.min_iou < 0.97
+    assert len(mv.rounds) >= 2 and mv.rounds[0]["min_iou"] == pytest.approx(once.min_iou)
+    assert mv.min_iou >= 0.97 and mv.inverted_tets == 0 and mv.failures == []
+    assert mv.min_iou == pytest.approx(max(r["min_iou"] for r in mv.rounds if r["inverted_tets"] == 0))  # the best round is kept

@@ -19,7 +19,11 @@ what makes its silhouette, the interior only has to stay inside.
 
 The weights are smooth, so the combined map is too; where a strong weight still turns a tet
 over, a weaker one (down to equal weights) is used, and what stays inverted is untangled
-locally. Strokes that contradict each other (different heights in front and side) give the
+locally. Views share directions, and in a perspective view a vertex that another view moves
+in depth slides along its ray, so the views' own examples (each made from the rest shape)
+disagree somewhat; while a view's IoU is below ``ACCEPT_IOU`` each view's example is made
+again from the combination (so it keeps the depth the other views gave) and combined again,
+at most ``MAX_ROUNDS`` combinations, the best kept. Strokes that contradict each other (different heights in front and side) give the
 least-squares compromise: finite, between the strokes, each view's residual reported (and
 checked against ``pipeline.min_iou`` like any example).
 """
@@ -38,6 +42,8 @@ from .metrics import example_figures
 OUTLINE_WEIGHTS = (10.0, 3.0, 1.0, 0.0)  # W tried in turn: the first that inverts no tet is kept
 OUTLINE_SIGMA = 0.03  # of the stroke's diagonal: how far from a view's outline its weight reaches
 REFERENCE_WEIGHT = 1e-6  # pull toward the views' mean, for directions no view fixes (parallel views)
+ACCEPT_IOU = 0.98  # below this in some view, another round (as the single-view refit rounds)
+MAX_ROUNDS = 3  # combinations at most: the first, from the views' own examples, and remakes
 
 
 @dataclass(frozen=True)
@@ -70,6 +76,7 @@ class MultiViewExample:
     notes: tuple[str, ...]
     seconds: dict
     volume: dict  # volume.volume_figures
+    rounds: tuple = ()  # per combination: its smallest IoU, inverted tets, outline weight
 
     @property
     def failures(self) -> list[str]:
@@ -81,7 +88,7 @@ class MultiViewExample:
 
     def as_dict(self) -> dict:
         return {"strokes": list(self.strokes), "views": list(self.views), "outline_weight": self.outline_weight, "inverted_tets": self.inverted_tets,
-                "untangled": self.untangled, "failed": list(self.failed), "notes": list(self.notes), "seconds": self.seconds,
+                "untangled": self.untangled, "failed": list(self.failed), "notes": list(self.notes), "seconds": self.seconds, "rounds": list(self.rounds),
                 "fits": {f.view: dataclasses.asdict(f) for f in self.fits}, **self.volume}
 
 
@@ -121,53 +128,88 @@ def nearest_to_rays(points: list[np.ndarray], dirs: list[np.ndarray], weights: l
     return np.linalg.solve(A + mu * eye, (b + mu * reference)[..., None])[..., 0]
 
 
-def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active: np.ndarray | None = None) -> MultiViewExample:
-    """The example whose silhouette in each view of ``parts`` matches that view's stroke.
-
-    ``parts``: ``(ViewPrep, Example)`` per view, each the single-view example of that view's
-    stroke (``Example.stroke`` the closed stroke). ``active``: vertices some tet uses (the
-    others are carried unchanged).
-    """
-    t0 = time.perf_counter()
-    active = np.ones(mesh.n, bool) if active is None else active
-    pts, dirs, strokes_px = [], [], []
-    for vp, ex in parts:
-        pts.append(ex.X)
-        dirs.append(view_rays(vp.camera, ex.X))
-        strokes_px.append(vp.camera.project(ex.X, check=False)[0])
-    reference = np.mean([ex.X for _, ex in parts], axis=0)
-    X = inv = None
+def _combine(mesh: TetMesh, targets: list, active: np.ndarray) -> tuple[np.ndarray, float, int, int]:
+    """One combination: ``targets`` ``(camera, X_v, stroke)`` per view, ``X_v`` the view's
+    example. The positions, the outline weight W used, tets still inverted, tets untangled."""
+    pts = [X for _, X, _ in targets]
+    dirs = [view_rays(cam, X) for cam, X, _ in targets]
+    px = [cam.project(X, check=False)[0] for cam, X, _ in targets]
+    reference = np.mean(pts, axis=0)
     for W in OUTLINE_WEIGHTS:
-        weights = [outline_weights(U, ex.stroke, W) for U, (_, ex) in zip(strokes_px, parts)]
+        weights = [outline_weights(U, S, W) for U, (_, _, S) in zip(px, targets)]
         X = nearest_to_rays(pts, dirs, weights, reference)
         X[~active] = mesh.V[~active]
         inv = int(tet_orientation(X, mesh.T, mesh.volumes)[0].sum())
         if inv == 0:
-            break
-    untangled = 0
-    if inv:  # even equal weights turn some over: untangle them, bounded and local
-        from .untangle import Untangler
+            return X, float(W), 0, 0
+    from .untangle import Untangler  # even equal weights turn some over: untangle them, bounded and local
 
-        r = Untangler(mesh.T, mesh.V).run(X, active, rings=2)
-        X, untangled, inv = r.X, r.before - r.after, r.after
+    r = Untangler(mesh.T, mesh.V).run(X, active, rings=2)
+    return r.X, float(W), int(r.after), int(r.before - r.after)
+
+
+def _fits(mesh: TetMesh, X: np.ndarray, parts: list) -> list[ViewFit]:
+    out = []
+    for vp, ex in parts:
+        f, _ = example_figures(mesh, vp, vp.camera.project(X, check=False)[0], X, ex.stroke)
+        out.append(ViewFit(vp.name, ex.stroke_name, f["iou"], f["hausdorff_rel"], f["hausdorff_px"], f["outside_stroke_rel"], f["folds"], float(ex.stats.iou)))
+    return out
+
+
+def _score(inv: int, fits: list) -> tuple:
+    return (inv == 0, min(f.iou for f in fits))
+
+
+def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active: np.ndarray | None = None, options=None, max_rounds: int = MAX_ROUNDS) -> MultiViewExample:
+    """The example whose silhouette in each view of ``parts`` matches that view's stroke.
+
+    ``parts``: ``(ViewPrep, Example)`` per view, each the single-view example of that view's
+    stroke made from the rest mesh (``Example.stroke`` the closed stroke). ``active``:
+    vertices some tet uses (the others are carried unchanged). While some view's IoU is
+    below ``ACCEPT_IOU``, more rounds (at most ``max_rounds`` in all) remake each view's
+    example from the last combination, so each view keeps the depth the others gave, and
+    combine again; the best round is kept (``options``: the pipeline's, for those examples).
+    """
+    from . import pipeline
+
+    t0 = time.perf_counter()
+    active = np.ones(mesh.n, bool) if active is None else active
+    X, W, inv, untangled = _combine(mesh, [(vp.camera, ex.X, ex.stroke) for vp, ex in parts], active)
+    fits = _fits(mesh, X, parts)
+    best = (X, W, inv, untangled, fits)
+    rounds = [{"min_iou": min(f.iou for f in fits), "inverted_tets": inv, "outline_weight": W}]
+    opts = dataclasses.replace(options or pipeline.Options(), volume="keep_depth")
+    while len(parts) > 1 and len(rounds) < max_rounds and not (best[2] == 0 and min(f.iou for f in best[4]) >= ACCEPT_IOU):
+        start = TetMesh(best[0], mesh.T)  # each view's example again, from the best combination so far (no tet inverted)
+        mp = pipeline.prepare_mesh(start, opts)
+        targets = []
+        try:
+            for vp, ex in parts:
+                again = pipeline.make_example(mp, pipeline.prepare_view(start, vp.camera, vp.name, opts), ex.stroke, ex.stroke_name, opts, evaluate=False)
+                targets.append((vp.camera, again.X, ex.stroke))
+        except ValueError as exc:  # the combination's own outline cannot be meshed: keep the best so far
+            rounds.append({"min_iou": None, "inverted_tets": None, "outline_weight": None, "stopped": f"view {vp.name!r}: {exc}"})
+            break
+        Xr, Wr, invr, untr = _combine(mesh, targets, active)
+        fr = _fits(mesh, Xr, parts)
+        rounds.append({"min_iou": min(f.iou for f in fr), "inverted_tets": invr, "outline_weight": Wr})
+        if _score(invr, fr) <= _score(best[2], best[4]):
+            break  # no better: the rounds have done what they can
+        best = (Xr, Wr, invr, untr, fr)
+    X, W, inv, untangled, fits = best
     sec = {"combine": time.perf_counter() - t0}
-    fits, notes, failed = [], [], []
-    for (vp, ex) in parts:
-        U = vp.camera.project(X, check=False)[0]
-        f, _ = example_figures(mesh, vp, U, X, ex.stroke)
-        fit = ViewFit(vp.name, ex.stroke_name, f["iou"], f["hausdorff_rel"], f["hausdorff_px"], f["outside_stroke_rel"], f["folds"], float(ex.stats.iou))
-        fits.append(fit)
-        notes.append(f"view {vp.name!r} (stroke {ex.stroke_name!r}): IoU {fit.iou:.4f} (its own example {fit.single_view_iou:.4f}), "
+    notes, failed = [], []
+    for fit in fits:
+        notes.append(f"view {fit.view!r} (stroke {fit.stroke!r}): IoU {fit.iou:.4f} (its own example {fit.single_view_iou:.4f}), "
                      f"Hausdorff {100 * fit.hausdorff_rel:.2f}% of the stroke's diagonal")
         if not fit.iou >= min_iou:
             why = "the views' strokes disagree" if fit.single_view_iou >= min_iou else "the view's own example is below it too"
-            failed.append(f"view {vp.name!r}: IoU {fit.iou:.3f} below pipeline.min_iou = {min_iou:g} (its own example's {fit.single_view_iou:.3f}: {why})")
+            failed.append(f"view {fit.view!r}: IoU {fit.iou:.3f} below pipeline.min_iou = {min_iou:g} (its own example's {fit.single_view_iou:.3f}: {why})")
     if not np.isfinite(X).all():
         failed.insert(0, "non-finite positions")
     if inv:
         failed.insert(0, f"{inv} inverted tets")
     from .volume import volume_figures
 
-    sec["evaluate"] = time.perf_counter() - t0 - sec["combine"]
-    return MultiViewExample(name, tuple(ex.stroke_name for _, ex in parts), tuple(vp.name for vp, _ in parts), X, tuple(fits), float(W), inv, untangled,
-                            tuple(failed), tuple(notes), sec, volume_figures(X, mesh))
+    return MultiViewExample(name, tuple(ex.stroke_name for _, ex in parts), tuple(vp.name for vp, _ in parts), X, tuple(fits), W, inv, untangled,
+                            tuple(failed), tuple(notes), sec, volume_figures(X, mesh), tuple(rounds))

@@ -189,7 +189,13 @@ def _multiview(exp: Experiment, mesh: TetMesh, examples: dict[str, Example], vie
             if ex.view not in views:
                 views[ex.view] = pipeline.prepare_view(mesh, exp.view(ex.view).camera(), ex.view, opts)
             parts.append((views[ex.view], ex))
-        out[spec.name] = combine_views(spec.name, mesh, parts, opts.min_iou, active)
+        mv = combine_views(spec.name, mesh, parts, opts.min_iou, active, opts)
+        if opts.volume == "preserve" and len(parts) > 1:
+            import dataclasses
+
+            mv = dataclasses.replace(mv, notes=mv.notes + ("pipeline.volume = 'preserve' scales depth along one view's rays; from two or more directions no direction is left free, "
+                                                           f"so the combined example's volume is what its views make it ({mv.volume['volume_ratio']:.3f} of rest)",))
+        out[spec.name] = mv
     return out
 
 

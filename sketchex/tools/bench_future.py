@@ -85,13 +85,12 @@ def bench_multiview(quick: bool, log: Callable) -> list[Row]:
                     ex = pipeline.make_example(mp, vp, S, v)
                     single += ex.seconds["total"]
                     parts.append((vp, ex))
-                t = time.perf_counter()
                 mv = combine_views("e", m, parts, min_iou=0.97)
-                combine = time.perf_counter() - t - mv.seconds["evaluate"]
-                rows.append(Row("multiview", "views", f"{name}, {vs}, {ss}", mesh=name, view=vs, stroke=ss, vertices=m.n, tets=m.m, examples=len(cams),
+                combine = mv.seconds["combine"]  # the rounds and their silhouettes included
+                rows.append(Row("multiview", "views", f"{name}, {vs}, {ss}", mesh=name, view=vs, stroke=ss, vertices=m.n, tets=m.m, examples=len(cams), rounds=len(mv.rounds),
                                 iou=mv.min_iou, hausdorff_rel=max(f.hausdorff_rel for f in mv.fits), inverted_tets=mv.inverted_tets, seconds=single + combine,
                                 stages={"single_view_examples": single, "combine": combine}, failed="; ".join(mv.failures),
                                 series={"iou": {f.view: f.iou for f in mv.fits}, "single_view_iou": {f.view: f.single_view_iou for f in mv.fits}}))
                 log(f"multiview {name:8s} {vs:40s} {ss[:13]:13s} IoU per view " + " ".join(f"{f.view} {f.iou:.4f}" for f in mv.fits)
-                    + f", inverted {mv.inverted_tets}, single-view examples {1000 * single:.0f} ms + combine {1000 * combine:.1f} ms")
+                    + f", inverted {mv.inverted_tets}, rounds {len(mv.rounds)}, single-view examples {1000 * single:.0f} ms + combine {1000 * combine:.1f} ms")
     return rows

@@ -91,10 +91,10 @@ def _multiview(rows) -> list[str]:
     if not mv:
         return []
     body = [f"| {r.mesh} ({_n(r.tets)} tets) | {r.view} | {r.stroke} | " + ", ".join(f"{v} {i:.4f}" for v, i in r.series["iou"].items())
-            + f" | {r.inverted_tets} | {1000 * r.stages['single_view_examples']:.0f} + {1000 * r.stages['combine']:.1f} | {_checks(r)} |" for r in mv]
+            + f" | {r.inverted_tets} | {r.rounds} | {1000 * r.stages['single_view_examples']:.0f} + {1000 * r.stages['combine']:.0f} | {_checks(r)} |" for r in mv]
     return _table("**Several views, one example** (each view's stroke is its outline scaled (horizontally, vertically) about its centre: narrower in front "
                   "(0.75, 1), longer from the side (1.25, 1), from the top (0.75, 1.25); contradicting: the side's 20% lower than the front's; checks at IoU 0.97):",
-                  ["mesh", "views", "strokes", "IoU per view", "inverted tets", "ms: single-view examples + combining", "checks"], body)
+                  ["mesh", "views", "strokes", "IoU per view", "inverted tets", "rounds", "ms: single-view examples + combining (rounds and their checks included)", "checks"], body)
 
 
 def _examples(rows) -> list[str]:
