@@ -91,6 +91,7 @@ def run(
         with _Bar() as bar:
             res = run_experiment(exp, out, force=force, progress=bar, record=record, cache=ExampleCache(cache_dir) if cache else None, keep_failed=keep_failed)
     except CheckError as exc:
+        _report_examples(exc.examples, exc.multiview)  # what was made, the failed ones too
         for line in exc.lines:
             typer.echo(f"error: {line}", err=True)
         if exc.kept is not None:
@@ -102,19 +103,29 @@ def run(
         _fail(str(exc))
     for w in res.metrics.get("warnings", []):
         typer.echo(f"warning: {w}", err=True)
-    for name, ex in res.examples.items():
-        s = ex.stats
-        cached = " (cached)" if name in res.cached else ""
-        typer.echo(f"{name}{cached}: IoU {s.iou:.4f}, Hausdorff {100 * s.hausdorff_rel:.2f}% of stroke diagonal, "
-                   f"{s.folds} folded triangles, {s.inverted_tets} inverted tets, {1000 * ex.seconds['total']:.1f} ms")
-    for name, mv in res.multiview.items():
-        fits = ", ".join(f"{f.view} IoU {f.iou:.4f} Hausdorff {100 * f.hausdorff_rel:.2f}%" for f in mv.fits)
-        typer.echo(f"{name} (from {len(mv.views)} views): {fits}; {mv.inverted_tets} inverted tets, {1000 * mv.seconds['combine']:.1f} ms to combine")
+    _report_examples(res.examples, res.multiview, res.cached)
     if res.simulation is not None:
         s = res.simulation.stats
-        typer.echo(f"simulation: {s.steps} steps ({s.frames} frames) at {s.steps_per_second:.0f} steps/s with {len(res.extras['example_names'])} examples, "
+        typer.echo(f"simulation: {s.steps} steps ({s.frames} frames) at {s.steps_per_second:.0f} steps/s with {_count(len(res.extras['example_names']), 'example')}, "
                    f"max speed {s.max_speed:.2f} m/s, min tet volume ratio {s.min_tet_volume_ratio:.2f}, {s.weights_clamped} weights clamped")
     typer.echo(f"wrote {out}")
+
+
+def _count(k: int, what: str) -> str:
+    return f"{k} {what}" + ("" if k == 1 else "s")
+
+
+def _report_examples(examples: dict, multiview: dict, cached=frozenset()) -> None:
+    """One line per example made: its figures and time (a failed one says FAILED)."""
+    for name, ex in examples.items():
+        s = ex.stats
+        tag = (" (cached)" if name in cached else "") + (" FAILED" if ex.failures else "")
+        typer.echo(f"{name}{tag}: IoU {s.iou:.4f}, Hausdorff {100 * s.hausdorff_rel:.2f}% of stroke diagonal, "
+                   f"{s.folds} folded triangles, {s.inverted_tets} inverted tets, {1000 * ex.seconds['total']:.1f} ms")
+    for name, mv in multiview.items():
+        fits = ", ".join(f"{f.view} IoU {f.iou:.4f} Hausdorff {100 * f.hausdorff_rel:.2f}%" for f in mv.fits)
+        typer.echo(f"{name} (from {_count(len(mv.views), 'view')}){' FAILED' if mv.failures else ''}: {fits}; {mv.inverted_tets} inverted tets, "
+                   f"{_count(len(mv.rounds), 'round')}, {1000 * mv.seconds['combine']:.1f} ms to combine")
 
 
 @app.command()
@@ -130,7 +141,8 @@ def validate(experiment: Path = typer.Argument(..., help="experiment TOML to che
         _fail(str(exc))
     for w in warnings:
         typer.echo(f"warning: {w}", err=True)
-    typer.echo(f"{experiment}: ok ({mesh.n} vertices, {mesh.m} tets, {len(exp.views)} views, {len(exp.strokes)} strokes)")
+    multi = f", {_count(len(exp.examples), 'example')} from several views" if exp.examples else ""
+    typer.echo(f"{experiment}: ok ({mesh.n} vertices, {mesh.m} tets, {_count(len(exp.views), 'view')}, {_count(len(exp.strokes), 'stroke')}{multi})")
 
 
 @app.command()

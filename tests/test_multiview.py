@@ -85,7 +85,7 @@ def test_one_view_is_that_views_example():
     m = mesh.sphere(3)
     parts = _parts(m, {"front": cam("perspective", (0, 0, 1))}, SQUASH_STRETCH)
     mv = combine_views("e", m, parts, min_iou=0.95)
-    np.testing.assert_allclose(mv.X, parts[0][1].X, atol=1e-9)
+    np.testing.assert_array_equal(mv.X, parts[0][1].X)
     assert mv.fits[0].iou == pytest.approx(parts[0][1].stats.iou, abs=1e-9)
 
 
@@ -115,7 +115,8 @@ BASE = {"mesh": {"primitive": "sphere", "resolution": 2},
     ([{"name": "e", "strokes": ["a", "c"]}], "strokes 'a' and 'c' are both in view 'front'; give one stroke per view"),
     ([{"name": "a", "strokes": ["a", "b"]}], "examples[0] ('a'): the name is already a stroke's"),
     ([{"name": "e", "strokes": ["a", "b"]}, {"name": "e", "strokes": ["b", "c"]}], "the name is already another example's"),
-    ([{"name": "e", "strokes": []}], "examples[0].strokes"),
+    ([{"name": "e", "strokes": []}], "examples[0].strokes: name at least one stroke (one per view)"),
+    ([{"name": "e", "strokes": ["a", "a"]}], "examples[0] ('e'): a stroke is listed twice ('a')"),
     ([{"name": "e/1", "strokes": ["a", "b"]}], "example name 'e/1' must be a plain file name"),
     ([{"name": "e", "strokes": ["a", "b"], "stroke": "a"}], "examples[0].stroke: unknown key"),
 ])
@@ -150,16 +151,18 @@ def test_the_shipped_two_view_experiment(tmp_path):
     assert metrics["simulation"]["examples"] == ["flat_pebble"]
     X = load_mesh(tmp_path / "r" / "examples" / "flat_pebble.vtu").V
     np.testing.assert_allclose(X, res.multiview["flat_pebble"].X, atol=1e-9)
-    # the body deforms toward it: the example's weight rises above 0.8, and then the body's
-    # shape (up to a translation) is nearer the example than the rest shape
+    # the body settles into it: the example's weight ends at beta (0.98), and the body's shape
+    # (up to a rigid motion) is far nearer the example than the rest shape
     sim = res.simulation
-    k = int(np.argmax(sim.weights[:, 1]))
-    assert sim.weights[k, 1] > 0.8
+    assert sim.weights[-1, 1] == pytest.approx(0.98, abs=0.01) and np.ptp(sim.weights[-60:, 1]) < 0.01
 
-    def shape_gap(A, B):
-        return np.linalg.norm((A - A.mean(0)) - (B - B.mean(0)))
+    def shape_gap(A, B):  # RMS distance after the best rigid motion (the ball rolls)
+        A, B = A - A.mean(0), B - B.mean(0)
+        U, _, Vt = np.linalg.svd(A.T @ B)
+        R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+        return np.linalg.norm(A @ R - B) / np.sqrt(len(A))
 
-    assert shape_gap(sim.positions[k], X) < 0.5 * shape_gap(sim.positions[k], exp.load_mesh().V)
+    assert shape_gap(sim.positions[-1], X) < 0.25 * shape_gap(sim.positions[-1], exp.load_mesh().V)
 
 
 def test_a_failing_multiview_example_is_one_line_and_exit_1(tmp_path):
@@ -169,9 +172,39 @@ def test_a_failing_multiview_example_is_one_line_and_exit_1(tmp_path):
     p = tmp_path / "e.toml"
     p.write_text(text)
     r = sx("run", p, "--out", tmp_path / "out", "--no-record")
-    assert r.returncode == 1 and not (tmp_path / "out").exists()
+    assert r.returncode == 1 and not (tmp_path / "out").exists() and "Traceback" not in r.stderr
     lines = [ln for ln in r.stderr.splitlines() if "examples[0] ('flat_pebble')" in ln]
-    assert len(lines) == 1 and "view 'front': IoU" in lines[0] and "below pipeline.min_iou = 0.999" in lines[0]
+    assert len(lines) == 2  # one per view that fails
+    assert all(ln.startswith(f"error: {p}: examples[0] ('flat_pebble'): view '") and "below pipeline.min_iou = 0.999" in ln for ln in lines)
+    # what was made is reported on stdout all the same, the failed ones marked
+    assert "flat_pebble (from 2 views) FAILED: front IoU" in r.stdout and "low_wide FAILED: IoU" in r.stdout
+
+
+def test_a_view_whose_own_example_fails_is_named(tmp_path):
+    """The literal method inverts tets in the views' own examples: the multi-view example
+    fails saying so, not blaming the strokes."""
+    from test_cli import sx
+
+    text = (ROOT / "experiments" / "two_view_example.toml").read_text().replace('name = "two-view-example"', 'name = "two-view-example"\n\n[pipeline]\nmethod = "paper"')
+    p = tmp_path / "e.toml"
+    p.write_text(text)
+    r = sx("run", p, "--out", tmp_path / "out", "--no-record")
+    assert r.returncode == 1
+    assert any("examples[0] ('flat_pebble'): view 'front': its own example (stroke 'low_wide') fails its checks" in ln for ln in r.stderr.splitlines())
+    assert "the views' strokes disagree" not in r.stderr
+
+
+def test_an_example_file_that_is_not_there_is_refused_before_any_work(tmp_path):
+    from test_cli import sx
+
+    text = (ROOT / "experiments" / "two_view_example.toml").read_text().replace("[simulation]\n", '[simulation]\nexamples = ["flat_pebble", "flat_pebbel"]\n')
+    p = tmp_path / "e.toml"
+    p.write_text(text)
+    for cmd in ("validate", "run"):
+        r = sx(cmd, p, *(["--out", tmp_path / "o", "--no-record"] if cmd == "run" else []))
+        err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 1 and len(err) == 1 and "Traceback" not in r.stderr
+        assert err[0].startswith(f"error: {p}: simulation.examples[1]: 'flat_pebbel' is not a stroke, a multi-view example")
 
 
 def test_rounds_remake_each_view_from_the_combination():

@@ -174,7 +174,10 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
 
     t0 = time.perf_counter()
     active = np.ones(mesh.n, bool) if active is None else active
-    X, W, inv, untangled = _combine(mesh, [(vp.camera, ex.X, ex.stroke) for vp, ex in parts], active)
+    if len(parts) == 1:  # one view: its example, depth kept
+        X, W, inv, untangled = parts[0][1].X.copy(), 0.0, int(parts[0][1].stats.inverted_tets), 0
+    else:
+        X, W, inv, untangled = _combine(mesh, [(vp.camera, ex.X, ex.stroke) for vp, ex in parts], active)
     fits = _fits(mesh, X, parts)
     best = (X, W, inv, untangled, fits)
     rounds = [{"min_iou": min(f.iou for f in fits), "inverted_tets": inv, "outline_weight": W}]
@@ -199,12 +202,14 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
     X, W, inv, untangled, fits = best
     sec = {"combine": time.perf_counter() - t0}
     notes, failed = [], []
+    own = {vp.name: ex for vp, ex in parts}
     for fit in fits:
         notes.append(f"view {fit.view!r} (stroke {fit.stroke!r}): IoU {fit.iou:.4f} (its own example {fit.single_view_iou:.4f}), "
                      f"Hausdorff {100 * fit.hausdorff_rel:.2f}% of the stroke's diagonal")
-        if not fit.iou >= min_iou:
-            why = "the views' strokes disagree" if fit.single_view_iou >= min_iou else "the view's own example is below it too"
-            failed.append(f"view {fit.view!r}: IoU {fit.iou:.3f} below pipeline.min_iou = {min_iou:g} (its own example's {fit.single_view_iou:.3f}: {why})")
+        if own[fit.view].failures:  # the combination inherits it
+            failed.append(f"view {fit.view!r}: its own example (stroke {fit.stroke!r}) fails its checks: {'; '.join(own[fit.view].failures)}")
+        elif not fit.iou >= min_iou:
+            failed.append(f"view {fit.view!r}: IoU {fit.iou:.3f} below pipeline.min_iou = {min_iou:g} (its own example's {fit.single_view_iou:.3f}: the views' strokes disagree)")
     if not np.isfinite(X).all():
         failed.insert(0, "non-finite positions")
     if inv:

@@ -36,17 +36,26 @@ class RunError(ValueError):
 
 
 class CheckError(RunError):
-    """Examples that fail their own checks: one line per failed stroke in ``lines``."""
+    """Examples that fail their own checks: one line per failed stroke (or failed view of a
+    multi-view example) in ``lines``; ``examples`` and ``multiview``: every example made, to report."""
 
-    def __init__(self, lines: list[str], kept: Path | None = None):
-        self.lines, self.kept = lines, kept
+    def __init__(self, lines: list[str], kept: Path | None = None, examples: dict | None = None, multiview: dict | None = None):
+        self.lines, self.kept, self.examples, self.multiview = lines, kept, examples or {}, multiview or {}
         super().__init__("\n".join(lines))
 
 
 def failure_lines(exp: Experiment, failures: dict[str, list[str]]) -> list[str]:
-    """One line per stroke or multi-view example whose example failed its checks, naming it and what failed."""
-    index = {s.name: f"strokes[{i}]" for i, s in enumerate(exp.strokes)} | {e.name: f"examples[{i}]" for i, e in enumerate(exp.examples)}
-    return [f"{index[n]} ({n!r}): example fails its checks: {'; '.join(why)}" for n, why in failures.items()]
+    """What failed its checks, naming the file and the stroke or example: one line per stroke,
+    one per failed check of a multi-view example (each names its view)."""
+    strokes = {s.name: i for i, s in enumerate(exp.strokes)}
+    multi = {e.name: i for i, e in enumerate(exp.examples)}
+    out = []
+    for n, why in failures.items():
+        if n in multi:
+            out += [f"{exp.source}: examples[{multi[n]}] ({n!r}): {w}" for w in why]
+        else:
+            out.append(f"{exp.source}: strokes[{strokes[n]}] ({n!r}): example fails its checks: {'; '.join(why)}")
+    return out
 
 
 @dataclass
@@ -140,7 +149,7 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
     multiview = _multiview(exp, mesh, examples, views, opts)
     failed = {n: ex.failures for n, ex in (examples | multiview).items() if ex.failures}
     if failed and not keep_failed:
-        raise CheckError(failure_lines(exp, failed))
+        raise CheckError(failure_lines(exp, failed), examples=examples, multiview=multiview)
     simulation = None
     sim_names: list[str] = []
     if exp.simulation is not None:
@@ -212,6 +221,9 @@ def preflight(exp: Experiment, mesh: TetMesh, strokes=None) -> list[str]:
     src = exp.source
     if exp.simulation is not None:
         scene_of(exp.simulation, mesh, src)  # a pin or handle that selects nothing: before any work
+        for i, (name, source) in enumerate(exp.example_sources()):  # an example file that is not there
+            if isinstance(source, str) and source not in ("stroke", "views") and not exp.resolve(source).is_file():
+                raise RunError(f"{src}: simulation.examples[{i}]: {source!r} is not a stroke, a multi-view example ([[examples]]) nor a file ({exp.resolve(source)} not found)")
     warnings = []
     used = np.unique(mesh.T)
     for i, v in enumerate(exp.views):
@@ -307,7 +319,7 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
             else:
                 shapes.append(examples[name].X if src in ("stroke", "views") else load_points(exp.resolve(src), mesh.n))
         except ValueError as exc:
-            raise RunError(f"simulation.examples: {name}: {exc}") from None
+            raise RunError(f"{exp.source}: simulation.examples: {name}: {exc}") from None
         names.append(name)
     sim = Simulator(mesh.V, mesh.T, shapes, spec.params(), scene=scene_of(spec, mesh, exp.source))
     start = mesh.V if spec.start == "rest" else shapes[names.index(spec.start)]
@@ -416,5 +428,5 @@ def run(exp: Experiment, out, force: bool = False, progress: Progress | None = N
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     if lines:
-        raise CheckError(lines, kept=out)
+        raise CheckError(lines, kept=out, examples=res.examples, multiview=res.multiview)
     return res

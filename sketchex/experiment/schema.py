@@ -141,7 +141,14 @@ class MultiViewSpec(_Model):
     each of those views matches that view's stroke."""
 
     name: str = Field(description="the example's name (for simulation.examples, simulation.start and the outputs)")
-    strokes: list[str] = Field(min_length=1, description="strokes, one per view, that the example's silhouettes match")
+    strokes: list[str] = Field(description="strokes, one per view, that the example's silhouettes match")
+
+    @field_validator("strokes")
+    @classmethod
+    def _some(cls, v):
+        if not v:
+            raise ValueError("name at least one stroke (one per view)")
+        return v
 
     @field_validator("name")
     @classmethod
@@ -342,6 +349,8 @@ class Experiment(_Model):
             missing = [n for n in e.strokes if n not in strokes]
             if missing:
                 raise ValueError(f"{where}: no stroke named {missing[0]!r} (strokes: {sorted(strokes)})")
+            if len(set(e.strokes)) < len(e.strokes):
+                raise ValueError(f"{where}: a stroke is listed twice ({sorted(n for n in e.strokes if e.strokes.count(n) > 1)[0]!r})")
             in_view: dict = {}
             for n in e.strokes:
                 v = strokes[n].view

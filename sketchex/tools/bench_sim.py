@@ -14,8 +14,37 @@ from ..sim import shape_matching as sm
 from ..sim.simulator import Simulator
 from .rows import Row, best_of
 
-# Koyama's C++ (one thread, g++ -O3, profiler off, dt = 1/300), measured on this kind of machine
-PEER = {"box 225, 4 examples": 11913, "box 225, plain": 14755, "box 2,066, plain": 1213, "box 10,034, plain": 108}
+# Koyama's C++, his simulation code unchanged, headless, one thread, 32-bit floats, compiled
+# with full optimisation for this processor (his clamp loop capped at 1,000 rounds), dt = 1/300 s,
+# a floor; medians of 8 runs alternated with sketchex on this 2-core machine (issue 16). The 2k
+# and 10k boxes are regular lattices over his box's extent with his examples interpolated.
+PEER = {"box 225, 4 examples": 19554, "box 225, no examples": 26995, "box 2,025, 4 examples": 1270, "box 2,025, no examples": 1451,
+        "box 10,125, 4 examples": 214, "box 10,125, no examples": 246}
+LATTICES = ((4, 8, 4), (8, 24, 8), (14, 44, 14))  # cells of the 225, 2,025 and 10,125-vertex boxes (his extent 0.5 x 1.4 x 0.5)
+HIS_CENTRE = (0.0, 0.8, 0.0)  # the centre of his box (y from 0.1 to 1.5)
+
+
+def koyama_lattice(cells: tuple, files) -> tuple[mesh_mod.TetMesh, list[np.ndarray], str]:
+    """The project's box over Koyama's box's extent with ``cells`` cells, and his four examples
+    on it: interpolated (trilinear, his box is a 5 x 9 x 5 lattice) from his files when
+    ``files`` (``koyama_files``) has them, else the analytic ones; and which it was."""
+    from ..deform import deform
+
+    b = mesh_mod.box(size=(0.5, 1.4, 0.5), cells=cells)
+    box = mesh_mod.TetMesh(b.V + np.asarray(HIS_CENTRE), b.T, 0, f"box {cells} over Koyama's extent")
+    if files is None:
+        return box, [deform(b.V, kind, **kw) + np.asarray(HIS_CENTRE) for _, kind, kw in KOYAMA_ANALYTIC], "analytic examples"
+    from scipy.interpolate import RegularGridInterpolator
+
+    his, shapes = files
+    axes = [np.unique(np.round(his.V[:, a], 9)) for a in range(3)]
+    index = [np.searchsorted(ax, np.round(his.V[:, a], 9)) for a, ax in enumerate(axes)]
+    out = []
+    for X in shapes:
+        grid = np.zeros((len(axes[0]), len(axes[1]), len(axes[2]), 3))
+        grid[index[0], index[1], index[2]] = X - his.V
+        out.append(box.V + RegularGridInterpolator(axes, grid)(np.clip(box.V, [a[0] for a in axes], [a[-1] for a in axes])))
+    return box, out, "his examples, interpolated"
 
 
 
@@ -98,22 +127,26 @@ def _koyama_demo(label: str, box, shapes, lift: float, log: Callable) -> Row:
 
 def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[Row]:
     rows = []
-    cases = []
     files = koyama_files(box_dir)
     analytic = koyama_analytic()
     box, ex4 = files if files is not None else analytic  # the box of the part costs and accuracy rows
     more = [0.5 * (box.V + x) for x in ex4]  # four more: halfway to each example
     box_name = "box 225" if files is not None else "box 225 (analytic examples)"
-    his = files is not None
-    cases += [(f"{box_name}, 4 examples", box, ex4, PEER["box 225, 4 examples"] if his else None), (f"{box_name}, 1 example", box, ex4[:1], None),
-              (f"{box_name}, 2 examples", box, ex4[:2], None), (f"{box_name}, 8 examples", box, ex4 + more, None), (f"{box_name}, plain", box, [], PEER["box 225, plain"] if his else None)]
+    # the peer's variants: his box (or the project's, analytic) and the 2k and 10k lattices, with
+    # his four examples and with none
+    cases = [(f"{box_name}, 4 examples", box, ex4, PEER["box 225, 4 examples"] if files is not None else None),
+             (f"{box_name}, no examples", box, [], PEER["box 225, no examples"] if files is not None else None)]
+    for cells in LATTICES[1:]:
+        m, shapes, how = koyama_lattice(cells, files)
+        for label, sh in (("4 examples", shapes), ("no examples", [])):
+            key = f"box {m.n:,}, {label}"
+            cases.append((key + (f" ({how})" if sh else ""), m, sh, PEER.get(key) if files is not None else None))
     if files is not None:
-        cases.insert(1, ("box 225 (analytic examples), 4 examples", analytic[0], analytic[1], None))
-    sizes = [2000, 10000] if quick else [2000, 10000, 50000]
-    peer_at = {2000: PEER["box 2,066, plain"], 10000: PEER["box 10,034, plain"]}
-    for n in sizes:
-        m = _box_mesh(n)
-        cases.append((f"box {m.n:,}, plain", m, [], peer_at.get(n)))
+        cases.append(("box 225 (analytic examples), 4 examples", analytic[0], analytic[1], None))
+    cases += [(f"{box_name}, 1 example", box, ex4[:1], None), (f"{box_name}, 2 examples", box, ex4[:2], None), (f"{box_name}, 8 examples", box, ex4 + more, None)]
+    if not quick:
+        m = _box_mesh(50000)
+        cases.append((f"box {m.n:,}, no examples", m, [], None))
     for name, m, shapes, peer in cases:
         p = sm.Params(floor_height=-0.6)
         # the compiled step as a run picks it (threads from PARALLEL_FROM vertices), the serial
@@ -123,7 +156,7 @@ def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[R
             s = Simulator(m.V, m.T, shapes, p, fast=fast)
             if variant == "one thread":
                 s.use_threads(False)
-            steps = (3000 if m.n < 1000 else 300 if m.n < 20000 else 60) if fast else (300 if m.n < 1000 else 20 if m.n < 20000 else 5)
+            steps = (3000 if m.n < 1000 else 1000 if m.n < 5000 else 300 if m.n < 20000 else 60) if fast else (300 if m.n < 1000 else 20 if m.n < 20000 else 5)
             sps = _steps_per_second(s, steps)
             rows.append(Row("simulation", "speed", f"{name}, {variant}", case=name, variant=variant, vertices=m.n, examples=len(shapes), steps_per_second=sps, seconds=1 / sps,
                             peer_steps_per_second=peer))

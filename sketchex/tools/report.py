@@ -130,11 +130,14 @@ def _simulation(rows) -> list[str]:
                 continue
             ref = next((x for x in speed if x.case == r.case and x.variant == "numpy"), None)
             one = next((x for x in speed if x.case == r.case and x.variant == "one thread"), None)
-            body.append(f"| {r.case} | {_n(r.steps_per_second)} | {_n(one.steps_per_second) if one else ''} | {_n(ref.steps_per_second) if ref else ''} | "
-                        f"{_n(r.peer_steps_per_second) if r.peer_steps_per_second else ''} |")
+            peer = r.peer_steps_per_second
+            ratio = lambda x: f"{x.steps_per_second / peer:.2f}" if peer and x else ""  # noqa: E731
+            body.append(f"| {r.case} | {_n(peer) if peer else ''} | {_n(r.steps_per_second)} | {ratio(r)} | {_n(one.steps_per_second) if one else ''} | {ratio(one)} | "
+                        f"{_n(ref.steps_per_second) if ref else ''} |")
         out += _table("**Simulation** (steps per second, dt = 1/300 s, a drop onto a floor; the compiled step advances 5 steps per call as a run does; "
-                      "compiled: as a run picks it, both cores from 64 vertices; one thread: its serial build):",
-                      ["mesh", "compiled", "compiled, one thread", "numpy reference", "Koyama's C++"], body)
+                      "compiled: as a run picks it, both cores from 64 vertices; one thread: its serial build; Koyama's C++: his code on one thread, 32-bit, "
+                      "built for this processor, figures of issue 16; the 2k and 10k boxes are lattices over his box's extent with his examples interpolated):",
+                      ["mesh", "Koyama's C++, one thread", "sketchex, compiled", "ratio", "sketchex, one thread", "ratio", "numpy reference"], body)
         line = []
         loop = [r for r in sim if r.knob == "baseline"]
         if loop:
