@@ -264,3 +264,52 @@ def test_free_fall_stays_rigid_on_a_mesh_with_near_flat_clusters():
     s.advance(1500)
     X = s.state.X
     assert np.abs((X - X.mean(0)) - (m.V - m.V.mean(0))).max() < 1e-9
+
+
+def test_the_run_picks_the_faster_build_as_it_goes(monkeypatch):
+    """From PARALLEL_FROM vertices a run times both builds of the compiled step and runs the
+    faster, trying the other again every PROBE_EVERY steps: a busy core (threads slow) sends it
+    serial, an idle one brings the threads back; and the builds give the same numbers, so the
+    switching changes nothing in the result."""
+    from sketchex.sim import _step_kernels as kernels
+    from sketchex.sim import simulator as simmod
+    from sketchex.tools.bench_sim import koyama_analytic
+
+    m, shapes = koyama_analytic()
+    runs = []
+    for mode in (True, False, "auto"):
+        s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.8))
+        if mode != "auto":
+            s.use_threads(mode)
+        s.reset(m.V + [0, 0.3, 0], np.tile([0.5, 0.0, 0.0], (m.n, 1)))
+        for _ in range(100):
+            s.advance(5)
+        runs.append(s.state.X.copy())
+    np.testing.assert_array_equal(runs[0], runs[1])
+    np.testing.assert_array_equal(runs[0], runs[2])
+    # a fake clock: each call costs what ``cost[build]`` says per step
+    clock = [0.0]
+    cost = {True: 10.0, False: 1.0}
+    real = {True: kernels.sm_step, False: kernels.sm_step_serial}
+
+    def timed(on):
+        def f(n, model, state):
+            clock[0] += cost[on] * n
+            return real[on](n, model, state)
+        return f
+
+    monkeypatch.setattr(simmod.time, "perf_counter", lambda: clock[0])
+    monkeypatch.setattr(kernels, "sm_step", timed(True))
+    monkeypatch.setattr(kernels, "sm_step_serial", timed(False))
+    s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.8))
+    assert s.threaded  # starts threaded (225 vertices >= PARALLEL_FROM)
+    for _ in range(2 * simmod.PACE_WARMUP + 2):  # each build's first calls (thread start-up, cold caches) are not timed; then one timed call each
+        s.advance(5)
+    assert not s.threaded  # the other core is busy: serial
+    cost[True], cost[False] = 0.5, 1.0  # the core is free again
+    for _ in range(2 * simmod.PROBE_EVERY // 5 + 2):  # the next try comes after twice PROBE_EVERY
+        s.advance(5)
+    assert s.threaded
+    small = mesh.box(cells=(2, 2, 2))  # below PARALLEL_FROM: always serial, never timed
+    s = Simulator(small.V, small.T, [], sm.Params())
+    assert small.n < simmod.PARALLEL_FROM and not s.threaded

@@ -9,6 +9,7 @@ reference (``shape_matching.step_reference``); the two agree to round-off (teste
 from __future__ import annotations
 
 import dataclasses
+import collections
 import time
 from dataclasses import dataclass
 from enum import Enum
@@ -23,6 +24,11 @@ from .scene import Scene, scene_for
 ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
 ROTATION_TOL = 1e-14
 PARALLEL_FROM = 64  # vertices; below this the serial build wins (thread start-up); measured: threads pay from the 225-vertex box up
+PROBE_EVERY = 1000  # steps: how soon a run that picks its build tries the other one again (one call) ...
+PROBE_MAX = 32000  # ... doubled after each try, up to this
+PACE_WINDOW = 32  # a build's pace: the mean of its last this many calls but the slowest (the threads' stalls when the other core is taken count in full, one stray call does not)
+PACE_WARMUP = 3  # a build's first calls start its threads and warm its caches: not its pace
+PACE_MARGIN = 1.1  # the other build must be this much faster to switch
 
 
 class Stage(str, Enum):
@@ -87,6 +93,12 @@ class SimResult:
     stats: SimStats
 
 
+def _pace_of(secs) -> float:
+    """Seconds per step of a build from its recent calls: their mean without the slowest
+    (plain Python: numpy's call overhead on 32 numbers is a few per cent of a small step)."""
+    return (sum(secs) - max(secs)) / (len(secs) - 1) if len(secs) > 1 else secs[0]
+
+
 class Simulator:
     def __init__(self, V, T, examples: list[np.ndarray], params: sm.Params = sm.Params(), rings: int | None = None, density: float | None = None, fast: bool | None = None,
                  scene: Scene | None = None):
@@ -145,7 +157,13 @@ class Simulator:
             gravity=sc.gravity, pn=sc.normal, pc=sc.offset, pf=sc.friction, pr=sc.restitution, handle=sc.handle, key_ptr=sc.key_ptr, key_t=sc.key_t,
             key_off=sc.key_offset, resting=sm.resting_speed(sc.gravity, params.dt), vcap=self.speed_cap,
             max_iter=ROTATION_MAX_ITER, tol=ROTATION_TOL)
-        self.use_threads(len(self.V) >= PARALLEL_FROM)
+        self._auto = len(self.V) >= PARALLEL_FROM  # from this size the build is chosen as the run goes (Pace)
+        self._pace = {True: None, False: None}  # recent seconds per step of the threaded and the serial build
+        self._since_probe = 0
+        self._probe_every = PROBE_EVERY
+        self._calls = {True: 0, False: 0}
+        self._threads = self._auto
+        self._step_kernel = kernels.sm_step if self._threads else kernels.sm_step_serial
         self.setup_seconds = time.perf_counter() - t0
         self.reset(self.V.copy())
 
@@ -169,9 +187,47 @@ class Simulator:
         return float(self._t[0])
 
     def use_threads(self, on: bool) -> None:
-        """The threaded build of the compiled step (both cores) or the serial one; by default
-        threads from ``PARALLEL_FROM`` vertices, below which starting them costs more."""
+        """Always the threaded build of the compiled step (both cores), or always the serial one.
+        By default the serial one below ``PARALLEL_FROM`` vertices (starting threads costs more
+        there), and from there on whichever is faster as the run goes: each build's seconds per
+        step are kept (the mean of its last ``PACE_WINDOW`` calls but the slowest), the other build is tried for one call
+        after ``PROBE_EVERY`` steps (then twice as long after each try, at most ``PROBE_MAX``),
+        and the run switches when the other is ``PACE_MARGIN`` faster: a busy core
+        (threads wait for it) makes the run go serial, an idle one brings the threads back.
+        Both builds give the same numbers."""
+        self._auto = False
+        self._threads = bool(on)
         self._step_kernel = kernels.sm_step if on else kernels.sm_step_serial
+
+    @property
+    def threaded(self) -> bool:
+        """Whether the next call runs the threaded build."""
+        return self._threads
+
+    def _paced(self, n_steps: int) -> tuple:
+        """One call of the build the pace picks, timed."""
+        pace = self._pace
+        probe = self._since_probe >= self._probe_every or pace[not self._threads] is None and pace[self._threads] is not None
+        on = (not self._threads) if probe else self._threads
+        t = time.perf_counter()
+        out = (kernels.sm_step if on else kernels.sm_step_serial)(n_steps, self.model, self.kstate)
+        sec = (time.perf_counter() - t) / n_steps
+        self._calls[on] += 1
+        if self._calls[on] <= PACE_WARMUP:
+            return out
+        if probe or pace[on] is None:  # a probe's figure is fresh, the build's older ones stale
+            pace[on] = collections.deque(maxlen=PACE_WINDOW)
+        pace[on].append(sec)
+        if probe:
+            self._since_probe = 0
+        self._since_probe += n_steps
+        if pace[True] is not None and pace[False] is not None:
+            now = self._threads
+            if _pace_of(pace[now]) > PACE_MARGIN * _pace_of(pace[not now]):
+                self._threads = not now
+            if probe:  # tries get rarer: a try of the slow build costs, and so does a switch that does not last
+                self._probe_every = min(2 * self._probe_every, PROBE_MAX)
+        return out
 
     # ------------------------------------------------------------------ stepping
     def step(self) -> None:
@@ -189,7 +245,7 @@ class Simulator:
                 Vel = self.state.Vel
                 self.vmax = max(self.vmax, float(np.sqrt((Vel**2).sum(1)).max()))
             return
-        clamped, contacts, capped, vmax = self._step_kernel(n_steps, self.model, self.kstate)
+        clamped, contacts, capped, vmax = self._paced(n_steps) if self._auto else self._step_kernel(n_steps, self.model, self.kstate)
         self.capped += capped
         self.clamped_total += clamped
         self.contacts += contacts
