@@ -334,8 +334,9 @@ def stress(
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report, indent=2, default=float))
-    bad = report["crashes"] + report["examples"]["invariant_broken"] + report["simulation"]["invariant_broken"]
-    for f in report["examples"]["failures"] + report["simulation"]["failures"]:
+    parts = ("examples", "multiview", "simulation")
+    bad = report["crashes"] + sum(report[k]["invariant_broken"] for k in parts)
+    for f in (f for k in parts for f in report[k]["failures"]):
         typer.echo(f"  {f}", err=True)
     raise typer.Exit(1 if bad else 0)
 

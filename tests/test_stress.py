@@ -112,3 +112,5 @@ def test_stress_command_reports_no_crash(tmp_path):
     assert rep["crashes"] == 0 and rep["examples"]["tried"] == 30
     assert rep["examples"]["valid"] + rep["examples"]["rejected"] == 30
     assert rep["simulation"]["valid"] == rep["simulation"]["tried"]
+    mv = rep["multiview"]  # random strokes in two or three random views: finite and bounded, whatever they say
+    assert mv["tried"] >= 4 and mv["invariant_broken"] == 0 and mv["valid"] + mv["rejected"] == mv["tried"]

@@ -21,7 +21,8 @@ The weights are smooth, so the combined map is too; where a strong weight still 
 over, a weaker one (down to equal weights) is used, and what stays inverted is untangled
 locally. Views share directions, and in a perspective view a vertex that another view moves
 in depth slides along its ray, so the views' own examples (each made from the rest shape)
-disagree somewhat; while a view's IoU is below ``ACCEPT_IOU`` each view's example is made
+disagree somewhat; while a view's IoU is below ``ACCEPT_IOU`` (but not below ``ROUNDS_FROM``,
+where the strokes disagree and remaking does not help) each view's example is made
 again from the combination (so it keeps the depth the other views gave) and combined again,
 at most ``MAX_ROUNDS`` combinations, the best kept. Strokes that contradict each other (different heights in front and side) give the
 least-squares compromise: finite, between the strokes, each view's residual reported (and
@@ -42,7 +43,8 @@ from .metrics import example_figures
 OUTLINE_WEIGHTS = (10.0, 3.0, 1.0, 0.0)  # W tried in turn: the first that inverts no tet is kept
 OUTLINE_SIGMA = 0.03  # of the stroke's diagonal: how far from a view's outline its weight reaches
 REFERENCE_WEIGHT = 1e-6  # pull toward the views' mean, for directions no view fixes (parallel views)
-ACCEPT_IOU = 0.98  # below this in some view, another round (as the single-view refit rounds)
+ACCEPT_IOU = 0.98  # below this in some view, another round (as the single-view refit rounds) ...
+ROUNDS_FROM = 0.9  # ... if it is at least this and no tet is inverted (further off, the strokes disagree)
 MAX_ROUNDS = 3  # combinations at most: the first, from the views' own examples, and remakes
 
 
@@ -145,6 +147,8 @@ def _combine(mesh: TetMesh, targets: list, active: np.ndarray) -> tuple[np.ndarr
     from .untangle import Untangler  # even equal weights turn some over: untangle them, bounded and local
 
     r = Untangler(mesh.T, mesh.V).run(X, active, rings=2)
+    if not (r.after < inv and np.isfinite(r.X).all()):
+        return X, float(W), inv, 0  # kept only if it mends some (views that disagree wildly can defeat it)
     return r.X, float(W), int(r.after), int(r.before - r.after)
 
 
@@ -182,7 +186,10 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
     best = (X, W, inv, untangled, fits)
     rounds = [{"min_iou": min(f.iou for f in fits), "inverted_tets": inv, "outline_weight": W}]
     opts = dataclasses.replace(options or pipeline.Options(), volume="keep_depth")
-    while len(parts) > 1 and len(rounds) < max_rounds and not (best[2] == 0 and min(f.iou for f in best[4]) >= ACCEPT_IOU):
+    def more(b) -> bool:  # near but not there: strokes that disagree more are not mended by remaking
+        return b[2] == 0 and ROUNDS_FROM <= min(f.iou for f in b[4]) < ACCEPT_IOU
+
+    while len(parts) > 1 and len(rounds) < max_rounds and more(best):
         start = TetMesh(best[0], mesh.T)  # each view's example again, from the best combination so far (no tet inverted)
         mp = pipeline.prepare_mesh(start, opts)
         targets = []

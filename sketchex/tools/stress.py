@@ -183,6 +183,63 @@ def stress_examples(rng: np.random.Generator, cases: int, quick: bool, log) -> T
     return tally
 
 
+# ----------------------------------------------------------------------------- several views
+
+
+def stress_multiview(rng: np.random.Generator, cases: int, quick: bool, log) -> Tally:
+    """Examples from two or three random views with random strokes: whatever the strokes
+    (contradicting, tiny, far apart), the combination is finite, the input's shape, bounded
+    near the rest mesh, its figures finite; a failed check is a result, not a crash."""
+    from ..example.multiview import combine_views
+
+    tally = Tally()
+    meshes = stress_meshes(rng, quick)
+    opt = pipeline.Options()
+    failed_checks, inverted = 0, 0
+    for i in range(cases):
+        mname = list(meshes)[i % len(meshes)]
+        m = meshes[mname]
+        scale = float(np.linalg.norm(m.V.max(0) - m.V.min(0))) / 2
+        k = 2 + int(rng.integers(2))
+        ckinds = [CAMERA_KINDS[int(rng.integers(len(CAMERA_KINDS)))] for _ in range(k)]
+        skind = ("regular", "star", "concave", "spiky")[int(rng.integers(4))]
+        what = f"multi-view case {i}: {mname}, {k} views ({', '.join(ckinds)}), {skind} strokes"
+        try:
+            mp = pipeline.prepare_mesh(m, opt)
+            parts = []
+            for j, ck in enumerate(ckinds):
+                vp = pipeline.prepare_view(m, random_camera(rng, ck, scale), f"v{j}", opt)
+                P = vp.P[vp.handles]
+                c, r = P.mean(0), float(np.linalg.norm(P.max(0) - P.min(0))) / 2 or 100.0
+                parts.append((vp, pipeline.make_example(mp, vp, random_stroke(rng, skind, tuple(c), r * rng.uniform(0.6, 1.4)), f"s{j}", opt)))
+            mv = combine_views("e", m, parts, opt.min_iou, options=opt)
+        except REJECTIONS + (ValueError,) as exc:
+            tally.add("rejected", what)
+            tally.notes.setdefault("rejections", {}).setdefault(type(exc).__name__, 0)
+            tally.notes["rejections"][type(exc).__name__] += 1
+            continue
+        except Exception as exc:
+            tally.add("crash", what, f"{type(exc).__name__}: {exc} | {traceback.format_exc(limit=3).splitlines()[-3:]}")
+            continue
+        broken = []
+        if mv.X.shape != m.V.shape or not np.isfinite(mv.X).all():
+            broken.append("non-finite or wrong-shaped output")
+        else:
+            far = float(np.abs(mv.X - m.V.mean(0)).max()) / scale
+            reach = max(float(np.abs(ex.X - m.V.mean(0)).max()) / scale for _, ex in parts)
+            if far > 2 * reach + 1:  # never beyond what the views' own examples reach
+                broken.append(f"a vertex {far:.3g} half-diagonals from the centre (the views' own examples reach {reach:.3g})")
+        if not np.isfinite([x for f in mv.fits for x in (f.iou, f.hausdorff_rel)]).all():
+            broken.append("non-finite figure in a view's fit")
+        tally.add("invariant" if broken else "valid", what, "; ".join(broken))
+        failed_checks += bool(mv.failures)
+        inverted += mv.inverted_tets > 0
+    tally.notes.update(cases_failing_their_checks=int(failed_checks), cases_with_inverted_tets=int(inverted))
+    log(f"several views: {tally.tried} tried, {tally.valid} valid ({failed_checks} failing their own checks, as contradicting strokes do), "
+        f"{tally.rejected} rejected with a clear error, {tally.invariant} invariant broken, {tally.crash} crashes")
+    return tally
+
+
 # ----------------------------------------------------------------------------- simulation
 
 
@@ -249,5 +306,6 @@ def stress_simulation(rng: np.random.Generator, quick: bool, log) -> Tally:
 def run_stress(cases: int = 200, seed: int = 0, quick: bool = False, log=print) -> dict:
     rng = np.random.default_rng(seed)
     a = stress_examples(rng, cases, quick, log)
+    c = stress_multiview(rng, max(4, cases // 8), quick, log)
     b = stress_simulation(rng, quick, log)
-    return {"seed": seed, "examples": a.as_dict(), "simulation": b.as_dict(), "crashes": a.crash + b.crash}
+    return {"seed": seed, "examples": a.as_dict(), "multiview": c.as_dict(), "simulation": b.as_dict(), "crashes": a.crash + b.crash + c.crash}
