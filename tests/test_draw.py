@@ -186,6 +186,28 @@ def test_saving_keeps_line_endings_and_permissions_and_refuses_what_breaks_the_f
     assert inline.read_bytes() == before
 
 
+def test_the_page_keeps_a_multiview_example_whole(tmp_path):
+    """A stroke a multi-view example uses cannot be deleted, nor redrawn in the view of its
+    partner (two strokes of one example in one view): 409 with the reason, the file unchanged."""
+    from sketchex.draw.session import RequestError
+
+    exp = tmp_path / "e.toml"
+    shutil.copy(ROOT / "experiments" / "two_view_example.toml", exp)
+    before = exp.read_bytes()
+    s = DrawSession(exp)
+    with pytest.raises(RequestError) as e:
+        s.delete("low_wide")
+    assert e.value.status == 409 and "used by the multi-view example 'flat_pebble'" in str(e.value)
+    with pytest.raises(RequestError) as e:
+        s.save("side", "low_wide", SQUARE)
+    assert e.value.status == 409 and "both in view 'side'" in str(e.value)
+    assert exp.read_bytes() == before and not (tmp_path / "e.toml.bak").exists()
+    s.save("front", "low_wide", SQUARE)  # redrawn in its own view: fine, and the example still combines (a square front
+    res = compute(load_experiment(exp), keep_failed=True)  # over a round side: they disagree, and say so)
+    mv = res.multiview["flat_pebble"]
+    assert mv.views == ("front", "side") and mv.inverted_tets == 0 and any("strokes disagree" in f for f in mv.failures)
+
+
 def test_an_svg_in_millimetres_is_read_in_its_viewbox_units(tmp_path):
     from sketchex.experiment.svg_stroke import svg_stroke
 

@@ -155,8 +155,13 @@ class DrawSession:
             check_stroke(points, spec.camera(), view)
         except ValueError as exc:
             raise RequestError(422, str(exc)) from None
+        from ..experiment.schema import ConfigError
+
         with self.lock:
-            backup = save_stroke(self.path, name, view, points)
+            try:
+                backup = save_stroke(self.path, name, view, points)
+            except ConfigError as exc:  # the file would no longer be a valid experiment (a multi-view example's two strokes in one view)
+                raise RequestError(409, str(exc).split(": ", 1)[-1]) from None
         return {"saved": name, "file": self.path.name, "backup": backup.name}
 
     def delete(self, name) -> dict:
@@ -167,6 +172,7 @@ class DrawSession:
             try:
                 backup = delete_stroke(self.path, name)
             except ConfigError as exc:
-                raise RequestError(404, str(exc).split(": ", 1)[-1]) from None
+                reason = str(exc).split(": ", 1)[-1]
+                raise RequestError(404 if reason.startswith("no stroke named") else 409, reason) from None
         self.examples.pop(name, None)
         return {"deleted": name, "file": self.path.name, "backup": backup.name}

@@ -132,6 +132,9 @@ def delete_stroke(path, name: str) -> Path:
     sim = doc.get("simulation") or {}
     if name in [e for e in (sim.get("examples") or []) if isinstance(e, str)] or sim.get("start") == name:
         raise ConfigError(f"{path}: stroke {name!r} is used by [simulation] (examples or start); take it out there first")
+    users = [str(e.get("name")) for e in (doc.get("examples") or []) if name in (e.get("strokes") or [])]
+    if users:
+        raise ConfigError(f"{path}: stroke {name!r} is used by the multi-view example {users[0]!r} ([[examples]]); take it out there first")
     i = names.index(name)
     trailing = _trailing_trivia(strokes[i]) if i == len(names) - 1 else []
     comments = [it for it in trailing if isinstance(it[1], Comment)]

@@ -257,15 +257,26 @@ def _plots(rows, out: Path) -> list[Path]:
         fig.savefig(p, dpi=100)
         plt.close(fig)
         written.append(p)
-    speed = [r for r in rows if r.section == "simulation" and r.knob in ("speed", "peer", "baseline")]
+    speed = [r for r in rows if r.section == "simulation" and r.knob == "speed"]
     if speed:
-        fig, ax = plt.subplots(figsize=(8, 4.5))
-        colour = {"peer": "tab:gray", "numpy": "tab:orange", "loop": "tab:orange", "compiled": "tab:green", "one thread": "tab:olive"}
-        ax.barh(range(len(speed)), [r.steps_per_second for r in speed], color=[colour[r.variant] for r in speed])
-        ax.set_yticks(range(len(speed)), [r.setting for r in speed], fontsize=7)
+        cases = list(dict.fromkeys(r.case for r in speed))
+        bars = (("Koyama's C++, one thread", "tab:gray"), ("compiled (as a run picks it)", "tab:green"), ("compiled, one thread", "tab:olive"), ("numpy reference", "tab:orange"))
+        fig, ax = plt.subplots(figsize=(9, 1.2 + 0.5 * len(cases)))
+        h = 0.2
+        for k, (label, colour) in enumerate(bars):
+            vals = []
+            for c in cases:
+                got = {r.variant: r for r in speed if r.case == c}
+                v = {0: got.get("compiled") and got["compiled"].peer_steps_per_second, 1: got.get("compiled") and got["compiled"].steps_per_second,
+                     2: got.get("one thread") and got["one thread"].steps_per_second, 3: got.get("numpy") and got["numpy"].steps_per_second}[k]
+                vals.append(v or 0.0)
+            ax.barh(np.arange(len(cases)) + (k - 1.5) * h, vals, height=h, color=colour, label=label)
+        ax.set_yticks(range(len(cases)), cases, fontsize=8)
+        ax.invert_yaxis()
         ax.set_xscale("log")
-        ax.set_xlabel("steps per second")
-        ax.set_title("simulation speed: compiled (green), one thread (olive), numpy (orange), Koyama's C++ (grey)")
+        ax.set_xlabel("steps per second (dt = 1/300 s)")
+        ax.legend(fontsize=8, loc="lower right")
+        ax.set_title("simulation speed", fontsize=10)
         fig.tight_layout()
         p = out / "bench_speed.png"
         fig.savefig(p, dpi=110)
