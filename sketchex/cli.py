@@ -125,7 +125,7 @@ def _report_examples(examples: dict, multiview: dict, cached=frozenset()) -> Non
     for name, mv in multiview.items():
         fits = ", ".join(f"{f.view} IoU {f.iou:.4f} Hausdorff {100 * f.hausdorff_rel:.2f}%" for f in mv.fits)
         typer.echo(f"{name} (from {_count(len(mv.views), 'view')}){' FAILED' if mv.failures else ''}: {fits}; {mv.inverted_tets} inverted tets, "
-                   f"{_count(len(mv.rounds), 'round')}, {1000 * mv.seconds['combine']:.1f} ms to combine")
+                   f"{_count(mv.combinations, 'combination')}, {1000 * mv.seconds['combine']:.1f} ms to combine")
 
 
 @app.command()

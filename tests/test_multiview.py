@@ -8,7 +8,7 @@ from sketchex import mesh
 from sketchex.camera import Camera
 from sketchex.example import pipeline
 from sketchex.example.multiview import combine_views, nearest_to_rays, view_rays
-from sketchex.experiment.schema import ConfigError, experiment_from_dict
+from sketchex.experiment.schema import ConfigError, Source, experiment_from_dict
 
 
 def cam(projection, direction, up=(0.0, 1.0, 0.0)):
@@ -92,11 +92,17 @@ def test_one_view_is_that_views_example():
 def test_nearest_to_rays_intersects_consistent_rays():
     rng = np.random.default_rng(3)
     X = rng.normal(size=(50, 3))
-    dirs = [rng.normal(size=(50, 3)) for _ in range(3)]
-    dirs = [d / np.linalg.norm(d, axis=1, keepdims=True) for d in dirs]
+    Q = np.linalg.qr(rng.normal(size=(50, 3, 3)))[0]  # three perpendicular rays per point
+    dirs = [Q[:, :, k] for k in range(3)]
     points = [X + rng.normal(size=(50, 1)) * d for d in dirs]  # somewhere on each ray through X
     w = [rng.uniform(0.5, 5, 50) for _ in range(3)]
-    np.testing.assert_allclose(nearest_to_rays(points, dirs, w, np.zeros((50, 3))), X, atol=1e-4)  # the faint pull toward the reference: ~1e-6 / (1 - cos) of the rays' angle
+    np.testing.assert_allclose(nearest_to_rays(points, dirs, w, np.zeros((50, 3))), X, atol=1e-12)
+    # two rays 2 degrees apart hardly fix the depth they share: it is the reference's
+    tilt = np.cos(np.radians(2)) * dirs[0] + np.sin(np.radians(2)) * dirs[1]
+    ref = X + 0.3 * dirs[0]
+    Y = nearest_to_rays([points[0], X + 0.7 * tilt], [dirs[0], tilt], w[:2], ref)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", Y - X, dirs[0]), 0.3, atol=1e-3)  # (the weak direction lies between the two rays)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", Y - X, dirs[2]), 0.0, atol=1e-12)  # the direction both fix: exact
     c = cam("perspective", (0, 0, 1))
     d = view_rays(c, X)
     np.testing.assert_allclose(np.cross(d, X - np.asarray(c.eye)), 0, atol=1e-12)  # through the eye
@@ -128,9 +134,12 @@ def test_bad_examples_tables_are_one_line(examples, message):
 
 def test_the_simulation_uses_the_multiview_example_and_the_strokes_it_leaves():
     exp = experiment_from_dict({**BASE, "examples": [{"name": "e", "strokes": ["a", "b"]}], "simulation": {"steps": 5}})
-    assert exp.example_sources() == [("e", "views"), ("c", "stroke")]
+    assert exp.example_sources() == [("e", Source.VIEWS), ("c", Source.STROKE)]
     exp = experiment_from_dict({**BASE, "examples": [{"name": "e", "strokes": ["a", "b"]}], "simulation": {"steps": 5, "examples": ["a", "e"], "start": "e"}})
-    assert exp.example_sources() == [("a", "stroke"), ("e", "views")]
+    assert exp.example_sources() == [("a", Source.STROKE), ("e", Source.VIEWS)]
+    # words the sources are called by are file names like any other
+    exp = experiment_from_dict({**BASE, "examples": [{"name": "e", "strokes": ["a", "b"]}], "simulation": {"steps": 5, "examples": ["views", "stroke"]}})
+    assert exp.example_sources() == [("views", "views"), ("stroke", "stroke")]
 
 
 def test_the_shipped_two_view_experiment(tmp_path):
@@ -220,3 +229,40 @@ def test_rounds_remake_each_view_from_the_combination():
     assert len(mv.rounds) >= 2 and mv.rounds[0]["min_iou"] == pytest.approx(once.min_iou)
     assert mv.min_iou >= 0.97 and mv.inverted_tets == 0 and mv.failures == []
     assert mv.min_iou == pytest.approx(max(r["min_iou"] for r in mv.rounds if r["inverted_tets"] == 0))  # the best round is kept
+
+
+@pytest.mark.parametrize("projection", ["orthographic", "perspective"])
+@pytest.mark.parametrize("angle", [0.0, 0.5, 2.0, 8.0])
+def test_nearly_parallel_views_that_disagree_stay_between_their_strokes(projection, angle):
+    """Two views a fraction of a degree to a few degrees apart fix their shared depth hardly at
+    all: it is taken from the views' own examples, so strokes that disagree (the second 20%
+    lower) give a body between them -- not one thrown along the depth or collapsed."""
+    m = mesh.sphere(3)
+    a = np.radians(angle)
+    views = {"front": cam(projection, (0, 0, 1)), "side": cam(projection, (np.sin(a), 0, np.cos(a)))}
+    parts = _parts(m, views, {"front": (1.0, 1.0), "side": (1.0, 0.8)})
+    mv = combine_views("e", m, parts, min_iou=0.5)
+    assert np.isfinite(mv.X).all() and mv.inverted_tets == 0
+    ext, rest = np.ptp(mv.X, axis=0), np.ptp(m.V, axis=0)
+    assert 0.75 * rest[1] < ext[1] < 1.02 * rest[1]  # the height: between the strokes'
+    assert np.all(ext[[0, 2]] < 1.1 * rest[[0, 2]]) and np.all(ext[[0, 2]] > 0.7 * rest[[0, 2]])  # not thrown, not collapsed
+    assert all(f.iou > 0.8 for f in mv.fits)
+
+
+def test_unused_vertices_are_carried_and_a_bad_untangling_is_not_kept(monkeypatch):
+    """A vertex no tet uses keeps its input position; an untangling that mends nothing (here:
+    one that makes things worse) is thrown away, so the combination is never worse for it."""
+    from meshes import with_unused_vertex
+
+    from sketchex.example import multiview as mvm
+    from sketchex.example.untangle import Untangler, UntangleResult
+
+    m, k = with_unused_vertex(mesh.sphere(2))
+    parts = _parts(m, VIEW_SETS["front perspective + side orthographic"], SQUASH_STRETCH)
+    mv = combine_views("e", m, parts, min_iou=0.9)
+    assert np.array_equal(mv.X[k], m.V[k]) and mv.inverted_tets == 0
+    # every weight turns a tet over (forced), and the untangling collapses the mesh: not kept
+    monkeypatch.setattr(mvm, "tet_orientation", lambda X, T, v: (np.arange(len(T)) < 3, np.zeros(len(T), bool)))
+    monkeypatch.setattr(Untangler, "run", lambda self, X, movable, **kw: UntangleResult(np.zeros_like(X), 3, 0, 1, len(X)))
+    X, W, inv, untangled = mvm._combine(m, [(vp.camera, ex.X, ex.stroke) for vp, ex in parts], np.ones(m.n, bool), lambda: Untangler(m.T, m.V))
+    assert W == 0.0 and inv == 3 and untangled == 0 and np.ptp(X, axis=0).min() > 0.5  # the combination, not the collapse

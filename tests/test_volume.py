@@ -36,6 +36,10 @@ def test_preserve_keeps_the_rest_volume_and_the_silhouette(name, make, cam):
             P0, _ = cam.project(keep.X)
             P1, _ = cam.project(kept.X)
             np.testing.assert_allclose(P1, P0, atol=1e-9)
+            # and every tet's volume times the one factor: nothing squeezed that the stroke did not
+            from sketchex.mesh import signed_volumes
+
+            np.testing.assert_allclose(signed_volumes(kept.X, m.T), p.depth_scale * signed_volumes(keep.X, m.T), rtol=1e-9, atol=1e-12 * m.volumes.max())
 
 
 def test_the_recording_and_metrics_carry_the_volume(tmp_path):

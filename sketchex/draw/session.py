@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..example import pipeline
-from ..experiment.edit import delete_stroke, save_stroke
+from ..experiment.edit import NoSuchStroke, delete_stroke, save_stroke
 from ..experiment.runner import check_stroke
 from ..experiment.schema import StrokeSpec, load_experiment
 
@@ -171,8 +171,7 @@ class DrawSession:
         with self.lock:
             try:
                 backup = delete_stroke(self.path, name)
-            except ConfigError as exc:
-                reason = str(exc).split(": ", 1)[-1]
-                raise RequestError(404 if reason.startswith("no stroke named") else 409, reason) from None
+            except ConfigError as exc:  # none of that name: 404; one the file still needs: 409
+                raise RequestError(404 if isinstance(exc, NoSuchStroke) else 409, str(exc).split(": ", 1)[-1]) from None
         self.examples.pop(name, None)
         return {"deleted": name, "file": self.path.name, "backup": backup.name}

@@ -9,7 +9,9 @@ vertex, the point nearest all of its rays (weighted least squares, one 3x3 solve
 
     x_i = argmin_x  sum_v  w_vi |(I - d_vi d_vi^T)(x - p_vi)|^2
 
-with ``p_vi`` the vertex in view ``v``'s example and ``d_vi`` the view's ray direction there.
+with ``p_vi`` the vertex in view ``v``'s example and ``d_vi`` the view's ray direction there
+(a direction the rays hardly fix -- views less than ``WEAK_ANGLE_DEG`` apart -- keeps the
+views' mean: their own examples agree on it, each keeping its rest depth).
 Two views from different directions fix every coordinate: in an orthographic front and side
 pair the front gives x, the side z, and both give y. Where views share a direction their
 examples need not agree (a view's 2D map moves interior vertices along it as it pleases),
@@ -42,7 +44,8 @@ from .metrics import example_figures
 
 OUTLINE_WEIGHTS = (10.0, 3.0, 1.0, 0.0)  # W tried in turn: the first that inverts no tet is kept
 OUTLINE_SIGMA = 0.03  # of the stroke's diagonal: how far from a view's outline its weight reaches
-REFERENCE_WEIGHT = 1e-6  # pull toward the views' mean, for directions no view fixes (parallel views)
+WEAK_ANGLE_DEG = 10.0  # views closer than this leave their shared depth to the views' own examples (their mean) ...
+WEAK = 1 - np.cos(np.radians(WEAK_ANGLE_DEG))  # ... an eigenvalue of the rays' normal matrix below this times its largest
 ACCEPT_IOU = 0.98  # below this in some view, another round (as the single-view refit rounds) ...
 ROUNDS_FROM = 0.9  # ... if it is at least this and no tet is inverted (further off, the strokes disagree)
 MAX_ROUNDS = 3  # combinations at most: the first, from the views' own examples, and remakes
@@ -85,6 +88,11 @@ class MultiViewExample:
         return list(self.failed)
 
     @property
+    def combinations(self) -> int:
+        """How many combinations ran (a remake that could not be made is in ``rounds``, not counted)."""
+        return sum(r.get("min_iou") is not None for r in self.rounds)
+
+    @property
     def min_iou(self) -> float:
         return min(f.iou for f in self.fits)
 
@@ -103,21 +111,26 @@ def view_rays(camera, X: np.ndarray) -> np.ndarray:
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def outline_weights(U: np.ndarray, S: np.ndarray, W: float, sigma: float = OUTLINE_SIGMA) -> np.ndarray:
-    """``(n,)``: ``1 + W exp(-(r / sigma)^2)``, ``r`` each point of ``U (n, 2)``'s distance to the
-    stroke polygon ``S``'s boundary over its diagonal."""
-    if W == 0:
-        return np.ones(len(U))
+def outline_distance(U: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """``(n,)``: each point of ``U (n, 2)``'s distance to the stroke polygon ``S``'s boundary
+    over the stroke's diagonal."""
     import shapely
 
-    r = shapely.distance(shapely.LinearRing(S), shapely.points(U)) / float(np.linalg.norm(S.max(0) - S.min(0)))
-    return 1.0 + W * np.exp(-((r / sigma) ** 2))
+    return shapely.distance(shapely.LinearRing(S), shapely.points(U)) / float(np.linalg.norm(S.max(0) - S.min(0)))
+
+
+def outline_weights(r: np.ndarray, W: float, sigma: float = OUTLINE_SIGMA) -> np.ndarray:
+    """``1 + W exp(-(r / sigma)^2)`` for distances ``r`` from a view's stroke (``outline_distance``)."""
+    return 1.0 + W * np.exp(-((r / sigma) ** 2)) if W else np.ones(len(r))
 
 
 def nearest_to_rays(points: list[np.ndarray], dirs: list[np.ndarray], weights: list[np.ndarray], reference: np.ndarray) -> np.ndarray:
     """Per vertex, the point nearest its rays (``points[v][i] + t dirs[v][i]``) in the
-    ``weights``-weighted least-squares sense, with a faint pull toward ``reference`` for a
-    direction no ray fixes."""
+    ``weights``-weighted least-squares sense; along a direction the rays hardly fix (views
+    less than ``WEAK_ANGLE_DEG`` apart, or one view: an eigenvalue of the normal matrix below
+    ``1 - cos`` of that angle times its largest), the vertex keeps ``reference``'s coordinate
+    (a truncated pseudo-inverse about ``reference``), so nearly parallel views that disagree
+    cannot throw it along their shared depth."""
     n = len(reference)
     A = np.zeros((n, 3, 3))
     b = np.zeros((n, 3))
@@ -126,30 +139,38 @@ def nearest_to_rays(points: list[np.ndarray], dirs: list[np.ndarray], weights: l
         M = eye[None] - d[:, :, None] * d[:, None, :]  # projector off the ray
         A += w[:, None, None] * M
         b += w[:, None] * np.einsum("nij,nj->ni", M, p)
-    mu = REFERENCE_WEIGHT * float(sum(w.mean() for w in weights))
-    return np.linalg.solve(A + mu * eye, (b + mu * reference)[..., None])[..., 0]
+    lam, Q = np.linalg.eigh(A)  # ascending; A is symmetric positive semi-definite
+    keep = lam > WEAK * lam[:, -1:]
+    r = b - np.einsum("nij,nj->ni", A, reference)  # the residual at the reference, in the eigenbasis
+    c = np.einsum("nji,nj->ni", Q, r)
+    step = np.where(keep, c / np.where(keep, lam, 1.0), 0.0)
+    return reference + np.einsum("nij,nj->ni", Q, step)
 
 
-def _combine(mesh: TetMesh, targets: list, active: np.ndarray) -> tuple[np.ndarray, float, int, int]:
+def _combine(mesh: TetMesh, targets: list, active: np.ndarray, untangler) -> tuple[np.ndarray, float, int, int]:
     """One combination: ``targets`` ``(camera, X_v, stroke)`` per view, ``X_v`` the view's
     example. The positions, the outline weight W used, tets still inverted, tets untangled."""
     pts = [X for _, X, _ in targets]
     dirs = [view_rays(cam, X) for cam, X, _ in targets]
-    px = [cam.project(X, check=False)[0] for cam, X, _ in targets]
+    dist = [outline_distance(cam.project(X, check=False)[0], S) for cam, X, S in targets]  # once: the weights are functions of it
     reference = np.mean(pts, axis=0)
+
+    def inverted(Y) -> int:
+        return int(tet_orientation(Y, mesh.T, mesh.volumes)[0].sum())
+
     for W in OUTLINE_WEIGHTS:
-        weights = [outline_weights(U, S, W) for U, (_, _, S) in zip(px, targets)]
-        X = nearest_to_rays(pts, dirs, weights, reference)
+        X = nearest_to_rays(pts, dirs, [outline_weights(r, W) for r in dist], reference)
         X[~active] = mesh.V[~active]
-        inv = int(tet_orientation(X, mesh.T, mesh.volumes)[0].sum())
+        inv = inverted(X)
         if inv == 0:
             return X, float(W), 0, 0
-    from .untangle import Untangler  # even equal weights turn some over: untangle them, bounded and local
-
-    r = Untangler(mesh.T, mesh.V).run(X, active, rings=2)
-    if not (r.after < inv and np.isfinite(r.X).all()):
-        return X, float(W), inv, 0  # kept only if it mends some (views that disagree wildly can defeat it)
-    return r.X, float(W), int(r.after), int(r.before - r.after)
+    # even equal weights turn some over: untangle them, bounded and local, kept only if it
+    # mends some (views that disagree wildly can defeat it)
+    Y = untangler().run(X, active, rings=2).X
+    after = inverted(Y) if np.isfinite(Y).all() else inv
+    if after >= inv:
+        return X, float(W), inv, 0
+    return Y, float(W), after, inv - after
 
 
 def _fits(mesh: TetMesh, X: np.ndarray, parts: list) -> list[ViewFit]:
@@ -177,15 +198,30 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
     from . import pipeline
 
     t0 = time.perf_counter()
-    active = np.ones(mesh.n, bool) if active is None else active
+    if active is None:
+        active = np.zeros(mesh.n, bool)
+        active[mesh.T.ravel()] = True
+    for vp, ex in parts:
+        if not np.isfinite(ex.X).all():
+            raise ValueError(f"view {vp.name!r}: its own example (stroke {ex.stroke_name!r}) has non-finite positions")
+    cache = []
+
+    def untangler():  # built once, on first need
+        if not cache:
+            from .untangle import Untangler
+
+            cache.append(Untangler(mesh.T, mesh.V))
+        return cache[0]
+
     if len(parts) == 1:  # one view: its example, depth kept
         X, W, inv, untangled = parts[0][1].X.copy(), 0.0, int(parts[0][1].stats.inverted_tets), 0
     else:
-        X, W, inv, untangled = _combine(mesh, [(vp.camera, ex.X, ex.stroke) for vp, ex in parts], active)
+        X, W, inv, untangled = _combine(mesh, [(vp.camera, ex.X, ex.stroke) for vp, ex in parts], active, untangler)
     fits = _fits(mesh, X, parts)
     best = (X, W, inv, untangled, fits)
     rounds = [{"min_iou": min(f.iou for f in fits), "inverted_tets": inv, "outline_weight": W}]
     opts = dataclasses.replace(options or pipeline.Options(), volume="keep_depth")
+
     def more(b) -> bool:  # near but not there: strokes that disagree more are not mended by remaking
         return b[2] == 0 and ROUNDS_FROM <= min(f.iou for f in b[4]) < ACCEPT_IOU
 
@@ -200,7 +236,7 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
         except ValueError as exc:  # the combination's own outline cannot be meshed: keep the best so far
             rounds.append({"min_iou": None, "inverted_tets": None, "outline_weight": None, "stopped": f"view {vp.name!r}: {exc}"})
             break
-        Xr, Wr, invr, untr = _combine(mesh, targets, active)
+        Xr, Wr, invr, untr = _combine(mesh, targets, active, untangler)
         fr = _fits(mesh, Xr, parts)
         rounds.append({"min_iou": min(f.iou for f in fr), "inverted_tets": invr, "outline_weight": Wr})
         if _score(invr, fr) <= _score(best[2], best[4]):
@@ -217,9 +253,7 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
             failed.append(f"view {fit.view!r}: its own example (stroke {fit.stroke!r}) fails its checks: {'; '.join(own[fit.view].failures)}")
         elif not fit.iou >= min_iou:
             failed.append(f"view {fit.view!r}: IoU {fit.iou:.3f} below pipeline.min_iou = {min_iou:g} (its own example's {fit.single_view_iou:.3f}: the views' strokes disagree)")
-    if not np.isfinite(X).all():
-        failed.insert(0, "non-finite positions")
-    if inv:
+    if inv and len(parts) > 1:  # (one view: its own example's failures say it)
         failed.insert(0, f"{inv} inverted tets")
     from .volume import volume_figures
 

@@ -118,6 +118,10 @@ def save_stroke(path, name: str, view: str, points) -> Path:
     return _write(path, doc)
 
 
+class NoSuchStroke(ConfigError):
+    """The file has no stroke of that name."""
+
+
 def delete_stroke(path, name: str) -> Path:
     """Remove stroke ``name`` from the experiment file ``path``; the backup's path. A stroke the
     simulation names (``examples``, ``start``) is not removed: the name would be read as a file."""
@@ -128,7 +132,7 @@ def delete_stroke(path, name: str) -> Path:
     strokes = doc.get("strokes")
     names = [t.get("name") for t in strokes] if strokes is not None else []
     if name not in names:
-        raise ConfigError(f"{path}: no stroke named {name!r}")
+        raise NoSuchStroke(f"{path}: no stroke named {name!r}")
     sim = doc.get("simulation") or {}
     if name in [e for e in (sim.get("examples") or []) if isinstance(e, str)] or sim.get("start") == name:
         raise ConfigError(f"{path}: stroke {name!r} is used by [simulation] (examples or start); take it out there first")

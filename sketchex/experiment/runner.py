@@ -198,7 +198,10 @@ def _multiview(exp: Experiment, mesh: TetMesh, examples: dict[str, Example], vie
             if ex.view not in views:
                 views[ex.view] = pipeline.prepare_view(mesh, exp.view(ex.view).camera(), ex.view, opts)
             parts.append((views[ex.view], ex))
-        mv = combine_views(spec.name, mesh, parts, opts.min_iou, active, opts)
+        try:
+            mv = combine_views(spec.name, mesh, parts, opts.min_iou, active, opts)
+        except ValueError as exc:
+            raise RunError(f"{exp.source}: examples[{exp.examples.index(spec)}] ({spec.name!r}): {exc}") from None
         if opts.volume == "preserve" and len(parts) > 1:
             import dataclasses
 
@@ -222,7 +225,7 @@ def preflight(exp: Experiment, mesh: TetMesh, strokes=None) -> list[str]:
     if exp.simulation is not None:
         scene_of(exp.simulation, mesh, src)  # a pin or handle that selects nothing: before any work
         for i, (name, source) in enumerate(exp.example_sources()):  # an example file that is not there
-            if isinstance(source, str) and source not in ("stroke", "views") and not exp.resolve(source).is_file():
+            if isinstance(source, str) and not exp.resolve(source).is_file():
                 raise RunError(f"{src}: simulation.examples[{i}]: {source!r} is not a stroke, a multi-view example ([[examples]]) nor a file ({exp.resolve(source)} not found)")
     warnings = []
     used = np.unique(mesh.T)
@@ -310,14 +313,14 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
 
     spec = exp.simulation
     shapes, names = [], []
-    from .schema import DeformationSpec
+    from .schema import DeformationSpec, Source
 
     for name, src in exp.example_sources():
         try:
             if isinstance(src, DeformationSpec):
                 shapes.append(src.shape(mesh.V))
             else:
-                shapes.append(examples[name].X if src in ("stroke", "views") else load_points(exp.resolve(src), mesh.n))
+                shapes.append(examples[name].X if isinstance(src, Source) else load_points(exp.resolve(src), mesh.n))
         except ValueError as exc:
             raise RunError(f"{exp.source}: simulation.examples: {name}: {exc}") from None
         names.append(name)

@@ -7,6 +7,7 @@ Paths inside the file are relative to the file. ``load_experiment`` returns a fr
 from __future__ import annotations
 
 import dataclasses
+import enum
 import tomllib
 import typing
 from pathlib import Path
@@ -214,6 +215,13 @@ class DeformationSpec(_Model):
         return deform(V, self.deformation, **kw)
 
 
+class Source(enum.Enum):
+    """Where a simulation example named by a string comes from (a file path is the other case)."""
+
+    STROKE = "stroke"  # a stroke's single-view example
+    VIEWS = "views"  # a multi-view example ([[examples]])
+
+
 # a simulation example: a stroke name or file (a string) or an analytic deformation (a table)
 EXAMPLE_TAGS = ("example name or file", "example table")
 ExampleItem = typing.Annotated[
@@ -367,14 +375,15 @@ class Experiment(_Model):
         return self
 
     def example_sources(self) -> list[tuple[str, typing.Union[str, DeformationSpec]]]:
-        """``(name, source)`` of each simulation example: source "stroke", a file path or a
+        """``(name, source)`` of each simulation example: source ``Source.STROKE``, ``Source.VIEWS``, a file path or a
         :class:`DeformationSpec`."""
         if self.simulation is None:
             return []
         strokes = {s.name for s in self.strokes}
         multi = {e.name for e in self.examples}
         items = self.simulation.examples if self.simulation.examples is not None else self.default_examples()
-        return [(it.name, it) if isinstance(it, DeformationSpec) else (it, "stroke") if it in strokes else (it, "views") if it in multi else (Path(it).stem, it) for it in items]
+        return [(it.name, it) if isinstance(it, DeformationSpec) else (it, Source.STROKE) if it in strokes else (it, Source.VIEWS) if it in multi else (Path(it).stem, it)
+                for it in items]
 
     def default_examples(self) -> list[str]:
         """The examples a run makes: every multi-view example, and every stroke no multi-view example uses."""

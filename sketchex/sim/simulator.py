@@ -235,6 +235,8 @@ class Simulator:
 
     def advance(self, n_steps: int) -> None:
         """``n_steps`` time steps (the compiled step runs them in one call)."""
+        if n_steps <= 0:
+            return
         if not self.fast:
             for _ in range(n_steps):
                 self.state = sm.step_reference(self.state, self.V, self.mass, self.cl, self.ex, self.p, self.speed_cap, self.scene, self._base, self._t[0])

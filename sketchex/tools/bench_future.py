@@ -37,6 +37,9 @@ STROKE_SETS = {"narrower in front, longer from the side": {"front": (0.75, 1.0),
                "contradicting: the side 20% lower": {"front": (1.0, 1.0), "side": (1.0, 0.8), "top": (1.0, 1.0)}}
 
 
+MULTIVIEW_MIN_IOU = 0.97  # the acceptance, the checks of the benchmark's multi-view examples
+
+
 def _meshes(quick: bool) -> dict:
     if quick:
         return {"sphere": mesh_mod.sphere(3), "creature": mesh_mod.creature(16)}
@@ -85,12 +88,12 @@ def bench_multiview(quick: bool, log: Callable) -> list[Row]:
                     ex = pipeline.make_example(mp, vp, S, v)
                     single += ex.seconds["total"]
                     parts.append((vp, ex))
-                mv = combine_views("e", m, parts, min_iou=0.97)
+                mv = combine_views("e", m, parts, min_iou=MULTIVIEW_MIN_IOU)
                 combine = mv.seconds["combine"]  # the rounds and their silhouettes included
-                rows.append(Row("multiview", "views", f"{name}, {vs}, {ss}", mesh=name, view=vs, stroke=ss, vertices=m.n, tets=m.m, examples=len(cams), rounds=len(mv.rounds),
+                rows.append(Row("multiview", "views", f"{name}, {vs}, {ss}", mesh=name, view=vs, stroke=ss, vertices=m.n, tets=m.m, examples=len(cams), rounds=mv.combinations,
                                 iou=mv.min_iou, hausdorff_rel=max(f.hausdorff_rel for f in mv.fits), inverted_tets=mv.inverted_tets, seconds=single + combine,
                                 stages={"single_view_examples": single, "combine": combine}, failed="; ".join(mv.failures),
                                 series={"iou": {f.view: f.iou for f in mv.fits}, "single_view_iou": {f.view: f.single_view_iou for f in mv.fits}}))
                 log(f"multiview {name:8s} {vs:40s} {ss[:13]:13s} IoU per view " + " ".join(f"{f.view} {f.iou:.4f}" for f in mv.fits)
-                    + f", inverted {mv.inverted_tets}, rounds {len(mv.rounds)}, single-view examples {1000 * single:.0f} ms + combine {1000 * combine:.1f} ms")
+                    + f", inverted {mv.inverted_tets}, rounds {mv.combinations}, single-view examples {1000 * single:.0f} ms + combine {1000 * combine:.1f} ms")
     return rows

@@ -1,6 +1,6 @@
 """The README's pictures of the paper's open problems, from the shipped experiments:
 ``python -m sketchex.tools.figures docs/`` writes ``multiview.png`` (one example from a front
-and a side stroke, seen in both views and from an oblique camera) and ``volume.png`` (a
+and a side stroke: in each view, each stroke's own example and the example from both) and ``volume.png`` (a
 squashed stroke with ``keep_depth`` and with ``preserve``, seen from the stroke's view and
 from the side)."""
 
@@ -15,7 +15,6 @@ import numpy as np
 from ..camera import Camera
 
 ROOT = Path(__file__).resolve().parents[2]
-OBLIQUE = Camera(eye=(3.6, 2.4, 3.6), target=(0.0, 0.0, 0.0), fov_y_deg=40.0)
 
 
 def _draw(ax, mesh, X, cam, title, stroke=None, rest=True, colour=(0.95, 0.72, 0.25)):
@@ -58,7 +57,8 @@ def multiview_figure(out: Path) -> Path:
     res = compute(exp)
     mv = next(iter(res.multiview.values()))
     mesh = res.mesh
-    fig, axes = plt.subplots(2, 3, figsize=(10.5, 7.4))
+    k = len(mv.fits)
+    fig, axes = plt.subplots(k, k + 1, figsize=(3.5 * (k + 1), 3.7 * k))
     for row, fit in zip(axes, mv.fits):  # a row per view: each stroke's own example, then the one from both
         cam = exp.view(fit.view).camera()
         stroke = res.examples[fit.stroke].stroke
@@ -66,7 +66,7 @@ def multiview_figure(out: Path) -> Path:
             ex = res.examples[other.stroke]
             fid = silhouette_fidelity(cam.project(ex.X, check=False)[0], mesh.F, stroke).iou
             _draw(ax, mesh, ex.X, cam, f"{fit.view} view: {other.view} stroke's own example\n(IoU with the {fit.view} stroke {fid:.3f})", stroke)
-        _draw(row[2], mesh, mv.X, cam, f"{fit.view} view: the example from both\n(IoU {fit.iou:.3f}, Hausdorff {100 * fit.hausdorff_rel:.1f}%)", stroke)
+        _draw(row[k], mesh, mv.X, cam, f"{fit.view} view: the example from both\n(IoU {fit.iou:.3f}, Hausdorff {100 * fit.hausdorff_rel:.1f}%)", stroke)
     fig.suptitle(f"two_view_example.toml: one example ({mv.name!r}) from a front and a side stroke (red); grey: the rest shape", fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.96))
     out = Path(out)

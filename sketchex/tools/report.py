@@ -82,8 +82,10 @@ def _volume(rows) -> list[str]:
 def _checks(r) -> str:
     if not r.failed:
         return "pass"
-    low = [v for v, i in r.series["iou"].items() if i < 0.97]
-    return f"fails: IoU below 0.97 in {', '.join(low)}" if low and r.inverted_tets == 0 else f"fails: {r.failed}"
+    from .bench_future import MULTIVIEW_MIN_IOU
+
+    low = [v for v, i in r.series["iou"].items() if i < MULTIVIEW_MIN_IOU]
+    return f"fails: IoU below {MULTIVIEW_MIN_IOU:g} in {', '.join(low)}" if low and r.inverted_tets == 0 else f"fails: {r.failed}"
 
 
 def _multiview(rows) -> list[str]:

@@ -188,8 +188,9 @@ def stress_examples(rng: np.random.Generator, cases: int, quick: bool, log) -> T
 
 def stress_multiview(rng: np.random.Generator, cases: int, quick: bool, log) -> Tally:
     """Examples from two or three random views with random strokes: whatever the strokes
-    (contradicting, tiny, far apart), the combination is finite, the input's shape, bounded
-    near the rest mesh, its figures finite; a failed check is a result, not a crash."""
+    (contradicting, tiny, far apart), the combination is finite, the input's shape, within
+    twice the reach of the views' own examples, its figures finite; a failed check is a
+    result, not a crash."""
     from ..example.multiview import combine_views
 
     tally = Tally()
@@ -213,6 +214,9 @@ def stress_multiview(rng: np.random.Generator, cases: int, quick: bool, log) -> 
                 c, r = P.mean(0), float(np.linalg.norm(P.max(0) - P.min(0))) / 2 or 100.0
                 parts.append((vp, pipeline.make_example(mp, vp, random_stroke(rng, skind, tuple(c), r * rng.uniform(0.6, 1.4)), f"s{j}", opt)))
             mv = combine_views("e", m, parts, opt.min_iou, options=opt)
+        except np.linalg.LinAlgError as exc:  # a ValueError, but never a clear refusal
+            tally.add("crash", what, f"{type(exc).__name__}: {exc}")
+            continue
         except REJECTIONS + (ValueError,) as exc:
             tally.add("rejected", what)
             tally.notes.setdefault("rejections", {}).setdefault(type(exc).__name__, 0)
@@ -227,7 +231,7 @@ def stress_multiview(rng: np.random.Generator, cases: int, quick: bool, log) -> 
         else:
             far = float(np.abs(mv.X - m.V.mean(0)).max()) / scale
             reach = max(float(np.abs(ex.X - m.V.mean(0)).max()) / scale for _, ex in parts)
-            if far > 2 * reach + 1:  # never beyond what the views' own examples reach
+            if far > 2 * reach:  # never far beyond what the views' own examples reach
                 broken.append(f"a vertex {far:.3g} half-diagonals from the centre (the views' own examples reach {reach:.3g})")
         if not np.isfinite([x for f in mv.fits for x in (f.iou, f.hausdorff_rel)]).all():
             broken.append("non-finite figure in a view's fit")
@@ -306,6 +310,6 @@ def stress_simulation(rng: np.random.Generator, quick: bool, log) -> Tally:
 def run_stress(cases: int = 200, seed: int = 0, quick: bool = False, log=print) -> dict:
     rng = np.random.default_rng(seed)
     a = stress_examples(rng, cases, quick, log)
-    c = stress_multiview(rng, max(4, cases // 8), quick, log)
     b = stress_simulation(rng, quick, log)
+    c = stress_multiview(np.random.default_rng([seed, 1]), max(4, cases // 8), quick, log)  # its own stream: a seed's other cases stay as they were
     return {"seed": seed, "examples": a.as_dict(), "multiview": c.as_dict(), "simulation": b.as_dict(), "crashes": a.crash + b.crash + c.crash}
