@@ -81,6 +81,50 @@ def test_spot_without_interior_vertex_still_repairs(shared):
     check(ex, m, vp)
 
 
+@pytest.mark.parametrize("start", [0.0, 0.5], ids=["start0", "start-half"])
+@pytest.mark.parametrize("stroke", ["sheared", "ellipse"])
+def test_spot_without_interior_vertex_turns_nothing_over(shared, stroke, start):
+    """The two front strokes whose maps turned tets over that the repair could not mend (24
+    and 2 inverted, tets spanning the body front to back): made again on coarser picture
+    meshes they pass every check."""
+    m = mesh.load_mesh(shared / "spot" / "spot_coarse.vtu")
+    opt = pipeline.Options()
+    mp, vp = pipeline.prepare_mesh(m, opt), pipeline.prepare_view(m, dict(outline_cases())["front"], "front", opt)
+    S = outline_strokes(vp.outline.points)[stroke]
+    ex = pipeline.make_example(mp, vp, np.roll(S, -int(start * len(S)), axis=0), stroke, opt)
+    check(ex, m, vp)
+
+
+def test_an_example_that_turns_elements_over_is_made_again_on_coarser_picture_meshes(monkeypatch):
+    """The retry's plumbing, on the project's creature: the map on the view's own picture mesh
+    is made to report an inverted tet; the example is made again on a coarser picture mesh of
+    this view (kept in the view for the next stroke), the better one kept, the retry said in a
+    note and timed."""
+    import dataclasses
+
+    m, mp, vp = prepared("creature", "front")
+    S = outline_strokes(vp.outline.points)["ellipse"]
+    fine = len(vp.picture.Q)
+    real = pipeline.make_improved_example
+
+    def fine_map_turns_one_over(mp_, vp_, *a):
+        ex = real(mp_, vp_, *a)
+        if len(vp_.picture.Q) == fine:
+            ex = dataclasses.replace(ex, stats=ex.stats.replace(inverted_tets=1))
+        return ex
+
+    monkeypatch.setattr(pipeline, "make_improved_example", fine_map_turns_one_over)
+    try:
+        ex = pipeline.make_example(mp, vp, S, "e")
+        assert ex.failures == [] and ex.stats.planar_nodes < fine
+        assert any("coarser picture meshes" in n for n in ex.stats.notes) and ex.seconds["coarser"] > 0
+        assert ex.seconds["total"] >= ex.seconds["coarser"]
+        assert any(len(v.picture.Q) == ex.stats.planar_nodes for v in vp.coarser.values())
+        check(ex, m, vp)
+    finally:
+        vp.coarser.clear()  # the view the other tests share, as it was
+
+
 def test_a_nudge_pushes_the_nodes_on_no_vertex_out_and_closes_the_notches():
     """The creature's front square: the first fit leaves T-junction notches (Hausdorff 4.7%).
     A nudge moves only outline nodes on no mesh vertex, outward (off the stroke), and the same

@@ -93,6 +93,7 @@ class ViewPrep:
     repair: Repair | None = None  # improved: what the repair of this view needs
     notes: list = field(default_factory=list)
     seconds: dict = field(default_factory=dict)
+    coarser: dict = field(default_factory=dict)  # improved: planar node count -> this view with a coarser picture mesh (on first need)
 
     @property
     def handles(self) -> np.ndarray:
@@ -159,14 +160,15 @@ class Timer:
         self.t = now
 
 
-def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke", options: Options = Options(), evaluate: bool = True) -> Example:
+def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke", options: Options = Options(), evaluate: bool = True, coarser: bool = True) -> Example:
     """Turn one stroke drawn in view ``vp`` into an example shape of ``mp.mesh``.
 
     ``points (s, 2)``: the stroke in the view's pixels (closed automatically). With
     ``evaluate`` the example is measured (METHOD.md section 7) and checked (finite, no
     inverted tet, no folded triangle, IoU at least ``options.min_iou``): what fails is in
     ``Example.failures``. ``Example.seconds`` has each stage's time; ``total`` excludes the
-    evaluation.
+    evaluation. An evaluated example of the improved method that turns tets or triangles over
+    is made again on coarser picture meshes (``coarser``; :func:`_coarser`).
     """
     sec: dict = {}
     tick = Timer(sec)
@@ -195,7 +197,43 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
 
         stats = ex.stats.replace(**volume_figures(ex.X, mp.mesh))
         ex = _with_stats(ex, stats.replace(failed=tuple(failures(ex.X, stats, options.min_iou))))
+        if coarser and ex.failures and vp.picture is not None and (ex.stats.inverted_tets or ex.stats.folds):
+            ex = _coarser(mp, vp, points, stroke_name, options, ex)
     return ex
+
+
+COARSER = (3, 7.5)  # the picture mesh's node count divided by these, in turn, when an example turns elements over
+
+
+def _coarser(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str, options: Options, ex: Example) -> Example:
+    """``ex`` made again on coarser picture meshes while it still turns tets or triangles over,
+    the best kept. The map is affine on each picture triangle and a tet inside one keeps its
+    orientation, so larger triangles can spare the tets a strongly bent map turns over where
+    the repair cannot (a mesh with no interior vertex, whose tets span it from front to back)."""
+    t0 = time.perf_counter()
+    first = ex.seconds.get("total", 0.0)
+    tried = []
+    for k in COARSER:
+        nodes = max(50, int(options.planar_nodes / k))
+        if vp.outline is None or nodes >= len(vp.picture.Q):
+            continue
+        if nodes not in vp.coarser:
+            pic = PictureMap(vp.outline.points, vp.P, vp.picture.active, nodes=planar_nodes(vp.outline, dataclasses.replace(options, planar_nodes=nodes)))
+            vp.coarser[nodes] = dataclasses.replace(vp, picture=pic, coarser={})
+        again = make_example(mp, vp.coarser[nodes], points, stroke_name, dataclasses.replace(options, planar_nodes=nodes), coarser=False)
+        tried.append(f"{len(vp.coarser[nodes].picture.Q)} nodes: {again.stats.inverted_tets} inverted tets, {again.stats.folds} folds")
+        if _defects(again) < _defects(ex):
+            ex = again
+        if not ex.failures:
+            break
+    note = f"the map turned elements over the repair could not mend; made again on coarser picture meshes ({'; '.join(tried)}), the best kept"
+    wall = time.perf_counter() - t0
+    seconds = dict(ex.seconds, coarser=wall, total=first + wall)  # the first attempt and every retry
+    return dataclasses.replace(ex, seconds=seconds, stats=ex.stats.replace(notes=ex.stats.notes + (note,)))
+
+
+def _defects(ex: Example) -> tuple:
+    return (len(ex.failures), ex.stats.inverted_tets + ex.stats.folds, -(ex.stats.iou or 0.0))
 
 
 def _with_stats(ex: Example, stats) -> Example:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-CACHE_VERSION = "6"  # bump when the pipeline's results change
+CACHE_VERSION = "7"  # bump when the pipeline's results change
 
 
 def default_dir() -> Path:
