@@ -5,29 +5,17 @@ import pytest
 from conftest import ROOT
 
 from sketchex import mesh
-from sketchex.camera import Camera
 from sketchex.example import pipeline
 from sketchex.example.multiview import combine_views, nearest_to_rays, view_rays
 from sketchex.experiment.schema import ConfigError, Source, experiment_from_dict
+from sketchex.tools.bench_future import STROKE_SETS, VIEW_SETS, looking_at_origin
 
 
-def cam(projection, direction, up=(0.0, 1.0, 0.0)):
-    eye = tuple(5.0 * np.asarray(direction, float) / np.linalg.norm(direction))
-    if projection == "perspective":
-        return Camera(eye=eye, target=(0.0, 0.0, 0.0), up=up, fov_y_deg=40.0)
-    return Camera(eye=eye, target=(0.0, 0.0, 0.0), up=up, projection="orthographic", ortho_height=3.0)
-
-
-VIEW_SETS = {
-    "front perspective + side orthographic": {"front": cam("perspective", (0, 0, 1)), "side": cam("orthographic", (1, 0, 0))},
-    "front orthographic + side perspective": {"front": cam("orthographic", (0, 0, 1)), "side": cam("perspective", (1, 0, 0))},
-    "oblique pair, perspective": {"front": cam("perspective", (0, 0, 1)), "side": cam("perspective", (1, 0, 1))},
-    "front, side, top": {"front": cam("orthographic", (0, 0, 1)), "side": cam("orthographic", (1, 0, 0)), "top": cam("orthographic", (0, 1, 0), up=(0, 0, -1))},
-    "front, side, top, perspective": {"front": cam("perspective", (0, 0, 1)), "side": cam("perspective", (1, 0, 0)), "top": cam("perspective", (0, 1, 0), up=(0, 0, -1))},
-}
-# (horizontal, vertical) scale of each view's outline about its centroid
-SQUASH_STRETCH = {"front": (0.75, 1.0), "side": (1.25, 1.0), "top": (0.75, 1.25)}  # narrower from the front, longer from the side
-CONTRADICT = {"front": (1.0, 1.0), "side": (1.0, 0.8), "top": (1.0, 1.0)}  # the side says lower than the front
+cam = looking_at_origin
+# the benchmark's views (two from different directions, an oblique pair, three) and strokes:
+# each view's outline scaled (horizontally, vertically) about its centroid
+SQUASH_STRETCH = STROKE_SETS["narrower in front, longer from the side"]
+CONTRADICT = STROKE_SETS["contradicting: the side 20% lower"]  # the side says lower than the front
 MESHES = {"sphere": lambda: mesh.sphere(4), "box": lambda: mesh.box(cells=(6, 6, 6)), "creature": lambda: mesh.creature(16)}
 
 

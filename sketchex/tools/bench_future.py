@@ -18,7 +18,9 @@ from ..example.stroke import outline_strokes
 from .rows import Row, best_of
 
 
-def _cam(projection: str, direction, up=(0.0, 1.0, 0.0)) -> Camera:
+def looking_at_origin(projection: str, direction, up=(0.0, 1.0, 0.0)) -> Camera:
+    """A 600 x 600 camera 5 units from the origin along ``direction``, looking at it (perspective:
+    40 degrees; orthographic: 3 units high)."""
     eye = tuple(5.0 * np.asarray(direction, float) / np.linalg.norm(direction))
     if projection == "perspective":
         return Camera(eye=eye, target=(0.0, 0.0, 0.0), up=up, fov_y_deg=40.0)
@@ -26,11 +28,11 @@ def _cam(projection: str, direction, up=(0.0, 1.0, 0.0)) -> Camera:
 
 
 VIEW_SETS = {
-    "front perspective + side orthographic": {"front": _cam("perspective", (0, 0, 1)), "side": _cam("orthographic", (1, 0, 0))},
-    "front orthographic + side perspective": {"front": _cam("orthographic", (0, 0, 1)), "side": _cam("perspective", (1, 0, 0))},
-    "oblique pair (45 degrees), perspective": {"front": _cam("perspective", (0, 0, 1)), "side": _cam("perspective", (1, 0, 1))},
-    "front, side, top, orthographic": {"front": _cam("orthographic", (0, 0, 1)), "side": _cam("orthographic", (1, 0, 0)), "top": _cam("orthographic", (0, 1, 0), up=(0, 0, -1))},
-    "front, side, top, perspective": {"front": _cam("perspective", (0, 0, 1)), "side": _cam("perspective", (1, 0, 0)), "top": _cam("perspective", (0, 1, 0), up=(0, 0, -1))},
+    "front perspective + side orthographic": {"front": looking_at_origin("perspective", (0, 0, 1)), "side": looking_at_origin("orthographic", (1, 0, 0))},
+    "front orthographic + side perspective": {"front": looking_at_origin("orthographic", (0, 0, 1)), "side": looking_at_origin("perspective", (1, 0, 0))},
+    "oblique pair (45 degrees), perspective": {"front": looking_at_origin("perspective", (0, 0, 1)), "side": looking_at_origin("perspective", (1, 0, 1))},
+    "front, side, top, orthographic": {"front": looking_at_origin("orthographic", (0, 0, 1)), "side": looking_at_origin("orthographic", (1, 0, 0)), "top": looking_at_origin("orthographic", (0, 1, 0), up=(0, 0, -1))},
+    "front, side, top, perspective": {"front": looking_at_origin("perspective", (0, 0, 1)), "side": looking_at_origin("perspective", (1, 0, 0)), "top": looking_at_origin("perspective", (0, 1, 0), up=(0, 0, -1))},
 }
 # (horizontal, vertical) scale of each view's outline about its centroid
 STROKE_SETS = {"narrower in front, longer from the side": {"front": (0.75, 1.0), "side": (1.25, 1.0), "top": (0.75, 1.25)},
@@ -53,7 +55,7 @@ def bench_volume(quick: bool, log: Callable) -> list[Row]:
     for name, m in _meshes(quick).items():
         mp = pipeline.prepare_mesh(m)
         for projection in ("perspective", "orthographic"):
-            vp = pipeline.prepare_view(m, _cam(projection, (0, 0, 1)), "front")
+            vp = pipeline.prepare_view(m, looking_at_origin(projection, (0, 0, 1)), "front")
             for stroke in ("squashed", "inflated"):
                 S = outline_strokes(vp.outline.points)[stroke]
                 for opt in (keep, preserve):
