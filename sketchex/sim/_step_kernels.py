@@ -410,40 +410,22 @@ def _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch_out, rot_out,
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm):
-    """Member goals of cluster c: ``R (sum_k w_k U_ck q + sum_k w_k s_cki) + c``."""
-    u00 = u01 = u02 = u10 = u11 = u12 = u20 = u21 = u22 = 0.0
-    if K > 1:
-        for k in range(K):
-            wk = w[k]
-            u00 += wk * U[k, c, 0, 0]
-            u01 += wk * U[k, c, 0, 1]
-            u02 += wk * U[k, c, 0, 2]
-            u10 += wk * U[k, c, 1, 0]
-            u11 += wk * U[k, c, 1, 1]
-            u12 += wk * U[k, c, 1, 2]
-            u20 += wk * U[k, c, 2, 0]
-            u21 += wk * U[k, c, 2, 1]
-            u22 += wk * U[k, c, 2, 2]
-    else:
-        u00 = u11 = u22 = 1.0
+def _goals(c, ptr, offsets, rot, centre, w, K, gm):
+    """Member goals of cluster c: ``R sum_k w_k o_rk + c``, with ``o_rk = U_ck q_r + s_rk`` each
+    member's offset in example k (``Model.offsets``, made once): the same as blending the
+    stretches first, ``R (sum_k w_k U_ck q + sum_k w_k s_rk) + c``, in 3K products a member."""
     # rotation and centre in registers: the stores to gm could alias them otherwise
     r00, r01, r02 = rot[c, 0, 0], rot[c, 0, 1], rot[c, 0, 2]
     r10, r11, r12 = rot[c, 1, 0], rot[c, 1, 1], rot[c, 1, 2]
     r20, r21, r22 = rot[c, 2, 0], rot[c, 2, 1], rot[c, 2, 2]
     cx, cy, cz = centre[c, 0], centre[c, 1], centre[c, 2]
-    blend = residual_on and K > 1
     for r in range(ptr[c], ptr[c + 1]):
-        q0, q1, q2 = q[r, 0], q[r, 1], q[r, 2]
-        lx = u00 * q0 + u01 * q1 + u02 * q2
-        ly = u10 * q0 + u11 * q1 + u12 * q2
-        lz = u20 * q0 + u21 * q1 + u22 * q2
-        if blend:
-            for k in range(1, K):  # the rest shape has no residual; residual is (M, K, 3)
-                wk = w[k]
-                lx += wk * residual[r, k, 0]
-                ly += wk * residual[r, k, 1]
-                lz += wk * residual[r, k, 2]
+        lx = ly = lz = 0.0
+        for k in range(K):
+            wk = w[k]
+            lx += wk * offsets[r, k, 0]
+            ly += wk * offsets[r, k, 1]
+            lz += wk * offsets[r, k, 2]
         gm[r, 0] = r00 * lx + r01 * ly + r02 * lz + cx
         gm[r, 1] = r10 * lx + r11 * ly + r12 * lz + cy
         gm[r, 2] = r20 * lx + r21 * ly + r22 * lz + cz
@@ -521,10 +503,9 @@ class Model(NamedTuple):
     vptr: np.ndarray  # (n + 1,) vertex -> membership rows
     vrows: np.ndarray  # (M,)
     K: int  # examples, rest included
-    U: np.ndarray  # (K, C, 3, 3) example stretches
     D: np.ndarray  # (C, 9, K - 1) weight solve's projection
     normal_inv: np.ndarray  # (K - 1, K - 1)
-    residual: np.ndarray  # (M, K, 3) members' offsets from their cluster's linear fit
+    offsets: np.ndarray  # (M, K, 3) members' offsets in each example: U_ck q_r (+ the residual from the cluster's linear fit)
     lin_damp: float  # per-step velocity factor of the air drag
     k_damp: float  # per-step factor of the rigid-motion damping
     gravity: np.ndarray  # (3,) the scene's (sim.scene.Scene)
@@ -569,9 +550,9 @@ def _sm_step(n_steps, m, s):
     p = m.p
     X, Vel, vel0, base, t, quat, w, stretch, rot, centre, rhs, gm = s
     # plain locals: the threaded loops cannot take the bundles themselves
-    ptr, members, wn, mwq, Aqq, K, D, q, U, residual, vptr, vrows = m.ptr, m.members, m.wn, m.mwq, m.Aqq, m.K, m.D, m.q, m.U, m.residual, m.vptr, m.vrows
+    ptr, members, wn, mwq, Aqq, K, D, offsets, vptr, vrows = m.ptr, m.members, m.wn, m.mwq, m.Aqq, m.K, m.D, m.offsets, m.vptr, m.vrows
     max_iter, tol, lin_damp = m.max_iter, m.tol, m.lin_damp
-    alpha, h, g, residual_on = p.alpha, p.dt, m.gravity, p.example_residuals
+    alpha, h, g = p.alpha, p.dt, m.gravity
     C = ptr.shape[0] - 1
     n = X.shape[0]
     clamped = 0
@@ -584,7 +565,7 @@ def _sm_step(n_steps, m, s):
         if K > 1:
             clamped += _weights(rhs, m.normal_inv, K, p.clamp_weights, p.beta, w)
         for c in prange(C):
-            _goals(c, ptr, q, rot, centre, w, U, residual_on, residual, K, gm)
+            _goals(c, ptr, offsets, rot, centre, w, K, gm)
         for i in prange(n):
             _integrate(i, X, Vel, vel0, gm, vptr, vrows, alpha, h, g, lin_damp)
         cn, cp, vm = sm_finish(X, Vel, vel0, m.mass, m.k_damp, h, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0])
@@ -615,7 +596,7 @@ def sm_part(part, reps, m, s):
                 _weights(rhs, m.normal_inv, m.K, p.clamp_weights, p.beta, w)
         elif part == 2:
             for c in range(C):
-                _goals(c, m.ptr, m.q, rot, centre, w, m.U, p.example_residuals, m.residual, m.K, gm)
+                _goals(c, m.ptr, m.offsets, rot, centre, w, m.K, gm)
         elif part == 3:
             for i in range(n):
                 _integrate(i, X, Vel, vel0, gm, m.vptr, m.vrows, p.alpha, p.dt, m.gravity, m.lin_damp)

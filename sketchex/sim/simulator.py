@@ -136,10 +136,16 @@ class Simulator:
         self._vel0 = np.zeros_like(self.V)
         self._base = self.V.copy()
         self._t = np.zeros(1)
-        self._U = self.ex.U if self.ex is not None else np.zeros((1, C, 3, 3))
         self._D = np.ascontiguousarray(self.ex.D) if self.ex is not None else np.zeros((C, 9, 1))  # contiguous: numba compiles a faster C-layout build
-        # member-major (M, K, 3): the goal kernel reads all examples of one member together
-        self._res = np.ascontiguousarray(np.swapaxes(self.ex.residual, 0, 1)) if self.ex is not None else np.zeros((len(cl.members), 1, 3))
+        # each member's offset in each example, member-major (M, K, 3) (the goal kernel reads all
+        # examples of one member together): U_ck q_r, plus its residual from the linear fit
+        if self.ex is not None:
+            off = np.einsum("kmij,mj->mki", self.ex.U[:, cl.cid], cl.q)
+            if params.example_residuals:
+                off = off + np.swapaxes(self.ex.residual, 0, 1)
+            self._offsets = np.ascontiguousarray(off)
+        else:
+            self._offsets = np.ascontiguousarray(cl.q[:, None, :])
         self.clamped_total = 0
         self.capped = 0
         # stability guard: no point moves more than max_step body diagonals in one step
@@ -152,8 +158,8 @@ class Simulator:
         # Params (read by name in the kernel as m.p.<name>), nothing here
         self.model = kernels.Model(
             p=kernels.typed_params(params), mass=self.mass, ptr=cl.ptr, members=cl.members, wn=self.wn, mwq=cl.mw[:, None] * cl.q, q=cl.q, Aqq=cl.Aqq,
-            vptr=self.vptr, vrows=self.vrows, K=self.K, U=self._U, D=self._D, normal_inv=ex.normal_inv if ex is not None else np.zeros((1, 1)),
-            residual=self._res, lin_damp=max(0.0, 1 - params.linear_damping * params.dt), k_damp=1 - np.exp(-params.damping * params.dt),
+            vptr=self.vptr, vrows=self.vrows, K=self.K, D=self._D, normal_inv=ex.normal_inv if ex is not None else np.zeros((1, 1)),
+            offsets=self._offsets, lin_damp=max(0.0, 1 - params.linear_damping * params.dt), k_damp=1 - np.exp(-params.damping * params.dt),
             gravity=sc.gravity, pn=sc.normal, pc=sc.offset, pf=sc.friction, pr=sc.restitution, handle=sc.handle, key_ptr=sc.key_ptr, key_t=sc.key_t,
             key_off=sc.key_offset, resting=sm.resting_speed(sc.gravity, params.dt), vcap=self.speed_cap,
             max_iter=ROTATION_MAX_ITER, tol=ROTATION_TOL)
