@@ -257,5 +257,10 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
         failed.insert(0, f"{inv} inverted tets")
     from .volume import volume_figures
 
+    volume = volume_figures(X, mesh)
+    if options is not None and options.volume == "preserve" and len(parts) > 1:
+        notes.append("pipeline.volume = 'preserve' scales depth along one view's rays; from two or more directions no direction is left free, "
+                     f"so the combined example's volume is what its views make it ({volume['volume_ratio']:.3f} of rest)")
+
     return MultiViewExample(name, tuple(ex.stroke_name for _, ex in parts), tuple(vp.name for vp, _ in parts), X, tuple(fits), W, inv, untangled,
-                            tuple(failed), tuple(notes), sec, volume_figures(X, mesh), tuple(rounds))
+                            tuple(failed), tuple(notes), sec, volume, tuple(rounds))

@@ -188,8 +188,6 @@ def _multiview(exp: Experiment, mesh: TetMesh, examples: dict[str, Example], vie
 
     if not exp.examples:
         return {}
-    active = np.zeros(mesh.n, bool)
-    active[mesh.T.ravel()] = True
     out = {}
     for spec in exp.examples:
         parts = []
@@ -199,15 +197,9 @@ def _multiview(exp: Experiment, mesh: TetMesh, examples: dict[str, Example], vie
                 views[ex.view] = pipeline.prepare_view(mesh, exp.view(ex.view).camera(), ex.view, opts)
             parts.append((views[ex.view], ex))
         try:
-            mv = combine_views(spec.name, mesh, parts, opts.min_iou, active, opts)
+            out[spec.name] = combine_views(spec.name, mesh, parts, opts.min_iou, options=opts)
         except ValueError as exc:
             raise RunError(f"{exp.source}: examples[{exp.examples.index(spec)}] ({spec.name!r}): {exc}") from None
-        if opts.volume == "preserve" and len(parts) > 1:
-            import dataclasses
-
-            mv = dataclasses.replace(mv, notes=mv.notes + ("pipeline.volume = 'preserve' scales depth along one view's rays; from two or more directions no direction is left free, "
-                                                           f"so the combined example's volume is what its views make it ({mv.volume['volume_ratio']:.3f} of rest)",))
-        out[spec.name] = mv
     return out
 
 
