@@ -38,4 +38,6 @@ def test_bench_quick_writes_tables_plots_and_recording(tmp_path):
         if r["knob"] == "speed":
             assert f"{r['steps_per_second']:,.0f}" in md
     compiled_parts = [r["setting"] for r in rows if r["knob"] == "part" and r["variant"] == "compiled"]
-    assert len(compiled_parts) == 5 and all(f"| {p} |" in md for p in compiled_parts)
+    from sketchex.sim._step_kernels import PARTS
+
+    assert len(compiled_parts) == len(PARTS) and all(f"| {p} |" in md for p in compiled_parts)

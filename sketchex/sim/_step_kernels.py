@@ -5,7 +5,7 @@ shape-matching step and its parts; polar decompositions of 3x3 maps.
 steps), the polar routines against ``rotations.polar_rotations``, ``sm_part`` to make up the
 step exactly.
 
-About 590 lines: the fused step and the parts it is made of. ``sm_part`` runs those same
+About 660 lines: the fused step and the parts it is made of. ``sm_part`` runs those same
 functions one at a time (the benchmark's per-part costs), so splitting them over modules
 would split one step.
 """
@@ -22,8 +22,10 @@ from numba import njit, prange
 
 from .params import Params
 
+FAST = {"contract"}  # LLVM may fuse a * b + c into one FMA (rounded once); no reassociation, NaN checks kept
 
-@njit(cache=True, error_model="numpy")
+
+@njit(cache=True, error_model="numpy", fastmath=FAST)
 def _quat_to_mat(q, R):
     w, x, y, z = q[0], q[1], q[2], q[3]
     R[0, 0] = 1 - 2 * (y * y + z * z)
@@ -37,7 +39,7 @@ def _quat_to_mat(q, R):
     R[2, 2] = 1 - 2 * (x * x + y * y)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FAST)
 def extract_rotation(A, q, R, max_iter, tol):
     """Rotation part of ``A (3, 3)`` by Mueller et al. 2016's iteration, warm-started from the
     unit quaternion ``q (4,)`` (updated in place; ``R`` receives the matrix). Always a proper
@@ -73,7 +75,7 @@ def extract_rotation(A, q, R, max_iter, tol):
     _quat_to_mat(q, R)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FAST)
 def _handle_offset(k, t, key_ptr, key_t, key_off, out):
     """Handle ``k``'s offset at time ``t``: linear between its keyframes, held outside them
     (reference: ``scene.handle_offsets``)."""
@@ -208,7 +210,7 @@ def sm_finish(X, Vel, vel0, mass, k_damp, h, pn, pc, pf, pr, resting, vcap, hand
     return contacts, capped, np.sqrt(vmax)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FAST)
 def _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, qw, qx, qy, qz, max_iter, tol):
     """Rotation factor of F (row-major scalars): returns its quaternion and the rotation,
     row-major. Scalars in and out: the caller passes no array view per cluster.
@@ -270,7 +272,7 @@ def _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, qw, qx, qy, qz, m
     return qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", fastmath=FAST, inline="always")
 def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z, max_iter, tol):
     """Rotation of F (row-major scalars) by Newton's method on SO(3), warm-started from the
     unit quaternion ``(w, x, y, z)`` (last step's rotation).
@@ -331,12 +333,12 @@ def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z, max_i
     return True, w, x, y, z, 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y), 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x), 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch_out, rot_out, centre_out, rhs_out, max_iter, tol):
-    """Cluster c: centre, F = A_pq A_qq, its rotation, and with examples the stretch U_c and
-    the least-squares right-hand side row ``D_c^T vec(U_c - I)``. ``mwq`` = m_i q_i."""
-    # one pass: since sum_i m_i q_i = 0, A_pq = sum m_i (x_i - c) q_i^T = sum m_i x_i q_i^T,
-    # taken relative to the first member for precision far from the origin
+@njit(cache=True, error_model="numpy", fastmath=FAST)
+def _deformation(c, X, ptr, members, wn, mwqb, F, centre):
+    """Cluster c's centre and best-fit map ``F = A_pq A_qq`` (row-major into ``F[c]``), in one
+    pass over its members: since sum_i m_i q_i = 0, ``A_pq = sum m_i x_i q_i^T``, and
+    ``mwqb`` = ``A_qq^T m_i q_i`` folds the moment in, so ``F = sum_i x_i mwqb_i^T``; taken
+    relative to the first member for precision far from the origin."""
     i0 = members[ptr[c]]
     ox, oy, oz = X[i0, 0], X[i0, 1], X[i0, 2]
     cx = cy = cz = 0.0
@@ -347,7 +349,7 @@ def _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch_out, rot_out,
         cx += wn[r] * px
         cy += wn[r] * py
         cz += wn[r] * pz
-        q0, q1, q2 = mwq[r, 0], mwq[r, 1], mwq[r, 2]
+        q0, q1, q2 = mwqb[r, 0], mwqb[r, 1], mwqb[r, 2]
         a00 += px * q0
         a01 += px * q1
         a02 += px * q2
@@ -357,81 +359,98 @@ def _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch_out, rot_out,
         a20 += pz * q0
         a21 += pz * q1
         a22 += pz * q2
-    B = Aqq[c]
-    f00 = a00 * B[0, 0] + a01 * B[1, 0] + a02 * B[2, 0]
-    f01 = a00 * B[0, 1] + a01 * B[1, 1] + a02 * B[2, 1]
-    f02 = a00 * B[0, 2] + a01 * B[1, 2] + a02 * B[2, 2]
-    f10 = a10 * B[0, 0] + a11 * B[1, 0] + a12 * B[2, 0]
-    f11 = a10 * B[0, 1] + a11 * B[1, 1] + a12 * B[2, 1]
-    f12 = a10 * B[0, 2] + a11 * B[1, 2] + a12 * B[2, 2]
-    f20 = a20 * B[0, 0] + a21 * B[1, 0] + a22 * B[2, 0]
-    f21 = a20 * B[0, 1] + a21 * B[1, 1] + a22 * B[2, 1]
-    f22 = a20 * B[0, 2] + a21 * B[1, 2] + a22 * B[2, 2]
-    qw, qx, qy, qz = quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3]
-    # the rotation of F is that of F / |F|max: scaled, a collapsed cluster (F of 1e-200) does
-    # not underflow in the iterations; F = 0 (or subnormal, whose inverse overflows) says
-    # nothing and keeps last step's rotation
-    sc = max(abs(f00), abs(f01), abs(f02), abs(f10), abs(f11), abs(f12), abs(f20), abs(f21), abs(f22))
-    if not sc > 1e-290:
-        sc = 0.0
-    si = 1.0 / sc if sc > 0 else 0.0
-    g00, g01, g02, g10, g11, g12, g20, g21, g22 = f00 * si, f01 * si, f02 * si, f10 * si, f11 * si, f12 * si, f20 * si, f21 * si, f22 * si
-    if sc > 0:
-        ok, qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_newton(g00, g01, g02, g10, g11, g12, g20, g21, g22, qw, qx, qy, qz, max_iter, tol)
-        if not ok:  # far from last step's rotation, or inverted: the robust route
-            qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_scalar(g00, g01, g02, g10, g11, g12, g20, g21, g22, qw, qx, qy, qz, max_iter, tol)
-    else:
-        r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
-        r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
-        r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+    f = F[c]
+    f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8] = a00, a01, a02, a10, a11, a12, a20, a21, a22
+    centre[c, 0], centre[c, 1], centre[c, 2] = cx + ox, cy + oy, cz + oz
+
+
+@njit(cache=True, error_model="numpy", fastmath=FAST)
+def _store_rotation(c, quat, rot, qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22):
     quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3] = qw, qx, qy, qz
-    R = rot_out[c]
+    R = rot[c]
     R[0, 0], R[0, 1], R[0, 2] = r00, r01, r02
     R[1, 0], R[1, 1], R[1, 2] = r10, r11, r12
     R[2, 0], R[2, 1], R[2, 2] = r20, r21, r22
-    centre_out[c, 0], centre_out[c, 1], centre_out[c, 2] = cx + ox, cy + oy, cz + oz
-    if K > 1:
-        # U = R^T F, symmetrised
-        u00 = r00 * f00 + r10 * f10 + r20 * f20
-        u11 = r01 * f01 + r11 * f11 + r21 * f21
-        u22 = r02 * f02 + r12 * f12 + r22 * f22
-        u01 = 0.5 * ((r00 * f01 + r10 * f11 + r20 * f21) + (r01 * f00 + r11 * f10 + r21 * f20))
-        u02 = 0.5 * ((r00 * f02 + r10 * f12 + r20 * f22) + (r02 * f00 + r12 * f10 + r22 * f20))
-        u12 = 0.5 * ((r01 * f02 + r11 * f12 + r21 * f22) + (r02 * f01 + r12 * f11 + r22 * f21))
-        S = stretch_out[c]
-        S[0, 0], S[0, 1], S[0, 2] = u00, u01, u02
-        S[1, 0], S[1, 1], S[1, 2] = u01, u11, u12
-        S[2, 0], S[2, 1], S[2, 2] = u02, u12, u22
-        e00, e11, e22 = u00 - 1.0, u11 - 1.0, u22 - 1.0
-        Dc = D[c]
-        for k in range(K - 1):
-            rhs_out[c, k] = (Dc[0, k] * e00 + Dc[1, k] * u01 + Dc[2, k] * u02 + Dc[3, k] * u01 + Dc[4, k] * e11 + Dc[5, k] * u12
-                             + Dc[6, k] * u02 + Dc[7, k] * u12 + Dc[8, k] * e22)
+
+
+@njit(cache=True, error_model="numpy", fastmath=FAST)
+def _scale(f):
+    """1 / the largest |entry| of ``f (9,)``: the rotation of F is that of F / |F|max, so a
+    collapsed cluster (F of 1e-200) does not underflow in the iterations; 0 when F is 0 or
+    subnormal (whose inverse overflows): it says nothing, last step's rotation is kept."""
+    sc = max(abs(f[0]), abs(f[1]), abs(f[2]), abs(f[3]), abs(f[4]), abs(f[5]), abs(f[6]), abs(f[7]), abs(f[8]))
+    return 1.0 / sc if sc > 1e-290 else 0.0
+
+
+@njit(cache=True, error_model="numpy", fastmath=FAST)
+def _rotation(c, F, quat, quat0, rot, max_iter, tol):
+    """Cluster c's rotation by Newton's method on SO(3) (the hot loop: no robust route in it),
+    started from last step's rotation turned on by last step's turn, ``q1 q0^-1 q1``: a body
+    turning steadily starts one step nearer (1.8 Newton steps a cluster on Koyama's drop, 2.1
+    from last step's). Returns False, storing nothing, where Newton cannot go on (far from
+    that start, or an inverted cluster): :func:`_rotation_robust` does those, from last step's."""
+    f = F[c]
+    si = _scale(f)
+    qw, qx, qy, qz = quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3]
+    pw, px, py, pz = quat0[c, 0], -quat0[c, 1], -quat0[c, 2], -quat0[c, 3]
+    quat0[c, 0], quat0[c, 1], quat0[c, 2], quat0[c, 3] = qw, qx, qy, qz
+    if si == 0.0:
+        _store_rotation(c, quat, rot, qw, qx, qy, qz, 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy), 2 * (qx * qy + qw * qz),
+                        1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx), 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy))
+        return True
+    # the turn d = q1 q0^-1, then the start d q1
+    dw = qw * pw - qx * px - qy * py - qz * pz
+    dx = qw * px + qx * pw + qy * pz - qz * py
+    dy = qw * py - qx * pz + qy * pw + qz * px
+    dz = qw * pz + qx * py - qy * px + qz * pw
+    sw = dw * qw - dx * qx - dy * qy - dz * qz
+    sx = dw * qx + dx * qw + dy * qz - dz * qy
+    sy = dw * qy - dx * qz + dy * qw + dz * qx
+    sz = dw * qz + dx * qy - dy * qx + dz * qw
+    ok, qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_newton(f[0] * si, f[1] * si, f[2] * si, f[3] * si, f[4] * si, f[5] * si, f[6] * si, f[7] * si,
+                                                                                 f[8] * si, sw, sx, sy, sz, max_iter, tol)
+    if ok:
+        _store_rotation(c, quat, rot, qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22)
+    return ok
+
+
+@njit(cache=True, error_model="numpy", fastmath=FAST)
+def _rotation_robust(c, F, quat, rot, max_iter, tol):
+    """Cluster c's rotation the robust way (:func:`_polar_scalar`), for the clusters
+    :func:`_rotation` gave back."""
+    f = F[c]
+    si = _scale(f)
+    qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22 = _polar_scalar(f[0] * si, f[1] * si, f[2] * si, f[3] * si, f[4] * si, f[5] * si, f[6] * si, f[7] * si,
+                                                                             f[8] * si, quat[c, 0], quat[c, 1], quat[c, 2], quat[c, 3], max_iter, tol)
+    _store_rotation(c, quat, rot, qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _goals(c, ptr, offsets, rot, centre, w, K, gm):
-    """Member goals of cluster c: ``R sum_k w_k o_rk + c``, with ``o_rk = U_ck q_r + s_rk`` each
-    member's offset in example k (``Model.offsets``, made once): the same as blending the
-    stretches first, ``R (sum_k w_k U_ck q + sum_k w_k s_rk) + c``, in 3K products a member."""
-    # rotation and centre in registers: the stores to gm could alias them otherwise
-    r00, r01, r02 = rot[c, 0, 0], rot[c, 0, 1], rot[c, 0, 2]
-    r10, r11, r12 = rot[c, 1, 0], rot[c, 1, 1], rot[c, 1, 2]
-    r20, r21, r22 = rot[c, 2, 0], rot[c, 2, 1], rot[c, 2, 2]
-    cx, cy, cz = centre[c, 0], centre[c, 1], centre[c, 2]
-    for r in range(ptr[c], ptr[c + 1]):
-        lx = ly = lz = 0.0
-        for k in range(K):
-            wk = w[k]
-            lx += wk * offsets[r, k, 0]
-            ly += wk * offsets[r, k, 1]
-            lz += wk * offsets[r, k, 2]
-        gm[r, 0] = r00 * lx + r01 * ly + r02 * lz + cx
-        gm[r, 1] = r10 * lx + r11 * ly + r12 * lz + cy
-        gm[r, 2] = r20 * lx + r21 * ly + r22 * lz + cz
+def _stretch(c, F, rot, K, D, stretch_out, rhs_out):
+    """Cluster c's stretch ``U = R^T F`` (symmetrised) and its row of the weight solve's
+    right-hand side, ``D_c^T vec(U - I)``."""
+    f = F[c]
+    f00, f01, f02, f10, f11, f12, f20, f21, f22 = f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8]
+    R = rot[c]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2]
+    u00 = r00 * f00 + r10 * f10 + r20 * f20
+    u11 = r01 * f01 + r11 * f11 + r21 * f21
+    u22 = r02 * f02 + r12 * f12 + r22 * f22
+    u01 = 0.5 * ((r00 * f01 + r10 * f11 + r20 * f21) + (r01 * f00 + r11 * f10 + r21 * f20))
+    u02 = 0.5 * ((r00 * f02 + r10 * f12 + r20 * f22) + (r02 * f00 + r12 * f10 + r22 * f20))
+    u12 = 0.5 * ((r01 * f02 + r11 * f12 + r21 * f22) + (r02 * f01 + r12 * f11 + r22 * f21))
+    S = stretch_out[c]
+    S[0, 0], S[0, 1], S[0, 2] = u00, u01, u02
+    S[1, 0], S[1, 1], S[1, 2] = u01, u11, u12
+    S[2, 0], S[2, 1], S[2, 2] = u02, u12, u22
+    e00, e11, e22 = u00 - 1.0, u11 - 1.0, u22 - 1.0
+    Dc = D[c]
+    for k in range(K - 1):
+        rhs_out[c, k] = (Dc[0, k] * e00 + Dc[1, k] * u01 + Dc[2, k] * u02 + Dc[3, k] * u01 + Dc[4, k] * e11 + Dc[5, k] * u12
+                         + Dc[6, k] * u02 + Dc[7, k] * u12 + Dc[8, k] * e22)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FAST)
 def _weights(rhs, normal_inv, K, clamp, beta, w):
     """Global example weights: least squares with sum 1, clamped (one pass, bounded), blended
     toward the rest shape by beta. Reference: ``shape_matching.estimate_weights``. Returns
@@ -471,16 +490,28 @@ def _weights(rhs, normal_inv, K, clamp, beta, w):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _integrate(i, X, Vel, vel0, gm, vptr, vrows, alpha, h, g, lin_damp):
+def _goal_velocity(i, X, Vel, vel0, vptr, vcid, voffsets, rot, centre, w, K, alpha, h, g, lin_damp):
+    """Point i's goal, the mean over its clusters c of ``R_c sum_k w_k o_ik + c_c`` (``o_ik``
+    its offset in cluster c's example k, ``Model.voffsets``, made once: the same as blending
+    the stretches first, ``R (sum_k w_k U_ck q + sum_k w_k s_ik) + c``), and its velocity
+    pulled toward it, with gravity and air drag. The memberships are read point by point, so
+    no per-member goal is stored."""
     vel0[i, 0] = Vel[i, 0]
     vel0[i, 1] = Vel[i, 1]
     vel0[i, 2] = Vel[i, 2]
     gx = gy = gz = 0.0
     for j in range(vptr[i], vptr[i + 1]):
-        r = vrows[j]
-        gx += gm[r, 0]
-        gy += gm[r, 1]
-        gz += gm[r, 2]
+        lx = ly = lz = 0.0
+        for k in range(K):
+            wk = w[k]
+            lx += wk * voffsets[j, k, 0]
+            ly += wk * voffsets[j, k, 1]
+            lz += wk * voffsets[j, k, 2]
+        c = vcid[j]
+        R = rot[c]
+        gx += R[0, 0] * lx + R[0, 1] * ly + R[0, 2] * lz + centre[c, 0]
+        gy += R[1, 0] * lx + R[1, 1] * ly + R[1, 2] * lz + centre[c, 1]
+        gz += R[2, 0] * lx + R[2, 1] * ly + R[2, 2] * lz + centre[c, 2]
     cnt = vptr[i + 1] - vptr[i]
     Vel[i, 0] = (Vel[i, 0] + alpha * (gx / cnt - X[i, 0]) / h + h * g[0]) * lin_damp
     Vel[i, 1] = (Vel[i, 1] + alpha * (gy / cnt - X[i, 1]) / h + h * g[1]) * lin_damp
@@ -497,15 +528,13 @@ class Model(NamedTuple):
     ptr: np.ndarray  # (C + 1,) cluster -> membership rows
     members: np.ndarray  # (M,)
     wn: np.ndarray  # (M,) member mass over its cluster's
-    mwq: np.ndarray  # (M, 3) member mass times rest offset
-    q: np.ndarray  # (M, 3) rest offsets
-    Aqq: np.ndarray  # (C, 3, 3)
-    vptr: np.ndarray  # (n + 1,) vertex -> membership rows
-    vrows: np.ndarray  # (M,)
+    mwqb: np.ndarray  # (M, 3) A_qq^T (member mass times rest offset): F = sum_i x_i mwqb_i^T
+    vptr: np.ndarray  # (n + 1,) point -> its memberships, point-major
+    vcid: np.ndarray  # (M,) the cluster of each point-major membership
+    voffsets: np.ndarray  # (M, K, 3) point-major: its offset in each example, U_ck q_i (+ the residual from the cluster's linear fit)
     K: int  # examples, rest included
     D: np.ndarray  # (C, 9, K - 1) weight solve's projection
     normal_inv: np.ndarray  # (K - 1, K - 1)
-    offsets: np.ndarray  # (M, K, 3) members' offsets in each example: U_ck q_r (+ the residual from the cluster's linear fit)
     lin_damp: float  # per-step velocity factor of the air drag
     k_damp: float  # per-step factor of the rigid-motion damping
     gravity: np.ndarray  # (3,) the scene's (sim.scene.Scene)
@@ -525,32 +554,37 @@ class Model(NamedTuple):
 
 class State(NamedTuple):
     """What the step moves on (``Simulator.kstate``): positions, velocities, weights, the warm
-    rotations, and scratch arrays (stretches, rotations, centres, weight rhs, goals)."""
+    rotations, and scratch arrays (maps, stretches, rotations, centres, weight rhs, which
+    clusters Newton gave back)."""
 
     X: np.ndarray
     Vel: np.ndarray
     vel0: np.ndarray  # (n, 3) velocity at the start of the step
     base: np.ndarray  # (n, 3) start positions (the handles' offsets are from them)
     t: np.ndarray  # (1,) time
-    quat: np.ndarray
+    quat: np.ndarray  # (C, 4) each cluster's rotation, last step's
+    quat0: np.ndarray  # (C, 4) and the step's before
     w: np.ndarray
+    F: np.ndarray  # (C, 9) best-fit maps, row-major
     stretch: np.ndarray
     rot: np.ndarray
     centre: np.ndarray
     rhs: np.ndarray
-    gm: np.ndarray
+    ok: np.ndarray  # (C,) bool: Newton's rotation taken
 
 
 def _sm_step(n_steps, m, s):
     """``n_steps`` fused shape-matching steps on the bundles ``m`` (:class:`Model`) and ``s``
-    (:class:`State`) (reference: ``shape_matching.step_reference``): clusters and goals in
-    parallel over clusters, the velocity update in parallel over vertices, the weight solve
-    and the rigid damping / floor serially. Several steps per call spare the call's cost.
-    Returns (clamped, contacts, capped, max speed) summed / maxed."""
+    (:class:`State`) (reference: ``shape_matching.step_reference``): the clusters' maps, their
+    rotations and stretches in parallel over clusters (loops apart: one big loop body
+    compiles to slower code), the few rotations Newton gives back serially, the weight solve,
+    the goals and velocity update in parallel over points, the rigid damping / planes serially.
+    Several steps per call spare the call's cost. Returns (clamped, contacts, capped, max
+    speed) summed / maxed."""
     p = m.p
-    X, Vel, vel0, base, t, quat, w, stretch, rot, centre, rhs, gm = s
+    X, Vel, vel0, base, t, quat, quat0, w, F, stretch, rot, centre, rhs, ok = s
     # plain locals: the threaded loops cannot take the bundles themselves
-    ptr, members, wn, mwq, Aqq, K, D, offsets, vptr, vrows = m.ptr, m.members, m.wn, m.mwq, m.Aqq, m.K, m.D, m.offsets, m.vptr, m.vrows
+    ptr, members, wn, mwqb, K, D, vptr, vcid, voffsets = m.ptr, m.members, m.wn, m.mwqb, m.K, m.D, m.vptr, m.vcid, m.voffsets
     max_iter, tol, lin_damp = m.max_iter, m.tol, m.lin_damp
     alpha, h, g = p.alpha, p.dt, m.gravity
     C = ptr.shape[0] - 1
@@ -561,13 +595,18 @@ def _sm_step(n_steps, m, s):
     vmax = 0.0
     for _ in range(n_steps):
         for c in prange(C):
-            _cluster(c, X, ptr, members, wn, mwq, Aqq, quat, K, D, stretch, rot, centre, rhs, max_iter, tol)
-        if K > 1:
-            clamped += _weights(rhs, m.normal_inv, K, p.clamp_weights, p.beta, w)
+            _deformation(c, X, ptr, members, wn, mwqb, F, centre)
         for c in prange(C):
-            _goals(c, ptr, offsets, rot, centre, w, K, gm)
+            ok[c] = _rotation(c, F, quat, quat0, rot, max_iter, tol)
+        for c in range(C):
+            if not ok[c]:
+                _rotation_robust(c, F, quat, rot, max_iter, tol)
+        if K > 1:
+            for c in prange(C):
+                _stretch(c, F, rot, K, D, stretch, rhs)
+            clamped += _weights(rhs, m.normal_inv, K, p.clamp_weights, p.beta, w)
         for i in prange(n):
-            _integrate(i, X, Vel, vel0, gm, vptr, vrows, alpha, h, g, lin_damp)
+            _goal_velocity(i, X, Vel, vel0, vptr, vcid, voffsets, rot, centre, w, K, alpha, h, g, lin_damp)
         cn, cp, vm = sm_finish(X, Vel, vel0, m.mass, m.k_damp, h, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0])
         t[0] += h
         contacts += cn
@@ -576,31 +615,40 @@ def _sm_step(n_steps, m, s):
     return clamped, contacts, capped, vmax
 
 
-PARTS = ("clusters (centres, A_pq, polar, stretch)", "weights (least squares, clamp)", "goals (blend, rotate)", "velocity update (average goals)", "damping, floor, positions")
+PARTS = ("cluster maps (centres, A_pq A_qq)", "rotations (Newton polar, robust fallback)", "stretches (U = R^T F, weight rhs)", "weights (least squares, clamp)",
+         "goals and velocity (blend, rotate, average)", "damping, planes, positions")
 
 
 @njit(cache=True, error_model="numpy")
 def sm_part(part, reps, m, s):
-    """One part of the fused step (``PARTS[part]``), serially, ``reps`` times: the benchmark's
-    per-part costs of the compiled step. The state moves on as the parts run."""
+    """One part of the fused step (``PARTS[part]``; ``len(PARTS)``: none), serially, ``reps``
+    times: the benchmark's per-part costs of the compiled step. The state moves on as the
+    parts run."""
     p = m.p
-    X, Vel, vel0, base, t, quat, w, stretch, rot, centre, rhs, gm = s
+    X, Vel, vel0, base, t, quat, quat0, w, F, stretch, rot, centre, rhs, ok = s
     C = m.ptr.shape[0] - 1
     n = X.shape[0]
     for _ in range(reps):
         if part == 0:
             for c in range(C):
-                _cluster(c, X, m.ptr, m.members, m.wn, m.mwq, m.Aqq, quat, m.K, m.D, stretch, rot, centre, rhs, m.max_iter, m.tol)
+                _deformation(c, X, m.ptr, m.members, m.wn, m.mwqb, F, centre)
         elif part == 1:
+            for c in range(C):
+                ok[c] = _rotation(c, F, quat, quat0, rot, m.max_iter, m.tol)
+            for c in range(C):
+                if not ok[c]:
+                    _rotation_robust(c, F, quat, rot, m.max_iter, m.tol)
+        elif part == 2:
+            if m.K > 1:
+                for c in range(C):
+                    _stretch(c, F, rot, m.K, m.D, stretch, rhs)
+        elif part == 3:
             if m.K > 1:
                 _weights(rhs, m.normal_inv, m.K, p.clamp_weights, p.beta, w)
-        elif part == 2:
-            for c in range(C):
-                _goals(c, m.ptr, m.offsets, rot, centre, w, m.K, gm)
-        elif part == 3:
+        elif part == 4:
             for i in range(n):
-                _integrate(i, X, Vel, vel0, gm, m.vptr, m.vrows, p.alpha, p.dt, m.gravity, m.lin_damp)
-        else:
+                _goal_velocity(i, X, Vel, vel0, m.vptr, m.vcid, m.voffsets, rot, centre, w, m.K, p.alpha, p.dt, m.gravity, m.lin_damp)
+        elif part == 5:
             sm_finish(X, Vel, vel0, m.mass, m.k_damp, p.dt, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0])
             t[0] += p.dt
 

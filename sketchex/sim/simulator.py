@@ -23,6 +23,7 @@ from .scene import Scene, scene_for
 
 ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
 ROTATION_TOL = 1e-14
+INDEX = np.uint32  # the compiled step's index arrays: unsigned, so no index is checked for wrapping round (maps 20-45% faster, goals 10%)
 PARALLEL_FROM = 64  # vertices; below this the serial build wins (thread start-up); measured: threads pay from the 225-vertex box up
 PROBE_EVERY = 100  # steps: how soon a run that picks its build tries the other one again (one call) ...
 PROBE_MAX = 32000  # ... doubled after each try, up to this
@@ -120,7 +121,7 @@ class Simulator:
         self.fast = fast and not params.per_cluster_weights
         self.rest_volumes = signed_volumes(self.V, self.T)
         cl = self.cl
-        # vertex -> membership rows (CSR), for the compiled goal averaging
+        # point -> its memberships (CSR, point-major), for the compiled goals and velocity update
         order = np.argsort(cl.members, kind="stable")
         self.vrows = order.astype(np.int64)
         self.vptr = np.concatenate([[0], np.cumsum(np.bincount(cl.members, minlength=len(self.V)))]).astype(np.int64)
@@ -128,24 +129,26 @@ class Simulator:
         self.wn = cl.mw / Mc[cl.cid]
         C = cl.C
         self.quat = np.tile([1.0, 0.0, 0.0, 0.0], (C, 1))
+        self._quat0 = self.quat.copy()
         self._rot = np.zeros((C, 3, 3))
         self._centre = np.zeros((C, 3))
         self._stretch = np.zeros((C, 3, 3))
+        self._F = np.zeros((C, 9))
+        self._ok = np.zeros(C, np.bool_)
         self._rhs = np.zeros((C, max(self.K - 1, 1)))
-        self._gm = np.zeros((len(cl.members), 3))
         self._vel0 = np.zeros_like(self.V)
         self._base = self.V.copy()
         self._t = np.zeros(1)
         self._D = np.ascontiguousarray(self.ex.D) if self.ex is not None else np.zeros((C, 9, 1))  # contiguous: numba compiles a faster C-layout build
-        # each member's offset in each example, member-major (M, K, 3) (the goal kernel reads all
-        # examples of one member together): U_ck q_r, plus its residual from the linear fit
+        # each member's offset in each example (M, K, 3), U_ck q_r plus its residual from the
+        # linear fit, point-major (the goal kernel reads a point's memberships in turn)
         if self.ex is not None:
             off = np.einsum("kmij,mj->mki", self.ex.U[:, cl.cid], cl.q)
             if params.example_residuals:
                 off = off + np.swapaxes(self.ex.residual, 0, 1)
-            self._offsets = np.ascontiguousarray(off)
         else:
-            self._offsets = np.ascontiguousarray(cl.q[:, None, :])
+            off = cl.q[:, None, :]
+        self._offsets = np.ascontiguousarray(off[self.vrows])
         self.clamped_total = 0
         self.capped = 0
         # stability guard: no point moves more than max_step body diagonals in one step
@@ -157,9 +160,9 @@ class Simulator:
         # the compiled step's read-only bundle, built once: a new parameter is a field of
         # Params (read by name in the kernel as m.p.<name>), nothing here
         self.model = kernels.Model(
-            p=kernels.typed_params(params), mass=self.mass, ptr=cl.ptr, members=cl.members, wn=self.wn, mwq=cl.mw[:, None] * cl.q, q=cl.q, Aqq=cl.Aqq,
-            vptr=self.vptr, vrows=self.vrows, K=self.K, D=self._D, normal_inv=ex.normal_inv if ex is not None else np.zeros((1, 1)),
-            offsets=self._offsets, lin_damp=max(0.0, 1 - params.linear_damping * params.dt), k_damp=1 - np.exp(-params.damping * params.dt),
+            p=kernels.typed_params(params), mass=self.mass, ptr=cl.ptr.astype(INDEX), members=cl.members.astype(INDEX), wn=self.wn,
+            mwqb=np.ascontiguousarray(np.einsum("mji,mj->mi", cl.Aqq[cl.cid], cl.mw[:, None] * cl.q)), vptr=self.vptr.astype(INDEX), vcid=cl.cid[self.vrows].astype(INDEX),
+            voffsets=self._offsets, K=self.K, D=self._D, normal_inv=ex.normal_inv if ex is not None else np.zeros((1, 1)), lin_damp=max(0.0, 1 - params.linear_damping * params.dt), k_damp=1 - np.exp(-params.damping * params.dt),
             gravity=sc.gravity, pn=sc.normal, pc=sc.offset, pf=sc.friction, pr=sc.restitution, handle=sc.handle, key_ptr=sc.key_ptr, key_t=sc.key_t,
             key_off=sc.key_offset, resting=sm.resting_speed(sc.gravity, params.dt), vcap=self.speed_cap,
             max_iter=ROTATION_MAX_ITER, tol=ROTATION_TOL)
@@ -181,12 +184,13 @@ class Simulator:
         held = self.scene.handle >= 0
         self.state.Vel[held] = 0.0  # pinned and handled points start still
         self.quat[:] = [1.0, 0.0, 0.0, 0.0]
+        self._quat0[:] = self.quat
         self._base[:] = self.state.X
         self._t[0] = 0.0
         self.clamped_total = self.capped = self.contacts = 0  # the figures are this run's
         self.vmax = 0.0
         st = self.state  # the compiled step's moving bundle: the same arrays
-        self.kstate = kernels.State(st.X, st.Vel, self._vel0, self._base, self._t, self.quat, st.w, self._stretch, self._rot, self._centre, self._rhs, self._gm)
+        self.kstate = kernels.State(st.X, st.Vel, self._vel0, self._base, self._t, self.quat, self._quat0, st.w, self._F, self._stretch, self._rot, self._centre, self._rhs, self._ok)
 
     @property
     def time(self) -> float:
@@ -259,19 +263,24 @@ class Simulator:
         self.contacts += contacts
         self.vmax = max(self.vmax, vmax)
 
-    def part_costs(self, reps: int = 1000, repeat: int = 3) -> dict[str, float]:
-        """Seconds per step of each part of the compiled step, run serially (best of
-        ``repeat``); moves the state on, so call it on a simulator kept for measuring."""
-        costs = {}
-        for k, name in enumerate(kernels.PARTS):
-            kernels.sm_part(k, 2, self.model, self.kstate)
-            best = np.inf
-            for _ in range(repeat):
+    def part_costs(self, steps: int = 300) -> dict[str, float]:
+        """Seconds per step of each part of the compiled step, run serially on the moving state:
+        ``steps`` steps made part by part, in the step's order, each part timed (the rotations
+        take as many Newton steps as in a run), the cost of a call itself (an empty part)
+        taken off. Moves the state on, so call it on a simulator kept for measuring."""
+        parts = len(kernels.PARTS)
+        kernels.sm_part(parts, 1, self.model, self.kstate)  # compiled before timing
+        tot = np.zeros(parts)
+        empty = 0.0
+        for _ in range(steps):
+            for k in range(parts):
                 t = time.perf_counter()
-                kernels.sm_part(k, reps, self.model, self.kstate)
-                best = min(best, time.perf_counter() - t)
-            costs[name] = best / reps
-        return costs
+                kernels.sm_part(k, 1, self.model, self.kstate)
+                tot[k] += time.perf_counter() - t
+            t = time.perf_counter()
+            kernels.sm_part(parts, 1, self.model, self.kstate)
+            empty += time.perf_counter() - t
+        return {name: max(0.0, (tot[k] - empty) / steps) for k, name in enumerate(kernels.PARTS)}
 
     # ------------------------------------------------------------------ figures
     def energies(self) -> tuple[float, float, float]:

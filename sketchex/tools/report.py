@@ -162,7 +162,7 @@ def _simulation(rows) -> list[str]:
     if num or com:
         us = lambda r: f"{1e6 * r.seconds:.1f}" if r else ""  # noqa: E731
         pairs = [(num[i] if i < len(num) else None, com[i] if i < len(com) else None) for i in range(max(len(num), len(com)))]
-        out += _table("Cost of each part of one step on the box with its four examples, microseconds (the compiled parts run serially here; the step runs clusters, goals and the velocity update on both cores):",
+        out += _table("Cost of each part of one step on the box with its four examples, microseconds (the compiled parts run serially here, on a falling box, each part timed in every step; the threaded build runs all but the few robust rotations, the weights and the damping on both cores):",
                       ["numpy reference part", "us", "compiled part", "us"], [f"| {a.setting if a else ''} | {us(a)} | {b.setting if b else ''} | {us(b)} |" for a, b in pairs])
     dts = [r for r in sim if r.knob == "dt"]
     if dts:
