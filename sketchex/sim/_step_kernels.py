@@ -490,19 +490,20 @@ def _weights(rhs, normal_inv, K, clamp, beta, w):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _goal_velocity(i, X, Vel, vel0, vptr, vcid, voffsets, rot, centre, w, K, alpha, h, g, lin_damp):
+def _goal_velocity(i, X, Vel, vel0, vptr, vcid, voffsets, rot, centre, w, active, alpha, h, g, lin_damp):
     """Point i's goal, the mean over its clusters c of ``R_c sum_k w_k o_ik + c_c`` (``o_ik``
     its offset in cluster c's example k, ``Model.voffsets``, made once: the same as blending
     the stretches first, ``R (sum_k w_k U_ck q + sum_k w_k s_ik) + c``), and its velocity
     pulled toward it, with gravity and air drag. The memberships are read point by point, so
-    no per-member goal is stored."""
+    no per-member goal is stored; only the examples in ``active`` (those of weight not 0: the
+    clamp zeroes some most steps) are read, which adds nothing else."""
     vel0[i, 0] = Vel[i, 0]
     vel0[i, 1] = Vel[i, 1]
     vel0[i, 2] = Vel[i, 2]
     gx = gy = gz = 0.0
     for j in range(vptr[i], vptr[i + 1]):
         lx = ly = lz = 0.0
-        for k in range(K):
+        for k in active:
             wk = w[k]
             lx += wk * voffsets[j, k, 0]
             ly += wk * voffsets[j, k, 1]
@@ -605,8 +606,9 @@ def _sm_step(n_steps, m, s):
             for c in prange(C):
                 _stretch(c, F, rot, K, D, stretch, rhs)
             clamped += _weights(rhs, m.normal_inv, K, p.clamp_weights, p.beta, w)
+        active = np.flatnonzero(w).astype(np.uint32)
         for i in prange(n):
-            _goal_velocity(i, X, Vel, vel0, vptr, vcid, voffsets, rot, centre, w, K, alpha, h, g, lin_damp)
+            _goal_velocity(i, X, Vel, vel0, vptr, vcid, voffsets, rot, centre, w, active, alpha, h, g, lin_damp)
         cn, cp, vm = sm_finish(X, Vel, vel0, m.mass, m.k_damp, h, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0])
         t[0] += h
         contacts += cn
@@ -646,8 +648,9 @@ def sm_part(part, reps, m, s):
             if m.K > 1:
                 _weights(rhs, m.normal_inv, m.K, p.clamp_weights, p.beta, w)
         elif part == 4:
+            active = np.flatnonzero(w).astype(np.uint32)
             for i in range(n):
-                _goal_velocity(i, X, Vel, vel0, m.vptr, m.vcid, m.voffsets, rot, centre, w, m.K, p.alpha, p.dt, m.gravity, m.lin_damp)
+                _goal_velocity(i, X, Vel, vel0, m.vptr, m.vcid, m.voffsets, rot, centre, w, active, p.alpha, p.dt, m.gravity, m.lin_damp)
         elif part == 5:
             sm_finish(X, Vel, vel0, m.mass, m.k_damp, p.dt, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0])
             t[0] += p.dt
