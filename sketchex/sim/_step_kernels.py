@@ -426,9 +426,9 @@ def _rotation_robust(c, F, quat, rot, max_iter, tol):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _stretch(c, F, rot, K, D, stretch_out, rhs_out):
-    """Cluster c's stretch ``U = R^T F`` (symmetrised) and its row of the weight solve's
-    right-hand side, ``D_c^T vec(U - I)``."""
+def _stretch(c, F, rot, K, D, rhs_out):
+    """Cluster c's row of the weight solve's right-hand side, ``D_c^T vec(U - I)``, from its
+    stretch ``U = R^T F`` (symmetrised; not kept)."""
     f = F[c]
     f00, f01, f02, f10, f11, f12, f20, f21, f22 = f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8]
     R = rot[c]
@@ -439,10 +439,6 @@ def _stretch(c, F, rot, K, D, stretch_out, rhs_out):
     u01 = 0.5 * ((r00 * f01 + r10 * f11 + r20 * f21) + (r01 * f00 + r11 * f10 + r21 * f20))
     u02 = 0.5 * ((r00 * f02 + r10 * f12 + r20 * f22) + (r02 * f00 + r12 * f10 + r22 * f20))
     u12 = 0.5 * ((r01 * f02 + r11 * f12 + r21 * f22) + (r02 * f01 + r12 * f11 + r22 * f21))
-    S = stretch_out[c]
-    S[0, 0], S[0, 1], S[0, 2] = u00, u01, u02
-    S[1, 0], S[1, 1], S[1, 2] = u01, u11, u12
-    S[2, 0], S[2, 1], S[2, 2] = u02, u12, u22
     e00, e11, e22 = u00 - 1.0, u11 - 1.0, u22 - 1.0
     Dc = D[c]
     for k in range(K - 1):
@@ -555,7 +551,7 @@ class Model(NamedTuple):
 
 class State(NamedTuple):
     """What the step moves on (``Simulator.kstate``): positions, velocities, weights, the warm
-    rotations, and scratch arrays (maps, stretches, rotations, centres, weight rhs, which
+    rotations, and scratch arrays (maps, rotations, centres, weight rhs, which
     clusters Newton gave back)."""
 
     X: np.ndarray
@@ -567,7 +563,6 @@ class State(NamedTuple):
     quat0: np.ndarray  # (C, 4) and the step's before
     w: np.ndarray
     F: np.ndarray  # (C, 9) best-fit maps, row-major
-    stretch: np.ndarray
     rot: np.ndarray
     centre: np.ndarray
     rhs: np.ndarray
@@ -583,7 +578,7 @@ def _sm_step(n_steps, m, s):
     Several steps per call spare the call's cost. Returns (clamped, contacts, capped, max
     speed) summed / maxed."""
     p = m.p
-    X, Vel, vel0, base, t, quat, quat0, w, F, stretch, rot, centre, rhs, ok = s
+    X, Vel, vel0, base, t, quat, quat0, w, F, rot, centre, rhs, ok = s
     # plain locals: the threaded loops cannot take the bundles themselves
     ptr, members, wn, mwqb, K, D, vptr, vcid, voffsets = m.ptr, m.members, m.wn, m.mwqb, m.K, m.D, m.vptr, m.vcid, m.voffsets
     max_iter, tol, lin_damp = m.max_iter, m.tol, m.lin_damp
@@ -604,7 +599,7 @@ def _sm_step(n_steps, m, s):
                 _rotation_robust(c, F, quat, rot, max_iter, tol)
         if K > 1:
             for c in prange(C):
-                _stretch(c, F, rot, K, D, stretch, rhs)
+                _stretch(c, F, rot, K, D, rhs)
             clamped += _weights(rhs, m.normal_inv, K, p.clamp_weights, p.beta, w)
         active = np.flatnonzero(w).astype(np.uint32)
         for i in prange(n):
@@ -627,7 +622,7 @@ def sm_part(part, reps, m, s):
     times: the benchmark's per-part costs of the compiled step. The state moves on as the
     parts run."""
     p = m.p
-    X, Vel, vel0, base, t, quat, quat0, w, F, stretch, rot, centre, rhs, ok = s
+    X, Vel, vel0, base, t, quat, quat0, w, F, rot, centre, rhs, ok = s
     C = m.ptr.shape[0] - 1
     n = X.shape[0]
     for _ in range(reps):
@@ -643,7 +638,7 @@ def sm_part(part, reps, m, s):
         elif part == 2:
             if m.K > 1:
                 for c in range(C):
-                    _stretch(c, F, rot, m.K, m.D, stretch, rhs)
+                    _stretch(c, F, rot, m.K, m.D, rhs)
         elif part == 3:
             if m.K > 1:
                 _weights(rhs, m.normal_inv, m.K, p.clamp_weights, p.beta, w)

@@ -132,7 +132,6 @@ class Simulator:
         self._quat0 = self.quat.copy()
         self._rot = np.zeros((C, 3, 3))
         self._centre = np.zeros((C, 3))
-        self._stretch = np.zeros((C, 3, 3))
         self._F = np.zeros((C, 9))
         self._ok = np.zeros(C, np.bool_)
         self._rhs = np.zeros((C, max(self.K - 1, 1)))
@@ -190,7 +189,7 @@ class Simulator:
         self.clamped_total = self.capped = self.contacts = 0  # the figures are this run's
         self.vmax = 0.0
         st = self.state  # the compiled step's moving bundle: the same arrays
-        self.kstate = kernels.State(st.X, st.Vel, self._vel0, self._base, self._t, self.quat, self._quat0, st.w, self._F, self._stretch, self._rot, self._centre, self._rhs, self._ok)
+        self.kstate = kernels.State(st.X, st.Vel, self._vel0, self._base, self._t, self.quat, self._quat0, st.w, self._F, self._rot, self._centre, self._rhs, self._ok)
 
     @property
     def time(self) -> float:
