@@ -313,3 +313,76 @@ def test_the_run_picks_the_faster_build_as_it_goes(monkeypatch):
     small = mesh.box(cells=(2, 2, 2))  # below PARALLEL_FROM: always serial, never timed
     s = Simulator(small.V, small.T, [], sm.Params())
     assert small.n < simmod.PARALLEL_FROM and not s.threaded
+
+
+def _vector_rotations(F, q_last, q_before=None):
+    """The step's rotations of maps ``F (C, 3, 3)`` from last step's quaternions and the
+    step's before (default: no turn last step): Newton in blocks, taken, the rest the robust way. Returns (taken, rotations,
+    quaternions now, quaternions moved to last step's rows, the blocks)."""
+    from sketchex.sim import _rotation_kernels as rk
+    from sketchex.sim import _step_kernels as kernels
+
+    B = rk.ROTATION_BLOCK
+    C = len(F)
+    blocks = -(-C // B)
+    rin = np.zeros((blocks, 17, B))
+    rin[:, [0, 4, 8, 9, 13]] = 1.0  # padding: F = I, unrotated
+    for c in range(C):
+        b, l = divmod(c, B)
+        rin[b, 0:9, l] = F[c].ravel()
+        rin[b, 9:13, l] = q_last[c]
+        rin[b, 13:17, l] = q_last[c] if q_before is None else q_before[c]
+    qout = np.zeros((blocks, 5, B))
+    rot = np.zeros((C, 9))
+    for b in range(blocks):
+        rk.rotations_newton(rin[b], qout[b], 1e-14)
+    taken = np.array([kernels._take_rotation(c, rin, qout, rot) for c in range(C)])
+    for c in np.flatnonzero(~taken):
+        kernels._robust_rotation(c, rin, rot, 30, 1e-14)
+    now = np.array([rin[c // B, 9:13, c % B] for c in range(C)])
+    before = np.array([rin[c // B, 13:17, c % B] for c in range(C)])
+    return taken, rot.reshape(C, 3, 3), now, before, rin
+
+
+@pytest.mark.parametrize("off, turning", [(0.03, False), (0.5, False), (0.5, True)])
+def test_vector_newton_rotations_match_the_svd_polar_and_leave_the_hard_ones(off, turning):
+    """The step's rotations: three branch-free Newton steps per cluster in blocks
+    (``rotations_newton``, vector code), the rest the robust way, match the SVD polar factor
+    (the numpy reference's) on well-conditioned maps (stretches 0.5 to 2) started ``off`` rad
+    from it. From 0.03 rad (a spin of 9 rad/s at 300 steps/s) Newton takes every one; an
+    inverted, a zero and a subnormal map it never takes, and the robust route gives them a
+    proper rotation (the zero ones keep last step's). A partly filled last block's padding
+    stays as it was."""
+    from scipy.spatial.transform import Rotation
+
+    from sketchex.sim._rotation_kernels import ROTATION_BLOCK as B
+    from sketchex.sim.rotations import polar_rotations
+
+    rng = np.random.default_rng(7)
+    C = 2 * B + 5
+    Q = Rotation.random(C, random_state=3)
+    S = np.array([(lambda u: u @ np.diag(rng.uniform(0.5, 2.0, 3)) @ u.T)(Rotation.random(random_state=k).as_matrix()) for k in range(C)])
+    F = Q.as_matrix() @ S
+    F[3] = F[3] @ np.diag([1.0, 1.0, -1.0])  # inverted
+    F[4] = 0.0
+    F[5] = 1e-300 * np.eye(3)  # subnormal: says nothing
+    axis = rng.normal(size=(C, 3))
+    last = Q * Rotation.from_rotvec(axis / np.linalg.norm(axis, axis=1, keepdims=True) * off)
+    q_last = np.roll(last.as_quat(), 1, axis=1)  # (w, x, y, z)
+    # turning: the step before was as far the other way, so last step's turn leads on to Q
+    q_before = np.roll((last * Q.inv() * last).as_quat(), 1, axis=1) if turning else None
+    taken, R, now, before, rin = _vector_rotations(F, q_last, q_before)
+    good = np.r_[0:3, 6:C]
+    assert not taken[[3, 4, 5]].any()
+    if off < 0.1 or turning:
+        assert taken[good].all()
+    else:
+        assert (~taken[good]).any()  # far off: some left to the robust route, which converges them
+    np.testing.assert_allclose(R[good], polar_rotations(F[good]), atol=1e-10)
+    np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(np.eye(3), R.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    np.testing.assert_allclose(R[[4, 5]], last.as_matrix()[[4, 5]], atol=1e-12)  # nothing to go on: last step's
+    # the quaternions moved on a step: this step's (that of R) in rows 9-12, last step's in 13-16
+    np.testing.assert_allclose(Rotation.from_quat(np.roll(now, -1, axis=1)).as_matrix(), R, atol=1e-12)
+    np.testing.assert_array_equal(before, q_last)  # last step's moved on
+    np.testing.assert_array_equal(rin[-1, 0:9, C % B:], np.tile(np.eye(3).reshape(9, 1), (1, B - C % B)))

@@ -128,12 +128,12 @@ class Simulator:
         Mc = np.add.reduceat(cl.mw, cl.ptr[:-1])
         self.wn = cl.mw / Mc[cl.cid]
         C = cl.C
-        self.quat = np.tile([1.0, 0.0, 0.0, 0.0], (C, 1))
-        self._quat0 = self.quat.copy()
-        self._rot = np.zeros((C, 3, 3))
+        blocks = -(-C // kernels.ROTATION_BLOCK)
+        self._rin = np.zeros((blocks, 17, kernels.ROTATION_BLOCK))  # maps and the last two steps' rotations, in blocks (kernels.rotations_newton)
+        self._qout = np.zeros((blocks, 5, kernels.ROTATION_BLOCK))
+        self._taken = np.zeros(C, np.bool_)
+        self._rot = np.zeros((C, 9))
         self._centre = np.zeros((C, 3))
-        self._F = np.zeros((C, 9))
-        self._ok = np.zeros(C, np.bool_)
         self._rhs = np.zeros((C, max(self.K - 1, 1)))
         self._vel0 = np.zeros_like(self.V)
         self._base = self.V.copy()
@@ -182,14 +182,14 @@ class Simulator:
         self.state = sm.State(np.asarray(X, float).copy(), np.zeros_like(self.V) if Vel is None else np.asarray(Vel, float).copy(), w)
         held = self.scene.handle >= 0
         self.state.Vel[held] = 0.0  # pinned and handled points start still
-        self.quat[:] = [1.0, 0.0, 0.0, 0.0]
-        self._quat0[:] = self.quat
+        self._rin[:] = 0.0
+        self._rin[:, [0, 4, 8, 9, 13]] = 1.0  # the clusters start unrotated (and the last block's padding is F = I)
         self._base[:] = self.state.X
         self._t[0] = 0.0
         self.clamped_total = self.capped = self.contacts = 0  # the figures are this run's
         self.vmax = 0.0
         st = self.state  # the compiled step's moving bundle: the same arrays
-        self.kstate = kernels.State(st.X, st.Vel, self._vel0, self._base, self._t, self.quat, self._quat0, st.w, self._F, self._rot, self._centre, self._rhs, self._ok)
+        self.kstate = kernels.State(st.X, st.Vel, self._vel0, self._base, self._t, st.w, self._rin, self._qout, self._taken, self._rot, self._centre, self._rhs)
 
     @property
     def time(self) -> float:
