@@ -284,34 +284,56 @@ def _weights(rhs, normal_inv, K, clamp, beta, w):
     return clamped
 
 
+POINT_BLOCK = 128  # points the goals and velocity update take at a time (the threaded build's unit of work)
+
+
+@njit(cache=True, error_model="numpy", fastmath=FAST)
+def _blend(o, wk, l, first):
+    """``l (+)= wk o``, flat: in vector code."""
+    if first:
+        for t in range(l.shape[0]):
+            l[t] = wk * o[t]
+    else:
+        for t in range(l.shape[0]):
+            l[t] += wk * o[t]
+
+
 @njit(cache=True, error_model="numpy", inline="always")
-def _goal_velocity(i, X, Vel, vel0, vptr, vcid, voffsets, rot, centre, w, active, alpha, h, g, lin_damp):
-    """Point i's goal, the mean over its clusters c of ``R_c sum_k w_k o_ik + c_c`` (``o_ik``
-    its offset in cluster c's example k, ``Model.voffsets``, made once: the same as blending
-    the stretches first, ``R (sum_k w_k U_ck q + sum_k w_k s_ik) + c``), and its velocity
-    pulled toward it, with gravity and air drag. The memberships are read point by point, so
-    no per-member goal is stored; only the examples in ``active`` (those of weight not 0: the
-    clamp zeroes some most steps) are read, which adds nothing else."""
-    vel0[i, 0] = Vel[i, 0]
-    vel0[i, 1] = Vel[i, 1]
-    vel0[i, 2] = Vel[i, 2]
-    gx = gy = gz = 0.0
-    for j in range(vptr[i], vptr[i + 1]):
-        lx = ly = lz = 0.0
-        for k in active:
-            wk = w[k]
-            lx += wk * voffsets[j, k, 0]
-            ly += wk * voffsets[j, k, 1]
-            lz += wk * voffsets[j, k, 2]
-        c = vcid[j]
-        R = rot[c]
-        gx += R[0] * lx + R[1] * ly + R[2] * lz + centre[c, 0]
-        gy += R[3] * lx + R[4] * ly + R[5] * lz + centre[c, 1]
-        gz += R[6] * lx + R[7] * ly + R[8] * lz + centre[c, 2]
-    cnt = vptr[i + 1] - vptr[i]
-    Vel[i, 0] = (Vel[i, 0] + alpha * (gx / cnt - X[i, 0]) / h + h * g[0]) * lin_damp
-    Vel[i, 1] = (Vel[i, 1] + alpha * (gy / cnt - X[i, 1]) / h + h * g[1]) * lin_damp
-    Vel[i, 2] = (Vel[i, 2] + alpha * (gz / cnt - X[i, 2]) / h + h * g[2]) * lin_damp
+def _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, active, alpha, h, g, lin_damp):
+    """Points ``b * POINT_BLOCK`` on (as many): each one's goal, the mean over its clusters c
+    of ``R_c sum_k w_k o_ik + c_c`` (``o_ik`` its offset in cluster c's example k,
+    ``Model.offsets``, made once: the same as blending the stretches first,
+    ``R (sum_k w_k U_ck q + sum_k w_k s_ik) + c``), and its velocity pulled toward it, with
+    gravity and air drag. The block's memberships are contiguous (point-major), so their
+    offsets are blended first, example by example in vector code into a buffer the size of
+    the block, reading only the examples in ``active`` (weight not 0: the clamp zeroes some
+    most steps); no per-member goal is stored."""
+    n = X.shape[0]
+    lo = b * POINT_BLOCK
+    hi = min(n, lo + POINT_BLOCK)
+    j0, j1 = vptr[lo], vptr[hi]
+    l = np.empty(3 * (j1 - j0))
+    first = True
+    for k in active:
+        _blend(offsets[k, 3 * j0 : 3 * j1], w[k], l, first)
+        first = False
+    for i in range(lo, hi):
+        vel0[i, 0] = Vel[i, 0]
+        vel0[i, 1] = Vel[i, 1]
+        vel0[i, 2] = Vel[i, 2]
+        gx = gy = gz = 0.0
+        for j in range(vptr[i], vptr[i + 1]):
+            t = 3 * (j - j0)
+            lx, ly, lz = l[t], l[t + 1], l[t + 2]
+            c = vcid[j]
+            R = rot[c]
+            gx += R[0] * lx + R[1] * ly + R[2] * lz + centre[c, 0]
+            gy += R[3] * lx + R[4] * ly + R[5] * lz + centre[c, 1]
+            gz += R[6] * lx + R[7] * ly + R[8] * lz + centre[c, 2]
+        cnt = vptr[i + 1] - vptr[i]
+        Vel[i, 0] = (Vel[i, 0] + alpha * (gx / cnt - X[i, 0]) / h + h * g[0]) * lin_damp
+        Vel[i, 1] = (Vel[i, 1] + alpha * (gy / cnt - X[i, 1]) / h + h * g[1]) * lin_damp
+        Vel[i, 2] = (Vel[i, 2] + alpha * (gz / cnt - X[i, 2]) / h + h * g[2]) * lin_damp
 
 
 class Model(NamedTuple):
@@ -327,7 +349,7 @@ class Model(NamedTuple):
     mwqb: np.ndarray  # (M, 3) A_qq^T (member mass times rest offset): F = sum_i x_i mwqb_i^T
     vptr: np.ndarray  # (n + 1,) point -> its memberships, point-major
     vcid: np.ndarray  # (M,) the cluster of each point-major membership
-    voffsets: np.ndarray  # (M, K, 3) point-major: its offset in each example, U_ck q_i (+ the residual from the cluster's linear fit)
+    offsets: np.ndarray  # (K, 3M) each example's offsets of the memberships, point-major, flat: U_ck q_i (+ the residual from the cluster's linear fit)
     K: int  # examples, rest included
     D: np.ndarray  # (C, 9, K - 1) weight solve's projection
     normal_inv: np.ndarray  # (K - 1, K - 1)
@@ -372,13 +394,13 @@ def _sm_step(n_steps, m, s):
     rotations (in vector code, over blocks of clusters) and stretches in parallel (in loops
     apart: one loop doing all per cluster compiles to slower code, measured), the few
     rotations Newton leaves the robust way, the weight solve,
-    the goals and velocity update in parallel over points, the rigid damping / planes serially.
+    the goals and velocity update in parallel over blocks of points, the rigid damping / planes serially.
     Several steps per call spare the call's cost. Returns (clamped, contacts, capped, max
     speed) summed / maxed."""
     p = m.p
     X, Vel, vel0, base, t, w, rin, qout, taken, rot, centre, rhs = s
     # plain locals: the threaded loops cannot take the bundles themselves
-    ptr, members, wn, mwqb, K, D, vptr, vcid, voffsets = m.ptr, m.members, m.wn, m.mwqb, m.K, m.D, m.vptr, m.vcid, m.voffsets
+    ptr, members, wn, mwqb, K, D, vptr, vcid, offsets = m.ptr, m.members, m.wn, m.mwqb, m.K, m.D, m.vptr, m.vcid, m.offsets
     max_iter, tol, lin_damp = m.max_iter, m.tol, m.lin_damp
     alpha, h, g = p.alpha, p.dt, m.gravity
     C = ptr.shape[0] - 1
@@ -402,8 +424,8 @@ def _sm_step(n_steps, m, s):
                 _stretch(c, rin, rot, K, D, rhs)
             clamped += _weights(rhs, m.normal_inv, K, p.clamp_weights, p.beta, w)
         active = np.flatnonzero(w).astype(np.uint32)
-        for i in prange(n):
-            _goal_velocity(i, X, Vel, vel0, vptr, vcid, voffsets, rot, centre, w, active, alpha, h, g, lin_damp)
+        for b in prange((n + POINT_BLOCK - 1) // POINT_BLOCK):
+            _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, active, alpha, h, g, lin_damp)
         cn, cp, vm = sm_finish(X, Vel, vel0, m.mass, m.k_damp, h, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0])
         t[0] += h
         contacts += cn
@@ -413,7 +435,7 @@ def _sm_step(n_steps, m, s):
 
 
 PARTS = ("cluster maps (centres, A_pq A_qq)", "rotations (Newton polar in vector code, robust fallback)", "stretches (U = R^T F, weight rhs)", "weights (least squares, clamp)",
-         "goals and velocity (blend, rotate, average)", "damping, planes, positions")
+         "goals and velocity (blend in vector code, rotate, average)", "damping, planes, positions")
 
 
 @njit(cache=True, error_model="numpy")
@@ -446,8 +468,8 @@ def sm_part(part, reps, m, s):
                 _weights(rhs, m.normal_inv, m.K, p.clamp_weights, p.beta, w)
         elif part == 4:
             active = np.flatnonzero(w).astype(np.uint32)
-            for i in range(n):
-                _goal_velocity(i, X, Vel, vel0, m.vptr, m.vcid, m.voffsets, rot, centre, w, active, p.alpha, p.dt, m.gravity, m.lin_damp)
+            for b in range((n + POINT_BLOCK - 1) // POINT_BLOCK):
+                _goals_velocities(b, X, Vel, vel0, m.vptr, m.vcid, m.offsets, rot, centre, w, active, p.alpha, p.dt, m.gravity, m.lin_damp)
         elif part == 5:
             sm_finish(X, Vel, vel0, m.mass, m.k_damp, p.dt, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0])
             t[0] += p.dt

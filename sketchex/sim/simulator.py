@@ -147,7 +147,7 @@ class Simulator:
                 off = off + np.swapaxes(self.ex.residual, 0, 1)
         else:
             off = cl.q[:, None, :]
-        self._offsets = np.ascontiguousarray(off[self.vrows])
+        self._offsets = np.ascontiguousarray(np.swapaxes(off[self.vrows], 0, 1).reshape(off.shape[1], -1))  # (K, 3M), flat per example
         self.clamped_total = 0
         self.capped = 0
         # stability guard: no point moves more than max_step body diagonals in one step
@@ -161,7 +161,7 @@ class Simulator:
         self.model = kernels.Model(
             p=kernels.typed_params(params), mass=self.mass, ptr=cl.ptr.astype(INDEX), members=cl.members.astype(INDEX), wn=self.wn,
             mwqb=np.ascontiguousarray(np.einsum("mji,mj->mi", cl.Aqq[cl.cid], cl.mw[:, None] * cl.q)), vptr=self.vptr.astype(INDEX), vcid=cl.cid[self.vrows].astype(INDEX),
-            voffsets=self._offsets, K=self.K, D=self._D, normal_inv=ex.normal_inv if ex is not None else np.zeros((1, 1)), lin_damp=max(0.0, 1 - params.linear_damping * params.dt), k_damp=1 - np.exp(-params.damping * params.dt),
+            offsets=self._offsets, K=self.K, D=self._D, normal_inv=ex.normal_inv if ex is not None else np.zeros((1, 1)), lin_damp=max(0.0, 1 - params.linear_damping * params.dt), k_damp=1 - np.exp(-params.damping * params.dt),
             gravity=sc.gravity, pn=sc.normal, pc=sc.offset, pf=sc.friction, pr=sc.restitution, handle=sc.handle, key_ptr=sc.key_ptr, key_t=sc.key_t,
             key_off=sc.key_offset, resting=sm.resting_speed(sc.gravity, params.dt), vcap=self.speed_cap,
             max_iter=ROTATION_MAX_ITER, tol=ROTATION_TOL)
