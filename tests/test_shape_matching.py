@@ -322,7 +322,7 @@ def _vector_rotations(F, q_last, q_before=None):
     from sketchex.sim import _rotation_kernels as rk
     from sketchex.sim import _step_kernels as kernels
 
-    B = rk.ROTATION_BLOCK
+    B = kernels.ROTATION_BLOCK
     C = len(F)
     blocks = -(-C // B)
     rin = np.zeros((blocks, 17, B))
@@ -355,7 +355,7 @@ def test_vector_newton_rotations_match_the_svd_polar_and_leave_the_hard_ones(off
     stays as it was."""
     from scipy.spatial.transform import Rotation
 
-    from sketchex.sim._rotation_kernels import ROTATION_BLOCK as B
+    from sketchex.sim._step_kernels import ROTATION_BLOCK as B
     from sketchex.sim.rotations import polar_rotations
 
     rng = np.random.default_rng(7)

@@ -239,9 +239,6 @@ def _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z):
     return pd, o0 * o0 + o1 * o1 + o2 * o2, nw * inq, nx * inq, ny * inq, nz * inq
 
 
-ROTATION_BLOCK = 32  # clusters a block of the rotations' arrays holds (the last one padded with F = I)
-
-
 @njit(cache=True, error_model="numpy", fastmath=FAST)
 def rotations_newton(rin, qout, tol):
     """One block's rotations (``rin (17, B)``, ``qout (5, B)``: ``State.rin[b]``,

@@ -21,7 +21,12 @@ from numba import njit, prange
 
 from .params import Params
 
-from ._rotation_kernels import FAST, ROTATION_BLOCK, _rotation_robust, rotations_newton
+from ._rotation_kernels import _rotation_robust, rotations_newton
+
+# Both are here, in the file whose functions read them, not imported: numba bakes a global
+# into the build it caches, and reloads a cached build while its own file is unchanged.
+FAST = {"contract"}  # LLVM may fuse a * b + c into one FMA (rounded once); no reassociation, NaN checks kept
+ROTATION_BLOCK = 32  # clusters a block of the rotations' arrays holds (the last one padded with F = I)
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
