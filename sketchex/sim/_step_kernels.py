@@ -27,6 +27,7 @@ from ._rotation_kernels import _rotation_robust, rotations_newton
 # into the build it caches, and reloads a cached build while its own file is unchanged.
 FAST = {"contract"}  # LLVM may fuse a * b + c into one FMA (rounded once); no reassociation, NaN checks kept
 ROTATION_BLOCK = 32  # clusters a block of the rotations' arrays holds (the last one padded with F = I)
+POINT_BLOCK = 128  # points the per-point parts take at a time (the threaded build's unit of work)
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
@@ -48,80 +49,93 @@ def _handle_offset(k, t, key_ptr, key_t, key_off, out):
         out[j] = key_off[b - 1, j]
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _block_moments(b, X, Vel, mass, out):
+    """Points block b's mass and first moments of position and velocity (``out[b]``: M,
+    sum m x, sum m v)."""
+    lo = b * POINT_BLOCK
+    hi = min(X.shape[0], lo + POINT_BLOCK)
+    M = mx = my = mz = vx = vy = vz = 0.0
+    for i in range(lo, hi):
+        m = mass[i]
+        M += m
+        mx += m * X[i, 0]
+        my += m * X[i, 1]
+        mz += m * X[i, 2]
+        vx += m * Vel[i, 0]
+        vy += m * Vel[i, 1]
+        vz += m * Vel[i, 2]
+    out[b, 0], out[b, 1], out[b, 2], out[b, 3], out[b, 4], out[b, 5], out[b, 6] = M, mx, my, mz, vx, vy, vz
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _block_angular(b, X, Vel, mass, xc, vc, out):
+    """Points block b's angular momentum about the centre of mass ``xc`` (velocities relative
+    to ``vc``) and inertia tensor (``out[b]``: L, then I00, I11, I22, I01, I02, I12)."""
+    lo = b * POINT_BLOCK
+    hi = min(X.shape[0], lo + POINT_BLOCK)
+    L0 = L1 = L2 = i00 = i11 = i22 = i01 = i02 = i12 = 0.0
+    for i in range(lo, hi):
+        rx, ry, rz = X[i, 0] - xc[0], X[i, 1] - xc[1], X[i, 2] - xc[2]
+        vx, vy, vz = Vel[i, 0] - vc[0], Vel[i, 1] - vc[1], Vel[i, 2] - vc[2]
+        m = mass[i]
+        L0 += m * (ry * vz - rz * vy)
+        L1 += m * (rz * vx - rx * vz)
+        L2 += m * (rx * vy - ry * vx)
+        rr = rx * rx + ry * ry + rz * rz
+        i00 += m * (rr - rx * rx)
+        i11 += m * (rr - ry * ry)
+        i22 += m * (rr - rz * rz)
+        i01 -= m * rx * ry
+        i02 -= m * rx * rz
+        i12 -= m * ry * rz
+    out[b, 0], out[b, 1], out[b, 2], out[b, 3], out[b, 4], out[b, 5], out[b, 6], out[b, 7], out[b, 8] = L0, L1, L2, i00, i11, i22, i01, i02, i12
+
+
 @njit(cache=True, error_model="numpy")
-def sm_finish(X, Vel, vel0, mass, k_damp, h, pn, pc, pf, pr, resting, vcap, handle, key_ptr, key_t, key_off, base, t):
-    """Rigid-motion-preserving damping (Mueller 2007), the handles, the collision planes and
-    the position update, serial (fixed summation order: runs are bit-reproducible). ``vel0`` is
-    each point's velocity at the start of the step (before the goal pull), which tells an
-    impact from a resting contact. A handled point goes where its handle puts it at ``t + h``
-    (from ``base``, its start position); planes ``pn . x >= pc`` (friction ``pf``, restitution
-    ``pr``). Reference: ``shape_matching.rigid_damping``, ``collide_planes``, ``move_handles``.
-    Speeds above ``vcap`` are scaled down to it first. Returns (contacts, capped points, max
-    speed)."""
-    n = X.shape[0]
-    if k_damp > 0:
-        M = 0.0
-        xc = np.zeros(3)
-        vc = np.zeros(3)
-        for i in range(n):
-            M += mass[i]
-            for a in range(3):
-                xc[a] += mass[i] * X[i, a]
-                vc[a] += mass[i] * Vel[i, a]
-        xc /= M
-        vc /= M
-        L = np.zeros(3)
-        I = np.zeros((3, 3))
-        for i in range(n):
-            rx, ry, rz = X[i, 0] - xc[0], X[i, 1] - xc[1], X[i, 2] - xc[2]
-            vx, vy, vz = Vel[i, 0] - vc[0], Vel[i, 1] - vc[1], Vel[i, 2] - vc[2]
-            m = mass[i]
-            L[0] += m * (ry * vz - rz * vy)
-            L[1] += m * (rz * vx - rx * vz)
-            L[2] += m * (rx * vy - ry * vx)
-            rr = rx * rx + ry * ry + rz * rz
-            I[0, 0] += m * (rr - rx * rx)
-            I[1, 1] += m * (rr - ry * ry)
-            I[2, 2] += m * (rr - rz * rz)
-            I[0, 1] -= m * rx * ry
-            I[0, 2] -= m * rx * rz
-            I[1, 2] -= m * ry * rz
-        I[1, 0], I[2, 0], I[2, 1] = I[0, 1], I[0, 2], I[1, 2]
-        # omega = I^-1 L by Cramer's rule; a degenerate inertia (a collinear body) keeps omega 0
-        c00 = I[1, 1] * I[2, 2] - I[1, 2] * I[2, 1]
-        c01 = I[1, 2] * I[2, 0] - I[1, 0] * I[2, 2]
-        c02 = I[1, 0] * I[2, 1] - I[1, 1] * I[2, 0]
-        det = I[0, 0] * c00 + I[0, 1] * c01 + I[0, 2] * c02
-        tr = I[0, 0] + I[1, 1] + I[2, 2]
-        om = np.zeros(3)
-        if abs(det) > 1e-12 * tr * tr * tr:
-            inv = np.empty((3, 3))
-            inv[0, 0], inv[1, 0], inv[2, 0] = c00 / det, c01 / det, c02 / det
-            inv[0, 1] = (I[0, 2] * I[2, 1] - I[0, 1] * I[2, 2]) / det
-            inv[1, 1] = (I[0, 0] * I[2, 2] - I[0, 2] * I[2, 0]) / det
-            inv[2, 1] = (I[0, 1] * I[2, 0] - I[0, 0] * I[2, 1]) / det
-            inv[0, 2] = (I[0, 1] * I[1, 2] - I[0, 2] * I[1, 1]) / det
-            inv[1, 2] = (I[0, 2] * I[1, 0] - I[0, 0] * I[1, 2]) / det
-            inv[2, 2] = (I[0, 0] * I[1, 1] - I[0, 1] * I[1, 0]) / det
-            for a in range(3):
-                om[a] = inv[a, 0] * L[0] + inv[a, 1] * L[1] + inv[a, 2] * L[2]
-        for i in range(n):
-            rx, ry, rz = X[i, 0] - xc[0], X[i, 1] - xc[1], X[i, 2] - xc[2]
-            tx = vc[0] + om[1] * rz - om[2] * ry
-            ty = vc[1] + om[2] * rx - om[0] * rz
-            tz = vc[2] + om[0] * ry - om[1] * rx
-            Vel[i, 0] += k_damp * (tx - Vel[i, 0])
-            Vel[i, 1] += k_damp * (ty - Vel[i, 1])
-            Vel[i, 2] += k_damp * (tz - Vel[i, 2])
+def _angular_velocity(ang):
+    """The body's angular velocity ``I^-1 L`` from the blocks' sums (:func:`_block_angular`),
+    added in block order (the same in both builds), by Cramer's rule; a degenerate inertia
+    (a collinear body) gives 0."""
+    t = np.zeros(9)
+    for b in range(ang.shape[0]):
+        for a in range(9):
+            t[a] += ang[b, a]
+    L0, L1, L2 = t[0], t[1], t[2]
+    I00, I11, I22, I01, I02, I12 = t[3], t[4], t[5], t[6], t[7], t[8]
+    c00 = I11 * I22 - I12 * I12
+    c01 = I12 * I02 - I01 * I22
+    c02 = I01 * I12 - I11 * I02
+    det = I00 * c00 + I01 * c01 + I02 * c02
+    tr = I00 + I11 + I22
+    om = np.zeros(3)
+    if abs(det) > 1e-12 * tr * tr * tr:
+        c11 = I00 * I22 - I02 * I02
+        c12 = I02 * I01 - I00 * I12
+        c22 = I00 * I11 - I01 * I01
+        om[0] = (c00 * L0 + c01 * L1 + c02 * L2) / det
+        om[1] = (c01 * L0 + c11 * L1 + c12 * L2) / det
+        om[2] = (c02 * L0 + c12 * L1 + c22 * L2) / det
+    return om
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _block_points(b, X, Vel, vel0, k_damp, xc, vc, om, h, pn, pc, pf, pr, resting, vcap, handle, offs, base, out):
+    """Points block b: the damping's pull toward the rigid motion ``(vc, om)`` about ``xc``,
+    the speed cap, the handles, the collision planes and the position update (``out[b]``:
+    contacts, capped points, the largest squared speed)."""
+    lo = b * POINT_BLOCK
+    hi = min(X.shape[0], lo + POINT_BLOCK)
+    P = pc.shape[0]
     contacts = 0
     capped = 0
     vmax = 0.0
-    P = pc.shape[0]
-    H = key_ptr.shape[0] - 1
-    offs = np.zeros((max(H, 1), 3))
-    for k in range(H):
-        _handle_offset(k, t + h, key_ptr, key_t, key_off, offs[k])
-    for i in range(n):
+    for i in range(lo, hi):
+        if k_damp > 0:
+            rx, ry, rz = X[i, 0] - xc[0], X[i, 1] - xc[1], X[i, 2] - xc[2]
+            Vel[i, 0] += k_damp * (vc[0] + om[1] * rz - om[2] * ry - Vel[i, 0])
+            Vel[i, 1] += k_damp * (vc[1] + om[2] * rx - om[0] * rz - Vel[i, 1])
+            Vel[i, 2] += k_damp * (vc[2] + om[0] * ry - om[1] * rx - Vel[i, 2])
         sp2 = Vel[i, 0] ** 2 + Vel[i, 1] ** 2 + Vel[i, 2] ** 2
         if sp2 > vcap * vcap:  # stability guard: no point moves more than the cap in one step
             f = vcap / np.sqrt(sp2)
@@ -161,6 +175,57 @@ def sm_finish(X, Vel, vel0, mass, k_damp, h, pn, pc, pf, pr, resting, vcap, hand
         sp2 = Vel[i, 0] ** 2 + Vel[i, 1] ** 2 + Vel[i, 2] ** 2
         if sp2 > vmax:
             vmax = sp2
+    out[b, 0], out[b, 1], out[b, 2] = contacts, capped, vmax
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _finish_scratch(n, handles):
+    """:func:`_finish`'s scratch for ``n`` points and ``handles`` handles, made once a call."""
+    nb = (n + POINT_BLOCK - 1) // POINT_BLOCK
+    return np.empty((nb, 7)), np.empty((nb, 9)), np.empty((nb, 3)), np.zeros((max(handles, 1), 3))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _finish(X, Vel, vel0, mass, k_damp, h, pn, pc, pf, pr, resting, vcap, handle, key_ptr, key_t, key_off, base, t, scratch):
+    """Rigid-motion-preserving damping (Mueller 2007), the handles, the collision planes and
+    the position update, over blocks of points (in parallel in the threaded build; the sums
+    are made per block and added in block order, so both builds give the same numbers).
+    ``vel0`` is each point's velocity at the start of the step (before the goal pull), which
+    tells an impact from a resting contact. A handled point goes where its handle puts it at
+    ``t + h`` (from ``base``, its start position); planes ``pn . x >= pc`` (friction ``pf``,
+    restitution ``pr``). Reference: ``shape_matching.rigid_damping``, ``collide_planes``,
+    ``move_handles``. Speeds above ``vcap`` are scaled down to it first. ``scratch``:
+    :func:`_finish_scratch`. Returns (contacts, capped points, max speed)."""
+    mom, ang, fin, offs = scratch
+    nb = mom.shape[0]
+    xc = np.zeros(3)
+    vc = np.zeros(3)
+    om = np.zeros(3)
+    if k_damp > 0:
+        for b in prange(nb):
+            _block_moments(b, X, Vel, mass, mom)
+        M = 0.0
+        for b in range(nb):
+            M += mom[b, 0]
+            for a in range(3):
+                xc[a] += mom[b, 1 + a]
+                vc[a] += mom[b, 4 + a]
+        xc /= M
+        vc /= M
+        for b in prange(nb):
+            _block_angular(b, X, Vel, mass, xc, vc, ang)
+        om = _angular_velocity(ang)
+    for k in range(key_ptr.shape[0] - 1):
+        _handle_offset(k, t + h, key_ptr, key_t, key_off, offs[k])
+    for b in prange(nb):
+        _block_points(b, X, Vel, vel0, k_damp, xc, vc, om, h, pn, pc, pf, pr, resting, vcap, handle, offs, base, fin)
+    contacts = 0
+    capped = 0
+    vmax = 0.0
+    for b in range(nb):
+        contacts += int(fin[b, 0])
+        capped += int(fin[b, 1])
+        vmax = max(vmax, fin[b, 2])
     return contacts, capped, np.sqrt(vmax)
 
 
@@ -289,9 +354,6 @@ def _weights(rhs, normal_inv, K, clamp, beta, w):
     return clamped
 
 
-POINT_BLOCK = 128  # points the goals and velocity update take at a time (the threaded build's unit of work)
-
-
 @njit(cache=True, error_model="numpy", fastmath=FAST)
 def _blend(o, wk, l, first):
     """``l (+)= wk o``, flat: in vector code."""
@@ -399,7 +461,8 @@ def _sm_step(n_steps, m, s):
     rotations (in vector code, over blocks of clusters) and stretches in parallel (in loops
     apart: one loop doing all per cluster compiles to slower code, measured), the few
     rotations Newton leaves the robust way, the weight solve,
-    the goals and velocity update in parallel over blocks of points, the rigid damping / planes serially.
+    the goals and velocity update, the rigid damping, planes and positions in parallel over blocks of
+    points.
     Several steps per call spare the call's cost. Returns (clamped, contacts, capped, max
     speed) summed / maxed."""
     p = m.p
@@ -414,6 +477,7 @@ def _sm_step(n_steps, m, s):
     contacts = 0
     capped = 0
     vmax = 0.0
+    scratch = _finish_scratch(n, m.key_ptr.shape[0] - 1)
     for _ in range(n_steps):
         for c in prange(C):
             _deformation(c, X, ptr, members, wn, mwqb, rin, centre)
@@ -431,7 +495,7 @@ def _sm_step(n_steps, m, s):
         active = np.flatnonzero(w).astype(np.uint32)
         for b in prange((n + POINT_BLOCK - 1) // POINT_BLOCK):
             _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, active, alpha, h, g, lin_damp)
-        cn, cp, vm = sm_finish(X, Vel, vel0, m.mass, m.k_damp, h, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0])
+        cn, cp, vm = _finish(X, Vel, vel0, m.mass, m.k_damp, h, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0], scratch)
         t[0] += h
         contacts += cn
         capped += cp
@@ -452,6 +516,7 @@ def sm_part(part, reps, m, s):
     X, Vel, vel0, base, t, w, rin, qout, taken, rot, centre, rhs = s
     C = m.ptr.shape[0] - 1
     n = X.shape[0]
+    scratch = _finish_scratch(n, m.key_ptr.shape[0] - 1)
     for _ in range(reps):
         if part == 0:
             for c in range(C):
@@ -476,7 +541,7 @@ def sm_part(part, reps, m, s):
             for b in range((n + POINT_BLOCK - 1) // POINT_BLOCK):
                 _goals_velocities(b, X, Vel, vel0, m.vptr, m.vcid, m.offsets, rot, centre, w, active, p.alpha, p.dt, m.gravity, m.lin_damp)
         elif part == 5:
-            sm_finish(X, Vel, vel0, m.mass, m.k_damp, p.dt, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0])
+            _finish(X, Vel, vel0, m.mass, m.k_damp, p.dt, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0], scratch)
             t[0] += p.dt
 
 
