@@ -273,9 +273,10 @@ def test_the_run_picks_the_faster_build_as_it_goes(monkeypatch):
     switching changes nothing in the result."""
     from sketchex.sim import _step_kernels as kernels
     from sketchex.sim import simulator as simmod
-    from sketchex.tools.bench_sim import koyama_analytic
+    from sketchex.tools.bench_sim import koyama_lattice
 
-    m, shapes = koyama_analytic()
+    m, shapes, _ = koyama_lattice((5, 12, 5), None)  # 468 vertices, his examples' analytic twins
+    assert m.n >= simmod.PARALLEL_FROM
     runs = []
     for mode in (True, False, "auto"):
         s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.8))
@@ -302,7 +303,7 @@ def test_the_run_picks_the_faster_build_as_it_goes(monkeypatch):
     monkeypatch.setattr(kernels, "sm_step", timed(True))
     monkeypatch.setattr(kernels, "sm_step_serial", timed(False))
     s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.8))
-    assert s.threaded  # starts threaded (225 vertices >= PARALLEL_FROM)
+    assert s.threaded  # starts threaded (468 vertices >= PARALLEL_FROM)
     for _ in range(2 * simmod.PACE_WARMUP + 2):  # each build's first calls (thread start-up, cold caches) are not timed; then one timed call each
         s.advance(5)
     assert not s.threaded  # the other core is busy: serial
@@ -310,8 +311,8 @@ def test_the_run_picks_the_faster_build_as_it_goes(monkeypatch):
     for _ in range(2 * simmod.PROBE_EVERY // 5 + 2):  # the next try comes after twice PROBE_EVERY
         s.advance(5)
     assert s.threaded
-    small = mesh.box(cells=(2, 2, 2))  # below PARALLEL_FROM: always serial, never timed
-    s = Simulator(small.V, small.T, [], sm.Params())
+    small, small_shapes = koyama_lattice((4, 8, 4), None)[:2]  # Koyama's box, 225 vertices: below PARALLEL_FROM, always serial, never timed
+    s = Simulator(small.V, small.T, small_shapes, sm.Params())
     assert small.n < simmod.PARALLEL_FROM and not s.threaded
 
 

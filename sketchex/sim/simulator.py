@@ -24,7 +24,7 @@ from .scene import Scene, scene_for
 ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
 ROTATION_TOL = 1e-14
 INDEX = np.uint32  # the compiled step's index arrays: unsigned, so no index is checked for wrapping round (maps 20-45% faster, goals 10%)
-PARALLEL_FROM = 64  # vertices; below this the serial build wins (thread start-up); measured: threads pay from the 225-vertex box up
+PARALLEL_FROM = 320  # vertices; below this the serial build wins (measured on 2 cores: 7% on Koyama's 225-vertex box, threads 11-17% ahead at 468, 28-47% at 833)
 PROBE_EVERY = 100  # steps: how soon a run that picks its build tries the other one again (one call) ...
 PROBE_MAX = 32000  # ... doubled after each try, up to this
 PACE_WINDOW = 32  # a build's pace: the mean of its last this many calls but the slowest (the threads' stalls when the other core is taken count in full, one stray call does not)

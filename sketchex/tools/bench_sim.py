@@ -149,7 +149,7 @@ def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[R
         cases.append((f"box {m.n:,}, no examples", m, [], None))
     for name, m, shapes, peer in cases:
         p = sm.Params(floor_height=-0.6)
-        # the compiled step as a run picks it (threads from PARALLEL_FROM vertices), the serial
+        # the compiled step as a run picks it (the pace from PARALLEL_FROM vertices), the serial
         # build on one thread, and the numpy reference
         for variant in ("compiled", "one thread", "numpy"):
             fast = variant != "numpy"

@@ -160,9 +160,9 @@ def _simulation(rows) -> list[str]:
     num = [r for r in sim if r.knob == "part" and r.variant == "numpy"]
     com = [r for r in sim if r.knob == "part" and r.variant == "compiled"]
     if num or com:
-        us = lambda r: f"{1e6 * r.seconds:.1f}" if r else ""  # noqa: E731
+        us = lambda r: ("" if r is None else "< 0.5" if r.seconds < 0.5e-6 else f"{1e6 * r.seconds:.1f}")  # noqa: E731  (the compiled parts' resolution: a call's own cost taken off)
         pairs = [(num[i] if i < len(num) else None, com[i] if i < len(com) else None) for i in range(max(len(num), len(com)))]
-        out += _table("Cost of each part of one step on the box with its four examples, microseconds (the compiled parts run serially here, on a falling box, each part timed in every step; the threaded build runs all but the few robust rotations, the weights and the damping on both cores):",
+        out += _table("Cost of each part of one step on the box with its four examples, microseconds (the compiled parts run serially here, on a falling box, each part timed in every step, a call's own cost taken off; the threaded build runs all but the few robust rotations and the weight solve on both cores):",
                       ["numpy reference part", "us", "compiled part", "us"], [f"| {a.setting if a else ''} | {us(a)} | {b.setting if b else ''} | {us(b)} |" for a, b in pairs])
     dts = [r for r in sim if r.knob == "dt"]
     if dts:
