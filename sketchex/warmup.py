@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 KERNEL_MODULES = ("sketchex.example._untangle_kernels", "sketchex.example._arap2d_kernels", "sketchex.example._repair_kernels", "sketchex.example._metrics_kernels",
-                  "sketchex.sim._rotation_kernels", "sketchex.sim._step_kernels", "sketchex._sparse_kernels")
+                  "sketchex.sim._step_kernels", "sketchex._sparse_kernels")
 
 
 def warm_up() -> float:

@@ -21,16 +21,21 @@ def ball():
     return mesh.sphere(2)
 
 
-def test_compiled_and_reference_agree_with_every_scene_element(bar):
-    m = bar
+@pytest.mark.parametrize("cells", [(2, 10, 2), (4, 20, 4)], ids=["99 vertices", "525 vertices"])
+def test_compiled_and_reference_agree_with_every_scene_element(cells):
+    """With 525 vertices the compiled step's per-point parts run in five blocks, in parallel in
+    the threaded build, which agrees with the serial one bit for bit."""
+    m = mesh.box(size=(0.2, 1.0, 0.2), cells=cells)
     base = select(m.V, box=((-1, -0.51, -1), (1, -0.45, 1)))
     tip = select(m.V, box=((-1, 0.45, -1), (1, 0.51, 1)))
     scene = make_scene(m.n, (1.5, -9.8, 0.5), planes=[((0, -0.6, 0), (0.2, 1.0, 0.1), 0.4, 0.3), ((0.12, 0, 0), (-1, 0, 0), 0.1, 0.5)],
                        handles=[(base, [(0, (0, 0, 0))]), (tip, [(0.0, (0, 0, 0)), (0.5, (0.2, 0.1, 0)), (1.0, (0.1, 0.1, 0.1))])])
     bent = deform(m.V, "bend", axis="y", direction="x", angle_deg=60.0)
     sims = []
-    for fast in (False, True):
+    for fast, threads in ((False, None), (True, True), (True, False)):
         s = Simulator(m.V, m.T, [bent], sm.Params(), fast=fast, scene=scene)
+        if threads is not None:
+            s.use_threads(threads)
         s.reset(m.V + [0.0, 0.05, 0.0], np.cross([0.0, 0.0, 2.0], m.V))
         for _ in range(300):
             s.step()
@@ -38,6 +43,8 @@ def test_compiled_and_reference_agree_with_every_scene_element(bar):
     a, b = sims[0].state.X, sims[1].state.X
     assert np.abs(a - b).max() <= 1e-9 * np.abs(a).max()
     assert sims[0].contacts == sims[1].contacts > 0
+    np.testing.assert_array_equal(sims[1].state.X, sims[2].state.X)
+    assert sims[1].contacts == sims[2].contacts and sims[1].capped == sims[2].capped
     assert sims[0].time == pytest.approx(300 * sm.Params().dt)
 
 

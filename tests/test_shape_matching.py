@@ -320,7 +320,6 @@ def _vector_rotations(F, q_last, q_before=None):
     """The step's rotations of maps ``F (C, 3, 3)`` from last step's quaternions and the
     step's before (default: no turn last step): Newton in blocks, taken, the rest the robust way. Returns (taken, rotations,
     quaternions now, quaternions moved to last step's rows, the blocks)."""
-    from sketchex.sim import _rotation_kernels as rk
     from sketchex.sim import _step_kernels as kernels
 
     B = kernels.ROTATION_BLOCK
@@ -336,7 +335,7 @@ def _vector_rotations(F, q_last, q_before=None):
     qout = np.zeros((blocks, 5, B))
     rot = np.zeros((C, 9))
     for b in range(blocks):
-        rk.rotations_newton(rin[b], qout[b], 1e-14)
+        kernels.rotations_newton(rin[b], qout[b], 1e-14)
     taken = np.array([kernels._take_rotation(c, rin, qout, rot) for c in range(C)])
     for c in np.flatnonzero(~taken):
         kernels._robust_rotation(c, rin, rot, 30, 1e-14)
@@ -386,4 +385,16 @@ def test_vector_newton_rotations_match_the_svd_polar_and_leave_the_hard_ones(off
     # the quaternions moved on a step: this step's (that of R) in rows 9-12, last step's in 13-16
     np.testing.assert_allclose(Rotation.from_quat(np.roll(now, -1, axis=1)).as_matrix(), R, atol=1e-12)
     np.testing.assert_array_equal(before, q_last)  # last step's moved on
-    np.testing.assert_array_equal(rin[-1, 0:9, C % B:], np.tile(np.eye(3).reshape(9, 1), (1, B - C % B)))
+    pad = slice(C % B, B)  # the last block's padding: F = I, unrotated, taken at once, left as it was
+    np.testing.assert_array_equal(rin[-1, :, pad], np.tile(np.r_[np.eye(3).ravel(), 1, 0, 0, 0, 1, 0, 0, 0][:, None], (1, B - C % B)))
+
+
+def test_newton_leaves_a_saddle_to_the_robust_route():
+    """Started half a turn about y from a stretch's rotation (the identity), R^T F is diagonal
+    with two negative entries: the gradient is 0 and the Hessian indefinite, a saddle of
+    tr(R^T F). Its leading minors tell it (the trailing ones did not, and the saddle was
+    taken); the robust route finds the identity."""
+    F = np.diag([3.5, 3.0, 1.0])[None]
+    taken, R, _, _, _ = _vector_rotations(F, np.array([[0.0, 0.0, 1.0, 0.0]]))
+    assert not taken[0]
+    np.testing.assert_allclose(R[0], np.eye(3), atol=1e-10)

@@ -1,10 +1,18 @@
 """Compiled twin of :mod:`sketchex.sim.shape_matching` (numba): the fused example-based
-shape-matching step and its parts (the clusters' rotations: ``_rotation_kernels``).
+shape-matching step and its parts, and the clusters' rotations (polar decompositions of 3x3
+maps; reference ``rotations.polar_rotations``, SVD):
+
+- :func:`rotations_newton`: the step's own, a block of clusters at a time in vector code,
+  three Newton steps on SO(3) each from a start predicted by last step's turn;
+- :func:`_rotation_robust`: what Newton leaves (a start too far off, an inverted or a
+  collapsed cluster): Newton until it converges (:func:`_polar_newton`), else Higham's scaled
+  Newton iteration or Mueller et al. 2016's (:func:`_polar_scalar`, :func:`extract_rotation`).
 
 ``sm_step`` is tested against ``shape_matching.step_reference`` (positions after 1,000
-steps), ``sm_part`` to make up the step exactly, the two builds to agree bit for bit.
+steps), ``sm_part`` to make up the step exactly, the two builds to agree bit for bit, the
+rotations against the SVD.
 
-About 480 lines: the fused step and the parts it is made of. ``sm_part`` runs those same
+About 860 lines in one file, on purpose (see the note above ``FAST``). ``sm_part`` runs those same
 functions one at a time (the benchmark's per-part costs), so splitting them over modules
 would split one step.
 """
@@ -21,13 +29,298 @@ from numba import njit, prange
 
 from .params import Params
 
-from ._rotation_kernels import _rotation_robust, rotations_newton
-
-# Both are here, in the file whose functions read them, not imported: numba bakes a global
-# into the build it caches, and reloads a cached build while its own file is unchanged.
-FAST = {"contract"}  # LLVM may fuse a * b + c into one FMA (rounded once); no reassociation, NaN checks kept
+# One file for the step and every kernel it calls: numba bakes a global, and a called kernel's
+# code, into the build it caches, and reloads that build while this file is unchanged (a
+# constant or a kernel in another file could change under it).
+FAST = {"contract"}  # LLVM may fuse a * b + c into one FMA (rounded once); no reassociation, NaN checks kept. An inline="always" kernel takes its caller's flags
 ROTATION_BLOCK = 32  # clusters a block of the rotations' arrays holds (the last one padded with F = I)
 POINT_BLOCK = 128  # points the per-point parts take at a time (the threaded build's unit of work)
+
+
+# ------------------------------------------------------------------ rotations (polar decompositions of 3x3 maps)
+
+
+@njit(cache=True, error_model="numpy", fastmath=FAST)
+def _quat_to_mat(q, R):
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    R[0, 0] = 1 - 2 * (y * y + z * z)
+    R[0, 1] = 2 * (x * y - w * z)
+    R[0, 2] = 2 * (x * z + w * y)
+    R[1, 0] = 2 * (x * y + w * z)
+    R[1, 1] = 1 - 2 * (x * x + z * z)
+    R[1, 2] = 2 * (y * z - w * x)
+    R[2, 0] = 2 * (x * z - w * y)
+    R[2, 1] = 2 * (y * z + w * x)
+    R[2, 2] = 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True, error_model="numpy", fastmath=FAST)
+def extract_rotation(A, q, R, max_iter, tol):
+    """Rotation part of ``A (3, 3)`` by Mueller et al. 2016's iteration, warm-started from the
+    unit quaternion ``q (4,)`` (updated in place; ``R`` receives the matrix). Always a proper
+    rotation; at most ``max_iter`` iterations. Reference: ``rotations.polar_rotations``."""
+    for _ in range(max_iter):
+        _quat_to_mat(q, R)
+        ox = oy = oz = 0.0
+        dot = 0.0
+        for k in range(3):
+            rx, ry, rz = R[0, k], R[1, k], R[2, k]
+            ax, ay, az = A[0, k], A[1, k], A[2, k]
+            ox += ry * az - rz * ay
+            oy += rz * ax - rx * az
+            oz += rx * ay - ry * ax
+            dot += rx * ax + ry * ay + rz * az
+        inv = 1.0 / (abs(dot) + 1e-300)
+        ox *= inv
+        oy *= inv
+        oz *= inv
+        ang = np.sqrt(ox * ox + oy * oy + oz * oz)
+        if ang < tol:
+            break
+        s = np.sin(0.5 * ang) / ang
+        dw, dx, dy, dz = np.cos(0.5 * ang), ox * s, oy * s, oz * s
+        w, x, y, z = q[0], q[1], q[2], q[3]
+        q[0] = dw * w - dx * x - dy * y - dz * z
+        q[1] = dw * x + dx * w + dy * z - dz * y
+        q[2] = dw * y - dx * z + dy * w + dz * x
+        q[3] = dw * z + dx * y - dy * x + dz * w
+        nq = np.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+        for k in range(4):
+            q[k] /= nq
+    _quat_to_mat(q, R)
+
+
+@njit(cache=True, error_model="numpy", fastmath=FAST)
+def _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, qw, qx, qy, qz, max_iter, tol):
+    """Rotation factor of F (row-major scalars): returns its quaternion and the rotation,
+    row-major. Scalars in and out: the caller passes no array view per cluster.
+
+    det F > 0 (the usual case): Higham's scaled Newton iteration
+    ``X <- (zeta X + (zeta X)^-T) / 2``, quadratically convergent to the polar factor, at most
+    ``max_iter`` steps. Otherwise (flat, collapsed or inverted) Mueller et al. 2016's
+    iteration warm-started from the quaternion ``(qw, qx, qy, qz)``, which always yields a
+    proper rotation.
+    Reference: ``rotations.polar_rotations``.
+    """
+    det = f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
+    nf = f00 * f00 + f01 * f01 + f02 * f02 + f10 * f10 + f11 * f11 + f12 * f12 + f20 * f20 + f21 * f21 + f22 * f22
+    if not (det > 1e-9 * nf * np.sqrt(nf)):
+        F = np.array([[f00, f01, f02], [f10, f11, f12], [f20, f21, f22]])
+        R = np.empty((3, 3))
+        quat = np.array([qw, qx, qy, qz])
+        extract_rotation(F, quat, R, max_iter, 1e-12)
+        return quat[0], quat[1], quat[2], quat[3], R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = f00, f01, f02, f10, f11, f12, f20, f21, f22
+    for _ in range(max_iter):
+        c00 = r11 * r22 - r12 * r21
+        c01 = r12 * r20 - r10 * r22
+        c02 = r10 * r21 - r11 * r20
+        c10 = r02 * r21 - r01 * r22
+        c11 = r00 * r22 - r02 * r20
+        c12 = r01 * r20 - r00 * r21
+        c20 = r01 * r12 - r02 * r11
+        c21 = r02 * r10 - r00 * r12
+        c22 = r00 * r11 - r01 * r10
+        d = r00 * c00 + r01 * c01 + r02 * c02
+        nx = r00 * r00 + r01 * r01 + r02 * r02 + r10 * r10 + r11 * r11 + r12 * r12 + r20 * r20 + r21 * r21 + r22 * r22
+        nc = c00 * c00 + c01 * c01 + c02 * c02 + c10 * c10 + c11 * c11 + c12 * c12 + c20 * c20 + c21 * c21 + c22 * c22
+        # zeta = (|X^-T| / |X|)^(1/2) with X^-T = C / d
+        zeta = np.sqrt(np.sqrt(nc / (d * d * nx)))
+        a = 0.5 * zeta
+        b = 0.5 / (zeta * d)
+        n00, n01, n02 = a * r00 + b * c00, a * r01 + b * c01, a * r02 + b * c02
+        n10, n11, n12 = a * r10 + b * c10, a * r11 + b * c11, a * r12 + b * c12
+        n20, n21, n22 = a * r20 + b * c20, a * r21 + b * c21, a * r22 + b * c22
+        ch = (n00 - r00) ** 2 + (n01 - r01) ** 2 + (n02 - r02) ** 2 + (n10 - r10) ** 2 + (n11 - r11) ** 2 + (n12 - r12) ** 2 + (n20 - r20) ** 2 + (n21 - r21) ** 2 + (n22 - r22) ** 2
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = n00, n01, n02, n10, n11, n12, n20, n21, n22
+        if ch < tol * tol:
+            break
+    # keep the quaternion in step for a warm fallback (Shepperd's method)
+    tr = r00 + r11 + r22
+    if tr > 0:
+        s = 0.5 / np.sqrt(tr + 1.0)
+        qw, qx, qy, qz = 0.25 / s, (r21 - r12) * s, (r02 - r20) * s, (r10 - r01) * s
+    elif r00 > r11 and r00 > r22:
+        s = 2.0 * np.sqrt(1.0 + r00 - r11 - r22)
+        qw, qx, qy, qz = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
+    elif r11 > r22:
+        s = 2.0 * np.sqrt(1.0 + r11 - r00 - r22)
+        qw, qx, qy, qz = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
+    else:
+        s = 2.0 * np.sqrt(1.0 + r22 - r00 - r11)
+        qw, qx, qy, qz = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
+    return qw, qx, qy, qz, r00, r01, r02, r10, r11, r12, r20, r21, r22
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z, max_iter, tol):
+    """Rotation of F (row-major scalars) by Newton's method on SO(3), warm-started from the
+    unit quaternion ``(w, x, y, z)`` (last step's rotation).
+
+    Maximises tr(R^T F): with M = R^T F, gradient g = (M32 - M23, M13 - M31, M21 - M12) and
+    Hessian H = tr(M) I - sym(M), the step w = H^-1 g converges quadratically (two or three
+    steps from a warm start). Where H is not positive definite (far from the optimum, or an
+    inverted cluster) it returns the flag False so the caller can fall back. Returns (ok,
+    quaternion, rotation row-major).
+    """
+    for _ in range(max_iter):
+        r00 = 1 - 2 * (y * y + z * z)
+        r01 = 2 * (x * y - w * z)
+        r02 = 2 * (x * z + w * y)
+        r10 = 2 * (x * y + w * z)
+        r11 = 1 - 2 * (x * x + z * z)
+        r12 = 2 * (y * z - w * x)
+        r20 = 2 * (x * z - w * y)
+        r21 = 2 * (y * z + w * x)
+        r22 = 1 - 2 * (x * x + y * y)
+        m00 = r00 * f00 + r10 * f10 + r20 * f20
+        m01 = r00 * f01 + r10 * f11 + r20 * f21
+        m02 = r00 * f02 + r10 * f12 + r20 * f22
+        m10 = r01 * f00 + r11 * f10 + r21 * f20
+        m11 = r01 * f01 + r11 * f11 + r21 * f21
+        m12 = r01 * f02 + r11 * f12 + r21 * f22
+        m20 = r02 * f00 + r12 * f10 + r22 * f20
+        m21 = r02 * f01 + r12 * f11 + r22 * f21
+        m22 = r02 * f02 + r12 * f12 + r22 * f22
+        g0, g1, g2 = m21 - m12, m02 - m20, m10 - m01
+        t = m00 + m11 + m22
+        h00, h11, h22 = t - m00, t - m11, t - m22
+        h01, h02, h12 = -0.5 * (m01 + m10), -0.5 * (m02 + m20), -0.5 * (m12 + m21)
+        c00 = h11 * h22 - h12 * h12
+        c01 = h02 * h12 - h01 * h22
+        c02 = h01 * h12 - h02 * h11
+        c22 = h00 * h11 - h01 * h01
+        det = h00 * c00 + h01 * c01 + h02 * c02
+        if not (h00 > 0 and c22 > 0 and det > 1e-12 * t * t * t):  # Sylvester: the leading minors
+            return False, w, x, y, z, r00, r01, r02, r10, r11, r12, r20, r21, r22
+        c11 = h00 * h22 - h02 * h02
+        c12 = h01 * h02 - h00 * h12
+        idet = 1.0 / det
+        o0 = (c00 * g0 + c01 * g1 + c02 * g2) * idet
+        o1 = (c01 * g0 + c11 * g1 + c12 * g2) * idet
+        o2 = (c02 * g0 + c12 * g1 + c22 * g2) * idet
+        # q <- q * (1, o / 2), normalised: an exact rotation whatever the step
+        hw, hx, hy, hz = 1.0, 0.5 * o0, 0.5 * o1, 0.5 * o2
+        nw = w * hw - x * hx - y * hy - z * hz
+        nx = w * hx + x * hw + y * hz - z * hy
+        ny = w * hy - x * hz + y * hw + z * hx
+        nz = w * hz + x * hy - y * hx + z * hw
+        inq = 1.0 / np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        w, x, y, z = nw * inq, nx * inq, ny * inq, nz * inq
+        # quadratic convergence: after a step of size d the error is of order d^2
+        if o0 * o0 + o1 * o1 + o2 * o2 < tol:
+            break
+    return True, w, x, y, z, 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y), 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x), 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z):
+    """One step of :func:`_polar_newton` with no branch (where the Hessian is not positive
+    definite it is no step, and flagged), so that a loop over clusters of a few of these
+    compiles to vector code. Returns (Hessian positive definite, the step's squared size,
+    quaternion)."""
+    r00 = 1 - 2 * (y * y + z * z)
+    r01 = 2 * (x * y - w * z)
+    r02 = 2 * (x * z + w * y)
+    r10 = 2 * (x * y + w * z)
+    r11 = 1 - 2 * (x * x + z * z)
+    r12 = 2 * (y * z - w * x)
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    m00 = r00 * f00 + r10 * f10 + r20 * f20
+    m01 = r00 * f01 + r10 * f11 + r20 * f21
+    m02 = r00 * f02 + r10 * f12 + r20 * f22
+    m10 = r01 * f00 + r11 * f10 + r21 * f20
+    m11 = r01 * f01 + r11 * f11 + r21 * f21
+    m12 = r01 * f02 + r11 * f12 + r21 * f22
+    m20 = r02 * f00 + r12 * f10 + r22 * f20
+    m21 = r02 * f01 + r12 * f11 + r22 * f21
+    m22 = r02 * f02 + r12 * f12 + r22 * f22
+    g0, g1, g2 = m21 - m12, m02 - m20, m10 - m01
+    t = m00 + m11 + m22
+    h00, h11, h22 = t - m00, t - m11, t - m22
+    h01, h02, h12 = -0.5 * (m01 + m10), -0.5 * (m02 + m20), -0.5 * (m12 + m21)
+    c00 = h11 * h22 - h12 * h12
+    c01 = h02 * h12 - h01 * h22
+    c02 = h01 * h12 - h02 * h11
+    c22 = h00 * h11 - h01 * h01
+    det = h00 * c00 + h01 * c01 + h02 * c02
+    pd = (h00 > 0) & (c22 > 0) & (det > 1e-12 * t * t * t)  # Sylvester: the leading minors
+    c11 = h00 * h22 - h02 * h02
+    c12 = h01 * h02 - h00 * h12
+    idet = 1.0 / det if pd else 0.0
+    o0 = (c00 * g0 + c01 * g1 + c02 * g2) * idet
+    o1 = (c01 * g0 + c11 * g1 + c12 * g2) * idet
+    o2 = (c02 * g0 + c12 * g1 + c22 * g2) * idet
+    # q <- q * (1, o / 2), normalised
+    hx, hy, hz = 0.5 * o0, 0.5 * o1, 0.5 * o2
+    nw = w - x * hx - y * hy - z * hz
+    nx = w * hx + x + y * hz - z * hy
+    ny = w * hy - x * hz + y + z * hx
+    nz = w * hz + x * hy - y * hx + z
+    inq = 1.0 / np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    return pd, o0 * o0 + o1 * o1 + o2 * o2, nw * inq, nx * inq, ny * inq, nz * inq
+
+
+@njit(cache=True, error_model="numpy", fastmath=FAST)
+def rotations_newton(rin, qout, tol):
+    """One block's rotations (``rin (17, B)``, ``qout (5, B)``: ``State.rin[b]``,
+    ``State.qout[b]``) by three Newton steps on SO(3) each, in vector code: the loop has no
+    branch and runs over a whole block of contiguous rows, so LLVM runs it four clusters at a
+    time.
+    ``rin``: rows 0-8 the maps F, 9-12 last step's quaternions, 13-16 the step's before;
+    ``qout``: row 0 1 where the rotation is taken (every Hessian positive definite, the last
+    step shorter than ``sqrt(tol)``, F not 0), rows 1-4 its quaternion.
+
+    The start is last step's rotation turned on by last step's turn, ``q1 q0^-1 q1``: a body
+    turning steadily starts one step nearer. Newton's convergence is quadratic, so three steps
+    from there leave :func:`_rotation_robust` a few clusters in a thousand. The rotation of F
+    is that of F / |F|max, so a collapsed cluster does not underflow."""
+    for c in range(rin.shape[1]):
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = rin[0, c], rin[1, c], rin[2, c], rin[3, c], rin[4, c], rin[5, c], rin[6, c], rin[7, c], rin[8, c]
+        sc = max(abs(f00), abs(f01), abs(f02), abs(f10), abs(f11), abs(f12), abs(f20), abs(f21), abs(f22))
+        big = sc > 1e-290  # 0 or subnormal (whose inverse overflows) says nothing
+        si = 1.0 / sc if big else 0.0
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = f00 * si, f01 * si, f02 * si, f10 * si, f11 * si, f12 * si, f20 * si, f21 * si, f22 * si
+        qw, qx, qy, qz = rin[9, c], rin[10, c], rin[11, c], rin[12, c]
+        pw, px, py, pz = rin[13, c], -rin[14, c], -rin[15, c], -rin[16, c]
+        dw = qw * pw - qx * px - qy * py - qz * pz  # the turn d = q1 q0^-1, then the start d q1
+        dx = qw * px + qx * pw + qy * pz - qz * py
+        dy = qw * py - qx * pz + qy * pw + qz * px
+        dz = qw * pz + qx * py - qy * px + qz * pw
+        w = dw * qw - dx * qx - dy * qy - dz * qz
+        x = dw * qx + dx * qw + dy * qz - dz * qy
+        y = dw * qy - dx * qz + dy * qw + dz * qx
+        z = dw * qz + dx * qy - dy * qx + dz * qw
+        ok1, _, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
+        ok2, _, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
+        ok3, size, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
+        qout[0, c] = 1.0 if big & ok1 & ok2 & ok3 & (size < tol) else 0.0
+        qout[1, c], qout[2, c], qout[3, c], qout[4, c] = w, x, y, z
+
+
+@njit(cache=True, error_model="numpy", fastmath=FAST)
+def _rotation_robust(f, qw, qx, qy, qz, max_iter, tol):
+    """The rotation of ``f (9,)`` where :func:`rotations_newton` did not take it: Newton's
+    iteration from last step's rotation ``q`` until it converges, where it cannot go on (far
+    from it, or an inverted cluster) the robust way (:func:`_polar_scalar`); F of 0 keeps
+    ``q``. Returns the quaternion."""
+    sc = 0.0
+    for a in range(9):
+        if not abs(f[a]) <= sc:  # NaN too: then sc is NaN and nothing is taken
+            sc = abs(f[a])
+    if not (1e-290 < sc < np.inf):  # 0, subnormal or not finite: says nothing
+        return qw, qx, qy, qz
+    si = 1.0 / sc
+    g00, g01, g02, g10, g11, g12, g20, g21, g22 = f[0] * si, f[1] * si, f[2] * si, f[3] * si, f[4] * si, f[5] * si, f[6] * si, f[7] * si, f[8] * si
+    ok, w, x, y, z, _, _, _, _, _, _, _, _, _ = _polar_newton(g00, g01, g02, g10, g11, g12, g20, g21, g22, qw, qx, qy, qz, max_iter, tol)
+    if not ok:
+        w, x, y, z, _, _, _, _, _, _, _, _, _ = _polar_scalar(g00, g01, g02, g10, g11, g12, g20, g21, g22, qw, qx, qy, qz, max_iter, tol)
+    return w, x, y, z
+
+
+# ------------------------------------------------------------------ the step's parts
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
@@ -261,7 +554,7 @@ def _deformation(c, X, ptr, members, wn, mwqb, rin, centre):
     centre[c, 0], centre[c, 1], centre[c, 2] = cx + ox, cy + oy, cz + oz
 
 
-@njit(cache=True, error_model="numpy", fastmath=FAST, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _store_rotation(c, rin, rot, w, x, y, z):
     """Cluster c's rotation ``(w, x, y, z)`` as this step's (``rin`` rows 9-12, last step's
     moved to 13-16) and as a matrix (``rot[c]``, row-major)."""
@@ -274,7 +567,7 @@ def _store_rotation(c, rin, rot, w, x, y, z):
     r[6], r[7], r[8] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
 
 
-@njit(cache=True, error_model="numpy", fastmath=FAST, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _take_rotation(c, rin, qout, rot):
     """Cluster c's rotation from :func:`rotations_newton` stored (:func:`_store_rotation`);
     whether it was taken (if not, :func:`_robust_rotation` replaces it)."""
@@ -366,20 +659,31 @@ def _blend(o, wk, l, first):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, active, alpha, h, g, lin_damp):
+def _goal_scratch(vptr, n):
+    """:func:`_goals_velocities`' buffers, one per block of points, made once a call."""
+    nb = (n + POINT_BLOCK - 1) // POINT_BLOCK
+    rows = 0
+    for b in range(nb):
+        rows = max(rows, np.int64(vptr[min(n, (b + 1) * POINT_BLOCK)]) - np.int64(vptr[b * POINT_BLOCK]))  # as int64: with the unsigned indices max() would go float
+    return np.empty((nb, 3 * rows))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, active, alpha, h, g, lin_damp, lbuf):
     """Points ``b * POINT_BLOCK`` on (as many): each one's goal, the mean over its clusters c
     of ``R_c sum_k w_k o_ik + c_c`` (``o_ik`` its offset in cluster c's example k,
     ``Model.offsets``, made once: the same as blending the stretches first,
     ``R (sum_k w_k U_ck q + sum_k w_k s_ik) + c``), and its velocity pulled toward it, with
     gravity and air drag. The block's memberships are contiguous (point-major), so their
     offsets are blended first, example by example in vector code into a buffer the size of
-    the block, reading only the examples in ``active`` (weight not 0: the clamp zeroes some
-    most steps); no per-member goal is stored."""
+    the block (``lbuf[b]``, :func:`_goal_scratch`), reading only the examples in ``active``
+    (weight not 0: the clamp zeroes some most steps; never none, the weights sum to 1); no
+    per-member goal is stored."""
     n = X.shape[0]
     lo = b * POINT_BLOCK
     hi = min(n, lo + POINT_BLOCK)
     j0, j1 = vptr[lo], vptr[hi]
-    l = np.empty(3 * (j1 - j0))
+    l = lbuf[b, : 3 * (j1 - j0)]
     first = True
     for k in active:
         _blend(offsets[k, 3 * j0 : 3 * j1], w[k], l, first)
@@ -447,7 +751,7 @@ class State(NamedTuple):
     base: np.ndarray  # (n, 3) start positions (the handles' offsets are from them)
     t: np.ndarray  # (1,) time
     w: np.ndarray
-    rin: np.ndarray  # (blocks, 17, ROTATION_BLOCK) the clusters' maps F (rows 0-8) and rotations, last step's and the one's before (9-12, 13-16)
+    rin: np.ndarray  # (blocks, 17, ROTATION_BLOCK) the clusters' maps F (rows 0-8) and rotations, last step's and the one before (9-12, 13-16)
     qout: np.ndarray  # (blocks, 5, ROTATION_BLOCK) Newton's rotations: taken (row 0), quaternion (1-4); see rotations_newton
     taken: np.ndarray  # (C,) bool: Newton's rotation taken
     rot: np.ndarray  # (C, 9) the rotations, row-major
@@ -478,6 +782,7 @@ def _sm_step(n_steps, m, s):
     capped = 0
     vmax = 0.0
     scratch = _finish_scratch(n, m.key_ptr.shape[0] - 1)
+    lbuf = _goal_scratch(vptr, n)
     for _ in range(n_steps):
         for c in prange(C):
             _deformation(c, X, ptr, members, wn, mwqb, rin, centre)
@@ -494,7 +799,7 @@ def _sm_step(n_steps, m, s):
             clamped += _weights(rhs, m.normal_inv, K, p.clamp_weights, p.beta, w)
         active = np.flatnonzero(w).astype(np.uint32)
         for b in prange((n + POINT_BLOCK - 1) // POINT_BLOCK):
-            _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, active, alpha, h, g, lin_damp)
+            _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, active, alpha, h, g, lin_damp, lbuf)
         cn, cp, vm = _finish(X, Vel, vel0, m.mass, m.k_damp, h, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0], scratch)
         t[0] += h
         contacts += cn
@@ -517,6 +822,7 @@ def sm_part(part, reps, m, s):
     C = m.ptr.shape[0] - 1
     n = X.shape[0]
     scratch = _finish_scratch(n, m.key_ptr.shape[0] - 1)
+    lbuf = _goal_scratch(m.vptr, n)
     for _ in range(reps):
         if part == 0:
             for c in range(C):
@@ -539,7 +845,7 @@ def sm_part(part, reps, m, s):
         elif part == 4:
             active = np.flatnonzero(w).astype(np.uint32)
             for b in range((n + POINT_BLOCK - 1) // POINT_BLOCK):
-                _goals_velocities(b, X, Vel, vel0, m.vptr, m.vcid, m.offsets, rot, centre, w, active, p.alpha, p.dt, m.gravity, m.lin_damp)
+                _goals_velocities(b, X, Vel, vel0, m.vptr, m.vcid, m.offsets, rot, centre, w, active, p.alpha, p.dt, m.gravity, m.lin_damp, lbuf)
         elif part == 5:
             _finish(X, Vel, vel0, m.mass, m.k_damp, p.dt, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0], scratch)
             t[0] += p.dt

@@ -129,7 +129,7 @@ class Simulator:
         self.wn = cl.mw / Mc[cl.cid]
         C = cl.C
         blocks = -(-C // kernels.ROTATION_BLOCK)
-        self._rin = np.zeros((blocks, 17, kernels.ROTATION_BLOCK))  # maps and the last two steps' rotations, in blocks (kernels.rotations_newton)
+        self._rin = np.zeros((blocks, 17, kernels.ROTATION_BLOCK))  # maps and the last two steps' rotations, in blocks (_step_kernels.rotations_newton)
         self._qout = np.zeros((blocks, 5, kernels.ROTATION_BLOCK))
         self._taken = np.zeros(C, np.bool_)
         self._rot = np.zeros((C, 9))
@@ -158,6 +158,8 @@ class Simulator:
         sc = self.scene
         # the compiled step's read-only bundle, built once: a new parameter is a field of
         # Params (read by name in the kernel as m.p.<name>), nothing here
+        if len(cl.members) >= np.iinfo(INDEX).max // 3:
+            raise ValueError(f"{len(cl.members):,} cluster memberships: more than the compiled step's {INDEX.__name__} indices hold")
         self.model = kernels.Model(
             p=kernels.typed_params(params), mass=self.mass, ptr=cl.ptr.astype(INDEX), members=cl.members.astype(INDEX), wn=self.wn,
             mwqb=np.ascontiguousarray(np.einsum("mji,mj->mi", cl.Aqq[cl.cid], cl.mw[:, None] * cl.q)), vptr=self.vptr.astype(INDEX), vcid=cl.cid[self.vrows].astype(INDEX),

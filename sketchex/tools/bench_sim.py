@@ -11,7 +11,7 @@ import numpy as np
 
 from .. import mesh as mesh_mod
 from ..sim import shape_matching as sm
-from ..sim.simulator import Simulator
+from ..sim.simulator import PARALLEL_FROM, Simulator
 from .rows import Row, best_of
 
 # Koyama's C++, his simulation code unchanged, headless, one thread, 32-bit floats, compiled
@@ -159,7 +159,7 @@ def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[R
             steps = (3000 if m.n < 1000 else 1000 if m.n < 5000 else 300 if m.n < 20000 else 60) if fast else (300 if m.n < 1000 else 20 if m.n < 20000 else 5)
             sps = float(np.median([_steps_per_second(s, steps) for _ in range(3 if fast else 1)]))  # the median of 3 (the peer's figures are medians)
             rows.append(Row("simulation", "speed", f"{name}, {variant}", case=name, variant=variant, vertices=m.n, examples=len(shapes), steps_per_second=sps, seconds=1 / sps,
-                            peer_steps_per_second=peer))
+                            peer_steps_per_second=peer, parallel_from=PARALLEL_FROM))
             log(f"simulation {name:22s} {variant:10s}: {sps:9.0f} steps/s" + (f" (peer C++ {peer})" if peer else ""))
     for k, v in PEER.items():
         rows.append(Row("simulation", "peer", f"peer C++: {k}", case=k, variant="peer", steps_per_second=v, seconds=1 / v))

@@ -42,6 +42,7 @@ class Row:
     stages: dict = field(default_factory=dict)  # stage -> seconds
     steps_per_second: float | None = None
     peer_steps_per_second: float | None = None
+    parallel_from: int | None = None  # simulation speed rows: the vertices from which a run paces its two builds
     dt: float | None = None
     sim_seconds_per_second: float | None = None
     trajectory_error: float | None = None
