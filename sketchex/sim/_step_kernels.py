@@ -153,72 +153,13 @@ def _polar_scalar(f00, f01, f02, f10, f11, f12, f20, f21, f22, qw, qx, qy, qz, m
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z, max_iter, tol):
-    """Rotation of F (row-major scalars) by Newton's method on SO(3), warm-started from the
-    unit quaternion ``(w, x, y, z)`` (last step's rotation).
-
-    Maximises tr(R^T F): with M = R^T F, gradient g = (M32 - M23, M13 - M31, M21 - M12) and
-    Hessian H = tr(M) I - sym(M), the step w = H^-1 g converges quadratically (two or three
-    steps from a warm start). Where H is not positive definite (far from the optimum, or an
-    inverted cluster) it returns the flag False so the caller can fall back. Returns (ok,
-    quaternion, rotation row-major).
-    """
-    for _ in range(max_iter):
-        r00 = 1 - 2 * (y * y + z * z)
-        r01 = 2 * (x * y - w * z)
-        r02 = 2 * (x * z + w * y)
-        r10 = 2 * (x * y + w * z)
-        r11 = 1 - 2 * (x * x + z * z)
-        r12 = 2 * (y * z - w * x)
-        r20 = 2 * (x * z - w * y)
-        r21 = 2 * (y * z + w * x)
-        r22 = 1 - 2 * (x * x + y * y)
-        m00 = r00 * f00 + r10 * f10 + r20 * f20
-        m01 = r00 * f01 + r10 * f11 + r20 * f21
-        m02 = r00 * f02 + r10 * f12 + r20 * f22
-        m10 = r01 * f00 + r11 * f10 + r21 * f20
-        m11 = r01 * f01 + r11 * f11 + r21 * f21
-        m12 = r01 * f02 + r11 * f12 + r21 * f22
-        m20 = r02 * f00 + r12 * f10 + r22 * f20
-        m21 = r02 * f01 + r12 * f11 + r22 * f21
-        m22 = r02 * f02 + r12 * f12 + r22 * f22
-        g0, g1, g2 = m21 - m12, m02 - m20, m10 - m01
-        t = m00 + m11 + m22
-        h00, h11, h22 = t - m00, t - m11, t - m22
-        h01, h02, h12 = -0.5 * (m01 + m10), -0.5 * (m02 + m20), -0.5 * (m12 + m21)
-        c00 = h11 * h22 - h12 * h12
-        c01 = h02 * h12 - h01 * h22
-        c02 = h01 * h12 - h02 * h11
-        c22 = h00 * h11 - h01 * h01
-        det = h00 * c00 + h01 * c01 + h02 * c02
-        if not (h00 > 0 and c22 > 0 and det > 1e-12 * t * t * t):  # Sylvester: the leading minors
-            return False, w, x, y, z, r00, r01, r02, r10, r11, r12, r20, r21, r22
-        c11 = h00 * h22 - h02 * h02
-        c12 = h01 * h02 - h00 * h12
-        idet = 1.0 / det
-        o0 = (c00 * g0 + c01 * g1 + c02 * g2) * idet
-        o1 = (c01 * g0 + c11 * g1 + c12 * g2) * idet
-        o2 = (c02 * g0 + c12 * g1 + c22 * g2) * idet
-        # q <- q * (1, o / 2), normalised: an exact rotation whatever the step
-        hw, hx, hy, hz = 1.0, 0.5 * o0, 0.5 * o1, 0.5 * o2
-        nw = w * hw - x * hx - y * hy - z * hz
-        nx = w * hx + x * hw + y * hz - z * hy
-        ny = w * hy - x * hz + y * hw + z * hx
-        nz = w * hz + x * hy - y * hx + z * hw
-        inq = 1.0 / np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        w, x, y, z = nw * inq, nx * inq, ny * inq, nz * inq
-        # quadratic convergence: after a step of size d the error is of order d^2
-        if o0 * o0 + o1 * o1 + o2 * o2 < tol:
-            break
-    return True, w, x, y, z, 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y), 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x), 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-
-
-@njit(cache=True, error_model="numpy", inline="always")
 def _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z):
-    """One step of :func:`_polar_newton` with no branch (where the Hessian is not positive
-    definite it is no step, and flagged), so that a loop over clusters of a few of these
-    compiles to vector code. Returns (Hessian positive definite, the step's squared size,
-    quaternion)."""
+    """One Newton step on SO(3) toward the rotation of F (row-major scalars) from the unit
+    quaternion ``(w, x, y, z)``: it maximises tr(R^T F); with M = R^T F, gradient
+    g = (M32 - M23, M13 - M31, M21 - M12) and Hessian H = tr(M) I - sym(M), the step is
+    H^-1 g, quadratically convergent. No branch (where H is not positive definite it is no
+    step, and flagged), so that a loop over clusters of a few of these compiles to vector
+    code. Returns (H positive definite, the step's squared size, quaternion)."""
     r00 = 1 - 2 * (y * y + z * z)
     r01 = 2 * (x * y - w * z)
     r02 = 2 * (x * z + w * y)
@@ -261,6 +202,23 @@ def _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z):
     nz = w * hz + x * hy - y * hx + z
     inq = 1.0 / np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     return pd, o0 * o0 + o1 * o1 + o2 * o2, nw * inq, nx * inq, ny * inq, nz * inq
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z, max_iter, tol):
+    """Rotation of F (row-major scalars) by Newton's method on SO(3) (:func:`_newton_step`)
+    from the unit quaternion ``(w, x, y, z)``, until a step is shorter than ``sqrt(tol)``
+    (quadratic convergence: the error after it is of its size squared), at most ``max_iter``
+    steps. Where the Hessian is not positive definite (far from the optimum, or an inverted
+    cluster) it returns the flag False so the caller can fall back. Returns (ok, quaternion)."""
+    for _ in range(max_iter):
+        pd, size, nw, nx, ny, nz = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
+        if not pd:
+            return False, w, x, y, z
+        w, x, y, z = nw, nx, ny, nz
+        if size < tol:
+            break
+    return True, w, x, y, z
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
@@ -314,7 +272,7 @@ def _rotation_robust(f, qw, qx, qy, qz, max_iter, tol):
         return qw, qx, qy, qz
     si = 1.0 / sc
     g00, g01, g02, g10, g11, g12, g20, g21, g22 = f[0] * si, f[1] * si, f[2] * si, f[3] * si, f[4] * si, f[5] * si, f[6] * si, f[7] * si, f[8] * si
-    ok, w, x, y, z, _, _, _, _, _, _, _, _, _ = _polar_newton(g00, g01, g02, g10, g11, g12, g20, g21, g22, qw, qx, qy, qz, max_iter, tol)
+    ok, w, x, y, z = _polar_newton(g00, g01, g02, g10, g11, g12, g20, g21, g22, qw, qx, qy, qz, max_iter, tol)
     if not ok:
         w, x, y, z, _, _, _, _, _, _, _, _, _ = _polar_scalar(g00, g01, g02, g10, g11, g12, g20, g21, g22, qw, qx, qy, qz, max_iter, tol)
     return w, x, y, z
