@@ -97,6 +97,32 @@ def test_nearest_to_rays_intersects_consistent_rays():
     assert np.allclose(view_rays(cam("orthographic", (1, 0, 0)), X), [-1, 0, 0])
 
 
+def test_an_untangling_that_squashes_the_body_is_not_kept():
+    """Where every outline weight leaves tets inverted, the untangling is kept only if it
+    mends some and flattens none: views that disagree wildly could drive it to squash the
+    body to a point (no tet inverted, every one flat: found by ``sketchex stress``, which
+    then saw IoU 0 and an infinite Hausdorff distance)."""
+    from types import SimpleNamespace
+
+    from sketchex.example.multiview import _combine
+
+    m = mesh.sphere(1)
+    mirrored = m.V * [-1.0, 1.0, 1.0]  # every tet inverted; both views' rays meet there
+    square = np.array([[200.0, 200.0], [400.0, 200.0], [400.0, 400.0], [200.0, 400.0]])
+    targets = [(cam("perspective", (0, 0, 1)), mirrored, square), (cam("orthographic", (1, 0, 0)), mirrored, square)]
+    active = np.ones(m.n, bool)
+
+    def untangler(Y):
+        return lambda: SimpleNamespace(run=lambda X, active, rings: SimpleNamespace(X=Y))
+
+    X, _, inv, untangled = _combine(m, targets, active, untangler(np.zeros_like(m.V)))  # squashed to a point
+    assert inv == m.m and untangled == 0
+    np.testing.assert_allclose(X, mirrored, atol=1e-9)
+    X, _, inv, untangled = _combine(m, targets, active, untangler(m.V.copy()))  # a real mend is kept
+    assert inv == 0 and untangled == m.m
+    np.testing.assert_array_equal(X, m.V)
+
+
 BASE = {"mesh": {"primitive": "sphere", "resolution": 2},
         "views": [{"name": "front", "eye": [0, 0, 5]}, {"name": "side", "eye": [5, 0, 0]}],
         "strokes": [{"name": "a", "view": "front", "points": [[200, 200], [400, 200], [400, 400], [200, 400]]},

@@ -158,6 +158,9 @@ def _combine(mesh: TetMesh, targets: list, active: np.ndarray, untangler) -> tup
     def inverted(Y) -> int:
         return int(tet_orientation(Y, mesh.T, mesh.volumes)[0].sum())
 
+    def flat(Y) -> int:
+        return int(tet_orientation(Y, mesh.T, mesh.volumes)[1].sum())
+
     for W in OUTLINE_WEIGHTS:
         X = nearest_to_rays(pts, dirs, [outline_weights(r, W) for r in dist], reference)
         X[~active] = mesh.V[~active]
@@ -165,10 +168,11 @@ def _combine(mesh: TetMesh, targets: list, active: np.ndarray, untangler) -> tup
         if inv == 0:
             return X, float(W), 0, 0
     # even equal weights turn some over: untangle them, bounded and local, kept only if it
-    # mends some (views that disagree wildly can defeat it)
+    # mends some and flattens none (views that disagree wildly can defeat it, even squash the
+    # body to a point, where no tet is inverted but every one is flat)
     Y = untangler().run(X, active, rings=2).X
     after = inverted(Y) if np.isfinite(Y).all() else inv
-    if after >= inv:
+    if after >= inv or flat(Y) > flat(X):
         return X, float(W), inv, 0
     return Y, float(W), after, inv - after
 
