@@ -40,18 +40,17 @@ POINT_BLOCK = 128  # points the per-point parts take at a time (the threaded bui
 # ------------------------------------------------------------------ rotations (polar decompositions of 3x3 maps)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _quat_matrix(w, x, y, z):
+    """The rotation matrix of the unit quaternion ``(w, x, y, z)``, row-major scalars."""
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
 @njit(cache=True, error_model="numpy", fastmath=FAST)
 def _quat_to_mat(q, R):
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    R[0, 0] = 1 - 2 * (y * y + z * z)
-    R[0, 1] = 2 * (x * y - w * z)
-    R[0, 2] = 2 * (x * z + w * y)
-    R[1, 0] = 2 * (x * y + w * z)
-    R[1, 1] = 1 - 2 * (x * x + z * z)
-    R[1, 2] = 2 * (y * z - w * x)
-    R[2, 0] = 2 * (x * z - w * y)
-    R[2, 1] = 2 * (y * z + w * x)
-    R[2, 2] = 1 - 2 * (x * x + y * y)
+    R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2] = _quat_matrix(q[0], q[1], q[2], q[3])
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
@@ -160,15 +159,7 @@ def _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z):
     H^-1 g, quadratically convergent. No branch (where H is not positive definite it is no
     step, and flagged), so that a loop over clusters of a few of these compiles to vector
     code. Returns (H positive definite, the step's squared size, quaternion)."""
-    r00 = 1 - 2 * (y * y + z * z)
-    r01 = 2 * (x * y - w * z)
-    r02 = 2 * (x * z + w * y)
-    r10 = 2 * (x * y + w * z)
-    r11 = 1 - 2 * (x * x + z * z)
-    r12 = 2 * (y * z - w * x)
-    r20 = 2 * (x * z - w * y)
-    r21 = 2 * (y * z + w * x)
-    r22 = 1 - 2 * (x * x + y * y)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _quat_matrix(w, x, y, z)
     m00 = r00 * f00 + r10 * f10 + r20 * f20
     m01 = r00 * f01 + r10 * f11 + r20 * f21
     m02 = r00 * f02 + r10 * f12 + r20 * f22
@@ -520,9 +511,7 @@ def _store_rotation(c, rin, rot, w, x, y, z):
     R[13, l], R[14, l], R[15, l], R[16, l] = R[9, l], R[10, l], R[11, l], R[12, l]
     R[9, l], R[10, l], R[11, l], R[12, l] = w, x, y, z
     r = rot[c]
-    r[0], r[1], r[2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-    r[3], r[4], r[5] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-    r[6], r[7], r[8] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8] = _quat_matrix(w, x, y, z)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
