@@ -6,7 +6,7 @@ import pytest
 from conftest import FRONT, TRIANGLE, example
 from test_interior import rot
 
-from sketchex import mesh
+from sketchex import deform, mesh
 from sketchex.sim import shape_matching as sm
 from sketchex.sim.simulator import Simulator
 
@@ -168,8 +168,13 @@ def test_collapsed_start_recovers(sketched):
     assert np.abs(np.linalg.norm(final - final.mean(0), axis=1).max() - 1.0) < 0.3  # back to a ball
 
 
-def test_compiled_step_matches_reference(box):
+@pytest.mark.parametrize("count", [0, 1, 4, 7])
+def test_compiled_step_matches_reference(box, count):
+    """With no example, one, and more than the goals blend in one pass (``BLEND``: a second
+    pass, padded)."""
     m, shapes = box
+    more = [deform.bend(m.V, "y", "z", 60.0), deform.taper(m.V, "y", 0.4), deform.scale(m.V, (1.3, 1.0, 0.8))]
+    shapes = (shapes + more)[:count]
     sims = []
     for fast in (False, True):
         s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.3), fast=fast)

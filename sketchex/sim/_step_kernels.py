@@ -594,15 +594,33 @@ def _weights(rhs, normal_inv, K, clamp, beta, w):
     return clamped
 
 
+BLEND = 4  # examples blended in one pass over the offsets (each pass reads and writes the buffer once)
+
+
 @njit(cache=True, error_model="numpy", fastmath=FAST)
-def _blend(o, wk, l, first):
-    """``l (+)= wk o``, flat: in vector code."""
+def _blend(l, first, a, wa, b, wb, c, wc, d, wd):
+    """``l (+)= wa a + wb b + wc c + wd d``, flat, in one pass: in vector code. A pass over
+    fewer examples repeats one with weight 0 (``fma(0, a, y) = y``: the same numbers)."""
     if first:
         for t in range(l.shape[0]):
-            l[t] = wk * o[t]
+            l[t] = wa * a[t] + wb * b[t] + wc * c[t] + wd * d[t]
     else:
         for t in range(l.shape[0]):
-            l[t] += wk * o[t]
+            l[t] = l[t] + wa * a[t] + wb * b[t] + wc * c[t] + wd * d[t]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _blend_examples(offsets, j0, j1, w, active, l):
+    """``l = sum_k w_k offsets[k]`` over the memberships ``j0:j1`` and the examples ``active``,
+    ``BLEND`` examples a pass."""
+    na = active.shape[0]
+    for g in range(0, na, BLEND):
+        k0 = active[g]
+        k1 = active[min(g + 1, na - 1)]
+        k2 = active[min(g + 2, na - 1)]
+        k3 = active[min(g + 3, na - 1)]
+        _blend(l, g == 0, offsets[k0, 3 * j0 : 3 * j1], w[k0], offsets[k1, 3 * j0 : 3 * j1], w[k1] if g + 1 < na else 0.0,
+               offsets[k2, 3 * j0 : 3 * j1], w[k2] if g + 2 < na else 0.0, offsets[k3, 3 * j0 : 3 * j1], w[k3] if g + 3 < na else 0.0)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -622,7 +640,7 @@ def _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, acti
     ``Model.offsets``, made once: the same as blending the stretches first,
     ``R (sum_k w_k U_ck q + sum_k w_k s_ik) + c``), and its velocity pulled toward it, with
     gravity and air drag. The block's memberships are contiguous (point-major), so their
-    offsets are blended first, example by example in vector code into a buffer the size of
+    offsets are blended first, ``BLEND`` examples a pass in vector code, into a buffer the size of
     the block (``lbuf[b]``, :func:`_goal_scratch`), reading only the examples in ``active``
     (weight not 0: the clamp zeroes some most steps; never none, the weights sum to 1); no
     per-member goal is stored."""
@@ -631,10 +649,7 @@ def _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, acti
     hi = min(n, lo + POINT_BLOCK)
     j0, j1 = vptr[lo], vptr[hi]
     l = lbuf[b, : 3 * (j1 - j0)]
-    first = True
-    for k in active:
-        _blend(offsets[k, 3 * j0 : 3 * j1], w[k], l, first)
-        first = False
+    _blend_examples(offsets, j0, j1, w, active, l)
     for i in range(lo, hi):
         vel0[i, 0] = Vel[i, 0]
         vel0[i, 1] = Vel[i, 1]
