@@ -612,8 +612,14 @@ def _blend(l, first, a, wa, b, wb, c, wc, d, wd):
 @njit(cache=True, error_model="numpy", inline="always")
 def _blend_examples(offsets, j0, j1, w, active, l):
     """``l = sum_k w_k offsets[k]`` over the memberships ``j0:j1`` and the examples ``active``,
-    ``BLEND`` examples a pass."""
+    ``BLEND`` examples a pass (one alone, as without examples: a pass of its own)."""
     na = active.shape[0]
+    if na == 1:
+        a = offsets[active[0], 3 * j0 : 3 * j1]
+        wa = w[active[0]]
+        for t in range(l.shape[0]):
+            l[t] = wa * a[t]
+        return
     for g in range(0, na, BLEND):
         k0 = active[g]
         k1 = active[min(g + 1, na - 1)]
