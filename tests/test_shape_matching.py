@@ -403,3 +403,24 @@ def test_newton_leaves_a_saddle_to_the_robust_route():
     taken, R, _, _, _ = _vector_rotations(F, np.array([[0.0, 0.0, 1.0, 0.0]]))
     assert not taken[0]
     np.testing.assert_allclose(R[0], np.eye(3), atol=1e-10)
+
+
+def test_goals_cluster_by_cluster_equal_the_point_major_goals(monkeypatch):
+    """Small meshes sum the goals cluster by cluster (``Model.scatter``), larger ones point by
+    point over blocks: the same sums in the same order, so the same numbers, bit for bit."""
+    from sketchex.sim import simulator as simmod
+    from sketchex.tools.bench_sim import koyama_analytic
+
+    m, shapes = koyama_analytic()
+    runs = []
+    for below in (simmod.SCATTER_BELOW, 0):
+        monkeypatch.setattr(simmod, "SCATTER_BELOW", below)
+        s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.3))
+        s.use_threads(False)
+        s.reset(shapes[1] + [0, 0.5, 0], np.tile([0.5, -2.0, 0.3], (m.n, 1)))
+        s.advance(300)
+        runs.append((s.model.scatter, s.state.X.copy(), s.state.w.copy()))
+    assert runs[0][0] and not runs[1][0]
+    assert not np.allclose(runs[0][1], shapes[1] + [0, 0.5, 0])  # it moved
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    np.testing.assert_array_equal(runs[0][2], runs[1][2])

@@ -640,6 +640,15 @@ def _goal_scratch(vptr, n):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _goal_buffers(m, n):
+    """The goals' buffers, made once a call: :func:`_goal_scratch`'s, or with ``m.scatter``
+    the blended offsets of all memberships and the goal sums."""
+    if m.scatter:
+        return np.empty((0, 0)), np.empty(3 * np.int64(m.vptr[n])), np.empty((n, 3))
+    return _goal_scratch(m.vptr, n), np.empty(0), np.empty((0, 3))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, active, alpha, h, g, lin_damp, lbuf):
     """Points ``b * POINT_BLOCK`` on (as many): each one's goal, the mean over its clusters c
     of ``R_c sum_k w_k o_ik + c_c`` (``o_ik`` its offset in cluster c's example k,
@@ -669,10 +678,58 @@ def _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, acti
             gx += R[0] * lx + R[1] * ly + R[2] * lz + centre[c, 0]
             gy += R[3] * lx + R[4] * ly + R[5] * lz + centre[c, 1]
             gz += R[6] * lx + R[7] * ly + R[8] * lz + centre[c, 2]
-        cnt = vptr[i + 1] - vptr[i]
-        Vel[i, 0] = (Vel[i, 0] + alpha * (gx / cnt - X[i, 0]) / h + h * g[0]) * lin_damp
-        Vel[i, 1] = (Vel[i, 1] + alpha * (gy / cnt - X[i, 1]) / h + h * g[1]) * lin_damp
-        Vel[i, 2] = (Vel[i, 2] + alpha * (gz / cnt - X[i, 2]) / h + h * g[2]) * lin_damp
+        _pull(i, X, Vel, gx, gy, gz, vptr[i + 1] - vptr[i], alpha, h, g, lin_damp)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _pull(i, X, Vel, gx, gy, gz, cnt, alpha, h, g, lin_damp):
+    """Point i's velocity pulled toward its goal (the sum ``g*`` over its ``cnt`` clusters),
+    with gravity and air drag."""
+    Vel[i, 0] = (Vel[i, 0] + alpha * (gx / cnt - X[i, 0]) / h + h * g[0]) * lin_damp
+    Vel[i, 1] = (Vel[i, 1] + alpha * (gy / cnt - X[i, 1]) / h + h * g[1]) * lin_damp
+    Vel[i, 2] = (Vel[i, 2] + alpha * (gz / cnt - X[i, 2]) / h + h * g[2]) * lin_damp
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _goals_scatter(X, Vel, vel0, ptr, members, mpos, vptr, offsets, rot, centre, w, active, alpha, h, g, lin_damp, l, gsum):
+    """:func:`_goals_velocities` for all points, cluster by cluster: each cluster's rotation
+    read once for its members, their goals added into ``gsum`` (n, 3) in cluster order, as the
+    point-major sum adds them, so the numbers are the same (tested). ``l`` (3M): the blended
+    offsets, point-major; ``mpos``: each membership's point-major row. Serial (the sums
+    scatter): the small meshes' way, 10-15% faster there."""
+    _blend_examples(offsets, 0, vptr[X.shape[0]], w, active, l)
+    gsum[:] = 0.0
+    for c in range(ptr.shape[0] - 1):
+        R = rot[c]
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = R[0], R[1], R[2], R[3], R[4], R[5], R[6], R[7], R[8]
+        c0, c1, c2 = centre[c, 0], centre[c, 1], centre[c, 2]
+        for j in range(ptr[c], ptr[c + 1]):
+            i = members[j]
+            t = 3 * mpos[j]
+            lx, ly, lz = l[t], l[t + 1], l[t + 2]
+            gsum[i, 0] += r0 * lx + r1 * ly + r2 * lz + c0
+            gsum[i, 1] += r3 * lx + r4 * ly + r5 * lz + c1
+            gsum[i, 2] += r6 * lx + r7 * ly + r8 * lz + c2
+    for i in range(X.shape[0]):
+        vel0[i, 0] = Vel[i, 0]
+        vel0[i, 1] = Vel[i, 1]
+        vel0[i, 2] = Vel[i, 2]
+        _pull(i, X, Vel, gsum[i, 0], gsum[i, 1], gsum[i, 2], vptr[i + 1] - vptr[i], alpha, h, g, lin_damp)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _goals(X, Vel, vel0, m, rot, centre, w, lbuf, lfull, gsum):
+    """The goals and the velocities pulled toward them: cluster by cluster
+    (:func:`_goals_scatter`) where ``m.scatter``, else over blocks of points in parallel
+    (:func:`_goals_velocities`)."""
+    active = np.flatnonzero(w).astype(np.uint32)
+    vptr, offsets, alpha, h, g, lin_damp = m.vptr, m.offsets, m.p.alpha, m.p.dt, m.gravity, m.lin_damp
+    if m.scatter:
+        _goals_scatter(X, Vel, vel0, m.ptr, m.members, m.mpos, vptr, offsets, rot, centre, w, active, alpha, h, g, lin_damp, lfull, gsum)
+    else:
+        vcid = m.vcid
+        for b in prange((X.shape[0] + POINT_BLOCK - 1) // POINT_BLOCK):
+            _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, active, alpha, h, g, lin_damp, lbuf)
 
 
 class Model(NamedTuple):
@@ -688,6 +745,8 @@ class Model(NamedTuple):
     mwqb: np.ndarray  # (M, 3) A_qq^T (member mass times rest offset): F = sum_i x_i mwqb_i^T
     vptr: np.ndarray  # (n + 1,) point -> its memberships, point-major
     vcid: np.ndarray  # (M,) the cluster of each point-major membership
+    mpos: np.ndarray  # (M,) the point-major row of each (cluster-major) membership
+    scatter: bool  # the goals cluster by cluster, serially (small meshes): _goals
     offsets: np.ndarray  # (K, 3M) each example's offsets of the memberships, point-major, flat: U_ck q_i (+ the residual from the cluster's linear fit)
     K: int  # examples, rest included
     D: np.ndarray  # (C, 9, K - 1) weight solve's projection
@@ -740,9 +799,8 @@ def _sm_step(n_steps, m, s):
     p = m.p
     X, Vel, vel0, base, t, w, rin, qout, taken, rot, centre, rhs = s
     # plain locals: the threaded loops cannot take the bundles themselves
-    ptr, members, wn, mwqb, K, D, vptr, vcid, offsets = m.ptr, m.members, m.wn, m.mwqb, m.K, m.D, m.vptr, m.vcid, m.offsets
-    max_iter, tol, lin_damp = m.max_iter, m.tol, m.lin_damp
-    alpha, h, g = p.alpha, p.dt, m.gravity
+    ptr, members, wn, mwqb, K, D = m.ptr, m.members, m.wn, m.mwqb, m.K, m.D
+    max_iter, tol, h = m.max_iter, m.tol, p.dt
     C = ptr.shape[0] - 1
     n = X.shape[0]
     clamped = 0
@@ -750,7 +808,7 @@ def _sm_step(n_steps, m, s):
     capped = 0
     vmax = 0.0
     scratch = _finish_scratch(n, m.key_ptr.shape[0] - 1)
-    lbuf = _goal_scratch(vptr, n)
+    lbuf, lfull, gsum = _goal_buffers(m, n)
     for _ in range(n_steps):
         for c in prange(C):
             _deformation(c, X, ptr, members, wn, mwqb, rin, centre)
@@ -765,9 +823,7 @@ def _sm_step(n_steps, m, s):
             for c in prange(C):
                 _stretch(c, rin, rot, K, D, rhs)
             clamped += _weights(rhs, m.normal_inv, K, p.clamp_weights, p.beta, w)
-        active = np.flatnonzero(w).astype(np.uint32)
-        for b in prange((n + POINT_BLOCK - 1) // POINT_BLOCK):
-            _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, active, alpha, h, g, lin_damp, lbuf)
+        _goals(X, Vel, vel0, m, rot, centre, w, lbuf, lfull, gsum)
         cn, cp, vm = _finish(X, Vel, vel0, m.mass, m.k_damp, h, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0], scratch)
         t[0] += h
         contacts += cn
@@ -790,7 +846,7 @@ def sm_part(part, reps, m, s):
     C = m.ptr.shape[0] - 1
     n = X.shape[0]
     scratch = _finish_scratch(n, m.key_ptr.shape[0] - 1)
-    lbuf = _goal_scratch(m.vptr, n)
+    lbuf, lfull, gsum = _goal_buffers(m, n)
     for _ in range(reps):
         if part == 0:
             for c in range(C):
@@ -811,9 +867,7 @@ def sm_part(part, reps, m, s):
             if m.K > 1:
                 _weights(rhs, m.normal_inv, m.K, p.clamp_weights, p.beta, w)
         elif part == 4:
-            active = np.flatnonzero(w).astype(np.uint32)
-            for b in range((n + POINT_BLOCK - 1) // POINT_BLOCK):
-                _goals_velocities(b, X, Vel, vel0, m.vptr, m.vcid, m.offsets, rot, centre, w, active, p.alpha, p.dt, m.gravity, m.lin_damp, lbuf)
+            _goals(X, Vel, vel0, m, rot, centre, w, lbuf, lfull, gsum)
         elif part == 5:
             _finish(X, Vel, vel0, m.mass, m.k_damp, p.dt, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0], scratch)
             t[0] += p.dt

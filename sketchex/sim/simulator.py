@@ -25,6 +25,7 @@ ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
 ROTATION_TOL = 1e-14
 INDEX = np.uint32  # the compiled step's index arrays: unsigned, so no index is checked for wrapping round (maps 20-45% faster, goals 10%)
 PARALLEL_FROM = 320  # vertices; below this the serial build wins (measured on 2 cores: 7% on Koyama's 225-vertex box, threads 11-17% ahead at 468, 28-47% at 833)
+SCATTER_BELOW = PARALLEL_FROM  # vertices; below this the goals go cluster by cluster, serially (Model.scatter: 10-15% faster on Koyama's box, the same numbers)
 PROBE_EVERY = 100  # steps: how soon a run that picks its build tries the other one again (one call) ...
 PROBE_MAX = 32000  # ... doubled after each try, up to this
 PACE_WINDOW = 32  # a build's pace: the mean of its last this many calls but the slowest (the threads' stalls when the other core is taken count in full, one stray call does not)
@@ -163,6 +164,7 @@ class Simulator:
         self.model = kernels.Model(
             p=kernels.typed_params(params), mass=self.mass, ptr=cl.ptr.astype(INDEX), members=cl.members.astype(INDEX), wn=self.wn,
             mwqb=np.ascontiguousarray(np.einsum("mji,mj->mi", cl.Aqq[cl.cid], cl.mw[:, None] * cl.q)), vptr=self.vptr.astype(INDEX), vcid=cl.cid[self.vrows].astype(INDEX),
+            mpos=np.argsort(self.vrows).astype(INDEX), scatter=len(self.V) < SCATTER_BELOW,
             offsets=self._offsets, K=self.K, D=self._D, normal_inv=ex.normal_inv if ex is not None else np.zeros((1, 1)), lin_damp=max(0.0, 1 - params.linear_damping * params.dt), k_damp=1 - np.exp(-params.damping * params.dt),
             gravity=sc.gravity, pn=sc.normal, pc=sc.offset, pf=sc.friction, pr=sc.restitution, handle=sc.handle, key_ptr=sc.key_ptr, key_t=sc.key_t,
             key_off=sc.key_offset, resting=sm.resting_speed(sc.gravity, params.dt), vcap=self.speed_cap,
