@@ -321,7 +321,7 @@ def test_the_run_picks_the_faster_build_as_it_goes(monkeypatch):
     assert small.n < simmod.PARALLEL_FROM and not s.threaded
 
 
-def _vector_rotations(F, q_last, q_before=None):
+def _vector_rotations(F, q_last, q_before=None, max_turn=np.pi):
     """The step's rotations of maps ``F (C, 3, 3)`` from last step's quaternions and the
     step's before (default: no turn last step): Newton in blocks, taken, the rest the robust way. Returns (taken, rotations,
     quaternions now, quaternions moved to last step's rows, the blocks)."""
@@ -340,13 +340,14 @@ def _vector_rotations(F, q_last, q_before=None):
     qout = np.zeros((blocks, 5, B))
     rot = np.zeros((C, 9))
     for b in range(blocks):
-        kernels.rotations_newton(rin[b], qout[b], 1e-14)
+        kernels.rotations_newton(rin[b], qout[b], 1e-14, np.cos(0.5 * max_turn))
     taken = np.array([kernels._take_rotation(c, rin, qout, rot) for c in range(C)])
+    limited = np.zeros(C, bool)
     for c in np.flatnonzero(~taken):
-        kernels._robust_rotation(c, rin, rot, 30, 1e-14)
+        limited[c] = kernels._robust_rotation(c, rin, rot, 30, 1e-14, max_turn)
     now = np.array([rin[c // B, 9:13, c % B] for c in range(C)])
     before = np.array([rin[c // B, 13:17, c % B] for c in range(C)])
-    return taken, rot.reshape(C, 3, 3), now, before, rin
+    return taken, rot.reshape(C, 3, 3), now, before, rin, limited
 
 
 @pytest.mark.parametrize("off, turning", [(0.03, False), (0.5, False), (0.5, True)])
@@ -376,7 +377,7 @@ def test_vector_newton_rotations_match_the_svd_polar_and_leave_the_hard_ones(off
     q_last = np.roll(last.as_quat(), 1, axis=1)  # (w, x, y, z)
     # turning: the step before was as far the other way, so last step's turn leads on to Q
     q_before = np.roll((last * Q.inv() * last).as_quat(), 1, axis=1) if turning else None
-    taken, R, now, before, rin = _vector_rotations(F, q_last, q_before)
+    taken, R, now, before, rin, _ = _vector_rotations(F, q_last, q_before)
     good = np.r_[0:3, 6:C]
     assert not taken[[3, 4, 5]].any()
     if off < 0.1 or turning:
@@ -400,9 +401,70 @@ def test_newton_leaves_a_saddle_to_the_robust_route():
     tr(R^T F). Its leading minors tell it (the trailing ones did not, and the saddle was
     taken); the robust route finds the identity."""
     F = np.diag([3.5, 3.0, 1.0])[None]
-    taken, R, _, _, _ = _vector_rotations(F, np.array([[0.0, 0.0, 1.0, 0.0]]))
+    taken, R, _, _, _, _ = _vector_rotations(F, np.array([[0.0, 0.0, 1.0, 0.0]]))
     assert not taken[0]
     np.testing.assert_allclose(R[0], np.eye(3), atol=1e-10)
+
+
+def test_an_inverted_cluster_turns_at_most_max_turn_toward_its_nearest_rotation():
+    """An inverted map whose nearest rotation is far (0.3 to 3 rad) from last step's: the step
+    turns it ``max_turn`` toward the rotation it would take, no more, by the same rule as the
+    numpy reference (``rotations.limit_turns``); a proper map as far off, and an inverted one
+    within ``max_turn``, keep their own rotation."""
+    from scipy.spatial.transform import Rotation
+
+    from sketchex.sim.rotations import limit_turns, polar_rotations
+
+    rng = np.random.default_rng(11)
+    C = 40
+    last = Rotation.random(C, random_state=5)
+    angle = np.r_[rng.uniform(0.3, 3.0, C - 4), 0.02, 0.03, 0.04, 0.04]  # the last four within the limit
+    axis = rng.normal(size=(C, 3))
+    near = last * Rotation.from_rotvec(axis / np.linalg.norm(axis, axis=1, keepdims=True) * angle[:, None])
+    S = np.array([np.diag(np.r_[rng.uniform(0.6, 1.5, 2), rng.uniform(0.3, 0.55)]) for _ in range(C)])  # the third the smallest
+    flip = np.ones(C, bool)
+    flip[::3] = False  # every third proper
+    S[flip, 2, 2] *= -1.0  # inverted, on the smallest: the nearest rotation is still ``near``
+    F = near.as_matrix() @ S
+    q_last = np.roll(last.as_quat(), 1, axis=1)
+    max_turn = 0.05
+    _, R_free, _, _, _, none = _vector_rotations(F, q_last)  # no limit (pi)
+    taken, R, _, _, _, limited = _vector_rotations(F, q_last, max_turn=max_turn)
+    assert not none.any()
+    far = (last.inv() * Rotation.from_matrix(R_free)).magnitude() > max_turn
+    assert (flip & far).sum() > 15 and (~flip & far).sum() > 5 and (flip & ~far).sum() == 2
+    np.testing.assert_array_equal(limited, flip & far)
+    turn = (last.inv() * Rotation.from_matrix(R)).magnitude()
+    np.testing.assert_allclose(turn[limited], max_turn, atol=1e-12)
+    np.testing.assert_array_equal(R[~limited], R_free[~limited])
+    # toward the rotation it would take: on the great circle from last step's to it
+    ahead = (Rotation.from_matrix(R).inv() * Rotation.from_matrix(R_free)).magnitude()
+    np.testing.assert_allclose((ahead + turn)[limited], (last.inv() * Rotation.from_matrix(R_free)).magnitude()[limited], atol=1e-9)
+    R_ref, lim_ref = limit_turns(R_free, last.as_matrix(), F, max_turn)
+    np.testing.assert_array_equal(lim_ref, limited)
+    np.testing.assert_allclose(R_ref, R, atol=1e-9)
+    np.testing.assert_allclose(R_free[~flip], polar_rotations(F[~flip]), atol=1e-10)
+
+
+def test_a_fine_box_dropped_on_a_floor_gains_no_energy():
+    """A 2,025-vertex box (1-ring clusters) dropped on a floor inverts some clusters on impact.
+    Their nearest rotations jumped up to half a turn a step, and the jumps kicked the points:
+    the kinetic energy grew to ten times the impact's and never settled. With inverted clusters'
+    turns held to ``max_turn`` it stays below the impact's, and the box comes to rest.
+    (Without the limit, ``max_turn`` = pi, the same drop still blows up: the test can fail.)"""
+    from sketchex.tools.bench_sim import koyama_lattice
+
+    m, _, _ = koyama_lattice((8, 24, 8), None)
+    out = {}
+    for max_turn in (sm.Params().max_turn, np.pi):
+        s = Simulator(m.V, m.T, [], sm.Params(floor_height=-0.6, max_turn=max_turn))
+        s.reset(m.V + [0, 0.3, 0])
+        r = s.run(1500, 25)
+        fall = 0.5 * s.mass.sum() * 2 * 9.8 * (m.V[:, 1].min() + 0.3 + 0.6)  # the kinetic energy on reaching the floor, without drag
+        out[max_turn] = (r.kinetic.max() / fall, r.kinetic[-1] / fall, r.stats.turns_limited)
+    ratio, end, limited = out[sm.Params().max_turn]
+    assert ratio < 1.2 and end < 1e-3 and limited > 0
+    assert out[np.pi][0] > 3 and out[np.pi][2] == 0
 
 
 def test_goals_cluster_by_cluster_equal_the_point_major_goals(monkeypatch):

@@ -213,14 +213,15 @@ def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z, max_i
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
-def rotations_newton(rin, qout, tol):
+def rotations_newton(rin, qout, tol, cos_turn):
     """One block's rotations (``rin (17, B)``, ``qout (5, B)``: ``State.rin[b]``,
     ``State.qout[b]``) by three Newton steps on SO(3) each, in vector code: the loop has no
     branch and runs over a whole block of contiguous rows, so LLVM runs it four clusters at a
     time.
     ``rin``: rows 0-8 the maps F, 9-12 last step's quaternions, 13-16 the step's before;
     ``qout``: row 0 1 where the rotation is taken (every Hessian positive definite, the last
-    step shorter than ``sqrt(tol)``, F not 0), rows 1-4 its quaternion.
+    step shorter than ``sqrt(tol)``, F not 0, and unless F is inverted a turn from last step's
+    of at most ``max_turn``: ``cos_turn`` = cos(max_turn / 2)), rows 1-4 its quaternion.
 
     The start is last step's rotation turned on by last step's turn, ``q1 q0^-1 q1``: a body
     turning steadily starts one step nearer. Newton's convergence is quadratic, so three steps
@@ -245,7 +246,9 @@ def rotations_newton(rin, qout, tol):
         ok1, _, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
         ok2, _, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
         ok3, size, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
-        qout[0, c] = 1.0 if big & ok1 & ok2 & ok3 & (size < tol) else 0.0
+        det = f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
+        steady = (det > 0.0) | (abs(w * qw + x * qx + y * qy + z * qz) >= cos_turn)  # an inverted cluster turning fast: the robust way limits it
+        qout[0, c] = 1.0 if big & ok1 & ok2 & ok3 & (size < tol) & steady else 0.0
         qout[1, c], qout[2, c], qout[3, c], qout[4, c] = w, x, y, z
 
 
@@ -524,14 +527,28 @@ def _take_rotation(c, rin, qout, rot):
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
-def _robust_rotation(c, rin, rot, max_iter, tol):
+def _robust_rotation(c, rin, rot, max_iter, tol, max_turn):
     """Cluster c's rotation where Newton's three steps did not take it, from last step's
-    (:func:`_rotation_robust`), stored over :func:`_take_rotation`'s."""
+    (:func:`_rotation_robust`), stored over :func:`_take_rotation`'s; where F is inverted or
+    flat (det <= 0) it turns at most ``max_turn`` from last step's, toward it (slerp;
+    reference ``rotations.limit_turns``). Returns whether it was limited."""
     R, l = rin[c // ROTATION_BLOCK], c % ROTATION_BLOCK
     qw, qx, qy, qz = R[13, l], R[14, l], R[15, l], R[16, l]
     R[9, l], R[10, l], R[11, l], R[12, l] = qw, qx, qy, qz  # _store_rotation moves these back to 13-16
     w, x, y, z = _rotation_robust(R[0:9, l], qw, qx, qy, qz, max_iter, tol)
+    f = R[0:9, l]
+    d = qw * w + qx * x + qy * y + qz * z
+    if d < 0.0:  # the same rotation, the near sign
+        w, x, y, z, d = -w, -x, -y, -z, -d
+    limited = d < np.cos(0.5 * max_turn) and f[0] * (f[4] * f[8] - f[5] * f[7]) - f[1] * (f[3] * f[8] - f[5] * f[6]) + f[2] * (f[3] * f[7] - f[4] * f[6]) <= 0.0
+    if limited:
+        th = np.arccos(d)  # half the turn
+        a, b = np.sin(th - 0.5 * max_turn), np.sin(0.5 * max_turn)
+        w, x, y, z = a * qw + b * w, a * qx + b * x, a * qy + b * y, a * qz + b * z
+        n = 1.0 / np.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w * n, x * n, y * n, z * n
     _store_rotation(c, rin, rot, w, x, y, z)
+    return limited
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -794,18 +811,20 @@ def _sm_step(n_steps, m, s):
     rotations Newton leaves the robust way, the weight solve,
     the goals and velocity update, the rigid damping, planes and positions in parallel over blocks of
     points.
-    Several steps per call spare the call's cost. Returns (clamped, contacts, capped, max
-    speed) summed / maxed."""
+    Several steps per call spare the call's cost. Returns (clamped, contacts, capped, turns
+    limited, max speed) summed / maxed."""
     p = m.p
     X, Vel, vel0, base, t, w, rin, qout, taken, rot, centre, rhs = s
     # plain locals: the threaded loops cannot take the bundles themselves
     ptr, members, wn, mwqb, K, D = m.ptr, m.members, m.wn, m.mwqb, m.K, m.D
-    max_iter, tol, h = m.max_iter, m.tol, p.dt
+    max_iter, tol, h, max_turn = m.max_iter, m.tol, p.dt, p.max_turn
+    cos_turn = np.cos(0.5 * max_turn)
     C = ptr.shape[0] - 1
     n = X.shape[0]
     clamped = 0
     contacts = 0
     capped = 0
+    limited = 0
     vmax = 0.0
     scratch = _finish_scratch(n, m.key_ptr.shape[0] - 1)
     lbuf, lfull, gsum = _goal_buffers(m, n)
@@ -813,12 +832,12 @@ def _sm_step(n_steps, m, s):
         for c in prange(C):
             _deformation(c, X, ptr, members, wn, mwqb, rin, centre)
         for b in prange(rin.shape[0]):
-            rotations_newton(rin[b], qout[b], tol)
+            rotations_newton(rin[b], qout[b], tol, cos_turn)
         for c in prange(C):
             taken[c] = _take_rotation(c, rin, qout, rot)
         for c in range(C):
             if not taken[c]:
-                _robust_rotation(c, rin, rot, max_iter, tol)
+                limited += _robust_rotation(c, rin, rot, max_iter, tol, max_turn)
         if K > 1:
             for c in prange(C):
                 _stretch(c, rin, rot, K, D, rhs)
@@ -829,7 +848,7 @@ def _sm_step(n_steps, m, s):
         contacts += cn
         capped += cp
         vmax = max(vmax, vm)
-    return clamped, contacts, capped, vmax
+    return clamped, contacts, capped, limited, vmax
 
 
 PARTS = ("cluster maps (centres, A_pq A_qq)", "rotations (Newton polar in vector code, robust fallback)", "stretches (U = R^T F, weight rhs)", "weights (least squares, clamp)",
@@ -853,12 +872,12 @@ def sm_part(part, reps, m, s):
                 _deformation(c, X, m.ptr, m.members, m.wn, m.mwqb, rin, centre)
         elif part == 1:
             for b in range(rin.shape[0]):
-                rotations_newton(rin[b], qout[b], m.tol)
+                rotations_newton(rin[b], qout[b], m.tol, np.cos(0.5 * p.max_turn))
             for c in range(C):
                 taken[c] = _take_rotation(c, rin, qout, rot)
             for c in range(C):
                 if not taken[c]:
-                    _robust_rotation(c, rin, rot, m.max_iter, m.tol)
+                    _robust_rotation(c, rin, rot, m.max_iter, m.tol, p.max_turn)
         elif part == 2:
             if m.K > 1:
                 for c in range(C):

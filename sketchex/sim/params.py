@@ -27,6 +27,7 @@ class Params:
     clamp_weights: bool = setting(True, "negative weights clamped, the sum kept at 1")
     example_residuals: bool = setting(True, "goals reproduce each example exactly (false: Koyama's linear goals)")
     max_step: float = setting(0.25, "stability guard: a point moves at most this many rest diagonals per step (counted in metrics as speed_capped)", gt=0)
+    max_turn: float = setting(0.05, "stability guard: an inverted cluster (det F <= 0, whose nearest rotation jumps) turns at most this many radians per step (counted in metrics as turns_limited)", gt=0, le=3.1416)
     cluster_rings: int = setting(1, "cluster = vertex and its n-ring", ge=1, le=3)
     density: float = setting(1.0, "mass per unit volume", gt=0)
     compiled: bool = setting(True, "fused numba step (false: the numpy reference step)")

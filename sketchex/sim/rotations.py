@@ -29,3 +29,23 @@ def polar_rotations(A: np.ndarray) -> np.ndarray:
         return Rg
     R[good] = Rg
     return R
+
+
+def limit_turns(R: np.ndarray, R_prev: np.ndarray, F: np.ndarray, max_turn: float) -> tuple[np.ndarray, np.ndarray]:
+    """The rotations ``R (m, 3, 3)``, but where ``F`` is inverted or flat (det <= 0) turned at
+    most ``max_turn`` radians from ``R_prev``, toward ``R`` (slerp). There the nearest rotation
+    is no rotation of the cluster's: as the inverted shape changes it jumps by up to half a
+    turn, and each jump kicks the cluster's points (a 2,025-vertex box dropped on a floor
+    gained ten times its impact energy from them). Returns (rotations, which were limited)."""
+    rel = np.swapaxes(R_prev, 1, 2) @ R
+    cos = np.clip(0.5 * (np.trace(rel, axis1=1, axis2=2) - 1), -1.0, 1.0)
+    limit = (np.linalg.det(F) <= 0) & (cos < np.cos(max_turn))
+    if not limit.any():
+        return R, limit
+    from scipy.spatial.transform import Rotation
+
+    v = Rotation.from_matrix(rel[limit]).as_rotvec()
+    v *= (max_turn / np.linalg.norm(v, axis=1))[:, None]
+    R = R.copy()
+    R[limit] = R_prev[limit] @ Rotation.from_rotvec(v).as_matrix()
+    return R, limit

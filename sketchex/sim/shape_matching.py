@@ -28,7 +28,7 @@ import scipy.sparse as sp
 from ..mesh import TET_EDGES, signed_volumes
 from ..tolerances import CLUSTER_MAX_CONDITION
 from .params import Params  # noqa: F401  (the step's parameters, one source)
-from .rotations import polar_rotations
+from .rotations import limit_turns, polar_rotations
 
 MAX_CLAMP_ROUNDS = 8  # negative-weight clamping: a hard bound (each round zeroes >= 1 weight)
 
@@ -315,7 +315,11 @@ def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters,
     vel0 = Vel.copy()
     h = p.dt
     clamped = 0
-    c, _, R, U = cluster_frames(X, cl)
+    c, F, R, U = cluster_frames(X, cl)
+    R, limited = limit_turns(R, state.extras.get("rot", np.broadcast_to(np.eye(3), R.shape)), F, p.max_turn)  # the clusters start unrotated
+    if limited.any():
+        U = np.swapaxes(R, 1, 2) @ F
+        U = 0.5 * (U + np.swapaxes(U, 1, 2))
     if ex is not None and ex.K > 1:
         w, clamped = estimate_weights(U, ex, p.per_cluster_weights, p.clamp_weights, p.beta)
     else:
@@ -334,7 +338,7 @@ def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters,
     Xn, Vel, contacts = collide_planes(X, Vel, vel0, scene, resting_speed(scene.gravity, h), h, free)
     if not free.all():
         Xn, Vel = move_handles(Xn, Vel, X, scene, V0 if base is None else base, t + h, h)
-    return State(Xn, Vel, w, clamped, {"capped": int(fast.sum()), "contacts": contacts})
+    return State(Xn, Vel, w, clamped, {"capped": int(fast.sum()), "contacts": contacts, "turns_limited": int(limited.sum()), "rot": R})
 
 
 def resting_speed(gravity, dt: float) -> float:

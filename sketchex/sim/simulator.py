@@ -70,6 +70,7 @@ class SimStats:
     floor_contacts: int
     weights_clamped: int
     speed_capped: int
+    turns_limited: int  # rotation updates of inverted clusters held to max_turn (Params)
     step: str  # "compiled" or "numpy reference"
     clusters: int
     example_count: int
@@ -151,6 +152,7 @@ class Simulator:
         self._offsets = np.ascontiguousarray(np.swapaxes(off[self.vrows], 0, 1).reshape(off.shape[1], -1))  # (K, 3M), flat per example
         self.clamped_total = 0
         self.capped = 0
+        self.turns_limited = 0
         # stability guard: no point moves more than max_step body diagonals in one step
         self.speed_cap = params.max_step * float(np.linalg.norm(self.V.max(0) - self.V.min(0))) / params.dt
         self.contacts = 0
@@ -190,7 +192,7 @@ class Simulator:
         self._rin[:, [0, 4, 8, 9, 13]] = 1.0  # the clusters start unrotated (and the last block's padding is F = I)
         self._base[:] = self.state.X
         self._t[0] = 0.0
-        self.clamped_total = self.capped = self.contacts = 0  # the figures are this run's
+        self.clamped_total = self.capped = self.turns_limited = self.contacts = 0  # the figures are this run's
         self.vmax = 0.0
         st = self.state  # the compiled step's moving bundle: the same arrays
         self.kstate = kernels.State(st.X, st.Vel, self._vel0, self._base, self._t, st.w, self._rin, self._qout, self._taken, self._rot, self._centre, self._rhs)
@@ -256,12 +258,14 @@ class Simulator:
                 self._t[0] += self.p.dt
                 self.clamped_total += self.state.clamped
                 self.capped += self.state.extras.get("capped", 0)
+                self.turns_limited += self.state.extras.get("turns_limited", 0)
                 self.contacts += self.state.extras.get("contacts", 0)
                 Vel = self.state.Vel
                 self.vmax = max(self.vmax, float(np.sqrt((Vel**2).sum(1)).max()))
             return
-        clamped, contacts, capped, vmax = self._paced(n_steps) if self._auto else self._step_kernel(n_steps, self.model, self.kstate)
+        clamped, contacts, capped, limited, vmax = self._paced(n_steps) if self._auto else self._step_kernel(n_steps, self.model, self.kstate)
         self.capped += capped
+        self.turns_limited += limited
         self.clamped_total += clamped
         self.contacts += contacts
         self.vmax = max(self.vmax, vmax)
@@ -343,6 +347,6 @@ class Simulator:
         stats = SimStats(steps=done, stopped_at_rest=done < steps, frames=len(frames), seconds=wall, stepping_seconds=stepping,
                          steps_per_second=done / stepping if stepping > 0 else None, setup_seconds=self.setup_seconds, max_speed=self.vmax,
                          min_tet_volume_ratio=min_vol_ratio, floor_penetration=max(0.0, max_pen) if floor else None, floor_contacts=self.contacts,
-                         weights_clamped=self.clamped_total, speed_capped=self.capped, step="compiled" if self.fast else "numpy reference",
+                         weights_clamped=self.clamped_total, speed_capped=self.capped, turns_limited=self.turns_limited, step="compiled" if self.fast else "numpy reference",
                          clusters=self.cl.C, example_count=self.K - 1, stages=stages)
         return SimResult(np.array(times), np.array(frames), np.array(weights), E[:, 0], E[:, 1], E[:, 2], stats)
