@@ -299,9 +299,9 @@ def test_the_run_picks_the_faster_build_as_it_goes(monkeypatch):
     real = {True: kernels.sm_step, False: kernels.sm_step_serial}
 
     def timed(on):
-        def f(n, model, state):
+        def f(n, model, state, rec):
             clock[0] += cost[on] * n
-            return real[on](n, model, state)
+            return real[on](n, model, state, rec)
         return f
 
     monkeypatch.setattr(simmod.time, "perf_counter", lambda: clock[0])
@@ -486,3 +486,38 @@ def test_goals_cluster_by_cluster_equal_the_point_major_goals(monkeypatch):
     assert not np.allclose(runs[0][1], shapes[1] + [0, 0.5, 0])  # it moved
     np.testing.assert_array_equal(runs[0][1], runs[1][1])
     np.testing.assert_array_equal(runs[0][2], runs[1][2])
+
+
+@pytest.mark.parametrize("fast", [True, False], ids=["compiled", "reference"])
+def test_a_run_records_inside_its_calls_the_frames_a_step_by_step_run_gives(fast):
+    """A run records its frames inside the compiled calls (``CALL_STEPS`` steps a call): the
+    same frames, bit for bit, as stepping 5 steps at a time and looking at the state, the
+    end between frames included; ``stop_at_rest`` stops at the first frame after the tenth
+    whose fastest point is slower."""
+    from sketchex.tools.bench_sim import koyama_analytic
+
+    m, shapes = koyama_analytic()
+    p = sm.Params(floor_height=-0.8)
+    start = m.V + [0, 0.3, 0], np.tile([0.6, 0.0, 0.0], (m.n, 1))
+    steps = 537 if fast else 62
+    a = Simulator(m.V, m.T, shapes, p, fast=fast)
+    a.reset(*start)
+    r = a.run(steps, record_every=5)
+    b = Simulator(m.V, m.T, shapes, p, fast=fast)
+    b.reset(*start)
+    X, speed = [b.state.X.copy()], [0.0]
+    for k in range(0, steps, 5):
+        b.advance(min(5, steps - k))
+        X.append(b.state.X.copy())
+        speed.append(float(np.sqrt((b.state.Vel ** 2).sum(1)).max()))
+    np.testing.assert_array_equal(r.positions, np.array(X))
+    np.testing.assert_allclose(r.times, np.r_[np.arange(0, steps, 5), steps] * p.dt, rtol=1e-15)
+    np.testing.assert_array_equal(r.kinetic[-1], b.energies()[0])
+    np.testing.assert_array_equal(a.state.X, b.state.X)
+    if fast:  # stop at rest: the first frame after the tenth (step 50) slower than the speed
+        v = float(np.median(speed[11:-1]))
+        first = 11 + next(i for i, s in enumerate(speed[11:-1]) if s < v)
+        a.reset(*start)
+        r = a.run(steps, record_every=5, stop_at_rest=v)
+        assert r.stats.stopped_at_rest and r.stats.steps == 5 * first and len(r.positions) == first + 1
+        np.testing.assert_array_equal(r.positions[-1], X[first])

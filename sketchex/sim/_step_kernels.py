@@ -803,7 +803,7 @@ class State(NamedTuple):
     rhs: np.ndarray
 
 
-def _sm_step(n_steps, m, s):
+def _sm_step(n_steps, m, s, rec):
     """``n_steps`` fused shape-matching steps on the bundles ``m`` (:class:`Model`) and ``s``
     (:class:`State`) (reference: ``shape_matching.step_reference``): the clusters' maps, their
     rotations (in vector code, over blocks of clusters) and stretches in parallel (in loops
@@ -811,10 +811,15 @@ def _sm_step(n_steps, m, s):
     rotations Newton leaves the robust way, the weight solve,
     the goals and velocity update, the rigid damping, planes and positions in parallel over blocks of
     points.
-    Several steps per call spare the call's cost. Returns (clamped, contacts, capped, turns
-    limited, max speed) summed / maxed."""
+    Several steps per call spare the call's cost (about 13 us a call, for numba to unbox the
+    bundles: 2.6 us a step at 5 steps a call on Koyama's box), so a run records its frames
+    inside the call: ``rec`` (:class:`Recording`) takes positions, velocities and weights
+    every ``rec.every`` steps (0: none) and stops at the first frame at rest, if asked.
+    Returns (steps made, whether it stopped at rest, clamped, contacts, capped, turns limited,
+    max speed) summed / maxed."""
     p = m.p
     X, Vel, vel0, base, t, w, rin, qout, taken, rot, centre, rhs = s
+    every, rest_speed, rest_after, rest_from, out_X, out_V, out_w = rec
     # plain locals: the threaded loops cannot take the bundles themselves
     ptr, members, wn, mwqb, K, D = m.ptr, m.members, m.wn, m.mwqb, m.K, m.D
     max_iter, tol, h, max_turn = m.max_iter, m.tol, p.dt, p.max_turn
@@ -828,7 +833,8 @@ def _sm_step(n_steps, m, s):
     vmax = 0.0
     scratch = _finish_scratch(n, m.key_ptr.shape[0] - 1)
     lbuf, lfull, gsum = _goal_buffers(m, n)
-    for _ in range(n_steps):
+    done = 0
+    for k in range(n_steps):
         for c in prange(C):
             _deformation(c, X, ptr, members, wn, mwqb, rin, centre)
         for b in prange(rin.shape[0]):
@@ -848,7 +854,27 @@ def _sm_step(n_steps, m, s):
         contacts += cn
         capped += cp
         vmax = max(vmax, vm)
-    return clamped, contacts, capped, limited, vmax
+        done = k + 1
+        if every > 0 and done % every == 0:
+            f = done // every - 1
+            out_X[f] = X
+            out_V[f] = Vel
+            out_w[f] = w
+            if vm < rest_speed and rest_after < done and t[0] >= rest_from:  # at rest (and no handle still to move)
+                return done, True, clamped, contacts, capped, limited, vmax
+    return done, False, clamped, contacts, capped, limited, vmax
+
+
+class Recording(NamedTuple):
+    """What the step records as it goes (:func:`_sm_step`), and when it stops."""
+
+    every: int  # a frame every this many steps (0: none)
+    rest_speed: float  # stop at the first frame whose fastest point is slower (-inf: never)
+    rest_after: int  # ... made after this many steps of the call
+    rest_from: float  # ... and at this time or later (the handles' last key)
+    X: np.ndarray  # (frames, n, 3) positions
+    Vel: np.ndarray  # (frames, n, 3) velocities
+    w: np.ndarray  # (frames, K) weights
 
 
 PARTS = ("cluster maps (centres, A_pq A_qq)", "rotations (Newton polar in vector code, robust fallback)", "stretches (U = R^T F, weight rhs)", "weights (least squares, clamp)",

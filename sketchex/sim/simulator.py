@@ -26,6 +26,7 @@ ROTATION_TOL = 1e-14
 INDEX = np.uint32  # the compiled step's index arrays: unsigned, so no index is checked for wrapping round (maps 20-45% faster, goals 10%)
 PARALLEL_FROM = 320  # vertices; below this the serial build wins (measured on 2 cores: 7% on Koyama's 225-vertex box, threads 11-17% ahead at 468, 28-47% at 833)
 SCATTER_BELOW = PARALLEL_FROM  # vertices; below this the goals go cluster by cluster, serially (Model.scatter: 10-15% faster on Koyama's box, the same numbers)
+CALL_STEPS = 100  # steps a run's compiled call makes at most, its frames recorded inside it (a call costs about 13 us: 2.6 us a step at 5 steps a call on Koyama's box)
 PROBE_EVERY = 100  # steps: how soon a run that picks its build tries the other one again (one call) ...
 PROBE_MAX = 32000  # ... doubled after each try, up to this
 PACE_WINDOW = 32  # a build's pace: the mean of its last this many calls but the slowest (the threads' stalls when the other core is taken count in full, one stray call does not)
@@ -178,6 +179,7 @@ class Simulator:
         self._calls = {True: 0, False: 0}
         self._threads = self._auto
         self._step_kernel = kernels.sm_step if self._threads else kernels.sm_step_serial
+        self._no_frames = self._recording(0, 0)  # advance(): no frames, no stop
         self.setup_seconds = time.perf_counter() - t0
         self.reset(self.V.copy())
 
@@ -219,14 +221,14 @@ class Simulator:
         """Whether the next call runs the threaded build."""
         return self._threads
 
-    def _paced(self, n_steps: int) -> tuple:
+    def _paced(self, n_steps: int, rec) -> tuple:
         """One call of the build the pace picks, timed."""
         pace = self._pace
         probe = self._since_probe >= self._probe_every or pace[not self._threads] is None and pace[self._threads] is not None
         on = (not self._threads) if probe else self._threads
         t = time.perf_counter()
-        out = (kernels.sm_step if on else kernels.sm_step_serial)(n_steps, self.model, self.kstate)
-        sec = (time.perf_counter() - t) / n_steps
+        out = (kernels.sm_step if on else kernels.sm_step_serial)(n_steps, self.model, self.kstate, rec)
+        sec = (time.perf_counter() - t) / out[0]
         self._calls[on] += 1
         if self._calls[on] <= PACE_WARMUP:
             return out
@@ -235,7 +237,7 @@ class Simulator:
         pace[on].append(sec)
         if probe:
             self._since_probe = 0
-        self._since_probe += n_steps
+        self._since_probe += out[0]
         if pace[True] is not None and pace[False] is not None:
             now = self._threads
             if _pace_of(pace[now]) > PACE_MARGIN * _pace_of(pace[not now]):
@@ -250,9 +252,20 @@ class Simulator:
 
     def advance(self, n_steps: int) -> None:
         """``n_steps`` time steps (the compiled step runs them in one call)."""
-        if n_steps <= 0:
-            return
+        if n_steps > 0:
+            self._advance(n_steps, self._no_frames)
+
+    def _recording(self, frames: int, every: int, rest_speed: float = -np.inf, rest_after: int = 0, rest_from: float = -np.inf):
+        """Buffers for ``frames`` frames every ``every`` steps, and when to stop at rest
+        (:class:`_step_kernels.Recording`)."""
+        n = len(self.V)
+        return kernels.Recording(every, rest_speed, rest_after, rest_from, np.empty((frames, n, 3)), np.empty((frames, n, 3)), np.empty((frames, self.K)))
+
+    def _advance(self, n_steps: int, rec) -> tuple[int, bool]:
+        """At most ``n_steps`` time steps, recording into ``rec`` (:meth:`_recording`) as it
+        goes; the steps made and whether it stopped at a frame at rest."""
         if not self.fast:
+            done = 0
             for _ in range(n_steps):
                 self.state = sm.step_reference(self.state, self.V, self.mass, self.cl, self.ex, self.p, self.speed_cap, self.scene, self._base, self._t[0])
                 self._t[0] += self.p.dt
@@ -261,14 +274,22 @@ class Simulator:
                 self.turns_limited += self.state.extras.get("turns_limited", 0)
                 self.contacts += self.state.extras.get("contacts", 0)
                 Vel = self.state.Vel
-                self.vmax = max(self.vmax, float(np.sqrt((Vel**2).sum(1)).max()))
-            return
-        clamped, contacts, capped, limited, vmax = self._paced(n_steps) if self._auto else self._step_kernel(n_steps, self.model, self.kstate)
+                speed = float(np.sqrt((Vel**2).sum(1)).max())
+                self.vmax = max(self.vmax, speed)
+                done += 1
+                if rec.every and done % rec.every == 0:
+                    f = done // rec.every - 1
+                    rec.X[f], rec.Vel[f], rec.w[f] = self.state.X, Vel, self.state.w if self.state.w.ndim == 1 else self.state.w.mean(0)
+                    if speed < rec.rest_speed and rec.rest_after < done and self._t[0] >= rec.rest_from:
+                        return done, True
+            return done, False
+        done, rested, clamped, contacts, capped, limited, vmax = self._paced(n_steps, rec) if self._auto else self._step_kernel(n_steps, self.model, self.kstate, rec)
         self.capped += capped
         self.turns_limited += limited
         self.clamped_total += clamped
         self.contacts += contacts
         self.vmax = max(self.vmax, vmax)
+        return done, rested
 
     def part_costs(self, steps: int = 300) -> dict[str, float]:
         """Seconds per step of each part of the compiled step, run serially on the moving state:
@@ -293,54 +314,67 @@ class Simulator:
     def energies(self) -> tuple[float, float, float]:
         """(kinetic, gravitational potential, shape-matching elastic) of the current state."""
         st = self.state
-        kin = 0.5 * float(np.sum(self.mass * (st.Vel**2).sum(1)))
+        return (0.5 * float(np.sum(self.mass * (st.Vel**2).sum(1))),) + self._potential_elastic(st.X, st.w)
+
+    def _potential_elastic(self, X: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+        """(gravitational potential, shape-matching elastic energy) at positions ``X``, weights ``w``."""
         floor = np.array([0.0, self.p.floor_height or 0.0, 0.0])  # heights above the floor, when there is one
-        pot = -float(np.sum(self.mass * ((st.X - floor) @ self.scene.gravity)))
-        g = sm.goals(st.X, self.cl, st.w, self.ex, self.p.example_residuals)  # the goals the step uses
-        el = 0.5 * self.p.alpha / self.p.dt**2 * float(np.sum(self.mass * ((g - st.X) ** 2).sum(1)))
-        return kin, pot, el
+        pot = -float(np.sum(self.mass * ((X - floor) @ self.scene.gravity)))
+        g = sm.goals(X, self.cl, w, self.ex, self.p.example_residuals)  # the goals the step uses
+        el = 0.5 * self.p.alpha / self.p.dt**2 * float(np.sum(self.mass * ((g - X) ** 2).sum(1)))
+        return pot, el
 
     def run(self, steps: int, record_every: int = 5, progress=None, stop_at_rest: float | None = None) -> SimResult:
-        """Step ``steps`` times, recording every ``record_every`` steps (and the start)."""
-        frames, times, weights, energies = [], [], [], []
-        min_vol_ratio = 1.0
-        max_pen = 0.0
+        """Step ``steps`` times, recording every ``record_every`` steps (and the start and the
+        end). The compiled step records inside its calls, ``CALL_STEPS`` steps a call at most;
+        ``stop_at_rest``: stop at the first frame after the tenth whose fastest point is slower
+        (once no handle has a move still to make). The frames' energies and volumes are
+        worked out after the stepping, so that the calls run back to back."""
+        frames, times, weights, kinetic = [], [], [], []
 
-        def record(k):
-            nonlocal min_vol_ratio, max_pen
-            st = self.state
-            frames.append(st.X.copy())
+        def record(k, X, Vel, w):
+            if not np.isfinite(X).all():
+                raise FloatingPointError(f"simulation diverged before step {k}")
+            frames.append(X.copy())
             times.append(k * self.p.dt)
-            weights.append(st.w.copy() if st.w.ndim == 1 else st.w.mean(0))
-            energies.append(self.energies())
-            min_vol_ratio = min(min_vol_ratio, float((signed_volumes(st.X, self.T) / self.rest_volumes).min()))
+            weights.append(w.copy())
+            kinetic.append(0.5 * float(np.sum(self.mass * (Vel**2).sum(1))))
 
         t0 = time.perf_counter()
-        record(0)
-        done = steps
+        sc = self.scene
+        st = self.state
+        record(0, st.X, st.Vel, st.w)
+        rest_speed = -np.inf if stop_at_rest is None else stop_at_rest
+        rest_from = float(sc.key_t.max()) if sc.handles > 0 else -np.inf  # no stop before the handles' last move
+        # the compiled step records inside its calls; the numpy step runs a frame a call
+        per_call = max(1, CALL_STEPS // record_every) if self.fast else 1
+        rec = self._recording(per_call, record_every, rest_speed, 0, rest_from) if self.fast else self._no_frames
         stepping = 0.0
         k = 0
         while k < steps:
-            chunk = min(record_every, steps - k)
+            chunk = min(per_call * record_every, steps - k)
+            rec = rec._replace(rest_after=10 * record_every - k)
             ts = time.perf_counter()
-            self.advance(chunk)
+            made, rested = self._advance(chunk, rec)
             stepping += time.perf_counter() - ts
-            k += chunk
-            if not np.isfinite(self.state.X).all():
-                raise FloatingPointError(f"simulation diverged before step {k}")
-            sc = self.scene
-            if sc.planes:
-                free = sc.handle < 0
-                max_pen = max(max_pen, float((sc.offset[None, :] - self.state.X[free] @ sc.normal.T).max()) if free.any() else 0.0)
-            record(k)
+            for f in range(made // record_every if rec.every else 0):
+                record(k + (f + 1) * record_every, rec.X[f], rec.Vel[f], rec.w[f])
+            k += made
+            st = self.state
+            if not rec.every or made % record_every:  # a frame a call, or the end between frames
+                record(k, st.X, st.Vel, st.w)
+                rested = rested or (k > 10 * record_every and self.time >= rest_from and float(np.sqrt((st.Vel**2).sum(1)).max()) < rest_speed)
             if progress:
                 progress("simulation", k, steps)
-            moving_later = self.scene.handles > 0 and self.time < float(self.scene.key_t.max())  # a handle has a move still to make
-            if stop_at_rest is not None and k > 10 * record_every and not moving_later and float(np.sqrt((self.state.Vel**2).sum(1)).max()) < stop_at_rest:
-                done = k
+            if rested:
                 break
+        done = k
+        E = np.array([(kin,) + self._potential_elastic(X, w) for kin, X, w in zip(kinetic, frames, weights)])
+        weights = [w if w.ndim == 1 else w.mean(0) for w in weights]  # per-cluster weights (numpy step): their mean
+        min_vol_ratio = min(1.0, min(float((signed_volumes(X, self.T) / self.rest_volumes).min()) for X in frames))
+        free = sc.handle < 0
+        max_pen = max((float((sc.offset[None, :] - X[free] @ sc.normal.T).max()) for X in frames[1:]), default=0.0) if sc.planes and free.any() else 0.0
         wall = time.perf_counter() - t0
-        E = np.array(energies)
         floor = self.scene.planes > 0
         stages = SimStages(weights=Stage.RAN if self.K > 1 else Stage.SKIPPED, collisions=Stage.RAN if floor else Stage.SKIPPED,
                            early_stop=(EarlyStop.STOPPED if done < steps else EarlyStop.RAN_TO_END) if stop_at_rest is not None else EarlyStop.OFF)

@@ -53,14 +53,12 @@ def _box_mesh(n_target: int) -> mesh_mod.TetMesh:
     return mesh_mod.box(size=(1.0, 1.0, 1.0), cells=(c, c, c))
 
 
-def _steps_per_second(s: Simulator, steps: int, chunk: int = 5) -> float:
-    """Steps per second, advancing ``chunk`` steps per call (as a run recording every 5th does)."""
+def _steps_per_second(s: Simulator, steps: int) -> float:
+    """Steps per second of a run recording every 5th step (its frames recorded inside the
+    compiled calls, ``CALL_STEPS`` steps a call): stepping only, the frames' figures apart."""
     s.reset(s.V + [0, 0.3, 0])
     s.advance(3)
-    t = time.perf_counter()
-    for _ in range(steps // chunk):
-        s.advance(chunk)
-    return (steps // chunk) * chunk / (time.perf_counter() - t)
+    return s.run(steps, 5).stats.steps_per_second
 
 
 def _loop_step(V, T, examples) -> Callable:
