@@ -551,25 +551,37 @@ def _robust_rotation(c, rin, rot, max_iter, tol, max_turn):
     return limited
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _stretch(c, rin, rot, K, D, rhs_out):
-    """Cluster c's row of the weight solve's right-hand side, ``D_c^T vec(U - I)``, from its
-    stretch ``U = R^T F`` (symmetrised; not kept)."""
-    f, l = rin[c // ROTATION_BLOCK], c % ROTATION_BLOCK
-    f00, f01, f02, f10, f11, f12, f20, f21, f22 = f[0, l], f[1, l], f[2, l], f[3, l], f[4, l], f[5, l], f[6, l], f[7, l], f[8, l]
-    R = rot[c]
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R[0], R[1], R[2], R[3], R[4], R[5], R[6], R[7], R[8]
-    u00 = r00 * f00 + r10 * f10 + r20 * f20
-    u11 = r01 * f01 + r11 * f11 + r21 * f21
-    u22 = r02 * f02 + r12 * f12 + r22 * f22
-    u01 = 0.5 * ((r00 * f01 + r10 * f11 + r20 * f21) + (r01 * f00 + r11 * f10 + r21 * f20))
-    u02 = 0.5 * ((r00 * f02 + r10 * f12 + r20 * f22) + (r02 * f00 + r12 * f10 + r22 * f20))
-    u12 = 0.5 * ((r01 * f02 + r11 * f12 + r21 * f22) + (r02 * f01 + r12 * f11 + r22 * f21))
-    e00, e11, e22 = u00 - 1.0, u11 - 1.0, u22 - 1.0
-    Dc = D[c]
-    for k in range(K - 1):
-        rhs_out[c, k] = (Dc[0, k] * e00 + Dc[1, k] * u01 + Dc[2, k] * u02 + Dc[3, k] * u01 + Dc[4, k] * e11 + Dc[5, k] * u12
-                         + Dc[6, k] * u02 + Dc[7, k] * u12 + Dc[8, k] * e22)
+@njit(cache=True, error_model="numpy", fastmath=FAST)
+def _stretch(rin, D, u, rhs):
+    """One block's rows of the weight solve's right-hand side, ``D_c^T vec(U - I)`` per
+    cluster (``rhs (K - 1, B)``), from the clusters' stretches ``U = R^T F`` (symmetrised;
+    ``u (6, B)``: the six entries of ``U - I``, scratch) and ``D (K - 1, 6, B)`` (the
+    projection over those six, ``Model.D``). Two loops over the block's clusters, with no
+    branch and no inner loop: vector code."""
+    for c in range(rin.shape[1]):
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = rin[0, c], rin[1, c], rin[2, c], rin[3, c], rin[4, c], rin[5, c], rin[6, c], rin[7, c], rin[8, c]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _quat_matrix(rin[9, c], rin[10, c], rin[11, c], rin[12, c])
+        u[0, c] = r00 * f00 + r10 * f10 + r20 * f20 - 1.0
+        u[1, c] = 0.5 * ((r00 * f01 + r10 * f11 + r20 * f21) + (r01 * f00 + r11 * f10 + r21 * f20))
+        u[2, c] = 0.5 * ((r00 * f02 + r10 * f12 + r20 * f22) + (r02 * f00 + r12 * f10 + r22 * f20))
+        u[3, c] = r01 * f01 + r11 * f11 + r21 * f21 - 1.0
+        u[4, c] = 0.5 * ((r01 * f02 + r11 * f12 + r21 * f22) + (r02 * f01 + r12 * f11 + r22 * f21))
+        u[5, c] = r02 * f02 + r12 * f12 + r22 * f22 - 1.0
+    for k in range(D.shape[0]):
+        d, out = D[k], rhs[k]
+        for c in range(rin.shape[1]):
+            out[c] = d[0, c] * u[0, c] + d[1, c] * u[1, c] + d[2, c] * u[2, c] + d[3, c] * u[3, c] + d[4, c] * u[4, c] + d[5, c] * u[5, c]
+
+
+def stretch_projection(D: np.ndarray, C: int) -> np.ndarray:
+    """``Model.D``: the weight solve's projection ``D (C, 9, K - 1)`` over the six entries of a
+    symmetric ``U - I`` (00, 01, 02, 11, 12, 22: the off-diagonal pairs summed), in blocks of
+    ``ROTATION_BLOCK`` clusters, ``(blocks, K - 1, 6, B)``, the padding 0."""
+    blocks = -(-C // ROTATION_BLOCK)
+    six = np.stack([D[:, 0], D[:, 1] + D[:, 3], D[:, 2] + D[:, 6], D[:, 4], D[:, 5] + D[:, 7], D[:, 8]], axis=1)  # (C, 6, K - 1)
+    out = np.zeros((blocks * ROTATION_BLOCK, D.shape[2], 6))
+    out[:C] = np.swapaxes(six, 1, 2)
+    return np.ascontiguousarray(out.reshape(blocks, ROTATION_BLOCK, D.shape[2], 6).transpose(0, 2, 3, 1))
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
@@ -577,11 +589,11 @@ def _weights(rhs, normal_inv, K, clamp, beta, w):
     """Global example weights: least squares with sum 1, clamped (one pass, bounded), blended
     toward the rest shape by beta. Reference: ``shape_matching.estimate_weights``. Returns
     how many weights were clamped."""
-    C = rhs.shape[0]
     tot = np.zeros(K - 1)
-    for c in range(C):  # fixed order: bit-reproducible
+    for b in range(rhs.shape[0]):  # fixed order: bit-reproducible (the padding's rows are 0)
         for k in range(K - 1):
-            tot[k] += rhs[c, k]
+            for c in range(rhs.shape[2]):
+                tot[k] += rhs[b, k, c]
     s = 0.0
     for k in range(K - 1):
         acc = 0.0
@@ -766,7 +778,7 @@ class Model(NamedTuple):
     scatter: bool  # the goals cluster by cluster, serially (small meshes): _goals
     offsets: np.ndarray  # (K, 3M) each example's offsets of the memberships, point-major, flat: U_ck q_i (+ the residual from the cluster's linear fit)
     K: int  # examples, rest included
-    D: np.ndarray  # (C, 9, K - 1) weight solve's projection
+    D: np.ndarray  # (blocks, K - 1, 6, ROTATION_BLOCK) weight solve's projection (stretch_projection)
     normal_inv: np.ndarray  # (K - 1, K - 1)
     lin_damp: float  # per-step velocity factor of the air drag
     k_damp: float  # per-step factor of the rigid-motion damping
@@ -800,7 +812,8 @@ class State(NamedTuple):
     taken: np.ndarray  # (C,) bool: Newton's rotation taken
     rot: np.ndarray  # (C, 9) the rotations, row-major
     centre: np.ndarray
-    rhs: np.ndarray
+    ustretch: np.ndarray  # (blocks, 6, ROTATION_BLOCK) the stretches' U - I (scratch of _stretch)
+    rhs: np.ndarray  # (blocks, K - 1, ROTATION_BLOCK) the weight solve's right-hand side
 
 
 def _sm_step(n_steps, m, s, rec):
@@ -818,7 +831,7 @@ def _sm_step(n_steps, m, s, rec):
     Returns (steps made, whether it stopped at rest, clamped, contacts, capped, turns limited,
     max speed) summed / maxed."""
     p = m.p
-    X, Vel, vel0, base, t, w, rin, qout, taken, rot, centre, rhs = s
+    X, Vel, vel0, base, t, w, rin, qout, taken, rot, centre, ustretch, rhs = s
     every, rest_speed, rest_after, rest_from, out_X, out_V, out_w = rec
     # plain locals: the threaded loops cannot take the bundles themselves
     ptr, members, wn, mwqb, K, D = m.ptr, m.members, m.wn, m.mwqb, m.K, m.D
@@ -845,8 +858,8 @@ def _sm_step(n_steps, m, s, rec):
             if not taken[c]:
                 limited += _robust_rotation(c, rin, rot, max_iter, tol, max_turn)
         if K > 1:
-            for c in prange(C):
-                _stretch(c, rin, rot, K, D, rhs)
+            for b in prange(rin.shape[0]):
+                _stretch(rin[b], D[b], ustretch[b], rhs[b])
             clamped += _weights(rhs, m.normal_inv, K, p.clamp_weights, p.beta, w)
         _goals(X, Vel, vel0, m, rot, centre, w, lbuf, lfull, gsum)
         cn, cp, vm = _finish(X, Vel, vel0, m.mass, m.k_damp, h, m.pn, m.pc, m.pf, m.pr, m.resting, m.vcap, m.handle, m.key_ptr, m.key_t, m.key_off, base, t[0], scratch)
@@ -887,7 +900,7 @@ def sm_part(part, reps, m, s):
     times: the benchmark's per-part costs of the compiled step. The state moves on as the
     parts run."""
     p = m.p
-    X, Vel, vel0, base, t, w, rin, qout, taken, rot, centre, rhs = s
+    X, Vel, vel0, base, t, w, rin, qout, taken, rot, centre, ustretch, rhs = s
     C = m.ptr.shape[0] - 1
     n = X.shape[0]
     scratch = _finish_scratch(n, m.key_ptr.shape[0] - 1)
@@ -906,8 +919,8 @@ def sm_part(part, reps, m, s):
                     _robust_rotation(c, rin, rot, m.max_iter, m.tol, p.max_turn)
         elif part == 2:
             if m.K > 1:
-                for c in range(C):
-                    _stretch(c, rin, rot, m.K, m.D, rhs)
+                for b in range(rin.shape[0]):
+                    _stretch(rin[b], m.D[b], ustretch[b], rhs[b])
         elif part == 3:
             if m.K > 1:
                 _weights(rhs, m.normal_inv, m.K, p.clamp_weights, p.beta, w)

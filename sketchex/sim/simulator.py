@@ -137,11 +137,12 @@ class Simulator:
         self._taken = np.zeros(C, np.bool_)
         self._rot = np.zeros((C, 9))
         self._centre = np.zeros((C, 3))
-        self._rhs = np.zeros((C, max(self.K - 1, 1)))
+        self._ustretch = np.zeros((blocks, 6, kernels.ROTATION_BLOCK))
+        self._rhs = np.zeros((blocks, max(self.K - 1, 1), kernels.ROTATION_BLOCK))
         self._vel0 = np.zeros_like(self.V)
         self._base = self.V.copy()
         self._t = np.zeros(1)
-        self._D = np.ascontiguousarray(self.ex.D) if self.ex is not None else np.zeros((C, 9, 1))  # contiguous: numba compiles a faster C-layout build
+        self._D = kernels.stretch_projection(self.ex.D if self.ex is not None else np.zeros((C, 9, 1)), C)
         # each member's offset in each example (M, K, 3), U_ck q_r plus its residual from the
         # linear fit, point-major (the goal kernel reads a point's memberships in turn)
         if self.ex is not None:
@@ -197,7 +198,7 @@ class Simulator:
         self.clamped_total = self.capped = self.turns_limited = self.contacts = 0  # the figures are this run's
         self.vmax = 0.0
         st = self.state  # the compiled step's moving bundle: the same arrays
-        self.kstate = kernels.State(st.X, st.Vel, self._vel0, self._base, self._t, st.w, self._rin, self._qout, self._taken, self._rot, self._centre, self._rhs)
+        self.kstate = kernels.State(st.X, st.Vel, self._vel0, self._base, self._t, st.w, self._rin, self._qout, self._taken, self._rot, self._centre, self._ustretch, self._rhs)
 
     @property
     def time(self) -> float:
