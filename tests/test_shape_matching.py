@@ -337,12 +337,12 @@ def _vector_rotations(F, q_last, q_before=None, max_turn=np.pi):
         rin[b, 0:9, l] = F[c].ravel()
         rin[b, 9:13, l] = q_last[c]
         rin[b, 13:17, l] = q_last[c] if q_before is None else q_before[c]
-    qout = np.zeros((blocks, 5, B))
+    qout = np.zeros((blocks, 6, B))
     rot = np.zeros((C, 9))
     for b in range(blocks):
-        kernels.rotations_newton(rin[b], qout[b], 1e-14, np.cos(0.5 * max_turn))
+        kernels.rotations_newton(rin[b], qout[b], 1e-14, np.cos(0.5 * max_turn), np.sin(0.5 * max_turn))
     taken = np.array([kernels._take_rotation(c, rin, qout, rot) for c in range(C)])
-    limited = np.zeros(C, bool)
+    limited = np.array([kernels._held(c, qout) for c in range(C)], bool)
     for c in np.flatnonzero(~taken):
         limited[c] = kernels._robust_rotation(c, rin, rot, 30, 1e-14, max_turn)
     now = np.array([rin[c // B, 9:13, c % B] for c in range(C)])
@@ -408,9 +408,10 @@ def test_newton_leaves_a_saddle_to_the_robust_route():
 
 def test_an_inverted_cluster_turns_at_most_max_turn_toward_its_nearest_rotation():
     """An inverted map whose nearest rotation is far (0.3 to 3 rad) from last step's: the step
-    turns it ``max_turn`` toward the rotation it would take, no more, by the same rule as the
-    numpy reference (``rotations.limit_turns``); a proper map as far off, and an inverted one
-    within ``max_turn``, keep their own rotation."""
+    turns it ``max_turn`` toward the rotation it would take, no more (in the vector loop,
+    toward Newton's third step, or the robust way), by the numpy reference's rule
+    (``rotations.limit_turns``); a proper map as far off, and an inverted one within
+    ``max_turn``, keep their own rotation."""
     from scipy.spatial.transform import Rotation
 
     from sketchex.sim.rotations import limit_turns, polar_rotations
@@ -437,12 +438,15 @@ def test_an_inverted_cluster_turns_at_most_max_turn_toward_its_nearest_rotation(
     turn = (last.inv() * Rotation.from_matrix(R)).magnitude()
     np.testing.assert_allclose(turn[limited], max_turn, atol=1e-12)
     np.testing.assert_array_equal(R[~limited], R_free[~limited])
-    # toward the rotation it would take: on the great circle from last step's to it
+    # toward the rotation it would take: near the great circle from last step's to it (the
+    # vector loop turns toward Newton's third step, which far off is not yet the rotation)
+    total = (last.inv() * Rotation.from_matrix(R_free)).magnitude()
     ahead = (Rotation.from_matrix(R).inv() * Rotation.from_matrix(R_free)).magnitude()
-    np.testing.assert_allclose((ahead + turn)[limited], (last.inv() * Rotation.from_matrix(R_free)).magnitude()[limited], atol=1e-9)
+    np.testing.assert_allclose((ahead + turn)[limited], total[limited], atol=2e-3)
     R_ref, lim_ref = limit_turns(R_free, last.as_matrix(), F, max_turn)
     np.testing.assert_array_equal(lim_ref, limited)
-    np.testing.assert_allclose(R_ref, R, atol=1e-9)
+    clear = total < 2.5  # near half a turn the way to turn is ill-posed
+    np.testing.assert_allclose(R_ref[clear], R[clear], atol=1e-2)  # the direction within 0.2 rad (a turn of 0.05 the wrong way is 0.1 off)
     np.testing.assert_allclose(R_free[~flip], polar_rotations(F[~flip]), atol=1e-10)
 
 

@@ -213,15 +213,17 @@ def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z, max_i
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
-def rotations_newton(rin, qout, tol, cos_turn):
-    """One block's rotations (``rin (17, B)``, ``qout (5, B)``: ``State.rin[b]``,
+def rotations_newton(rin, qout, tol, cos_turn, sin_turn):
+    """One block's rotations (``rin (17, B)``, ``qout (6, B)``: ``State.rin[b]``,
     ``State.qout[b]``) by three Newton steps on SO(3) each, in vector code: the loop has no
     branch and runs over a whole block of contiguous rows, so LLVM runs it four clusters at a
     time.
     ``rin``: rows 0-8 the maps F, 9-12 last step's quaternions, 13-16 the step's before;
     ``qout``: row 0 1 where the rotation is taken (every Hessian positive definite, the last
-    step shorter than ``sqrt(tol)``, F not 0, and unless F is inverted a turn from last step's
-    of at most ``max_turn``: ``cos_turn`` = cos(max_turn / 2)), rows 1-4 its quaternion.
+    step shorter than ``sqrt(tol)``, F not 0; or F inverted or flat and the rotation, a turn
+    of more than ``max_turn`` from last step's, held to ``max_turn`` toward it:
+    ``cos_turn``, ``sin_turn`` = cos, sin(max_turn / 2)), rows 1-4 its quaternion, row 5 1
+    where it was held.
 
     The start is last step's rotation turned on by last step's turn, ``q1 q0^-1 q1``: a body
     turning steadily starts one step nearer. Newton's convergence is quadratic, so three steps
@@ -246,10 +248,24 @@ def rotations_newton(rin, qout, tol, cos_turn):
         ok1, _, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
         ok2, _, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
         ok3, size, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
+        # an inverted or flat cluster turning more than max_turn from last step's is held to it,
+        # toward Newton's rotation (slerp by the half-angle phi: cos(phi) q1 + sin(phi) e / |e|,
+        # e the part of q square to q1: no trigonometry, so still vector code)
         det = f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
-        steady = (det > 0.0) | (abs(w * qw + x * qx + y * qy + z * qz) >= cos_turn)  # an inverted cluster turning fast: the robust way limits it
-        qout[0, c] = 1.0 if big & ok1 & ok2 & ok3 & (size < tol) & steady else 0.0
+        d = w * qw + x * qx + y * qy + z * qz
+        sg = 1.0 if d >= 0.0 else -1.0  # the same rotation, the near sign
+        d *= sg
+        ew, ex, ey, ez = sg * w - d * qw, sg * x - d * qx, sg * y - d * qy, sg * z - d * qz
+        e2 = ew * ew + ex * ex + ey * ey + ez * ez
+        hold = (det <= 0.0) & (d < cos_turn) & (e2 > 0.0)
+        ie = sin_turn / np.sqrt(e2) if hold else 0.0
+        w = cos_turn * qw + ie * ew if hold else w
+        x = cos_turn * qx + ie * ex if hold else x
+        y = cos_turn * qy + ie * ey if hold else y
+        z = cos_turn * qz + ie * ez if hold else z
+        qout[0, c] = 1.0 if big & ok1 & ok2 & ok3 & (hold | (size < tol)) else 0.0
         qout[1, c], qout[2, c], qout[3, c], qout[4, c] = w, x, y, z
+        qout[5, c] = 1.0 if hold else 0.0
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
@@ -524,6 +540,13 @@ def _take_rotation(c, rin, qout, rot):
     Q, l = qout[c // ROTATION_BLOCK], c % ROTATION_BLOCK
     _store_rotation(c, rin, rot, Q[1, l], Q[2, l], Q[3, l], Q[4, l])
     return Q[0, l] != 0.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _held(c, qout):
+    """1 where :func:`rotations_newton` held cluster c's turn to ``max_turn`` (and took it)."""
+    Q, l = qout[c // ROTATION_BLOCK], c % ROTATION_BLOCK
+    return 1 if Q[0, l] != 0.0 and Q[5, l] != 0.0 else 0
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
@@ -808,7 +831,7 @@ class State(NamedTuple):
     t: np.ndarray  # (1,) time
     w: np.ndarray
     rin: np.ndarray  # (blocks, 17, ROTATION_BLOCK) the clusters' maps F (rows 0-8) and rotations, last step's and the one before (9-12, 13-16)
-    qout: np.ndarray  # (blocks, 5, ROTATION_BLOCK) Newton's rotations: taken (row 0), quaternion (1-4); see rotations_newton
+    qout: np.ndarray  # (blocks, 6, ROTATION_BLOCK) Newton's rotations: taken (row 0), quaternion (1-4), turn held (5); see rotations_newton
     taken: np.ndarray  # (C,) bool: Newton's rotation taken
     rot: np.ndarray  # (C, 9) the rotations, row-major
     centre: np.ndarray
@@ -836,7 +859,7 @@ def _sm_step(n_steps, m, s, rec):
     # plain locals: the threaded loops cannot take the bundles themselves
     ptr, members, wn, mwqb, K, D = m.ptr, m.members, m.wn, m.mwqb, m.K, m.D
     max_iter, tol, h, max_turn = m.max_iter, m.tol, p.dt, p.max_turn
-    cos_turn = np.cos(0.5 * max_turn)
+    cos_turn, sin_turn = np.cos(0.5 * max_turn), np.sin(0.5 * max_turn)
     C = ptr.shape[0] - 1
     n = X.shape[0]
     clamped = 0
@@ -851,9 +874,12 @@ def _sm_step(n_steps, m, s, rec):
         for c in prange(C):
             _deformation(c, X, ptr, members, wn, mwqb, rin, centre)
         for b in prange(rin.shape[0]):
-            rotations_newton(rin[b], qout[b], tol, cos_turn)
+            rotations_newton(rin[b], qout[b], tol, cos_turn, sin_turn)
+        held = 0
         for c in prange(C):
             taken[c] = _take_rotation(c, rin, qout, rot)
+            held += _held(c, qout)
+        limited += held
         for c in range(C):
             if not taken[c]:
                 limited += _robust_rotation(c, rin, rot, max_iter, tol, max_turn)
@@ -911,7 +937,7 @@ def sm_part(part, reps, m, s):
                 _deformation(c, X, m.ptr, m.members, m.wn, m.mwqb, rin, centre)
         elif part == 1:
             for b in range(rin.shape[0]):
-                rotations_newton(rin[b], qout[b], m.tol, np.cos(0.5 * p.max_turn))
+                rotations_newton(rin[b], qout[b], m.tol, np.cos(0.5 * p.max_turn), np.sin(0.5 * p.max_turn))
             for c in range(C):
                 taken[c] = _take_rotation(c, rin, qout, rot)
             for c in range(C):

@@ -133,7 +133,7 @@ class Simulator:
         C = cl.C
         blocks = -(-C // kernels.ROTATION_BLOCK)
         self._rin = np.zeros((blocks, 17, kernels.ROTATION_BLOCK))  # maps and the last two steps' rotations, in blocks (_step_kernels.rotations_newton)
-        self._qout = np.zeros((blocks, 5, kernels.ROTATION_BLOCK))
+        self._qout = np.zeros((blocks, 6, kernels.ROTATION_BLOCK))
         self._taken = np.zeros(C, np.bool_)
         self._rot = np.zeros((C, 9))
         self._centre = np.zeros((C, 3))
