@@ -340,9 +340,9 @@ def _vector_rotations(F, q_last, q_before=None, max_turn=np.pi):
     qout = np.zeros((blocks, 6, B))
     rot = np.zeros((C, 9))
     for b in range(blocks):
-        kernels.rotations_newton(rin[b], qout[b], 1e-14, np.cos(0.5 * max_turn), np.sin(0.5 * max_turn))
-    taken = np.array([kernels._take_rotation(c, rin, qout, rot) for c in range(C)])
-    limited = np.array([kernels._held(c, qout) for c in range(C)], bool)
+        kernels.rotations_newton(rin[b], qout[b], 1e-14)
+    taken = np.array([kernels._take_rotation(c, rin, qout, rot, np.cos(0.5 * max_turn), np.sin(0.5 * max_turn)) for c in range(C)])
+    limited = qout[:, 5].ravel()[:C] != 0  # held by _take_rotation
     for c in np.flatnonzero(~taken):
         limited[c] = kernels._robust_rotation(c, rin, rot, 30, 1e-14, max_turn)
     now = np.array([rin[c // B, 9:13, c % B] for c in range(C)])
@@ -409,7 +409,7 @@ def test_newton_leaves_a_saddle_to_the_robust_route():
 def test_an_inverted_cluster_turns_at_most_max_turn_toward_its_nearest_rotation():
     """An inverted map whose nearest rotation is far (0.3 to 3 rad) from last step's: the step
     turns it ``max_turn`` toward the rotation it would take, no more (in the vector loop,
-    toward Newton's third step, or the robust way), by the numpy reference's rule
+    toward Newton's third step, or else the robust way), by the numpy reference's rule
     (``rotations.limit_turns``); a proper map as far off, and an inverted one within
     ``max_turn``, keep their own rotation."""
     from scipy.spatial.transform import Rotation

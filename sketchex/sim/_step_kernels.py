@@ -213,17 +213,16 @@ def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z, max_i
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
-def rotations_newton(rin, qout, tol, cos_turn, sin_turn):
+def rotations_newton(rin, qout, tol):
     """One block's rotations (``rin (17, B)``, ``qout (6, B)``: ``State.rin[b]``,
     ``State.qout[b]``) by three Newton steps on SO(3) each, in vector code: the loop has no
     branch and runs over a whole block of contiguous rows, so LLVM runs it four clusters at a
     time.
     ``rin``: rows 0-8 the maps F, 9-12 last step's quaternions, 13-16 the step's before;
     ``qout``: row 0 1 where the rotation is taken (every Hessian positive definite, the last
-    step shorter than ``sqrt(tol)``, F not 0; or F inverted or flat and the rotation, a turn
-    of more than ``max_turn`` from last step's, held to ``max_turn`` toward it:
-    ``cos_turn``, ``sin_turn`` = cos, sin(max_turn / 2)), rows 1-4 its quaternion, row 5 1
-    where it was held.
+    step shorter than ``sqrt(tol)``, F not 0), rows 1-4 its quaternion, row 5 1 where F is
+    inverted or flat and every Hessian positive definite (its turn may be held:
+    :func:`_take_rotation`).
 
     The start is last step's rotation turned on by last step's turn, ``q1 q0^-1 q1``: a body
     turning steadily starts one step nearer. Newton's convergence is quadratic, so three steps
@@ -248,24 +247,11 @@ def rotations_newton(rin, qout, tol, cos_turn, sin_turn):
         ok1, _, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
         ok2, _, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
         ok3, size, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
-        # an inverted or flat cluster turning more than max_turn from last step's is held to it,
-        # toward Newton's rotation (slerp by the half-angle phi: cos(phi) q1 + sin(phi) e / |e|,
-        # e the part of q square to q1: no trigonometry, so still vector code)
         det = f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
-        d = w * qw + x * qx + y * qy + z * qz
-        sg = 1.0 if d >= 0.0 else -1.0  # the same rotation, the near sign
-        d *= sg
-        ew, ex, ey, ez = sg * w - d * qw, sg * x - d * qx, sg * y - d * qy, sg * z - d * qz
-        e2 = ew * ew + ex * ex + ey * ey + ez * ez
-        hold = (det <= 0.0) & (d < cos_turn) & (e2 > 0.0)
-        ie = sin_turn / np.sqrt(e2) if hold else 0.0
-        w = cos_turn * qw + ie * ew if hold else w
-        x = cos_turn * qx + ie * ex if hold else x
-        y = cos_turn * qy + ie * ey if hold else y
-        z = cos_turn * qz + ie * ez if hold else z
-        qout[0, c] = 1.0 if big & ok1 & ok2 & ok3 & (hold | (size < tol)) else 0.0
+        newton = big & ok1 & ok2 & ok3
+        qout[0, c] = 1.0 if newton & (size < tol) else 0.0
         qout[1, c], qout[2, c], qout[3, c], qout[4, c] = w, x, y, z
-        qout[5, c] = 1.0 if hold else 0.0
+        qout[5, c] = 1.0 if newton & (det <= 0.0) else 0.0  # inverted or flat: its turn may be held (_take_rotation)
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
@@ -534,19 +520,44 @@ def _store_rotation(c, rin, rot, w, x, y, z):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _take_rotation(c, rin, qout, rot):
+def _take_rotation(c, rin, qout, rot, cos_turn, sin_turn):
     """Cluster c's rotation from :func:`rotations_newton` stored (:func:`_store_rotation`);
-    whether it was taken (if not, :func:`_robust_rotation` replaces it)."""
+    whether it was taken (if not, :func:`_robust_rotation` replaces it). An inverted or flat
+    cluster turning more than ``max_turn`` from last step's is held to it, toward Newton's
+    rotation (a slerp by the half-angle phi, ``cos phi q1 + sin phi e / |e|`` with e the part of
+    q square to q1; ``cos_turn``, ``sin_turn``: of phi), and taken; ``qout`` row 5 then says
+    whether it was held (:func:`_held`)."""
     Q, l = qout[c // ROTATION_BLOCK], c % ROTATION_BLOCK
-    _store_rotation(c, rin, rot, Q[1, l], Q[2, l], Q[3, l], Q[4, l])
-    return Q[0, l] != 0.0
+    w, x, y, z = Q[1, l], Q[2, l], Q[3, l], Q[4, l]
+    taken = Q[0, l] != 0.0
+    held = False
+    if Q[5, l] != 0.0:
+        R = rin[c // ROTATION_BLOCK]
+        qw, qx, qy, qz = R[9, l], R[10, l], R[11, l], R[12, l]
+        d = w * qw + x * qx + y * qy + z * qz
+        if d < 0.0:  # the same rotation, the near sign
+            w, x, y, z, d = -w, -x, -y, -z, -d
+        ew, ex, ey, ez = w - d * qw, x - d * qx, y - d * qy, z - d * qz
+        e2 = ew * ew + ex * ex + ey * ey + ez * ez
+        if d < cos_turn and e2 > 0.0:
+            ie = sin_turn / np.sqrt(e2)
+            w, x, y, z = cos_turn * qw + ie * ew, cos_turn * qx + ie * ex, cos_turn * qy + ie * ey, cos_turn * qz + ie * ez
+            held = taken = True
+    Q[5, l] = 1.0 if held else 0.0
+    _store_rotation(c, rin, rot, w, x, y, z)
+    return taken
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _held(c, qout):
-    """1 where :func:`rotations_newton` held cluster c's turn to ``max_turn`` (and took it)."""
-    Q, l = qout[c // ROTATION_BLOCK], c % ROTATION_BLOCK
-    return 1 if Q[0, l] != 0.0 and Q[5, l] != 0.0 else 0
+def _held(qout):
+    """How many clusters :func:`_take_rotation` held to ``max_turn`` (``qout`` row 5; 0 in the
+    padding, whose F = I)."""
+    n = 0
+    for b in range(qout.shape[0]):
+        Q = qout[b]
+        for l in range(Q.shape[1]):
+            n += np.int64(Q[5, l])
+    return n
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
@@ -874,12 +885,10 @@ def _sm_step(n_steps, m, s, rec):
         for c in prange(C):
             _deformation(c, X, ptr, members, wn, mwqb, rin, centre)
         for b in prange(rin.shape[0]):
-            rotations_newton(rin[b], qout[b], tol, cos_turn, sin_turn)
-        held = 0
+            rotations_newton(rin[b], qout[b], tol)
         for c in prange(C):
-            taken[c] = _take_rotation(c, rin, qout, rot)
-            held += _held(c, qout)
-        limited += held
+            taken[c] = _take_rotation(c, rin, qout, rot, cos_turn, sin_turn)
+        limited += _held(qout)
         for c in range(C):
             if not taken[c]:
                 limited += _robust_rotation(c, rin, rot, max_iter, tol, max_turn)
@@ -937,9 +946,9 @@ def sm_part(part, reps, m, s):
                 _deformation(c, X, m.ptr, m.members, m.wn, m.mwqb, rin, centre)
         elif part == 1:
             for b in range(rin.shape[0]):
-                rotations_newton(rin[b], qout[b], m.tol, np.cos(0.5 * p.max_turn), np.sin(0.5 * p.max_turn))
+                rotations_newton(rin[b], qout[b], m.tol)
             for c in range(C):
-                taken[c] = _take_rotation(c, rin, qout, rot)
+                taken[c] = _take_rotation(c, rin, qout, rot, np.cos(0.5 * p.max_turn), np.sin(0.5 * p.max_turn))
             for c in range(C):
                 if not taken[c]:
                     _robust_rotation(c, rin, rot, m.max_iter, m.tol, p.max_turn)
