@@ -525,3 +525,37 @@ def test_a_run_records_inside_its_calls_the_frames_a_step_by_step_run_gives(fast
         r = a.run(steps, record_every=5, stop_at_rest=v)
         assert r.stats.stopped_at_rest and r.stats.steps == 5 * first and len(r.positions) == first + 1
         np.testing.assert_array_equal(r.positions[-1], X[first])
+
+
+def test_a_run_that_picks_its_build_tries_the_other_in_short_calls(monkeypatch):
+    """When the run picks its build (from PARALLEL_FROM vertices), its first calls and each try
+    of the other build make PROBE_STEPS steps (a stalled build costs little), the others
+    about PACE_CALL seconds; every call whole frames, and all the steps made."""
+    from sketchex.sim import _step_kernels as kernels
+    from sketchex.sim import simulator as simmod
+    from sketchex.tools.bench_sim import koyama_lattice
+
+    m, shapes, _ = koyama_lattice((5, 12, 5), None)
+    calls = []
+    real = {True: kernels.sm_step, False: kernels.sm_step_serial}
+
+    def logged(on):
+        def f(n, model, state, rec):
+            calls.append((on, n))
+            return real[on](n, model, state, rec)
+        return f
+
+    monkeypatch.setattr(kernels, "sm_step", logged(True))
+    monkeypatch.setattr(kernels, "sm_step_serial", logged(False))
+    s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.8))
+    r = s.run(1200, record_every=5)
+    assert r.stats.steps == 1200 and len(r.positions) == 241
+    assert all(n % 5 == 0 for _, n in calls) and sum(n for _, n in calls) == 1200
+    builds = [on for on, _ in calls]
+    assert set(builds) == {True, False}  # both tried
+    first = calls[: 2 * simmod.PACE_WARMUP]
+    assert all(n <= simmod.PROBE_STEPS for _, n in first)
+    # a try: a call of the build the run is not on, between calls of the one it is on
+    tries = [calls[i][1] for i in range(1, len(calls) - 1) if builds[i - 1] == builds[i + 1] != builds[i]]
+    assert tries and all(n <= simmod.PROBE_STEPS for n in tries)
+    assert max(n for _, n in calls) > simmod.PROBE_STEPS  # the others longer

@@ -27,11 +27,13 @@ INDEX = np.uint32  # the compiled step's index arrays: unsigned, so no index is 
 PARALLEL_FROM = 320  # vertices; below this the serial build wins (measured on 2 cores: 7% on Koyama's 225-vertex box, threads 11-17% ahead at 468, 28-47% at 833)
 SCATTER_BELOW = PARALLEL_FROM  # vertices; below this the goals go cluster by cluster, serially (Model.scatter: 10-15% faster on Koyama's box, the same numbers)
 CALL_STEPS = 100  # steps a run's compiled call makes at most, its frames recorded inside it (a call costs about 13 us: 2.6 us a step at 5 steps a call on Koyama's box)
-PROBE_EVERY = 100  # steps: how soon a run that picks its build tries the other one again (one call) ...
+PROBE_EVERY = 300  # steps: how soon a run that picks its build tries the other one again (one call) ...
 PROBE_MAX = 32000  # ... doubled after each try, up to this
 PACE_WINDOW = 32  # a build's pace: the mean of its last this many calls but the slowest (the threads' stalls when the other core is taken count in full, one stray call does not)
 PACE_WARMUP = 3  # a build's first calls start its threads and warm its caches: not its pace
 PACE_MARGIN = 1.1  # the other build must be this much faster to switch
+PROBE_STEPS = 10  # steps of a try of the other build, and of the first calls (whole frames: at least one)
+PACE_CALL = 0.01  # seconds: a call's length, when the run picks its build (CALL_STEPS at most)
 
 
 class Stage(str, Enum):
@@ -227,6 +229,11 @@ class Simulator:
         pace = self._pace
         probe = self._since_probe >= self._probe_every or pace[not self._threads] is None and pace[self._threads] is not None
         on = (not self._threads) if probe else self._threads
+        # a try, a warm-up call, or before both builds have a pace: short; then calls of about
+        # PACE_CALL seconds (a stalled build stalls for no longer), whole frames, at most what was asked
+        timed = not probe and self._calls[on] >= PACE_WARMUP and pace[on] is not None and pace[not on] is not None
+        frame = rec.every or 1
+        n_steps = min(n_steps, max(frame, int(PACE_CALL / _pace_of(pace[on]) if timed else PROBE_STEPS) // frame * frame))
         t = time.perf_counter()
         out = (kernels.sm_step if on else kernels.sm_step_serial)(n_steps, self.model, self.kstate, rec)
         sec = (time.perf_counter() - t) / out[0]
@@ -253,8 +260,8 @@ class Simulator:
 
     def advance(self, n_steps: int) -> None:
         """``n_steps`` time steps (the compiled step runs them in one call)."""
-        if n_steps > 0:
-            self._advance(n_steps, self._no_frames)
+        while n_steps > 0:  # a call makes fewer when the pace tries the other build
+            n_steps -= self._advance(n_steps, self._no_frames)[0]
 
     def _recording(self, frames: int, every: int, rest_speed: float = -np.inf, rest_after: int = 0, rest_from: float = -np.inf):
         """Buffers for ``frames`` frames every ``every`` steps, and when to stop at rest
