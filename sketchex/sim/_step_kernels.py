@@ -12,7 +12,7 @@ maps; reference ``rotations.polar_rotations``, SVD):
 steps), ``sm_part`` to make up the step exactly, the two builds to agree bit for bit, the
 rotations against the SVD.
 
-About 860 lines in one file, on purpose (see the note above ``FAST``). ``sm_part`` runs those same
+About 1,000 lines in one file, on purpose (see the note above ``FAST``). ``sm_part`` runs those same
 functions one at a time (the benchmark's per-part costs), so splitting them over modules
 would split one step.
 """

@@ -136,7 +136,7 @@ def _simulation(rows) -> list[str]:
             ratio = lambda x: f"{x.steps_per_second / peer:.2f}" if peer and x else ""  # noqa: E731
             body.append(f"| {r.case} | {_n(peer) if peer else ''} | {_n(r.steps_per_second)} | {ratio(r)} | {_n(one.steps_per_second) if one else ''} | {ratio(one)} | "
                         f"{_n(ref.steps_per_second) if ref else ''} |")
-        out += _table("**Simulation** (steps per second, dt = 1/300 s, a drop onto a floor; a run recording every 5th step, its frames recorded inside the compiled calls of 100 steps; "
+        out += _table("**Simulation** (steps per second, dt = 1/300 s, a drop onto a floor; a run recording every 5th step, its frames recorded inside the compiled calls (100 steps a call, about 10 ms a call where the run picks its build); "
                       f"compiled: as a run picks it (the serial build below {speed[0].parallel_from} vertices, from there the faster of it and the threaded one, as the run goes); one thread: the serial build; medians of 3 runs; Koyama's C++: his code on one thread, 32-bit, "
                       "built for this processor, figures of issue 16; the 2k and 10k boxes are lattices over his box's extent with his examples interpolated):",
                       ["mesh", "Koyama's C++, one thread", "sketchex, compiled", "ratio", "sketchex, one thread", "ratio", "numpy reference"], body)
