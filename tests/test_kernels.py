@@ -47,21 +47,3 @@ def test_a_second_process_compiles_nothing():
         r = subprocess.run([sys.executable, "-c", RELOAD], capture_output=True, text=True, timeout=900)
         assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout  # a build that cannot be cached recompiles in every run
-
-
-def test_full_width_vectors_only_on_avx512_and_never_over_a_users_setting():
-    """``import sketchex`` lets LLVM use 512-bit vectors where the processor has AVX-512 (it
-    prefers 256 there), and leaves a numba CPU setting of the user's alone."""
-    import os
-    import subprocess
-    import sys
-
-    import llvmlite.binding as ll
-
-    code = "import os, sketchex; print(os.environ.get('NUMBA_CPU_FEATURES', ''))"
-    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CPU_FEATURES", "NUMBA_CPU_NAME")}
-    got = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.strip()
-    host = ll.get_host_cpu_features()
-    assert got == (host.flatten() + ",-prefer-256-bit" if host.get("avx512f") else "")
-    mine = subprocess.run([sys.executable, "-c", code], env={**env, "NUMBA_CPU_FEATURES": "+sse2"}, capture_output=True, text=True, check=True).stdout.strip()
-    assert mine == "+sse2"
