@@ -729,9 +729,6 @@ def _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, acti
     l = lbuf[b, : 3 * (j1 - j0)]
     _blend_examples(offsets, j0, j1, w, active, l)
     for i in range(lo, hi):
-        vel0[i, 0] = Vel[i, 0]
-        vel0[i, 1] = Vel[i, 1]
-        vel0[i, 2] = Vel[i, 2]
         gx = gy = gz = 0.0
         for j in range(vptr[i], vptr[i + 1]):
             t = 3 * (j - j0)
@@ -741,13 +738,16 @@ def _goals_velocities(b, X, Vel, vel0, vptr, vcid, offsets, rot, centre, w, acti
             gx += R[0] * lx + R[1] * ly + R[2] * lz + centre[c, 0]
             gy += R[3] * lx + R[4] * ly + R[5] * lz + centre[c, 1]
             gz += R[6] * lx + R[7] * ly + R[8] * lz + centre[c, 2]
-        _pull(i, X, Vel, gx, gy, gz, vptr[i + 1] - vptr[i], alpha, h, g, lin_damp)
+        _pull(i, X, Vel, vel0, gx, gy, gz, vptr[i + 1] - vptr[i], alpha, h, g, lin_damp)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _pull(i, X, Vel, gx, gy, gz, cnt, alpha, h, g, lin_damp):
-    """Point i's velocity pulled toward its goal (the sum ``g*`` over its ``cnt`` clusters),
-    with gravity and air drag."""
+def _pull(i, X, Vel, vel0, gx, gy, gz, cnt, alpha, h, g, lin_damp):
+    """Point i's velocity (kept in ``vel0``) pulled toward its goal (the sum ``g*`` over its
+    ``cnt`` clusters), with gravity and air drag."""
+    vel0[i, 0] = Vel[i, 0]
+    vel0[i, 1] = Vel[i, 1]
+    vel0[i, 2] = Vel[i, 2]
     Vel[i, 0] = (Vel[i, 0] + alpha * (gx / cnt - X[i, 0]) / h + h * g[0]) * lin_damp
     Vel[i, 1] = (Vel[i, 1] + alpha * (gy / cnt - X[i, 1]) / h + h * g[1]) * lin_damp
     Vel[i, 2] = (Vel[i, 2] + alpha * (gz / cnt - X[i, 2]) / h + h * g[2]) * lin_damp
@@ -774,10 +774,7 @@ def _goals_scatter(X, Vel, vel0, ptr, members, mpos, vptr, offsets, rot, centre,
             gsum[i, 1] += r3 * lx + r4 * ly + r5 * lz + c1
             gsum[i, 2] += r6 * lx + r7 * ly + r8 * lz + c2
     for i in range(X.shape[0]):
-        vel0[i, 0] = Vel[i, 0]
-        vel0[i, 1] = Vel[i, 1]
-        vel0[i, 2] = Vel[i, 2]
-        _pull(i, X, Vel, gsum[i, 0], gsum[i, 1], gsum[i, 2], vptr[i + 1] - vptr[i], alpha, h, g, lin_damp)
+        _pull(i, X, Vel, vel0, gsum[i, 0], gsum[i, 1], gsum[i, 2], vptr[i + 1] - vptr[i], alpha, h, g, lin_damp)
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -259,7 +259,8 @@ class Simulator:
         self.advance(1)
 
     def advance(self, n_steps: int) -> None:
-        """``n_steps`` time steps (the compiled step runs them in one call)."""
+        """``n_steps`` time steps (the compiled step in one call, or a few where the pace tries
+        the other build)."""
         while n_steps > 0:  # a call makes fewer when the pace tries the other build
             n_steps -= self._advance(n_steps, self._no_frames)[0]
 
@@ -270,10 +271,10 @@ class Simulator:
         return kernels.Recording(every, rest_speed, rest_after, rest_from, np.empty((frames, n, 3)), np.empty((frames, n, 3)), np.empty((frames, self.K)))
 
     def _advance(self, n_steps: int, rec) -> tuple[int, bool]:
-        """At most ``n_steps`` time steps, recording into ``rec`` (:meth:`_recording`) as it
-        goes; the steps made and whether it stopped at a frame at rest."""
+        """At most ``n_steps`` time steps, the compiled step recording into ``rec``
+        (:meth:`_recording`) as it goes; the steps made and whether it stopped at a frame at
+        rest. The numpy step records nothing (a run takes its frames a call at a time)."""
         if not self.fast:
-            done = 0
             for _ in range(n_steps):
                 self.state = sm.step_reference(self.state, self.V, self.mass, self.cl, self.ex, self.p, self.speed_cap, self.scene, self._base, self._t[0])
                 self._t[0] += self.p.dt
@@ -282,15 +283,8 @@ class Simulator:
                 self.turns_limited += self.state.extras.get("turns_limited", 0)
                 self.contacts += self.state.extras.get("contacts", 0)
                 Vel = self.state.Vel
-                speed = float(np.sqrt((Vel**2).sum(1)).max())
-                self.vmax = max(self.vmax, speed)
-                done += 1
-                if rec.every and done % rec.every == 0:
-                    f = done // rec.every - 1
-                    rec.X[f], rec.Vel[f], rec.w[f] = self.state.X, Vel, self.state.w if self.state.w.ndim == 1 else self.state.w.mean(0)
-                    if speed < rec.rest_speed and rec.rest_after < done and self._t[0] >= rec.rest_from:
-                        return done, True
-            return done, False
+                self.vmax = max(self.vmax, float(np.sqrt((Vel**2).sum(1)).max()))
+            return n_steps, False
         done, rested, clamped, contacts, capped, limited, vmax = self._paced(n_steps, rec) if self._auto else self._step_kernel(n_steps, self.model, self.kstate, rec)
         self.capped += capped
         self.turns_limited += limited
