@@ -11,7 +11,7 @@ import numpy as np
 
 from .. import mesh as mesh_mod
 from ..sim import shape_matching as sm
-from ..sim.simulator import PARALLEL_FROM, Simulator
+from ..sim.simulator import CALL_STEPS, PARALLEL_FROM, Simulator
 from .rows import Row, best_of
 
 # Koyama's C++, his simulation code unchanged, headless, one thread, 32-bit floats, compiled
@@ -54,11 +54,17 @@ def _box_mesh(n_target: int) -> mesh_mod.TetMesh:
 
 
 def _steps_per_second(s: Simulator, steps: int) -> float:
-    """Steps per second of a run recording every 5th step (its frames recorded inside the
-    compiled calls, ``CALL_STEPS`` steps a call): stepping only, the frames' figures apart."""
+    """Steps per second of a run recording every 5th step: the calls ``Simulator.run`` makes
+    (its frames recorded inside the compiled calls, ``CALL_STEPS`` steps a call at most), without
+    the frames' figures, which a run works out after the stepping and does not time."""
     s.reset(s.V + [0, 0.3, 0])
     s.advance(3)
-    return s.run(steps, 5).stats.steps_per_second
+    rec = s._recording(CALL_STEPS // 5, 5)
+    done = 0
+    t = time.perf_counter()
+    while done < steps:
+        done += s._advance(min(CALL_STEPS, steps - done), rec)[0]
+    return done / (time.perf_counter() - t)
 
 
 def _loop_step(V, T, examples) -> Callable:
