@@ -21,7 +21,7 @@ Entity hierarchy (pixel coordinates in ``views/``, world coordinates in ``world/
     world/examples/<stroke>/relaxed           the 3D example (interior relaxed)
     world/examples/<example>/combined         a multi-view example
     world/sim/mesh                            simulated surface on timelines frame and sim_time
-    world/sim/floor                           the collision plane
+    world/sim/colliders/<k>_<shape>           every collider: planes (the floor among them), spheres, boxes
     metrics/weights/<example>                 example weights over the simulation
     metrics/energy/{kinetic,potential,elastic}
     metrics/volume/body                       the body's volume over its rest volume

@@ -98,6 +98,29 @@ def _normals(X: np.ndarray, F: np.ndarray) -> np.ndarray:
     return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
 
 
+COLLIDER_COLOUR = [200, 200, 200, 120]
+
+
+def _log_colliders(rec, col, centre: np.ndarray, reach: float) -> None:
+    """Every collider of the scene (``sim.colliders``) under ``world/sim/colliders/<k>_<shape>``:
+    a plane as a square of side ``2 reach`` about the point of it nearest ``centre``, a sphere
+    as an ellipsoid, a box as a box."""
+    for q, (kind, d) in enumerate(zip(col.names(), col.data)):
+        path = f"world/sim/colliders/{q}_{kind}"
+        if kind == "plane":
+            n = d[0:3]
+            p = centre - (centre @ n - d[3]) * n
+            a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 0.0, 1.0])
+            a /= np.linalg.norm(a)
+            b = np.cross(n, a)
+            quad = np.array([p - reach * a - reach * b, p + reach * a - reach * b, p + reach * a + reach * b, p - reach * a + reach * b])
+            rec.log(path, rr.Mesh3D(vertex_positions=quad, triangle_indices=[[0, 1, 2], [0, 2, 3]], vertex_normals=np.tile(n, (4, 1)), albedo_factor=COLLIDER_COLOUR), static=True)
+        elif kind == "sphere":
+            rec.log(path, rr.Ellipsoids3D(centers=[d[0:3]], half_sizes=[[d[3]] * 3], colors=[COLLIDER_COLOUR], fill_mode="solid"), static=True)
+        else:
+            rec.log(path, rr.Boxes3D(centers=[d[0:3]], half_sizes=[d[3:6]], colors=[COLLIDER_COLOUR], fill_mode="solid"), static=True)
+
+
 def _log_simulation(rec, res) -> None:
     sim, mesh = res.simulation, res.mesh
     F = mesh.F
@@ -115,13 +138,8 @@ def _log_simulation(rec, res) -> None:
         indexes=[rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("sim_time", duration=sim.times)],
         columns=rr.Mesh3D.columns(vertex_positions=pos.reshape(-1, 3), vertex_normals=normals.reshape(-1, 3)).partition([nv] * len(frames)),
     )
-    spec = res.experiment.simulation
-    if spec.floor_height is not None:
-        c = sim.positions[0].mean(0)
-        r = 3 * res.mesh.diagonal
-        y = spec.floor_height
-        quad = np.array([[c[0] - r, y, c[2] - r], [c[0] + r, y, c[2] - r], [c[0] + r, y, c[2] + r], [c[0] - r, y, c[2] + r]])
-        rec.log("world/sim/floor", rr.Mesh3D(vertex_positions=quad, triangle_indices=[[0, 2, 1], [0, 3, 2]], albedo_factor=[200, 200, 200, 120]), static=True)
+    if sim.colliders is not None:
+        _log_colliders(rec, sim.colliders, sim.positions[0].mean(0), 3 * res.mesh.diagonal)
     names = ["rest"] + res.extras.get("example_names", [])
     idx = [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("sim_time", duration=sim.times)]
     for k, n in enumerate(names):

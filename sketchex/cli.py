@@ -303,12 +303,17 @@ def bench(
     quick: bool = typer.Option(False, "--quick", help="about half a minute: smaller meshes, fewer settings, no cold-compile measurement"),
     koyama_box: Path = typer.Option(Path(__file__).resolve().parents[2] / "shared" / "data" / "koyama-box", "--koyama-box", help="folder with Koyama's box (box.ele, box_*.node)"),
     data: Path = typer.Option(Path(__file__).resolve().parents[2] / "shared" / "data", "--data", help="folder with the real meshes (real/cow.vtu, real/fandisk.vtu, spot/spot.vtu); absent: the project's creature only"),
+    section: Optional[list[str]] = typer.Option(None, "--section", help="only these sections (repeat): examples, methods, real, volume, multiview, simulation, material, cache"),
 ):
-    """Measure run time against error (examples, real meshes, simulation, caching) on this machine (a few minutes)."""
-    from .tools.bench import run_bench
+    """Measure run time against error (examples, real meshes, simulation, the material, caching) on this machine (a few minutes)."""
+    from .tools.bench import SECTIONS, run_bench
     from .tools.report import write_bench
 
-    rows = run_bench(quick=quick, log=typer.echo, box_dir=koyama_box if koyama_box.exists() else None, data_dir=data if data.exists() else None)
+    unknown = sorted(set(section or ()) - set(SECTIONS))
+    if unknown:
+        typer.echo(f"error: --section {unknown[0]!r}: not one of {', '.join(SECTIONS)}", err=True)
+        raise typer.Exit(1)
+    rows = run_bench(quick=quick, log=typer.echo, box_dir=koyama_box if koyama_box.exists() else None, data_dir=data if data.exists() else None, sections=tuple(section or SECTIONS))
     files = write_bench(rows, out)
     try:
         from logging_.bench import record_bench

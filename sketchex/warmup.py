@@ -1,7 +1,7 @@
 """Compile (or load from numba's disk cache) every kernel a run uses, before any timed stage.
 
 The kernels live beside the stages they speed up (``example/_*_kernels.py``,
-``sim/_step_kernels.py``, ``_sparse_kernels.py``); numba compiles one build per argument
+``sim/_step_kernels.py``, ``sim/_fem_kernels.py``, ``_sparse_kernels.py``); numba compiles one build per argument
 types, so they are warmed up through the code that calls them, on tiny inputs, and get
 exactly the builds a run needs. This module sits above the stages: it imports them, none
 imports it (the runner and the benchmark call it).
@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 KERNEL_MODULES = ("sketchex.example._untangle_kernels", "sketchex.example._arap2d_kernels", "sketchex.example._repair_kernels", "sketchex.example._metrics_kernels",
-                  "sketchex.sim._step_kernels", "sketchex._sparse_kernels")
+                  "sketchex.sim._step_kernels", "sketchex.sim._fem_kernels", "sketchex._sparse_kernels")
 
 
 def warm_up() -> float:
@@ -25,6 +25,7 @@ def warm_up() -> float:
     from .example.repair import Repair
     from .example.untangle import Untangler
     from .mesh import make_mesh
+    from .sim.fem_simulator import FemSimulator
     from .sim.shape_matching import Params
     from .sim.simulator import Simulator
 
@@ -51,9 +52,10 @@ def warm_up() -> float:
     Repair(m, cam, P3, d).run(cam.to_view(cam.unproject(moved, d)), moved, np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float), np.arange(5) == 0, 1.0)
     # the silhouette's rasteriser
     silhouette_fidelity(P3, m.F, np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float), samples=20)
-    # both builds of the simulation step
+    # both builds of the shape-matching step, and the fem step (both builds of its passes: one call)
     for parallel in (True, False):
         s = Simulator(V, T, [V * 1.1], Params(floor_height=-1.0))
         s.use_threads(parallel)
         s.advance(2)
+    FemSimulator(V, T, [V * 1.1], Params(floor_height=-1.0)).advance(2)
     return time.perf_counter() - t

@@ -37,6 +37,9 @@ def test_bench_quick_writes_tables_plots_and_recording(tmp_path):
     for r in rows:
         if r["knob"] == "speed":
             assert f"{r['steps_per_second']:,.0f}" in md
+    material = [r for r in rows if r["section"] == "material" and r["knob"] == "drop"]
+    assert material and all(f"{100 * r['error']:.2f}%" in md for r in material)  # the drops' table
+    assert (tmp_path / "b" / "bench_material.png").stat().st_size > 0
     compiled_parts = [r["setting"] for r in rows if r["knob"] == "part" and r["variant"] == "compiled"]
     from sketchex.sim._step_kernels import PARTS
 

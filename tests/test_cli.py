@@ -278,3 +278,34 @@ def test_bad_simulation_keys(tmp_path):
     one_line_error(sx("run", p, "--no-record", "--out", tmp_path / "o2"), "nope.node", "not found")
     p = write(tmp_path, BASE + '\n[simulation]\nalpha = 3\n')
     one_line_error(sx("run", p, "--no-record", "--out", tmp_path / "o3"), "simulation.alpha")
+
+
+@pytest.mark.parametrize(
+    "table, needles",
+    [
+        ('solver = "verlet"', ["simulation.solver", "fem", "shape_matching"]),
+        ("youngs_modulus = -1.0", ["simulation.youngs_modulus", "greater than 0"]),
+        ("poisson_ratio = 0.5", ["simulation.poisson_ratio", "less than 0.5"]),
+        ("density = 0.0", ["simulation.density", "greater than 0"]),
+        ("stiffness = 3.0", ["simulation.stiffness", "unknown key"]),
+        ('solver = "fem"\nalpha = 0.3', ["alpha is a shape_matching setting", "solver"]),
+        ('solver = "shape_matching"\nyoungs_modulus = 1e5', ["youngs_modulus is a fem setting"]),
+        ('solver = "shape_matching"\n[[simulation.colliders]]\nshape = "sphere"\ncentre = [0.0, -3.0, 0.0]\nradius = 0.5', ["colliders[0]", "fem solver"]),
+        ('[[simulation.colliders]]\nshape = "sphere"\ncentre = [0.0, 0.0, 0.0]\nradius = 0.2', ["simulation.colliders[0]", "inside"]),
+        ('[[simulation.colliders]]\nshape = "box"\ncentre = [0.0, 1.0, 0.0]\nsize = [1.0, 1.0, 1.0]', ["simulation.colliders[0]", "vertices of the start shape are inside it"]),
+        ('[[simulation.colliders]]\nshape = "sphere"\ncentre = [0.0, -3.0, 0.0]', ["simulation.colliders[0]", "radius"]),
+    ],
+)
+def test_bad_solver_and_collider_input(tmp_path, table, needles):
+    p = write(tmp_path, BASE + "\n[simulation]\nsteps = 5\n" + table + "\n")
+    r = sx("run", p, "--no-record", "--out", tmp_path / "out")
+    one_line_error(r, *needles)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_file_written_for_shape_matching_keeps_running_it(tmp_path):
+    p = write(tmp_path, BASE + "\n[simulation]\nsteps = 20\nalpha = 0.3\n")
+    r = sx("run", p, "--no-record", "--out", tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    assert "alpha is a shape_matching setting" in r.stderr and "running shape_matching" in r.stderr
+    assert json.loads((tmp_path / "out" / "metrics.json").read_text())["simulation"]["solver"] == "shape_matching"

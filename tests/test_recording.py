@@ -63,8 +63,10 @@ def test_recording_holds_every_stage(runs, name):
         assert {"/world/sim/mesh", "/metrics/energy/kinetic", "/metrics/volume/body"} <= ent
         for n in sim["examples"]:
             assert f"/metrics/weights/{n}" in ent
-        if exp.simulation.floor_height is not None:
-            assert "/world/sim/floor" in ent
+        spec = exp.simulation  # every collider is drawn: planes, the floor, the other colliders
+        kinds = ["plane"] * (len(spec.planes) + sum(c.shape == "plane" for c in spec.colliders) + (spec.floor_height is not None)) + [c.shape for c in spec.colliders
+                                                                                                                                       if c.shape != "plane"]
+        assert {e for e in ent if e.startswith("/world/sim/colliders/")} == {f"/world/sim/colliders/{q}_{k}" for q, k in enumerate(kinds)}
         # the frame timeline has every recorded frame, and its positions are simulation.npz's
         frames = {}
         for ch in RrdReader(str(rrd)).stream().to_chunks():

@@ -301,7 +301,7 @@ def _stages(ex, cached: bool, todo: list, mp) -> dict[str, Stage]:
 def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress):
     """The simulation table of ``exp``, with the examples from strokes or files."""
     from ..mesh import load_points
-    from ..sim.simulator import Simulator
+    from ..sim.fem_simulator import make_simulator
 
     spec = exp.simulation
     shapes, names = [], []
@@ -316,17 +316,13 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
         except ValueError as exc:
             raise RunError(f"{exp.source}: simulation.examples: {name}: {exc}") from None
         names.append(name)
-    sim = Simulator(mesh.V, mesh.T, shapes, spec.params(), scene=scene_of(spec, mesh, exp.source))
+    try:
+        sim = make_simulator(mesh.V, mesh.T, shapes, spec.params(), scene=scene_of(spec, mesh, exp.source))
+    except ValueError as exc:
+        raise RunError(f"{exp.source}: simulation: {exc}") from None
     start = mesh.V if spec.start == "rest" else shapes[names.index(spec.start)]
     X0 = start + np.asarray(spec.offset)
-    sc = sim.scene
-    free = sc.handle < 0
-    for q in range(sc.planes):  # a body that starts behind a plane would be slammed onto it
-        behind = sc.offset[q] - X0[free] @ sc.normal[q]
-        if behind.max(initial=0.0) > 1e-9 * mesh.diagonal:
-            key = f"simulation.planes[{q}]" if q < len(spec.planes) else "simulation.floor_height"
-            raise RunError(f"{exp.source}: {key}: {int((behind > 1e-9 * mesh.diagonal).sum())} vertices of the start shape are behind it (up to {behind.max():.3g}); "
-                           "move it or the start (simulation.offset)")
+    check_start(X0, mesh, sim.scene, spec, exp.source)
     Vel = np.tile(np.asarray(spec.initial_velocity, float), (mesh.n, 1))
     if any(spec.initial_angular_velocity):  # a spin about the start shape's centre of mass
         c = (sim.mass[:, None] * X0).sum(0) / sim.mass.sum()
@@ -337,6 +333,42 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
     except FloatingPointError as exc:
         raise RunError(f"simulation: {exc}") from None
     return result, names
+
+
+def _collider_key(spec, q: int) -> str:
+    """The key of the collider table's row ``q``: the planes, the planes among the colliders,
+    the floor, then the other colliders (``scene_of``, ``sim.scene.scene_for``)."""
+    keys = ([f"simulation.planes[{i}]" for i in range(len(spec.planes))] + [f"simulation.colliders[{i}]" for i, c in enumerate(spec.colliders) if c.shape == "plane"]
+            + (["simulation.floor_height"] if spec.floor_height is not None else []) + [f"simulation.colliders[{i}]" for i, c in enumerate(spec.colliders) if c.shape != "plane"])
+    return keys[q]
+
+
+def check_start(X0: np.ndarray, mesh: TetMesh, scene, spec, where: str) -> None:
+    """A body that starts inside a collider, or a collider inside the body, would be slammed
+    out: a RunError naming the key."""
+    from ..sim.colliders import SPHERE, signed_distance
+
+    free = scene.handle < 0
+    col = scene.colliders
+    tol = 1e-9 * mesh.diagonal
+    for q in range(len(col)):
+        phi, _ = signed_distance(col.kind[q], col.data[q], X0[free])
+        inside = phi < -tol
+        if inside.any():
+            raise RunError(f"{where}: {_collider_key(spec, q)}: {int(inside.sum())} vertices of the start shape are {'behind' if col.kind[q] == 0 else 'inside'} it (up to {-phi.min():.3g}); "
+                           "move it or the start (simulation.offset)")
+        if col.kind[q] != 0 and _contains(X0, mesh.T, col.data[q, 0:3]):
+            what = "sphere" if col.kind[q] == SPHERE else "box"
+            raise RunError(f"{where}: {_collider_key(spec, q)}: the {what} starts inside the body (its centre {np.round(col.data[q, 0:3], 4).tolist()} is in a tet); move it or the start")
+
+
+def _contains(X: np.ndarray, T: np.ndarray, p: np.ndarray) -> bool:
+    """Whether the point ``p`` lies in some tet of ``X``, ``T``."""
+    A = X[T[:, 1:]] - X[T[:, :1]]  # (m, 3, 3): rows are edges
+    det = np.linalg.det(A)
+    ok = np.abs(det) > 0
+    b = np.linalg.solve(np.swapaxes(A[ok], 1, 2), (p - X[T[ok, 0]])[:, :, None])[:, :, 0]
+    return bool(((b >= 0).all(1) & (b.sum(1) <= 1)).any())
 
 
 def scene_of(spec, mesh: TetMesh, where: str = "experiment"):
@@ -355,8 +387,12 @@ def scene_of(spec, mesh: TetMesh, where: str = "experiment"):
             if len(verts) == 0:
                 raise RunError(f"{where}: simulation.{kind}[{i}]: selects no vertex of the mesh (its box is {np.round(mesh.V.min(0), 3).tolist()} to {np.round(mesh.V.max(0), 3).tolist()})")
             handles.append((verts, [(0.0, (0.0, 0.0, 0.0))] if kind == "pins" else sel.keyframes))
-    planes = [(q.point, q.normal, q.friction, q.restitution) for q in spec.planes]
-    return make_scene(mesh.n, spec.params().gravity_vector, planes, handles)
+    planes = [(q.point, q.normal, q.friction, q.restitution) for q in spec.planes] + [(c.point, c.normal, c.friction, c.restitution) for c in spec.colliders
+                                                                                      if c.shape == "plane"]
+    try:
+        return make_scene(mesh.n, spec.params().gravity_vector, planes, handles, [c.row() for c in spec.colliders if c.shape != "plane"])
+    except ValueError as exc:
+        raise RunError(f"{where}: simulation.colliders: {exc}") from None
 
 
 def _prepare_out(out: Path, force: bool) -> Path:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import logging
 import tomllib
 import typing
 from pathlib import Path
@@ -18,7 +19,9 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, T
 from .. import mesh as mesh_mod
 from ..camera import Camera, CameraError
 from ..example.options import Options
-from ..sim.params import Params
+from ..sim.params import SOLVER_ONLY, Params
+
+log = logging.getLogger(__name__)
 
 
 class ConfigError(ValueError):
@@ -251,6 +254,41 @@ class PlaneSpec(_Model):
         return _nonzero_normal(v)
 
 
+class ColliderSpec(_Model):
+    """An obstacle or a wall (``sim.colliders``): the body stays outside a sphere or a box, on
+    the side a plane's normal points to. The fem solver takes every shape; shape matching
+    takes planes (``simulation.planes``)."""
+
+    shape: Literal["plane", "sphere", "box"]
+    point: Optional[Vec3] = Field(None, description="plane: a point on it")
+    normal: Optional[Vec3] = Field(None, description="plane: the side the body stays on")
+    centre: Optional[Vec3] = Field(None, description="sphere, box: the centre")
+    radius: Optional[float] = Field(None, gt=0, description="sphere: the radius")
+    size: Optional[Vec3] = Field(None, description="box: the edge lengths along x, y, z (axis-aligned)")
+    friction: float = Field(0.5, ge=0, le=1, description="fem: the Coulomb coefficient")
+    restitution: float = Field(0.2, ge=0, le=1, description="bounce: fraction of normal velocity kept at an impact")
+
+    @model_validator(mode="after")
+    def _params(self):
+        need = {"plane": ("point", "normal"), "sphere": ("centre", "radius"), "box": ("centre", "size")}[self.shape]
+        given = {k for k in ("point", "normal", "centre", "radius", "size") if getattr(self, k) is not None}
+        missing = [k for k in need if k not in given]
+        if missing:
+            raise ValueError(f"a {self.shape} needs {missing[0]!r}")
+        if given - set(need):
+            raise ValueError(f"{sorted(given - set(need))[0]!r} is not a parameter of a {self.shape}")
+        if self.shape == "plane":
+            _nonzero_normal(self.normal)
+        if self.shape == "box" and not min(self.size) > 0:
+            raise ValueError(f"a box's size must be > 0 along every axis, got {list(self.size)}")
+        return self
+
+    def row(self) -> tuple:
+        """The collider table's row (``sim.colliders.make_colliders``)."""
+        params = {"plane": (self.point, self.normal), "sphere": (self.centre, self.radius), "box": (self.centre, tuple(0.5 * x for x in self.size or (0, 0, 0)))}[self.shape]
+        return (self.shape, params, self.friction, self.restitution)
+
+
 class HalfSpace(_Model):
     point: Vec3
     normal: Vec3
@@ -308,17 +346,40 @@ class _SimulationTable(_Model):
     initial_velocity: Vec3 = Field((0.0, 0.0, 0.0), description="initial velocity of every vertex")
     initial_angular_velocity: Vec3 = Field((0.0, 0.0, 0.0), description="initial spin (rad/s) about the start shape's centre of mass")
     planes: list[PlaneSpec] = Field(default_factory=list, description="collision planes at any orientation (beside floor_height)")
+    colliders: list[ColliderSpec] = Field(default_factory=list, description="obstacles and walls: spheres, boxes, planes (fem; shape matching takes planes only)")
     pins: list[SelectionSpec] = Field(default_factory=list, description="vertices held where they start")
     handles: list[HandleSpec] = Field(default_factory=list, description="vertices moved along keyframed paths")
     record_every: int = Field(5, ge=1, description="record a frame every this many steps")
     stop_at_rest: Optional[float] = Field(None, gt=0, description="stop early once every speed is below this (m/s)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _classic_file(cls, data):
+        """A table that sets shape matching's stiffness (``alpha``, ...) and names no solver
+        is an experiment written for it: it keeps running it (with a note: ``experiment_from_dict``)."""
+        if isinstance(data, dict) and "solver" not in data:
+            if any(k in data for k in SOLVER_ONLY["shape_matching"]):
+                data = {**data, "solver": "shape_matching"}
+        return data
+
+    @model_validator(mode="after")
+    def _solver_settings(self):
+        other = "shape_matching" if self.solver == "fem" else "fem"
+        given = [k for k in SOLVER_ONLY[other] if k in self.model_fields_set]
+        if given:
+            raise ValueError(f"{given[0]} is a {other} setting, and the solver is {self.solver!r} (set solver = {other!r} to use it)")
+        if self.solver == "shape_matching":
+            for i, c in enumerate(self.colliders):
+                if c.shape != "plane":
+                    raise ValueError(f"colliders[{i}]: a {c.shape} needs the fem solver (shape_matching collides with planes only)")
+        return self
 
     def params(self) -> Params:
         return Params(**{f.name: getattr(self, f.name) for f in dataclasses.fields(Params)})
 
 
 SimulationSpec = create_model("SimulationSpec", __base__=_SimulationTable,
-                              __doc__="Example-based shape matching (Koyama et al. 2012). Omit the table to skip the simulation.", **_fields_of(Params))
+                              __doc__="The example-based simulation (Koyama et al. 2012's examples; solver fem, or shape_matching). Omit the table to skip the simulation.", **_fields_of(Params))
 
 
 class Experiment(_Model):
@@ -484,6 +545,11 @@ def experiment_from_dict(data: dict, where: str = "experiment", base_dir: str | 
         raise ConfigError(_format(exc, where)) from None
     exp._base_dir = str(base_dir)
     exp._source = where
+    table = data.get("simulation")
+    if isinstance(table, dict) and "solver" not in table and exp.simulation.solver == "shape_matching":
+        key = next(k for k in SOLVER_ONLY["shape_matching"] if k in table)
+        log.warning(f"{where}: simulation.{key} is a shape_matching setting and no simulation.solver is given: running shape_matching, Koyama's clusters, as "
+                    "this file was written for (set solver = \"shape_matching\" to silence this, or give the fem solver's youngs_modulus instead)")
     return exp
 
 

@@ -971,8 +971,9 @@ ParamsTuple = namedtuple("ParamsTuple", [f.name for f in dataclasses.fields(Para
 
 def typed_params(params: Params) -> ParamsTuple:
     """``params`` as the named tuple the compiled step reads; an omitted value (None) becomes
-    NaN, and so does a vector (gravity: the step reads the scene's, ``Model.gravity``)."""
-    return ParamsTuple(*[float("nan") if getattr(params, k) is None or isinstance(getattr(params, k), tuple) else getattr(params, k) for k in ParamsTuple._fields])
+    NaN, and so do a vector (gravity: the step reads the scene's, ``Model.gravity``) and a name
+    (the solver's)."""
+    return ParamsTuple(*[float("nan") if getattr(params, k) is None or isinstance(getattr(params, k), (tuple, str)) else getattr(params, k) for k in ParamsTuple._fields])
 
 
 # two builds: threaded (prange over both cores) for large meshes, serial for small ones,

@@ -8,6 +8,9 @@ numpy reference (``shape_matching.step_reference``) alike:
 - ``gravity (3,)``: acceleration;
 - planes ``normal (P, 3)`` (unit), ``offset (P,)``: the allowed side is ``normal . x >= offset``,
   with per-plane ``friction`` and ``restitution``;
+- ``colliders`` (:class:`sim.colliders.Colliders`): the same planes and any spheres and boxes,
+  as one table of shapes with a signed distance each (the ``fem`` solver's; shape matching
+  reads the planes above);
 - ``handle (n,) int``: -1 for a free vertex, else the handle moving it; handle ``k``'s
   keyframes are rows ``key_ptr[k]:key_ptr[k+1]`` of ``key_t`` (seconds, increasing) and
   ``key_offset`` (offsets from the vertex's start position, linear in between, held after the
@@ -16,9 +19,12 @@ numpy reference (``shape_matching.step_reference``) alike:
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+
+from .colliders import Colliders, make_colliders
 
 
 @dataclass(frozen=True)
@@ -32,6 +38,7 @@ class Scene:
     key_ptr: np.ndarray
     key_t: np.ndarray
     key_offset: np.ndarray
+    colliders: Colliders = dataclasses.field(default_factory=make_colliders)
 
     @property
     def planes(self) -> int:
@@ -42,9 +49,11 @@ class Scene:
         return len(self.key_ptr) - 1
 
 
-def make_scene(n: int, gravity=(0.0, -9.8, 0.0), planes=(), handles=()) -> Scene:
+def make_scene(n: int, gravity=(0.0, -9.8, 0.0), planes=(), handles=(), obstacles=()) -> Scene:
     """``planes``: ``(point, normal, friction, restitution)``; ``handles``: ``(vertices,
-    [(t, offset), ...])`` (a pin: ``[(0, (0, 0, 0))]``). A vertex in two handles is the later's."""
+    [(t, offset), ...])`` (a pin: ``[(0, (0, 0, 0))]``); ``obstacles``: rows of
+    :func:`sim.colliders.make_colliders` (spheres, boxes), after the planes in the collider
+    table. A vertex in two handles is the later's."""
     g = np.asarray(gravity, float).reshape(3)
     N, c, fr, rs = [], [], [], []
     for point, normal, friction, restitution in planes:
@@ -68,8 +77,9 @@ def make_scene(n: int, gravity=(0.0, -9.8, 0.0), planes=(), handles=()) -> Scene
         kt += [t for t, _ in keys]
         ko += [o for _, o in keys]
         ptr.append(len(kt))
+    colliders = make_colliders([("plane", (point, normal), f, r) for point, normal, f, r in planes] + list(obstacles))
     return Scene(g, np.asarray(N, float).reshape(-1, 3), np.asarray(c, float), np.asarray(fr, float), np.asarray(rs, float), handle,
-                 np.asarray(ptr, np.int64), np.asarray(kt, float), np.asarray(ko, float).reshape(-1, 3))
+                 np.asarray(ptr, np.int64), np.asarray(kt, float), np.asarray(ko, float).reshape(-1, 3), colliders)
 
 
 def scene_for(n: int, params, scene: Scene | None = None) -> Scene:
@@ -79,10 +89,15 @@ def scene_for(n: int, params, scene: Scene | None = None) -> Scene:
     scene = scene if scene is not None else make_scene(n, params.gravity_vector)
     if params.floor_height is None:
         return scene
-    import dataclasses
-
+    floor = make_colliders([("plane", ((0.0, params.floor_height, 0.0), (0.0, 1.0, 0.0)), params.friction, params.restitution)])
+    col = scene.colliders
+    planes = col.kind == 0
+    # the floor after the other planes and before the obstacles, as in the planes' arrays
+    order = lambda a, b: np.concatenate([a[planes], b, a[~planes]])  # noqa: E731
+    colliders = Colliders(order(col.kind, floor.kind), np.concatenate([col.data[planes], floor.data, col.data[~planes]]), order(col.friction, floor.friction),
+                          order(col.restitution, floor.restitution))
     return dataclasses.replace(scene, normal=np.vstack([scene.normal, [0.0, 1.0, 0.0]]), offset=np.append(scene.offset, params.floor_height),
-                               friction=np.append(scene.friction, params.friction), restitution=np.append(scene.restitution, params.restitution))
+                               friction=np.append(scene.friction, params.friction), restitution=np.append(scene.restitution, params.restitution), colliders=colliders)
 
 
 def handle_offsets(scene: Scene, t: float) -> np.ndarray:

@@ -19,6 +19,7 @@ import numpy as np
 from ..mesh import signed_volumes
 from . import _step_kernels as kernels
 from . import shape_matching as sm
+from .colliders import Colliders, min_distance
 from .scene import Scene, scene_for
 
 ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
@@ -75,7 +76,10 @@ class SimStats:
     speed_capped: int
     turns_limited: int  # rotation updates of inverted clusters held to max_turn (Params)
     step: str  # "compiled" or "numpy reference"
-    clusters: int
+    solver: str  # "fem" or "shape_matching" (sim.params.Params.solver)
+    iterations: float | None  # fem: quasi-Newton iterations per step, the mean
+    iterations_max: int | None  # ... and the most in one step
+    clusters: int  # shape_matching's (0 for fem)
     example_count: int
     stages: SimStages
 
@@ -95,8 +99,9 @@ class SimResult:
     weights: np.ndarray  # (F, K)
     kinetic: np.ndarray  # (F,)
     potential: np.ndarray  # (F,) gravity
-    elastic: np.ndarray  # (F,) shape-matching energy 1/2 alpha/h^2 sum m |g - x|^2
+    elastic: np.ndarray  # (F,) elastic energy: shape matching's 1/2 alpha/h^2 sum m |g - x|^2, fem's sum V Psi
     stats: SimStats
+    colliders: Colliders | None = None  # the scene's (sim.colliders), for the recording
 
 
 def _pace_of(secs) -> float:
@@ -201,6 +206,10 @@ class Simulator:
         self.vmax = 0.0
         st = self.state  # the compiled step's moving bundle: the same arrays
         self.kstate = kernels.State(st.X, st.Vel, self._vel0, self._base, self._t, st.w, self._rin, self._qout, self._taken, self._rot, self._centre, self._ustretch, self._rhs)
+
+    solver = "shape_matching"
+    iterations_mean = None  # fem's figures (fem_simulator.FemSimulator)
+    iterations_max = None
 
     @property
     def time(self) -> float:
@@ -375,14 +384,15 @@ class Simulator:
         weights = [w if w.ndim == 1 else w.mean(0) for w in weights]  # per-cluster weights (numpy step): their mean
         min_vol_ratio = min(1.0, min(float((signed_volumes(X, self.T) / self.rest_volumes).min()) for X in frames))
         free = sc.handle < 0
-        max_pen = max((float((sc.offset[None, :] - X[free] @ sc.normal.T).max()) for X in frames[1:]), default=0.0) if sc.planes and free.any() else 0.0
+        max_pen = max((float(-min_distance(X[free], sc.colliders).min()) for X in frames[1:]), default=0.0) if len(sc.colliders) and free.any() else 0.0
         wall = time.perf_counter() - t0
-        floor = self.scene.planes > 0
+        floor = len(self.scene.colliders) > 0
         stages = SimStages(weights=Stage.RAN if self.K > 1 else Stage.SKIPPED, collisions=Stage.RAN if floor else Stage.SKIPPED,
                            early_stop=(EarlyStop.STOPPED if done < steps else EarlyStop.RAN_TO_END) if stop_at_rest is not None else EarlyStop.OFF)
         stats = SimStats(steps=done, stopped_at_rest=done < steps, frames=len(frames), seconds=wall, stepping_seconds=stepping,
                          steps_per_second=done / stepping if stepping > 0 else None, setup_seconds=self.setup_seconds, max_speed=self.vmax,
                          min_tet_volume_ratio=min_vol_ratio, floor_penetration=max(0.0, max_pen) if floor else None, floor_contacts=self.contacts,
                          weights_clamped=self.clamped_total, speed_capped=self.capped, turns_limited=self.turns_limited, step="compiled" if self.fast else "numpy reference",
-                         clusters=self.cl.C, example_count=self.K - 1, stages=stages)
-        return SimResult(np.array(times), np.array(frames), np.array(weights), E[:, 0], E[:, 1], E[:, 2], stats)
+                         solver=self.solver, iterations=self.iterations_mean, iterations_max=self.iterations_max,
+                         clusters=self.cl.C if self.cl is not None else 0, example_count=self.K - 1, stages=stages)
+        return SimResult(np.array(times), np.array(frames), np.array(weights), E[:, 0], E[:, 1], E[:, 2], stats, sc.colliders)

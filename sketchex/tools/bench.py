@@ -9,8 +9,9 @@ knobs that trade time for accuracy), ``methods`` (both methods on the shipped st
 non-convex meshes), ``real`` (meshes with self-occluding parts: the creature, and cow,
 fandisk, Spot when the data is there), ``volume`` and ``multiview`` (the paper's open
 problems: :mod:`.bench_future`), ``simulation`` (steps per second against Koyama's
-C++ and the numpy reference, per part, accuracy against time step), ``cache`` (work a scene
-does not need).
+C++ and the numpy reference, per part, accuracy against time step), ``material`` (the
+default solver's material across resolutions and on real meshes, its speed:
+:mod:`.bench_material`), ``cache`` (work a scene does not need).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from ..camera import Camera
 from ..example import pipeline
 from ..example.stroke import outline_strokes
 from .bench_future import bench_multiview, bench_volume
+from .bench_material import bench_material
 from .bench_sim import bench_simulation
 from .rows import Row, best_of
 
@@ -222,24 +224,26 @@ def _cold_compile_seconds() -> float:
     return float(r.stdout.split()[-1])
 
 
-def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None = None, data_dir: Path | None = None) -> list[Row]:
-    """Every section's rows, in order (``quick``: smaller meshes, fewer settings, no cold compile)."""
+SECTIONS = ("examples", "methods", "real", "volume", "multiview", "simulation", "material", "cache")
+
+
+def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None = None, data_dir: Path | None = None, sections=SECTIONS) -> list[Row]:
+    """The rows of ``sections``, in order (``quick``: smaller meshes, fewer settings, no cold compile)."""
     from ..warmup import warm_up
 
     t = time.perf_counter()
     load = warm_up()
     rows = [Row("setup", "kernels", "numba kernels: compile or load from cache", seconds=load)]
     log(f"numba kernels ready in {load:.2f} s (compiled on first use, then loaded from the on-disk cache)")
-    if not quick:
+    if not quick and set(sections) == set(SECTIONS):
         cold = _cold_compile_seconds()
         rows.append(Row("setup", "compile", "numba kernels: first compile (empty cache)", seconds=cold))
         log(f"numba kernels: first compile with an empty cache {cold:.1f} s")
-    rows += bench_examples(quick, log)
-    rows += bench_methods(log)
-    rows += bench_real(quick, log, data_dir)
-    rows += bench_volume(quick, log)
-    rows += bench_multiview(quick, log)
-    rows += bench_simulation(quick, log, box_dir)
-    rows += bench_cache(log)
+    run = {"examples": lambda: bench_examples(quick, log), "methods": lambda: bench_methods(log), "real": lambda: bench_real(quick, log, data_dir),
+           "volume": lambda: bench_volume(quick, log), "multiview": lambda: bench_multiview(quick, log), "simulation": lambda: bench_simulation(quick, log, box_dir),
+           "material": lambda: bench_material(quick, log, data_dir, box_dir), "cache": lambda: bench_cache(log)}
+    for name in SECTIONS:
+        if name in sections:
+            rows += run[name]()
     rows.append(Row("setup", "total", "benchmark wall time", seconds=time.perf_counter() - t))
     return rows

@@ -175,9 +175,27 @@ def _simulation(rows) -> list[str]:
     return out
 
 
+def _material(rows) -> list[str]:
+    drops = [r for r in rows if r.section == "material" and r.knob in ("drop", "real")]
+    out = []
+    if drops:
+        body = [f"| {r.case} | {r.variant} | {r.tets:,} | {100 * r.error:.2f}% | {100 * r.stages['end_error']:.2f}% | {r.stages['inverted_max']} ({100 * r.stages['inverted_max_fraction']:.2f}%) / "
+                f"{r.inverted_tets} | {r.volume_ratio:.4f} | {r.stages['speed_ratio']:.2f} | {r.stages['min_tet_volume_ratio']:.2f} | {r.stages['iterations']:.1f} | "
+                f"{r.sim_seconds_per_second:.2f} |" for r in drops]
+        out += _table(f"**The material** (`sketchex bench --section material`): a body dropped {0.3} m onto a floor, dt = 1/{round(1 / drops[0].dt)} s for the fem solver "
+                      "(shape matching: its own 1/300 s and alpha 0.2); shape error: RMS distance to the rest shape after the best rigid fit, over the diagonal:",
+                      ["mesh", "material", "tets", "largest shape error", "at the end", "tets inverted: most / at the end", "volume at the end", "fastest point / impact speed",
+                       "min tet volume ratio", "iterations a step", "simulated s per s"], body)
+    speed = [r for r in rows if r.section == "material" and r.knob == "speed"]
+    if speed:
+        out += _table("Speed of the fem solver, both cores, dt = 1/30 s, a drop with Koyama's four examples:", ["mesh", "simulated s per s", "steps/s", "iterations a step"],
+                      [f"| {r.setting} | {r.sim_seconds_per_second:.2f} | {r.steps_per_second:.0f} | {r.stages['iterations']:.1f} |" for r in speed])
+    return out
+
+
 def bench_markdown(rows) -> str:
     """The README's tables (method comparison, real meshes, speed and accuracy) from benchmark rows."""
-    out = _methods(rows) + _real(rows) + _volume(rows) + _multiview(rows) + _examples(rows) + _simulation(rows)
+    out = _methods(rows) + _real(rows) + _volume(rows) + _multiview(rows) + _examples(rows) + _simulation(rows) + _material(rows)
     kern, cold = [r for r in rows if r.knob == "kernels"], [r for r in rows if r.knob == "compile"]
     if kern:
         first = f"; the first compile, with an empty cache, took {cold[0].seconds:.1f} s" if cold else ""
@@ -235,6 +253,23 @@ def _plots(rows, out: Path) -> list[Path]:
         fig.tight_layout()
         p = out / f"bench_{section}.png"
         fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    drops = [r for r in rows if r.section == "material" and r.knob == "drop"]
+    if drops:
+        mats = list(dict.fromkeys(r.variant for r in drops))
+        fig, axs = plt.subplots(1, len(mats), figsize=(4.5 * len(mats), 3.6), squeeze=False, sharey=True)
+        for j, mat in enumerate(mats):
+            for r in (r for r in drops if r.variant == mat):
+                axs[0, j].plot(r.series["times"], 100 * np.asarray(r.series["errors"]), label=f"{r.vertices:,} vertices")
+            axs[0, j].set_title(mat if mat == "shape_matching" else f"fem, {mat}", fontsize=10)
+            axs[0, j].set_xlabel("time, s")
+            axs[0, j].legend(fontsize=7)
+        axs[0, 0].set_ylabel("shape error, % of the diagonal")
+        fig.suptitle("a 1 m box dropped 0.3 m, meshed at four resolutions", fontsize=10)
+        fig.tight_layout()
+        p = out / "bench_material.png"
+        fig.savefig(p, dpi=100)
         plt.close(fig)
         written.append(p)
     ko = [r for r in rows if r.section == "simulation" and r.knob == "koyama"]

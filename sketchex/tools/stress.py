@@ -20,6 +20,7 @@ from ..example import pipeline
 from ..example.stroke import StrokeError
 from ..mesh import MeshError
 from ..sim import shape_matching as sm
+from ..sim.fem_simulator import make_simulator
 from ..sim.simulator import Simulator
 
 REJECTIONS = (StrokeError, CameraError, MeshError)
@@ -258,37 +259,41 @@ def stress_simulation(rng: np.random.Generator, quick: bool, log) -> Tally:
     starts = {"rest": m.V, "inverted": m.V * [1, 1, -1], "collapsed": np.zeros_like(m.V), "flat": m.V * [1, 0, 1], "random": tangled}
     example_sets = {"none": [], "sketched": [ex.X], "coinciding": [ex.X, ex.X.copy(), ex.X.copy()], "far": [far], "many": [ex.X, far, m.V * 1.3, m.V * 0.7]}
     steps = 2000 if quick else 10_000
-    for dt in (1 / 1000, 1 / 300, 1 / 30, 1 / 10):
-        for alpha in (1e-4, 0.2, 1.0):
-            for sname, X0 in starts.items():
-                ename = list(example_sets)[int(rng.integers(len(example_sets)))]
-                what = f"dt {dt:.4f}, alpha {alpha}, start {sname}, examples {ename}"
-                try:
-                    s = Simulator(m.V, m.T, example_sets[ename], sm.Params(dt=dt, alpha=alpha, beta=float(rng.uniform(0.9, 1.0)), floor_height=-1.5))
-                    s.reset(X0)
-                    r = s.run(steps, record_every=steps // 10)
-                except FloatingPointError as exc:
-                    tally.add("invariant", what, str(exc))
-                    continue
-                except Exception as exc:
-                    tally.add("crash", what, f"{type(exc).__name__}: {exc}")
-                    continue
-                broken = []
-                if not (np.isfinite(r.positions).all() and np.isfinite(r.weights).all()):
-                    broken.append("non-finite")
-                extent = np.linalg.norm(r.positions - r.positions.mean(axis=1, keepdims=True), axis=2).max()
-                if extent > 10 * diag:
-                    broken.append(f"blew up: a point {extent / diag:.0f} diagonals from the centre")
-                travel = float(np.linalg.norm(r.positions.mean(axis=1) - r.positions[0].mean(axis=0), axis=1).max())
-                tally.notes["max_travel_diagonals"] = max(tally.notes.get("max_travel_diagonals", 0.0), travel / diag)
-                if s.vmax * dt > 2 * diag:
-                    broken.append(f"a step moved a point {s.vmax * dt / diag:.1f} diagonals")
-                if r.positions[:, :, 1].min() < -1.5 - 1e-9:
-                    broken.append("passed the floor")
-                w = r.weights
-                if (w < -1e-12).any() or np.abs(w.sum(1) - 1).max() > 1e-9:
-                    broken.append("weights not a convex combination")
-                tally.add("invariant" if broken else "valid", what, "; ".join(broken))
+    # shape matching: dt and alpha; fem: dt and Young's modulus (its documented range, soft to stiff)
+    settings = [(dt, "shape_matching", alpha) for dt in (1 / 1000, 1 / 300, 1 / 30, 1 / 10) for alpha in (1e-4, 0.2, 1.0)]
+    settings += [(dt, "fem", E) for dt in (1 / 1000, 1 / 300, 1 / 30) for E in (1e4, 3e5, 1e7)]
+    for dt, solver, stiffness in settings:
+        for sname, X0 in starts.items():
+            ename = list(example_sets)[int(rng.integers(len(example_sets)))]
+            what = f"{solver}, dt {dt:.4f}, {'alpha' if solver == 'shape_matching' else 'E'} {stiffness}, start {sname}, examples {ename}"
+            n_steps = steps if solver == "shape_matching" else min(steps, int(round(2.0 / dt)))
+            try:
+                kw = {"alpha": stiffness} if solver == "shape_matching" else {"youngs_modulus": stiffness}
+                s = make_simulator(m.V, m.T, example_sets[ename], sm.Params(solver=solver, dt=dt, beta=float(rng.uniform(0.9, 1.0)), floor_height=-1.5, **kw))
+                s.reset(X0)
+                r = s.run(n_steps, record_every=max(1, n_steps // 10))
+            except FloatingPointError as exc:
+                tally.add("invariant", what, str(exc))
+                continue
+            except Exception as exc:
+                tally.add("crash", what, f"{type(exc).__name__}: {exc}")
+                continue
+            broken = []
+            if not (np.isfinite(r.positions).all() and np.isfinite(r.weights).all()):
+                broken.append("non-finite")
+            extent = np.linalg.norm(r.positions - r.positions.mean(axis=1, keepdims=True), axis=2).max()
+            if extent > 10 * diag:
+                broken.append(f"blew up: a point {extent / diag:.0f} diagonals from the centre")
+            travel = float(np.linalg.norm(r.positions.mean(axis=1) - r.positions[0].mean(axis=0), axis=1).max())
+            tally.notes["max_travel_diagonals"] = max(tally.notes.get("max_travel_diagonals", 0.0), travel / diag)
+            if s.vmax * dt > 2 * diag:
+                broken.append(f"a step moved a point {s.vmax * dt / diag:.1f} diagonals")
+            if r.positions[:, :, 1].min() < -1.5 - 1e-9:
+                broken.append("passed the floor")
+            w = r.weights
+            if (w < -1e-12).any() or np.abs(w.sum(1) - 1).max() > 1e-9:
+                broken.append("weights not a convex combination")
+            tally.add("invariant" if broken else "valid", what, "; ".join(broken))
     # a long run on a small mesh
     n_long = 20_000 if quick else 100_000
     s = Simulator(m.V, m.T, [ex.X], sm.Params(floor_height=-1.5))
