@@ -219,3 +219,29 @@ def test_an_obstacle_inside_the_body_is_refused():
     with pytest.raises(RunError, match=r"simulation.colliders\[0\]: the sphere starts inside the body"):
         check_start(m.V, m, scene, exp.simulation, "e.toml")
     check_start(m.V + [0, 2, 0], m, scene, exp.simulation, "e.toml")  # moved away: fine
+
+
+def test_the_barrier_holds_a_squeezed_tet():
+    """The barrier is 0 above BARRIER_FROM of a tet's volume, its gradient is its derivative,
+    it grows without bound toward a flat tet, and only guarded tets have it."""
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    T = np.array([[0, 1, 2, 3]])
+    el = fem.build_elements(V, T, 1000.0)
+    guard = np.array([True])
+    assert fem.barrier(V, el, el.Dm_inv, guard, 1.0) == (0.0, pytest.approx(np.zeros((4, 3))))
+    X = V.copy()
+    X[3, 2] = 0.05  # squeezed to 5% of its volume
+    E, g = fem.barrier(X, el, el.Dm_inv, guard, 1.0)
+    assert E > 0 and fem.barrier(X, el, el.Dm_inv, ~guard, 1.0)[0] == 0.0
+    d = np.random.default_rng(4).standard_normal(X.shape)
+    eps = 1e-7
+    fd = (fem.barrier(X + eps * d, el, el.Dm_inv, guard, 1.0)[0] - fem.barrier(X - eps * d, el, el.Dm_inv, guard, 1.0)[0]) / (2 * eps)
+    np.testing.assert_allclose((g * d).sum(), fd, rtol=1e-5)
+    np.testing.assert_allclose(E, el.vol[0] * -((0.05 - fem.BARRIER_FROM) ** 2) * np.log(0.05 / fem.BARRIER_FROM))
+    values = []
+    for J in (1e-3, 1e-6, 1e-12):
+        X[3, 2] = J
+        values.append(fem.barrier(X, el, el.Dm_inv, guard, 1.0)[0])
+    assert E < values[0] < values[1] < values[2]  # log growth toward a flat tet
+    X[3, 2] = -0.1
+    assert fem.barrier(X, el, el.Dm_inv, guard, 1.0)[0] == np.inf

@@ -23,7 +23,7 @@ from numba import njit, prange
 
 from .._sparse_kernels import lu_solve  # noqa: F401  (the reference of _solve_columns)
 from . import fem
-from .fem import ARMIJO, LINE_SEARCH_HALVINGS
+from .fem import ARMIJO, BARRIER_FROM, LINE_SEARCH_HALVINGS
 from ._step_kernels import POINT_BLOCK, _angular_velocity, _block_angular, _block_moments, _handle_offset
 from .colliders import BOX, PLANE, SPHERE
 
@@ -52,6 +52,7 @@ class Model(NamedTuple):
     mu: float  # stable Neo-Hookean constants (fem.Material.snh)
     lam: float
     a: float
+    kb: float  # the barrier's stiffness (fem.Material.barrier_stiffness)
     h: float
     tol_x: float
     max_iter: int
@@ -136,7 +137,7 @@ def build_model(el, ex, mat, p, scene, factor, free, diagonal, vcap, resting) ->
     tri = strict_factors(factor.triangular())
     col = scene.colliders
     return Model(T, np.ascontiguousarray(el.Dm_inv), el.vol, el.mass, vt_ptr, order.astype(np.int64), K, U6, np.ascontiguousarray(D), np.ascontiguousarray(ninv),
-                 bool(p.clamp_weights), float(p.beta), mu, lam, a, float(p.dt), float(p.tolerance * diagonal * p.dt), int(p.max_iterations), fem.CONTACT_REL * diagonal,
+                 bool(p.clamp_weights), float(p.beta), mu, lam, a, mat.barrier_stiffness, float(p.dt), float(p.tolerance * diagonal * p.dt), int(p.max_iterations), fem.CONTACT_REL * diagonal,
                  fem.FRICTION_SLIP_REL * diagonal * float(p.dt), float(resting), float(vcap), float(1 - np.exp(-p.damping * p.dt)), float(max(0.0, 1 - p.linear_damping * p.dt)), np.asarray(scene.gravity, float),
                  col.kind, np.ascontiguousarray(col.data), col.friction, col.restitution, scene.handle, scene.key_ptr, scene.key_t, scene.key_offset,
                  np.flatnonzero(free).astype(np.int64), *tri, n >= PARALLEL_FROM)
@@ -253,8 +254,9 @@ def _tet_F(t, X, T, B):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _tet_energy_grad(t, X, T, B, vol, mu, lam, a, Ht, e, Jt):
-    """Tet ``t``'s energy ``V Psi(F)`` into ``e[t]``, ``det F`` into ``Jt[t]`` and its gradient by corner into ``Ht[t]``
+def _tet_energy_grad(t, X, T, B, vol, mu, lam, a, Ht, e, Jt, guard, kb):
+    """Tet ``t``'s energy ``V Psi(F)`` into ``e[t]`` (with the barrier of a guarded tet,
+    ``fem.barrier``), ``det F`` into ``Jt[t]`` and its gradient by corner into ``Ht[t]``
     (reference: ``fem.energy_density``, ``fem.stress``, ``fem.elastic_gradient``)."""
     f00, f01, f02, f10, f11, f12, f20, f21, f22 = _tet_F(t, X, T, B)
     # cofactor columns: f1 x f2, f2 x f0, f0 x f1 (f_j the columns of F)
@@ -268,6 +270,13 @@ def _tet_energy_grad(t, X, T, B, vol, mu, lam, a, Ht, e, Jt):
     e[t] = v * (0.5 * mu * (IC - 3) + 0.5 * lam * ((J - a) ** 2 - (1 - a) ** 2) - 0.5 * mu * (np.log(IC + 1) - np.log(4.0)))
     s = v * mu * (1 - 1 / (IC + 1))
     k = v * lam * (J - a)
+    if guard[t] and J < BARRIER_FROM:
+        if J > 0:
+            lg = np.log(J / BARRIER_FROM)
+            e[t] += v * kb * (-(J - BARRIER_FROM) ** 2 * lg)
+            k += v * kb * (-2.0 * (J - BARRIER_FROM) * lg - (J - BARRIER_FROM) ** 2 / J)
+        else:
+            e[t] = np.inf
     p00, p01, p02 = s * f00 + k * c00, s * f01 + k * c01, s * f02 + k * c02
     p10, p11, p12 = s * f10 + k * c10, s * f11 + k * c11, s * f12 + k * c12
     p20, p21, p22 = s * f20 + k * c20, s * f21 + k * c21, s * f22 + k * c22
@@ -451,16 +460,16 @@ def _energy_grad(m, s, X, g):
     gradient into ``g``: per tet in parallel, gathered per point in parallel, summed serially;
     and whether a tet of ``s.guard`` is turned over at ``X``."""
     if m.threads:
-        return _energy_grad_threaded(X, s.y, m.T, s.B, m.vol, m.mass, m.vt_ptr, m.vt_row, m.mu, m.lam, m.a, m.h, s.Ht, s.e, s.ep, g, s.Jt, s.guard, s.Xp, s.fn, s.fnrm, m.eps_f)
-    return _energy_grad_serial(X, s.y, m.T, s.B, m.vol, m.mass, m.vt_ptr, m.vt_row, m.mu, m.lam, m.a, m.h, s.Ht, s.e, s.ep, g, s.Jt, s.guard, s.Xp, s.fn, s.fnrm, m.eps_f)
+        return _energy_grad_threaded(X, s.y, m.T, s.B, m.vol, m.mass, m.vt_ptr, m.vt_row, m.mu, m.lam, m.a, m.kb, m.h, s.Ht, s.e, s.ep, g, s.Jt, s.guard, s.Xp, s.fn, s.fnrm, m.eps_f)
+    return _energy_grad_serial(X, s.y, m.T, s.B, m.vol, m.mass, m.vt_ptr, m.vt_row, m.mu, m.lam, m.a, m.kb, m.h, s.Ht, s.e, s.ep, g, s.Jt, s.guard, s.Xp, s.fn, s.fnrm, m.eps_f)
 
 
-def _energy_grad_k(X, y, T, B, vol, mass, vt_ptr, vt_row, mu, lam, a, h, Ht, e, ep, g, Jt, guard, Xp, fn, fnrm, eps):
+def _energy_grad_k(X, y, T, B, vol, mass, vt_ptr, vt_row, mu, lam, a, kb, h, Ht, e, ep, g, Jt, guard, Xp, fn, fnrm, eps):
     """The energy and gradient (the friction's too: reference ``fem.friction_energy``), and
     whether a guarded tet is turned over (``det F <= 0``)."""
     nt, n = T.shape[0], X.shape[0]
     for t in prange(nt):
-        _tet_energy_grad(t, X, T, B, vol, mu, lam, a, Ht, e, Jt)
+        _tet_energy_grad(t, X, T, B, vol, mu, lam, a, Ht, e, Jt, guard, kb)
     ih2 = 1.0 / (h * h)
     for i in prange(n):
         mi = mass[i] * ih2
@@ -675,7 +684,9 @@ def _solve(m, s):
                 accepted = True
                 break
             step = _next_step(step, E, Et, dec, turned)
-        if not accepted and npairs > 0:  # the pairs misled the search: drop them, search along H0's direction
+        if not accepted:  # the pairs misled the search: drop them, search along H0's direction; without pairs, stop where it is
+            if npairs == 0:
+                break
             npairs = 0
             head = 0
             continue
@@ -703,7 +714,7 @@ def _solve(m, s):
         r[:] = rt
         held[:] = heldt
         E = Et
-        if smax <= m.tol_x or not accepted:
+        if smax <= m.tol_x:
             break
     return it, evals
 

@@ -31,7 +31,8 @@ vertices fixed, by the quasi-Newton method of Liu, Bouaziz and Kavan 2017: L-BFG
 Hessian is the Projective-Dynamics-like matrix ``M / h^2 + k L`` (``L = sum_t V_t G_t^T G_t``, the
 rest Laplacian, one matrix for x, y and z, factored once), with a projected backtracking line
 search (the colliders' projection keeps every iterate outside them; the gradient's component
-into a collider a point touches is left out). It stops when no free point moves by more than
+into a collider a point touches is left out). A tet upright at the step's start may not turn
+over, and meets a barrier when squeezed below ``BARRIER_FROM`` of its volume (:func:`barrier`). It stops when no free point moves by more than
 ``tolerance`` body diagonals per second of velocity. Coulomb friction is in the solve (a
 smoothed, lagged model: :func:`friction_energy`); after it, restitution at the contacts (on
 the velocities), then the damping (as in shape matching: toward the rigid motion,
@@ -56,7 +57,8 @@ LBFGS_MEMORY = 5  # curvature pairs kept (Liu et al. 2017 use 5)
 ARMIJO = 1e-4  # sufficient decrease of the line search
 LINE_SEARCH_HALVINGS = 12  # a step is halved at most this many times
 CONTACT_REL = 1e-9  # a point within this many body diagonals of a collider touches it
-GUARD_MIN = 0.01  # a tet above this fraction of its rest volume at a step's start may not turn over in the step (one nearly flat already may: else it could hold the whole solve)
+BARRIER_FROM = 0.2  # a guarded tet squeezed below this fraction of its volume meets a barrier (fem.barrier)
+GUARD_MIN = 1e-4  # a tet above this fraction of its rest volume at a step's start may not turn over in the step (one nearly flat already may: else it could hold the whole solve)
 FRICTION_SLIP_REL = 1e-2  # friction is smoothed below this slip speed, body diagonals per second (IPC's eps_v; smaller is stiffer for the solve: 1e-3 needed many more iterations)
 
 
@@ -81,6 +83,12 @@ class Material:
         mu, lam = self.lame
         mu_, lam_ = 4.0 / 3.0 * mu, lam + 5.0 / 6.0 * mu
         return mu_, lam_, 1.0 + 0.75 * mu_ / lam_
+
+    @property
+    def barrier_stiffness(self) -> float:
+        """The barrier's stiffness (:func:`barrier`): the stable Neo-Hookean's ``mu' + lam'``."""
+        mu, lam, _ = self.snh
+        return mu + lam
 
     @property
     def hessian_scale(self) -> float:
@@ -154,6 +162,31 @@ def stress(F: np.ndarray, snh: tuple[float, float, float]) -> np.ndarray:
     IC = (F**2).sum((1, 2))
     J = np.linalg.det(F)
     return (mu * (1 - 1 / (IC + 1)))[:, None, None] * F + (lam * (J - a))[:, None, None] * cofactor(F)
+
+
+def barrier(X: np.ndarray, el: Elements, B: np.ndarray, guard: np.ndarray, kb: float) -> tuple[float, np.ndarray]:
+    """The energy that keeps a guarded tet from being crushed, and its gradient: ``V kb b(J)``
+    with ``b(J) = -(J - J0)^2 log(J / J0)`` below ``J0 = BARRIER_FROM`` (0 above, smooth there,
+    infinite at ``J = 0``: IPC's clamped barrier on the volume). Stable Neo-Hookean alone lets a
+    tet be flattened at a finite cost (a body's feet under its weight were)."""
+    F = deformation_gradients(X, el.T, B)
+    J = np.linalg.det(F)
+    on = guard & (J < BARRIER_FROM)
+    g = np.zeros_like(X)
+    if not on.any():
+        return 0.0, g
+    if (J[on] <= 0).any():
+        return np.inf, g
+    Jo = J[on]
+    lg = np.log(Jo / BARRIER_FROM)
+    E = float((el.vol[on] * kb * (-((Jo - BARRIER_FROM) ** 2) * lg)).sum())
+    dB = el.vol[on] * kb * (-2.0 * (Jo - BARRIER_FROM) * lg - (Jo - BARRIER_FROM) ** 2 / Jo)
+    H = dB[:, None, None] * cofactor(F[on]) @ np.swapaxes(B[on], 1, 2)
+    T = el.T[on]
+    for j in range(3):
+        np.add.at(g, T[:, j + 1], H[:, :, j])
+    np.add.at(g, T[:, 0], -H.sum(2))
+    return E, g
 
 
 def elastic_energy(X: np.ndarray, el: Elements, B: np.ndarray, snh) -> float:
@@ -303,7 +336,7 @@ def next_step(step: float, E: float, Et: float, dec: float, bad: bool) -> float:
 
 
 def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elements, B: np.ndarray, snh, h: float, factor: Factor, free: np.ndarray, col: Colliders,
-                    tol_x: float, max_iter: int, reach: float, friction: tuple | None = None) -> tuple[np.ndarray, np.ndarray, int, int]:
+                    tol_x: float, max_iter: int, reach: float, friction: tuple | None = None, kb: float = 0.0) -> tuple[np.ndarray, np.ndarray, int, int]:
     """argmin of the incremental potential ``G`` from the start ``X0`` (fixed points at their
     targets), every iterate projected out of the colliders: projected L-BFGS with the
     prefactored initial Hessian, the points a collider holds kept on it within an iteration.
@@ -324,6 +357,8 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
 
     def G(X):
         e, g = elastic_gradient(X, el, B, snh)
+        eb, gb = barrier(X, el, B, guard, kb)
+        e, g = e + eb, g + gb
         d = X - y
         if friction is not None:
             ef, gf = friction_energy(X, *friction)
@@ -373,7 +408,9 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
                 accepted = True
                 break
             step = next_step(step, E, En, dec, bad)
-        if not accepted and S:  # the pairs misled the search: drop them and search along H0's direction
+        if not accepted:  # the pairs misled the search: drop them and search along H0's direction; without pairs, stop where it is
+            if not S:
+                break
             S, Y = [], []
             continue
         s = Xn - X
@@ -386,7 +423,7 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
                 S.pop(0)
                 Y.pop(0)
         X, E, g, r = Xn, En, gn, rn
-        if float(np.abs(s).max()) <= tol_x or not accepted:
+        if float(np.abs(s).max()) <= tol_x:
             break
     return X, g, it, evals
 
@@ -445,7 +482,7 @@ def step_reference(state: State, el: Elements, ex: TetExamples | None, mat: Mate
     reach = CONTACT_REL * diagonal
     fn = state.extras.get("friction", np.zeros(len(X)))
     friction = (X, fn, state.extras.get("friction_normal", np.zeros_like(X)), FRICTION_SLIP_REL * diagonal * h) if fn.any() else None
-    Xn, g, iters, evals = solve_positions(y, X0, Xsafe, el, B, mat.snh, h, factor, free, scene.colliders, p.tolerance * diagonal * h, p.max_iterations, reach, friction)
+    Xn, g, iters, evals = solve_positions(y, X0, Xsafe, el, B, mat.snh, h, factor, free, scene.colliders, p.tolerance * diagonal * h, p.max_iterations, reach, friction, mat.barrier_stiffness)
     Vn, contacts, fn, fnrm = contact_response(Xn, X, Vel, g, scene.colliders, h, reach, resting_speed(scene.gravity, h), free)
     if p.linear_damping > 0:
         Vn = Vn * max(0.0, 1 - p.linear_damping * h)
