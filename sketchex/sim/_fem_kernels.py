@@ -25,6 +25,7 @@ from .._sparse_kernels import lu_solve  # noqa: F401  (the reference of _solve_c
 from . import fem
 from .fem import ARMIJO, BARRIER_FROM, LINE_SEARCH_HALVINGS
 from ._step_kernels import POINT_BLOCK, _angular_velocity, _block_angular, _block_moments, _handle_offset
+from ._step_kernels import _weights as _weight_solve
 from .colliders import BOX, PLANE, SPHERE
 
 BLOCK = 256  # tets a block of the weights' sums takes (the threaded build's unit of work)
@@ -391,37 +392,7 @@ def _weights(m, s):
         _weight_blocks_threaded(s.X, m.T, m.Dm_inv, m.vol, m.D, blocks)
     else:
         _weight_blocks_serial(s.X, m.T, m.Dm_inv, m.vol, m.D, blocks)
-    rhs = np.zeros(kk)
-    for b in range(nb):
-        for k in range(kk):
-            rhs[k] += blocks[b, k]
-    tot = 0.0
-    for k in range(kk):
-        v = 0.0
-        for j in range(kk):
-            v += m.normal_inv[k, j] * rhs[j]
-        w[k + 1] = v
-        tot += v
-    w[0] = 1.0 - tot
-    clamped = 0
-    if m.clamp:
-        tot = 0.0
-        for k in range(K):
-            if w[k] < 0:
-                w[k] = 0.0
-                clamped += 1
-            tot += w[k]
-        if tot < 1e-12:
-            for k in range(K):
-                w[k] = 0.0
-            w[0] = 1.0
-        else:
-            for k in range(K):
-                w[k] /= tot
-    for k in range(K):
-        w[k] *= m.beta
-    w[0] += 1 - m.beta
-    return clamped
+    return _weight_solve(blocks.reshape(nb, kk, 1), m.normal_inv, K, m.clamp, m.beta, w)  # the shape-matching step's solve, clamp and blend
 
 
 @njit(cache=True, error_model="numpy")
