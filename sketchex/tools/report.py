@@ -189,7 +189,7 @@ def _material(rows) -> list[str]:
     speed = [r for r in rows if r.section == "material" and r.knob == "speed"]
     if speed:
         out += _table("Speed of the fem solver, both cores, dt = 1/30 s, a drop with Koyama's four examples:", ["mesh", "simulated s per s", "steps/s", "iterations a step"],
-                      [f"| {r.setting} | {r.sim_seconds_per_second:.2f} | {r.steps_per_second:.0f} | {r.stages['iterations']:.1f} |" for r in speed])
+                      [f"| {r.setting} | {r.sim_seconds_per_second:.2f} | {r.steps_per_second:,.0f} | {r.stages['iterations']:.1f} |" for r in speed])
     return out
 
 
