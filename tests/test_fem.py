@@ -245,3 +245,13 @@ def test_the_barrier_holds_a_squeezed_tet():
     assert E < values[0] < values[1] < values[2]  # log growth toward a flat tet
     X[3, 2] = -0.1
     assert fem.barrier(X, el, el.Dm_inv, guard, 1.0)[0] == np.inf
+
+
+def test_part_costs_cover_the_step_and_leave_the_state():
+    m = mesh_mod.box(cells=(3, 3, 3))
+    s = FemSimulator(m.V, m.T, [m.V * [1.2, 0.8, 1.0]], Params(dt=1 / 100, floor_height=-0.6))
+    s.advance(20)
+    X = s.state.X.copy()
+    costs = s.part_costs(10)
+    assert list(costs) == list(K.PARTS) and all(c > 0 for c in costs.values())
+    np.testing.assert_array_equal(s.state.X, X)

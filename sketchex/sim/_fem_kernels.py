@@ -15,16 +15,14 @@ so a change to those helpers needs the cache cleared (``NUMBA_CACHE_DIR`` or ``_
 
 from __future__ import annotations
 
-import types
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
-from .._sparse_kernels import lu_solve  # noqa: F401  (the reference of _solve_columns)
 from . import fem
 from .fem import ARMIJO, BARRIER_FROM, LINE_SEARCH_HALVINGS
-from ._step_kernels import POINT_BLOCK, _angular_velocity, _block_angular, _block_moments, _handle_offset
+from ._step_kernels import POINT_BLOCK, _angular_velocity, _block_angular, _block_moments, _clone, _handle_offset
 from ._step_kernels import _weights as _weight_solve
 from .colliders import BOX, PLANE, SPHERE
 
@@ -821,12 +819,6 @@ def _fem_steps(n_steps, m, s, rec):
     return done, False, clamped, contacts, capped, iters, iters_max, evals, vmax
 
 
-def _clone(fn, name):
-    g = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
-    g.__qualname__ = name
-    return g
-
-
 def _builds(fn, name):
     """The threaded (prange over both cores) and the serial build of a pass over tets or points."""
     return (njit(cache=True, parallel=True, error_model="numpy")(_clone(fn, name + "_threaded")), njit(cache=True, error_model="numpy")(_clone(fn, name + "_serial")))
@@ -886,7 +878,7 @@ def part_times(steps: int, m: Model, s: State) -> np.ndarray:
     for _ in range(steps):  # counted one step at a time
         out = _fem_steps(1, m, s, rec)
         iters += out[5]
-    evals = iters  # one energy evaluation per iteration when the full step is taken (a halving adds one more)
+        evals += out[7]
     calls = np.array([steps, steps, steps + evals, iters, iters, iters + evals, steps], float)
     tot = np.zeros(len(PARTS))
     for k in range(len(PARTS)):

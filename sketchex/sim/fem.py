@@ -51,7 +51,8 @@ import scipy.sparse as sp
 from ..mesh import signed_volumes
 from ..sparse import Factor
 from .colliders import Colliders, project, signed_distance
-from .shape_matching import clamp_weights, rigid_damping, vertex_masses
+from .scene import handle_offsets
+from .shape_matching import clamp_weights, resting_speed, rigid_damping, vertex_masses
 
 LBFGS_MEMORY = 5  # curvature pairs kept (Liu et al. 2017 use 5)
 ARMIJO = 1e-4  # sufficient decrease of the line search
@@ -461,8 +462,6 @@ def contact_response(X: np.ndarray, Xprev: np.ndarray, Vel0: np.ndarray, g: np.n
 def step_reference(state: State, el: Elements, ex: TetExamples | None, mat: Material, p, factor: Factor, scene, base: np.ndarray, t: float, diagonal: float,
                    speed_cap: float = np.inf) -> State:
     """One backward-Euler step at time ``t`` (the numpy reference of ``_fem_kernels``)."""
-    from .scene import handle_offsets
-    from .shape_matching import resting_speed
 
     h = p.dt
     X, Vel = state.X, state.Vel

@@ -116,7 +116,8 @@ class FemSimulator(Simulator):
         return pot, fem.elastic_energy(X, self.el, fem.rest_matrices(self.el, self.ex, w), self.material.snh)
 
     def part_costs(self, steps: int = 100) -> dict[str, float]:
-        """Seconds per step of each part of the compiled step (``_fem_kernels.PARTS``), from the
-        step's own timers over ``steps`` steps; moves the state on."""
+        """Seconds per step of each part of the compiled step (``_fem_kernels.PARTS``): ``steps``
+        steps count how often a step calls each part, then each part is timed alone
+        (``_fem_kernels.part_times``); the state is put back."""
         tot = kernels.part_times(steps, self.model, self.kstate)
         return {name: tot[k] / steps for k, name in enumerate(kernels.PARTS)}
