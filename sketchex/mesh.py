@@ -412,12 +412,14 @@ CREATURE_PARTS = (
     ((0.0, 0.30, 0.62), (0.30, 0.28, 0.28)),  # head, in front of the body
     ((-0.17, 0.58, 0.66), (0.07, 0.16, 0.07)),  # ears
     ((0.17, 0.58, 0.66), (0.07, 0.16, 0.07)),
-    ((-0.55, -0.48, 0.22), (0.11, 0.30, 0.11)),  # legs
+    ((-0.55, -0.48, 0.22), (0.11, 0.30, 0.11)),  # legs (cut by the sole, CREATURE_SOLE)
     ((0.55, -0.48, 0.22), (0.11, 0.30, 0.11)),
     ((-0.55, -0.48, -0.22), (0.11, 0.30, 0.11)),
     ((0.55, -0.48, -0.22), (0.11, 0.30, 0.11)),
     ((0.95, 0.12, 0.0), (0.28, 0.06, 0.06)),  # tail
 )
+CREATURE_LEGS = range(4, 8)
+CREATURE_SOLE = -0.72  # the legs end on flat soles at one height, so that the creature stands on all four (rounded tips on the lattice differ in length by up to 5 cm, and it rocked and fell over)
 
 
 def _creature_field(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -425,12 +427,16 @@ def _creature_field(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     and its gradient, ``(n,)`` and ``(n, 3)``."""
     best = np.full(len(X), np.inf)
     grad = np.zeros_like(X)
-    for c, r in CREATURE_PARTS:
+    for k, (c, r) in enumerate(CREATURE_PARTS):
         r = np.asarray(r)
         q = (X - np.asarray(c)) / r
         rho = np.linalg.norm(q, axis=1)
         f = (rho - 1.0) * r.min()  # about a distance near the surface
         g = q / np.maximum(rho, 1e-12)[:, None] / r * r.min()
+        if k in CREATURE_LEGS:  # cut by the sole: the larger of the two fields
+            below = CREATURE_SOLE - X[:, 1] > f
+            f = np.where(below, CREATURE_SOLE - X[:, 1], f)
+            g[below] = (0.0, -1.0, 0.0)
         take = f < best
         best[take], grad[take] = f[take], g[take]
     return best, grad

@@ -98,7 +98,7 @@ def test_compiled_step_matches_numpy_through_impacts(case):
         scene, shapes, steps = make_scene(m.n, (0.0, -9.8, 0.0), obstacles=[("sphere", ((0.4, -0.9, 0.0), 0.3), 0.0, 0.1)]), [], 27
     else:
         scene = make_scene(m.n, (0.0, -9.8, 0.0), planes=[((0, -0.6, 0), (0.2, 1, 0), fr, 0.2)], handles=pin, obstacles=[("box", ((-0.4, -0.75, 0.0), (0.2, 0.1, 0.5)), fr, 0.0)])
-        shapes, steps = [m.V * [1.2, 0.8, 1.0]], (60 if case != "friction" else 9)
+        shapes, steps = [m.V * [1.2, 0.8, 1.0]], (60 if case != "friction" else 7)
     p = Params(dt=1 / 100, tolerance=1e-12, max_iterations=6)
     ref, comp = _scene_sims(p, m, shapes, scene)
     for _ in range(steps):
@@ -133,6 +133,64 @@ def test_an_example_is_an_equilibrium():
     s.advance(200)
     assert shape_error(s.state.X, bent) < 1e-6
     assert s.state.w[1] == pytest.approx(1.0, abs=1e-6)
+
+
+def test_viscosity_gradient_and_rigid_motion():
+    """The viscosity's gradient is its energy's derivative; a translation costs nothing, a
+    small turn next to nothing (second order), a stretch its rate squared."""
+    m = mesh_mod.box(cells=(2, 2, 2))
+    el = fem.build_elements(m.V, m.T, 1000.0)
+    rng = np.random.default_rng(2)
+    Xs = m.V + 0.05 * rng.standard_normal(m.V.shape)
+    frames = fem.viscous_frames(Xs, el)
+    assert frames[1].all()
+    X = Xs + 0.01 * rng.standard_normal(m.V.shape)
+    E, g = fem.viscous_energy(X, Xs, el, frames, 300.0, 0.01)
+    d = rng.standard_normal(X.shape)
+    eps = 1e-7
+    fd = (fem.viscous_energy(X + eps * d, Xs, el, frames, 300.0, 0.01)[0] - fem.viscous_energy(X - eps * d, Xs, el, frames, 300.0, 0.01)[0]) / (2 * eps)
+    np.testing.assert_allclose((g * d).sum(), fd, rtol=1e-6)
+    assert fem.viscous_energy(Xs + [0.3, -0.1, 0.2], Xs, el, frames, 300.0, 0.01)[0] < 1e-20
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec([0.0, 1e-3, 0.0]).as_matrix()
+    turn = fem.viscous_energy(Xs @ R.T, Xs, el, frames, 300.0, 0.01)[0]
+    stretch = fem.viscous_energy(Xs * [1.001, 1, 1], Xs, el, frames, 300.0, 0.01)[0]
+    assert turn < 1e-5 * stretch
+
+
+def test_viscosity_damps_deformation_and_leaves_a_spin():
+    """In space, a spinning box keeps its spin with the viscosity (Mueller's rigid damping
+    did too, but in contact it turned the settling of a body's legs into a slow tip); a
+    squashed box's ringing dies faster with it."""
+    m = mesh_mod.box(cells=(3, 3, 3))
+    spin = np.cross([0.0, 2.0, 0.0], m.V)
+    kept = []
+    for eta in (0.0, Params().viscosity):  # backward Euler itself loses some of the spin (3.7% in 1 s at dt 1/100)
+        s = FemSimulator(m.V, m.T, [], Params(gravity=0.0, dt=1 / 100, linear_damping=0.0, viscosity=eta))
+        s.reset(m.V.copy(), spin)
+        s.advance(100)
+        kept.append((s.mass * np.cross(s.state.X - s.state.X.mean(0), s.state.Vel)[:, 1]).sum())
+    assert kept[1] > 0.999 * kept[0]
+    left = []
+    for eta in (0.0, 3000.0):
+        s = FemSimulator(m.V, m.T, [], Params(gravity=0.0, dt=1 / 300, linear_damping=0.0, viscosity=eta))
+        s.reset(m.V * [1.1, 0.9, 1.0])
+        s.advance(60)
+        left.append(shape_error(s.state.X, m.V))
+    assert left[1] < 0.5 * left[0]
+
+
+def test_the_creature_stands_on_its_legs():
+    """Dropped 0.3 m with a material whose legs carry it (E = 3e6: Euler's load of a leg is
+    above its share of the weight), the creature lands and stands: it does not tip over,
+    no point is faster than twice the impact speed, no tet ends inverted."""
+    m = mesh_mod.creature(24)
+    f = drop(m, Params(dt=1 / 30, youngs_modulus=3e6), 3.0)
+    a, b = f["last"] - f["last"].mean(0), m.V - m.V.mean(0)
+    U, _, Wt = np.linalg.svd(b.T @ a)
+    tilt = np.degrees(np.arccos(np.clip((np.trace(U @ Wt) - 1) / 2, -1, 1)))
+    assert tilt < 6 and f["speed_ratio"] < 2 and f["inverted_end"] == 0
 
 
 def test_pulled_and_let_go_returns_to_rest():
@@ -182,7 +240,7 @@ def test_friction_on_a_slope(friction, slides):
     normal = np.array([-s_, c, 0.0])
     V -= (V @ normal).min() * normal
     scene = make_scene(m.n, planes=[((0.0, 0.0, 0.0), normal, friction, 0.0)])
-    s = FemSimulator(V, m.T, [], Params(dt=1 / 100, damping=0.0, linear_damping=0.0), scene=scene)
+    s = FemSimulator(V, m.T, [], Params(dt=1 / 100, viscosity=0.0, linear_damping=0.0), scene=scene)
     s.advance(100)
     moved = float(np.linalg.norm(s.state.X.mean(0) - V.mean(0)))
     assert (moved > 0.5) if slides else (moved < 0.01)

@@ -1,6 +1,6 @@
 """Compiled twin of :mod:`sketchex.sim.fem` (numba): the default solver's whole step in one
 call (weights, the tets' rest maps toward their blended example, the projected L-BFGS solve
-with the prefactored initial Hessian's triangular solves, the contacts, the damping), and
+with the prefactored initial Hessian's triangular solves, the contacts, the drag), and
 several steps a call with the frames recorded inside it, as the shape-matching step does.
 
 Two builds, threaded (the tets, the points and the three coordinates' solves over both cores)
@@ -8,7 +8,7 @@ and serial; every sum is made per block and added in block order, so both give t
 numbers bit for bit (tested). ``fem_steps`` is tested against ``fem.step_reference``, the
 signed distances against ``colliders.signed_distance``, the stretches against ``fem.tet_stretches``.
 
-The rigid damping's sums and the handles' paths are the shape-matching step's
+The handles' paths and the weights' solve are the shape-matching step's
 (``_step_kernels``): numba's disk cache reloads this file's builds while this file is unchanged,
 so a change to those helpers needs the cache cleared (``NUMBA_CACHE_DIR`` or ``__pycache__``).
 """
@@ -22,7 +22,7 @@ from numba import njit, prange
 
 from . import fem
 from .fem import ARMIJO, BARRIER_FROM, LINE_SEARCH_HALVINGS
-from ._step_kernels import POINT_BLOCK, _angular_velocity, _block_angular, _block_moments, _clone, _handle_offset
+from ._step_kernels import _clone, _handle_offset
 from ._step_kernels import _weights as _weight_solve
 from .colliders import BOX, PLANE, SPHERE
 
@@ -30,7 +30,7 @@ BLOCK = 256  # tets a block of the weights' sums takes (the threaded build's uni
 JACOBI_SWEEPS = 12  # the stretches' symmetric eigen-decompositions: sweeps at most (each squares the off-diagonal's size)
 PARTS = ("weights (stretches, least squares, clamp)", "rest maps toward the blend (B = Dm^-1 Ub^-1)", "energy and gradient (per tet, gathered per point)",
          "L-BFGS (two-loop recursion, dot products)", "initial Hessian solves (3 triangular pairs)", "line search and colliders (projection, reduced gradient)",
-         "contacts, damping, handles")
+         "contacts, drag, handles")
 
 
 class Model(NamedTuple):
@@ -59,7 +59,7 @@ class Model(NamedTuple):
     eps_f: float  # friction's smoothing slip (fem.FRICTION_SLIP_REL)
     resting: float
     vcap: float
-    k_damp: float
+    eta_h: float  # the viscosity over the time step (fem.viscous_energy)
     lin_damp: float
     gravity: np.ndarray  # (3,)
     ckind: np.ndarray  # (P,) colliders (sim.colliders)
@@ -99,6 +99,8 @@ class State(NamedTuple):
     Xs: np.ndarray  # (n, 3) ... with the fixed points at their targets: the solve's safe start
     Jt: np.ndarray  # (m,) det F of each tet
     guard: np.ndarray  # (m,) bool: the tets that may not turn over in this step
+    Dn: np.ndarray  # (m, 3, 3) inverse edge matrices at the step's start, for the viscosity (fem.viscous_frames)
+    von: np.ndarray  # (m,) bool: the tets that have one
     fn: np.ndarray  # (n,) each point's friction bound mu lambda from the last step (fem.friction_energy)
     fnrm: np.ndarray  # (n, 3) ... and its contact normal
     y: np.ndarray  # (n, 3) inertial target
@@ -116,8 +118,6 @@ class State(NamedTuple):
     held: np.ndarray  # (n,) the colliders holding each point, as bits, and at the trial
     heldt: np.ndarray
     blocks: np.ndarray  # (tet blocks, K - 1) the weights' block sums
-    mom: np.ndarray  # the rigid damping's block sums (_step_kernels._block_moments)
-    ang: np.ndarray
     offs: np.ndarray  # (handles, 3) the handles' offsets
 
 
@@ -137,7 +137,7 @@ def build_model(el, ex, mat, p, scene, factor, free, diagonal, vcap, resting) ->
     col = scene.colliders
     return Model(T, np.ascontiguousarray(el.Dm_inv), el.vol, el.mass, vt_ptr, order.astype(np.int64), K, U6, np.ascontiguousarray(D), np.ascontiguousarray(ninv),
                  bool(p.clamp_weights), float(p.beta), mu, lam, a, mat.barrier_stiffness, float(p.dt), float(p.tolerance * diagonal * p.dt), int(p.max_iterations), fem.CONTACT_REL * diagonal,
-                 fem.FRICTION_SLIP_REL * diagonal * float(p.dt), float(resting), float(vcap), float(1 - np.exp(-p.damping * p.dt)), float(max(0.0, 1 - p.linear_damping * p.dt)), np.asarray(scene.gravity, float),
+                 fem.FRICTION_SLIP_REL * diagonal * float(p.dt), float(resting), float(vcap), float(mat.viscosity / p.dt), float(max(0.0, 1 - p.linear_damping * p.dt)), np.asarray(scene.gravity, float),
                  col.kind, np.ascontiguousarray(col.data), col.friction, col.restitution, scene.handle, scene.key_ptr, scene.key_t, scene.key_offset,
                  np.flatnonzero(free).astype(np.int64), *tri, n >= PARALLEL_FROM)
 
@@ -150,10 +150,9 @@ def make_state(m: Model, X, Vel, w, base, t) -> State:
     mem = fem.LBFGS_MEMORY
     z = lambda: np.zeros((n, 3))  # noqa: E731
     B = np.ascontiguousarray(m.Dm_inv.copy())
-    npb = -(-n // POINT_BLOCK)
-    return State(X, Vel, w, base, t, B, np.zeros((nt, 4, 3)), np.zeros(nt), np.zeros(n), z(), z(), np.zeros(nt), np.zeros(nt, np.bool_), np.zeros(n), z(), z(), z(), z(), z(), z(), z(), z(), np.zeros((mem, n, 3)),
+    return State(X, Vel, w, base, t, B, np.zeros((nt, 4, 3)), np.zeros(nt), np.zeros(n), z(), z(), np.zeros(nt), np.zeros(nt, np.bool_), np.zeros((nt, 3, 3)), np.zeros(nt, np.bool_), np.zeros(n), z(), z(), z(), z(), z(), z(), z(), z(), np.zeros((mem, n, 3)),
                  np.zeros((mem, n, 3)), np.zeros(mem), np.zeros(mem), np.zeros((nf, 3)), np.zeros(n, np.int64), np.zeros(n, np.int64),
-                 np.zeros((-(-nt // BLOCK), max(m.K - 1, 1))), np.zeros((npb, 7)), np.zeros((npb, 9)), np.zeros((max(len(m.key_ptr) - 1, 1), 3)))
+                 np.zeros((-(-nt // BLOCK), max(m.K - 1, 1))), np.zeros((max(len(m.key_ptr) - 1, 1), 3)))
 
 
 # ------------------------------------------------------------------ colliders
@@ -288,6 +287,37 @@ def _tet_energy_grad(t, X, T, B, vol, mu, lam, a, Ht, e, Jt, guard, kb):
         h[j + 1, 2] = p20 * b[j, 0] + p21 * b[j, 1] + p22 * b[j, 2]
     for c in range(3):
         h[0, c] = -(h[1, c] + h[2, c] + h[3, c])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _tet_viscous(t, X, Xs, T, Dn, vol, eta_h, Ht, e):
+    """Tet ``t``'s viscosity (reference: ``fem.viscous_energy``) added to ``e[t]`` and ``Ht[t]``:
+    ``eta V |D|^2 / h``, ``D = sym((Ds(X) - Ds(Xs)) Dn^-1)``."""
+    i0 = T[t, 0]
+    dd = np.empty((3, 3))
+    for j in range(3):
+        i = T[t, j + 1]
+        for r in range(3):
+            dd[r, j] = (X[i, r] - Xs[i, r]) - (X[i0, r] - Xs[i0, r])
+    b = Dn[t]
+    A = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            A[r, c] = dd[r, 0] * b[0, c] + dd[r, 1] * b[1, c] + dd[r, 2] * b[2, c]
+    cv = eta_h * vol[t]
+    D = np.empty((3, 3))
+    E = 0.0
+    for r in range(3):
+        for c in range(3):
+            D[r, c] = 0.5 * (A[r, c] + A[c, r])
+            E += D[r, c] * D[r, c]
+    e[t] += cv * E
+    h = Ht[t]
+    for j in range(3):  # dE/dDs = 2 cv D Dn^-T: column j is vertex j + 1's
+        for r in range(3):
+            gj = 2.0 * cv * (D[r, 0] * b[j, 0] + D[r, 1] * b[j, 1] + D[r, 2] * b[j, 2])
+            h[j + 1, r] += gj
+            h[0, r] -= gj
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -429,16 +459,21 @@ def _energy_grad(m, s, X, g):
     gradient into ``g``: per tet in parallel, gathered per point in parallel, summed serially;
     and whether a tet of ``s.guard`` is turned over at ``X``."""
     if m.threads:
-        return _energy_grad_threaded(X, s.y, m.T, s.B, m.vol, m.mass, m.vt_ptr, m.vt_row, m.mu, m.lam, m.a, m.kb, m.h, s.Ht, s.e, s.ep, g, s.Jt, s.guard, s.Xp, s.fn, s.fnrm, m.eps_f)
-    return _energy_grad_serial(X, s.y, m.T, s.B, m.vol, m.mass, m.vt_ptr, m.vt_row, m.mu, m.lam, m.a, m.kb, m.h, s.Ht, s.e, s.ep, g, s.Jt, s.guard, s.Xp, s.fn, s.fnrm, m.eps_f)
+        return _energy_grad_threaded(X, s.y, m.T, s.B, m.vol, m.mass, m.vt_ptr, m.vt_row, m.mu, m.lam, m.a, m.kb, m.h, s.Ht, s.e, s.ep, g, s.Jt, s.guard, s.Xp, s.fn, s.fnrm, m.eps_f,
+                                     s.Xs, s.Dn, s.von, m.eta_h)
+    return _energy_grad_serial(X, s.y, m.T, s.B, m.vol, m.mass, m.vt_ptr, m.vt_row, m.mu, m.lam, m.a, m.kb, m.h, s.Ht, s.e, s.ep, g, s.Jt, s.guard, s.Xp, s.fn, s.fnrm, m.eps_f,
+                                   s.Xs, s.Dn, s.von, m.eta_h)
 
 
-def _energy_grad_k(X, y, T, B, vol, mass, vt_ptr, vt_row, mu, lam, a, kb, h, Ht, e, ep, g, Jt, guard, Xp, fn, fnrm, eps):
-    """The energy and gradient (the friction's too: reference ``fem.friction_energy``), and
-    whether a guarded tet is turned over (``det F <= 0``)."""
+def _energy_grad_k(X, y, T, B, vol, mass, vt_ptr, vt_row, mu, lam, a, kb, h, Ht, e, ep, g, Jt, guard, Xp, fn, fnrm, eps, Xs, Dn, von, eta_h):
+    """The energy and gradient (the friction's and the viscosity's too: reference
+    ``fem.friction_energy``, ``fem.viscous_energy``), and whether a guarded tet is turned over
+    (``det F <= 0``)."""
     nt, n = T.shape[0], X.shape[0]
     for t in prange(nt):
         _tet_energy_grad(t, X, T, B, vol, mu, lam, a, Ht, e, Jt, guard, kb)
+        if eta_h > 0 and von[t]:
+            _tet_viscous(t, X, Xs, T, Dn, vol, eta_h, Ht, e)
     ih2 = 1.0 / (h * h)
     for i in prange(n):
         mi = mass[i] * ih2
@@ -575,14 +610,21 @@ def _next_step(step, E, Et, dec, bad):
 @njit(cache=True, error_model="numpy")
 def _guard(m, s):
     """``s.guard``: the tets upright at the safe start ``s.Xs`` (above ``fem.GUARD_MIN`` of their
-    rest volume): none of them may turn over."""
+    rest volume): none of them may turn over; and the viscosity's frames there (``s.Dn``, ``s.von``)."""
     X, T = s.Xs, m.T
     for t in range(T.shape[0]):
         i0, i1, i2, i3 = T[t, 0], T[t, 1], T[t, 2], T[t, 3]
         ax, ay, az = X[i1, 0] - X[i0, 0], X[i1, 1] - X[i0, 1], X[i1, 2] - X[i0, 2]
         bx, by, bz = X[i2, 0] - X[i0, 0], X[i2, 1] - X[i0, 1], X[i2, 2] - X[i0, 2]
         cx, cy, cz = X[i3, 0] - X[i0, 0], X[i3, 1] - X[i0, 1], X[i3, 2] - X[i0, 2]
-        s.guard[t] = ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx) + az * (bx * cy - by * cx) > 6.0 * fem.GUARD_MIN * m.vol[t]
+        det = ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx) + az * (bx * cy - by * cx)
+        s.guard[t] = det > 6.0 * fem.GUARD_MIN * m.vol[t]
+        s.von[t] = on = det > 6.0 * BARRIER_FROM * m.vol[t]
+        if on and m.eta_h > 0:  # the viscosity's frame (fem.viscous_frames): the inverse of [a b c] (columns)
+            Dn = s.Dn[t]
+            Dn[0, 0], Dn[0, 1], Dn[0, 2] = (by * cz - bz * cy) / det, (bz * cx - bx * cz) / det, (bx * cy - by * cx) / det
+            Dn[1, 0], Dn[1, 1], Dn[1, 2] = (az * cy - ay * cz) / det, (ax * cz - az * cx) / det, (ay * cx - ax * cy) / det
+            Dn[2, 0], Dn[2, 1], Dn[2, 2] = (ay * bz - az * by) / det, (az * bx - ax * bz) / det, (ax * by - ay * bx) / det
 
 
 @njit(cache=True, error_model="numpy")
@@ -717,38 +759,13 @@ def _contacts(m, s):
 
 @njit(cache=True, error_model="numpy")
 def _damp(m, s):
-    """Air drag, the damping toward the rigid motion (Mueller 2007; reference:
-    ``shape_matching.rigid_damping``), the speed cap, the fixed points' velocities. Returns
-    (capped points, max speed)."""
+    """Air drag, the speed cap, the fixed points' velocities. Returns (capped points, max speed)."""
     X, Vel, Xp = s.X, s.Vel, s.Xp
     n = X.shape[0]
     if m.lin_damp != 1.0:
         for i in range(n):
             for c in range(3):
                 Vel[i, c] *= m.lin_damp
-    k = m.k_damp
-    if k > 0:
-        mom, ang = s.mom, s.ang
-        for b in range(mom.shape[0]):
-            _block_moments(b, X, Vel, m.mass, mom)
-        M = 0.0
-        xc = np.zeros(3)
-        vc = np.zeros(3)
-        for b in range(mom.shape[0]):
-            M += mom[b, 0]
-            for a in range(3):
-                xc[a] += mom[b, 1 + a]
-                vc[a] += mom[b, 4 + a]
-        xc /= M
-        vc /= M
-        for b in range(ang.shape[0]):
-            _block_angular(b, X, Vel, m.mass, xc, vc, ang)
-        om = _angular_velocity(ang)
-        for i in range(n):
-            rx, ry, rz = X[i, 0] - xc[0], X[i, 1] - xc[1], X[i, 2] - xc[2]
-            Vel[i, 0] += k * (vc[0] + om[1] * rz - om[2] * ry - Vel[i, 0])
-            Vel[i, 1] += k * (vc[1] + om[2] * rx - om[0] * rz - Vel[i, 1])
-            Vel[i, 2] += k * (vc[2] + om[0] * ry - om[1] * rx - Vel[i, 2])
     capped = 0
     vmax = 0.0
     for i in range(n):

@@ -34,9 +34,10 @@ search (the colliders' projection keeps every iterate outside them; the gradient
 into a collider a point touches is left out). A tet upright at the step's start may not turn
 over, and meets a barrier when squeezed below ``BARRIER_FROM`` of its volume (:func:`barrier`). It stops when no free point moves by more than
 ``tolerance`` body diagonals per second of velocity. Coulomb friction is in the solve (a
-smoothed, lagged model: :func:`friction_energy`); after it, restitution at the contacts (on
-the velocities), then the damping (as in shape matching: toward the rigid motion,
-and air drag), at rates per second.
+smoothed, lagged model: :func:`friction_energy`), and so is the material's viscosity
+(:func:`viscous_energy`, a stress ``2 eta D`` on the rate of deformation ``D``: damping that
+leaves rigid motion alone, the same at every resolution and time step); after it,
+restitution at the contacts (on the velocities) and air drag.
 
 ``step_reference`` is the readable numpy step; ``_fem_kernels`` is its compiled twin.
 """
@@ -52,7 +53,7 @@ from ..mesh import signed_volumes
 from ..sparse import Factor
 from .colliders import Colliders, project, signed_distance
 from .scene import handle_offsets
-from .shape_matching import clamp_weights, resting_speed, rigid_damping, vertex_masses
+from .shape_matching import clamp_weights, resting_speed, vertex_masses
 
 LBFGS_MEMORY = 5  # curvature pairs kept (Liu et al. 2017 use 5)
 ARMIJO = 1e-4  # sufficient decrease of the line search
@@ -65,12 +66,13 @@ FRICTION_SLIP_REL = 1e-2  # friction is smoothed below this slip speed, body dia
 
 @dataclass(frozen=True)
 class Material:
-    """Young's modulus (Pa), Poisson's ratio and density (kg/m^3), with the stable Neo-Hookean
-    constants derived from them."""
+    """Young's modulus (Pa), Poisson's ratio, density (kg/m^3) and viscosity (Pa s), with the
+    stable Neo-Hookean constants derived from them."""
 
     youngs_modulus: float
     poisson_ratio: float
     density: float
+    viscosity: float = 0.0
 
     @property
     def lame(self) -> tuple[float, float]:
@@ -188,6 +190,40 @@ def barrier(X: np.ndarray, el: Elements, B: np.ndarray, guard: np.ndarray, kb: f
         np.add.at(g, T[:, j + 1], H[:, :, j])
     np.add.at(g, T[:, 0], -H.sum(2))
     return E, g
+
+
+def viscous_frames(Xs: np.ndarray, el: Elements) -> tuple[np.ndarray, np.ndarray]:
+    """The step's start as the viscosity measures from it: each tet's inverse edge matrix
+    ``Dn^-1 (m, 3, 3)`` at ``Xs``, and which tets have one (above ``BARRIER_FROM`` of their rest
+    volume: a tet squeezed further has the barrier, and its ``Dn^-1`` would be huge)."""
+    Ds = edge_matrices(Xs, el.T)
+    on = np.linalg.det(Ds) > 6.0 * BARRIER_FROM * el.vol
+    Dn_inv = np.zeros_like(Ds)
+    Dn_inv[on] = np.linalg.inv(Ds[on])
+    return Dn_inv, on
+
+
+def viscous_energy(X: np.ndarray, Xs: np.ndarray, el: Elements, frames: tuple[np.ndarray, np.ndarray], eta: float, h: float) -> tuple[float, np.ndarray]:
+    """The material's viscosity in the solve, and its gradient: ``sum_t eta V_t |D_t|^2 / h``
+    with ``D_t = sym((Ds(X) - Ds(Xs)) Dn^-1)`` the step's rate of deformation times ``h`` (the
+    symmetric part of the velocity gradient in the current shape: zero for a translation and,
+    to first order in the step's turn, for a rotation). Its minimum over a step is
+    backward Euler's for the viscous stress ``2 eta D / h``: a material damping, the same at
+    every resolution and time step (Rayleigh's stiffness-proportional damping is the same
+    idea on the rest shape's strain, which also damps rotations)."""
+    Dn_inv, on = frames
+    g = np.zeros_like(X)
+    if eta <= 0 or not on.any():
+        return 0.0, g
+    A = edge_matrices(X - Xs, el.T[on]) @ Dn_inv[on]
+    D = 0.5 * (A + np.swapaxes(A, 1, 2))
+    c = eta * el.vol[on] / h
+    H = (2.0 * c)[:, None, None] * D @ np.swapaxes(Dn_inv[on], 1, 2)  # dE/dDs
+    T = el.T[on]
+    for j in range(3):
+        np.add.at(g, T[:, j + 1], H[:, :, j])
+    np.add.at(g, T[:, 0], -H.sum(2))
+    return float((c * (D * D).sum((1, 2))).sum()), g
 
 
 def elastic_energy(X: np.ndarray, el: Elements, B: np.ndarray, snh) -> float:
@@ -337,7 +373,8 @@ def next_step(step: float, E: float, Et: float, dec: float, bad: bool) -> float:
 
 
 def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elements, B: np.ndarray, snh, h: float, factor: Factor, free: np.ndarray, col: Colliders,
-                    tol_x: float, max_iter: int, reach: float, friction: tuple | None = None, kb: float = 0.0) -> tuple[np.ndarray, np.ndarray, int, int]:
+                    tol_x: float, max_iter: int, reach: float, friction: tuple | None = None, kb: float = 0.0,
+                    eta: float = 0.0) -> tuple[np.ndarray, np.ndarray, int, int]:
     """argmin of the incremental potential ``G`` from the start ``X0`` (fixed points at their
     targets), every iterate projected out of the colliders: projected L-BFGS with the
     prefactored initial Hessian, the points a collider holds kept on it within an iteration.
@@ -352,6 +389,7 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
     idx = np.flatnonzero(free)
 
     guard = signed_volumes(Xsafe, el.T) > GUARD_MIN * el.vol
+    frames = viscous_frames(Xsafe, el)
 
     def turned(X):
         return bool((guard & (signed_volumes(X, el.T) <= 0)).any())
@@ -359,7 +397,8 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
     def G(X):
         e, g = elastic_gradient(X, el, B, snh)
         eb, gb = barrier(X, el, B, guard, kb)
-        e, g = e + eb, g + gb
+        ev, gv = viscous_energy(X, Xsafe, el, frames, eta, h)
+        e, g = e + eb + ev, g + gb + gv
         d = X - y
         if friction is not None:
             ef, gf = friction_energy(X, *friction)
@@ -481,11 +520,11 @@ def step_reference(state: State, el: Elements, ex: TetExamples | None, mat: Mate
     reach = CONTACT_REL * diagonal
     fn = state.extras.get("friction", np.zeros(len(X)))
     friction = (X, fn, state.extras.get("friction_normal", np.zeros_like(X)), FRICTION_SLIP_REL * diagonal * h) if fn.any() else None
-    Xn, g, iters, evals = solve_positions(y, X0, Xsafe, el, B, mat.snh, h, factor, free, scene.colliders, p.tolerance * diagonal * h, p.max_iterations, reach, friction, mat.barrier_stiffness)
+    Xn, g, iters, evals = solve_positions(y, X0, Xsafe, el, B, mat.snh, h, factor, free, scene.colliders, p.tolerance * diagonal * h, p.max_iterations, reach, friction, mat.barrier_stiffness,
+                                           mat.viscosity)
     Vn, contacts, fn, fnrm = contact_response(Xn, X, Vel, g, scene.colliders, h, reach, resting_speed(scene.gravity, h), free)
     if p.linear_damping > 0:
         Vn = Vn * max(0.0, 1 - p.linear_damping * h)
-    Vn = rigid_damping(Xn, Vn, el.mass, 1 - np.exp(-p.damping * h))
     speed = np.sqrt((Vn**2).sum(1))
     fast = speed > speed_cap
     if fast.any():

@@ -40,7 +40,7 @@ class FemSimulator(Simulator):
         self.p = params
         self.fast = params.compiled if fast is None else fast
         self.scene = scene_for(len(self.V), params, scene)
-        self.material = fem.Material(params.youngs_modulus, params.poisson_ratio, params.density)
+        self.material = fem.Material(params.youngs_modulus, params.poisson_ratio, params.density, params.viscosity)
         self.el = fem.build_elements(self.V, self.T, params.density)
         self.mass = self.el.mass
         self.cl = None

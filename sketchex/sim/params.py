@@ -11,6 +11,9 @@ from typing import Literal
 from ..settings import check_bounds, setting
 
 
+VISCOSITY = 1000.0  # Pa s: see docs/simulation.md, Damping
+
+
 @dataclass(frozen=True)
 class Params:
     """The example-based simulation (Koyama et al. 2012's examples) and its scene: the
@@ -27,7 +30,8 @@ class Params:
     alpha: float = setting(0.2, "shape_matching: stiffness", ge=0, le=1)
     beta: float = setting(0.98, "weight blend toward the rest shape (1: examples only)", ge=0, le=1)
     gravity: float | tuple[float, float, float] = setting(9.8, "acceleration: a number (along -y) or a vector [x, y, z]")
-    damping: float = setting(3.0, "rigid-motion-preserving damping rate, 1/s (Mueller 2007)", ge=0)
+    viscosity: float = setting(VISCOSITY, "fem: the material's viscosity, Pa s (damps deformation, not rigid motion; the same at every resolution and time step)", ge=0)
+    damping: float = setting(3.0, "shape_matching: rigid-motion-preserving damping rate, 1/s (Mueller 2007)", ge=0)
     linear_damping: float = setting(0.5, "uniform velocity damping rate (air drag), 1/s; stops rolling", ge=0)
     floor_height: float | None = setting(None, "collision plane y = floor_height (omitted: no floor)")
     friction: float = setting(0.5, "floor friction: fem, the Coulomb coefficient; shape_matching, the fraction of tangential velocity lost on contact", ge=0, le=1)
@@ -56,6 +60,6 @@ class Params:
 
 # the settings that belong to one solver only (the others are shared)
 SOLVER_ONLY = {
-    "fem": ("youngs_modulus", "poisson_ratio", "tolerance", "max_iterations"),
-    "shape_matching": ("alpha", "cluster_rings", "max_turn", "example_residuals", "per_cluster_weights"),
+    "fem": ("youngs_modulus", "poisson_ratio", "viscosity", "tolerance", "max_iterations"),
+    "shape_matching": ("alpha", "cluster_rings", "max_turn", "example_residuals", "per_cluster_weights", "damping"),
 }

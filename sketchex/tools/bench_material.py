@@ -53,7 +53,7 @@ def drop(m: mesh_mod.TetMesh, params: Params, seconds: float, examples=(), recor
     impact = float(np.sqrt(2 * 9.8 * DROP))
     return {"max_error": float(err.max()), "end_error": float(err[-1]), "inverted_max": int(inv.max()), "inverted_end": int(inv[-1]),
             "volume_end": float(signed_volumes(r.positions[-1], m.T).sum() / rest.sum()), "speed_ratio": r.stats.max_speed / impact, "stats": r.stats,
-            "times": r.times, "errors": err, "tets": len(m.T)}
+            "times": r.times, "errors": err, "tets": len(m.T), "last": r.positions[-1]}
 
 
 def _row(knob: str, case: str, variant: str, m, p: Params, f: dict) -> Row:
