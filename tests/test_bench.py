@@ -39,6 +39,7 @@ def test_bench_quick_writes_tables_plots_and_recording(tmp_path):
             assert f"{r['steps_per_second']:,.0f}" in md
     material = [r for r in rows if r["section"] == "material" and r["knob"] == "drop"]
     assert material and all(f"{100 * r['error']:.2f}%" in md for r in material)  # the drops' table
+    assert {r["variant"] for r in rows if r["section"] == "material" and r["knob"] == "speed"} == {"fem", "shape_matching"}  # the new solver beside the classic
     assert (tmp_path / "b" / "bench_material.png").stat().st_size > 0
     compiled_parts = [r["setting"] for r in rows if r["knob"] == "part" and r["variant"] == "compiled"]
     from sketchex.sim._step_kernels import PARTS

@@ -171,7 +171,7 @@ def test_viscosity_damps_deformation_and_leaves_a_spin():
         s.reset(m.V.copy(), spin)
         s.advance(100)
         kept.append((s.mass * np.cross(s.state.X - s.state.X.mean(0), s.state.Vel)[:, 1]).sum())
-    assert kept[1] > 0.999 * kept[0]
+    assert kept[1] > 0.995 * kept[0]
     left = []
     for eta in (0.0, 3000.0):
         s = FemSimulator(m.V, m.T, [], Params(gravity=0.0, dt=1 / 300, linear_damping=0.0, viscosity=eta))

@@ -9,8 +9,9 @@ numbers bit for bit (tested). ``fem_steps`` is tested against ``fem.step_referen
 signed distances against ``colliders.signed_distance``, the stretches against ``fem.tet_stretches``.
 
 The handles' paths and the weights' solve are the shape-matching step's
-(``_step_kernels``): numba's disk cache reloads this file's builds while this file is unchanged,
-so a change to those helpers needs the cache cleared (``NUMBA_CACHE_DIR`` or ``__pycache__``).
+(``_step_kernels``), and the solver's constants are ``fem``'s: numba's disk cache reloads this
+file's builds while this file is unchanged, so a change to those helpers or constants needs the
+cache cleared (``NUMBA_CACHE_DIR`` or ``__pycache__``).
 """
 
 from __future__ import annotations

@@ -60,7 +60,7 @@ ARMIJO = 1e-4  # sufficient decrease of the line search
 LINE_SEARCH_HALVINGS = 12  # a step is halved at most this many times
 CONTACT_REL = 1e-9  # a point within this many body diagonals of a collider touches it
 BARRIER_FROM = 0.2  # a guarded tet squeezed below this fraction of its volume meets a barrier (fem.barrier)
-GUARD_MIN = 1e-4  # a tet above this fraction of its rest volume at a step's start may not turn over in the step (one nearly flat already may: else it could hold the whole solve)
+GUARD_MIN = 0.0  # a tet above this fraction of its rest volume at a step's start may not turn over in the step: every upright tet (at 1e-4, a sliver in the cow's hoof, held by the barrier near flat, fell below it and turned over; guarding all of them took fewer iterations there)
 FRICTION_SLIP_REL = 1e-2  # friction is smoothed below this slip speed, body diagonals per second (IPC's eps_v; smaller is stiffer for the solve: 1e-3 needed many more iterations)
 
 

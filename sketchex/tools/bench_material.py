@@ -7,9 +7,11 @@ at every resolution, on the meshes people bring, and how fast (see :mod:`sketche
   distance to the rest shape after the best rigid fit, over the diagonal), at the end, the
   inverted tets (most, at the end), the volume at the end, the fastest point over the impact speed.
 - ``real``: the cow and Spot (normalised to length 2, when the data is there) and the
-  creature, dropped 0.3 m onto a floor for 3 s.
+  creature, dropped 0.3 m onto a floor for 3 s, with the default material; the creature also
+  with ``CREATURE_E``, in which its legs carry it.
 - ``speed``: simulated seconds per wall-clock second, both cores: the 10,125-vertex lattice
-  over Koyama's box's extent with his four examples, and his 225-vertex box with them.
+  over Koyama's box's extent with his four examples, and his 225-vertex box with them, fem
+  and shape matching (at its own dt); fem's cost of each part of a step on the lattice.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from .rows import Row
 DT = 1 / 30  # the largest time step measured to keep the drop's figures (the bench's 1/100 gives the same agreement, a firmer impact)
 MATERIALS = {"soft": 1e5, "default": Params().youngs_modulus, "stiff": 1e6}  # Young's modulus, Pa; Poisson's ratio and density the defaults
 DROP = 0.3
+CREATURE_E = 3e6  # the creature's legs buckle under its weight below about 2.4e6 Pa (Euler's load of a 0.45 m leg of radius 0.11 m, one end free, against a quarter of 786 kg)
 LATTICE_CELLS = (4, 8, 16, 24)  # 125, 729, 4,913 and 15,625 vertices
 
 
@@ -97,11 +100,12 @@ def bench_material(quick: bool, log: Callable, data_dir: Path | None, box_dir: P
         for name, rel in (("cow", "real/cow.vtu"), ("spot", "spot/spot.vtu")):
             if (Path(data_dir) / rel).exists():
                 meshes[name] = _normalised(mesh_mod.load_mesh(Path(data_dir) / rel))
-    for name, m in meshes.items():
-        p = Params(dt=DT)
+    runs = [(name, m, "default", Params(dt=DT)) for name, m in meshes.items()]
+    runs.insert(1, ("creature", meshes["creature"], "E 3e6 (its legs carry it)", Params(dt=DT, youngs_modulus=CREATURE_E)))
+    for name, m, variant, p in runs:
         f = drop(m, p, 1.5 if quick else 3.0)
-        rows.append(_row("real", name, "default", m, p, f))
-        log(f"material real {name:8s} {m.n:6,d} vertices: speed {f['speed_ratio']:.2f} x impact, inverted most {f['inverted_max']} / end {f['inverted_end']}, "
+        rows.append(_row("real", name, variant, m, p, f))
+        log(f"material real {name:8s} {variant:10s} {m.n:6,d} vertices: speed {f['speed_ratio']:.2f} x impact, inverted most {f['inverted_max']} / end {f['inverted_end']}, "
             f"largest shape error {100 * f['max_error']:.2f}%, at the end {100 * f['end_error']:.2f}%, volume {f['volume_end']:.4f}, min tet volume ratio {f['stats'].min_tet_volume_ratio:.2f}")
     rows += _speed(quick, log, box_dir)
     return rows
@@ -122,8 +126,23 @@ def _speed(quick: bool, log: Callable, box_dir: Path | None) -> list[Row]:
         t = time.perf_counter()
         s.advance(steps)
         sec = (time.perf_counter() - t) / steps
-        rows.append(Row("material", "speed", f"box {box.n:,}, 4 examples ({which})", case=f"box {box.n:,}", variant="fem", vertices=box.n, tets=box.m, examples=4, dt=DT,
+        rows.append(Row("material", "speed", f"box {box.n:,}, 4 examples ({which}), fem", case=f"box {box.n:,}", variant="fem", vertices=box.n, tets=box.m, examples=4, dt=DT,
                         seconds=sec, steps_per_second=1 / sec, sim_seconds_per_second=DT / sec, stages={"iterations": s.iterations_mean or 0.0}))
-        log(f"material speed box {box.n:6,d} with 4 examples ({which}), dt 1/{round(1 / DT)}: {DT / sec:.2f} simulated s per s ({1 / sec:.0f} steps/s, "
+        log(f"material speed box {box.n:6,d} with 4 examples ({which}), fem, dt 1/{round(1 / DT)}: {DT / sec:.2f} simulated s per s ({1 / sec:.0f} steps/s, "
             f"{s.iterations_mean:.1f} iterations a step)")
+        if box.n > 1000:  # each part's cost per step (serially, on the falling box)
+            for name, part in s.part_costs(30).items():
+                rows.append(Row("material", "part", name, case=f"box {box.n:,}", variant="fem", vertices=box.n, seconds=part))
+                log(f"  fem part {name:50s} {1e3 * part:8.2f} ms a step")
+        ps = Params(solver="shape_matching", floor_height=-0.5)  # the classic solver beside it, at its own dt
+        c = make_simulator(box.V, box.T, shapes, ps)
+        c.reset(box.V + [0, 0.3, 0])
+        c.advance(2)
+        steps = int(round((0.5 if quick else 1.0) / ps.dt))
+        t = time.perf_counter()
+        c.advance(steps)
+        sec = (time.perf_counter() - t) / steps
+        rows.append(Row("material", "speed", f"box {box.n:,}, 4 examples ({which}), shape_matching", case=f"box {box.n:,}", variant="shape_matching", vertices=box.n, tets=box.m,
+                        examples=4, dt=ps.dt, seconds=sec, steps_per_second=1 / sec, sim_seconds_per_second=ps.dt / sec, stages={}))
+        log(f"material speed box {box.n:6,d} with 4 examples ({which}), shape_matching, dt 1/{round(1 / ps.dt)}: {ps.dt / sec:.2f} simulated s per s ({1 / sec:.0f} steps/s)")
     return rows

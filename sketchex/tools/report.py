@@ -188,8 +188,15 @@ def _material(rows) -> list[str]:
                        "min tet volume ratio", "iterations a step", "simulated s per s"], body)
     speed = [r for r in rows if r.section == "material" and r.knob == "speed"]
     if speed:
-        out += _table("Speed of the fem solver, both cores, dt = 1/30 s, a drop with Koyama's four examples:", ["mesh", "simulated s per s", "steps/s", "iterations a step"],
-                      [f"| {r.setting} | {r.sim_seconds_per_second:.2f} | {r.steps_per_second:,.0f} | {r.stages['iterations']:.1f} |" for r in speed])
+        out += _table("Speed, both cores, a drop with Koyama's four examples: fem at dt = 1/30 s, shape matching at its 1/300 s:",
+                      ["mesh", "solver", "dt", "simulated s per s", "steps/s", "iterations a step"],
+                      [f"| {r.case}, 4 examples | {r.variant} | 1/{round(1 / r.dt)} | {r.sim_seconds_per_second:.2f} | {r.steps_per_second:,.0f} | "
+                       f"{r.stages['iterations']:.1f} |" if r.stages else f"| {r.case}, 4 examples | {r.variant} | 1/{round(1 / r.dt)} | {r.sim_seconds_per_second:.2f} | "
+                       f"{r.steps_per_second:,.0f} |  |" for r in speed])
+    parts = [r for r in rows if r.section == "material" and r.knob == "part"]
+    if parts:
+        out += _table(f"Cost of each part of a fem step on the {parts[0].case}-vertex lattice with four examples, ms a step (serially; the threaded build runs the tets' and points' passes on both cores):",
+                      ["part", "ms a step"], [f"| {r.setting} | {1e3 * r.seconds:.2f} |" for r in parts])
     return out
 
 
