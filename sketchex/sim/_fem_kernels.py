@@ -293,32 +293,34 @@ def _tet_energy_grad(t, X, T, B, vol, mu, lam, a, Ht, e, Jt, guard, kb):
 @njit(cache=True, error_model="numpy", inline="always")
 def _tet_viscous(t, X, Xs, T, Dn, vol, eta_h, Ht, e):
     """Tet ``t``'s viscosity (reference: ``fem.viscous_energy``) added to ``e[t]`` and ``Ht[t]``:
-    ``eta V |D|^2 / h``, ``D = sym((Ds(X) - Ds(Xs)) Dn^-1)``."""
-    i0 = T[t, 0]
-    dd = np.empty((3, 3))
-    for j in range(3):
-        i = T[t, j + 1]
-        for r in range(3):
-            dd[r, j] = (X[i, r] - Xs[i, r]) - (X[i0, r] - Xs[i0, r])
+    ``eta V |D|^2 / h``, ``D = sym((Ds(X) - Ds(Xs)) Dn^-1)``, in scalars (no array per tet)."""
+    i0, i1, i2, i3 = T[t, 0], T[t, 1], T[t, 2], T[t, 3]
+    u0x, u0y, u0z = X[i0, 0] - Xs[i0, 0], X[i0, 1] - Xs[i0, 1], X[i0, 2] - Xs[i0, 2]
+    # the edge matrix of the step's move, row r = coordinate, column j = edge j
+    d00, d10, d20 = X[i1, 0] - Xs[i1, 0] - u0x, X[i1, 1] - Xs[i1, 1] - u0y, X[i1, 2] - Xs[i1, 2] - u0z
+    d01, d11, d21 = X[i2, 0] - Xs[i2, 0] - u0x, X[i2, 1] - Xs[i2, 1] - u0y, X[i2, 2] - Xs[i2, 2] - u0z
+    d02, d12, d22 = X[i3, 0] - Xs[i3, 0] - u0x, X[i3, 1] - Xs[i3, 1] - u0y, X[i3, 2] - Xs[i3, 2] - u0z
     b = Dn[t]
-    A = np.empty((3, 3))
-    for r in range(3):
-        for c in range(3):
-            A[r, c] = dd[r, 0] * b[0, c] + dd[r, 1] * b[1, c] + dd[r, 2] * b[2, c]
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = b[0, 0], b[0, 1], b[0, 2], b[1, 0], b[1, 1], b[1, 2], b[2, 0], b[2, 1], b[2, 2]
+    a00, a01, a02 = d00 * b00 + d01 * b10 + d02 * b20, d00 * b01 + d01 * b11 + d02 * b21, d00 * b02 + d01 * b12 + d02 * b22
+    a10, a11, a12 = d10 * b00 + d11 * b10 + d12 * b20, d10 * b01 + d11 * b11 + d12 * b21, d10 * b02 + d11 * b12 + d12 * b22
+    a20, a21, a22 = d20 * b00 + d21 * b10 + d22 * b20, d20 * b01 + d21 * b11 + d22 * b21, d20 * b02 + d21 * b12 + d22 * b22
+    s01, s02, s12 = 0.5 * (a01 + a10), 0.5 * (a02 + a20), 0.5 * (a12 + a21)  # D, symmetric
     cv = eta_h * vol[t]
-    D = np.empty((3, 3))
-    E = 0.0
-    for r in range(3):
-        for c in range(3):
-            D[r, c] = 0.5 * (A[r, c] + A[c, r])
-            E += D[r, c] * D[r, c]
-    e[t] += cv * E
+    e[t] += cv * (a00 * a00 + a11 * a11 + a22 * a22 + 2.0 * (s01 * s01 + s02 * s02 + s12 * s12))
+    c2 = 2.0 * cv
     h = Ht[t]
     for j in range(3):  # dE/dDs = 2 cv D Dn^-T: column j is vertex j + 1's
-        for r in range(3):
-            gj = 2.0 * cv * (D[r, 0] * b[j, 0] + D[r, 1] * b[j, 1] + D[r, 2] * b[j, 2])
-            h[j + 1, r] += gj
-            h[0, r] -= gj
+        bj0, bj1, bj2 = b[j, 0], b[j, 1], b[j, 2]
+        g0 = c2 * (a00 * bj0 + s01 * bj1 + s02 * bj2)
+        g1 = c2 * (s01 * bj0 + a11 * bj1 + s12 * bj2)
+        g2 = c2 * (s02 * bj0 + s12 * bj1 + a22 * bj2)
+        h[j + 1, 0] += g0
+        h[j + 1, 1] += g1
+        h[j + 1, 2] += g2
+        h[0, 0] -= g0
+        h[0, 1] -= g1
+        h[0, 2] -= g2
 
 
 @njit(cache=True, error_model="numpy", inline="always")

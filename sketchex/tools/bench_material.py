@@ -29,7 +29,7 @@ from ..sim.params import Params
 from .rows import Row
 
 DT = 1 / 30  # the largest time step measured to keep the drop's figures (the bench's 1/100 gives the same agreement, a firmer impact)
-MATERIALS = {"soft": 1e5, "default": Params().youngs_modulus, "stiff": 1e6}  # Young's modulus, Pa; Poisson's ratio and density the defaults
+MATERIALS = {"soft": 1.5e5, "default": Params().youngs_modulus, "stiff": 1e6}  # Young's modulus, Pa; Poisson's ratio and density the defaults
 DROP = 0.3
 CREATURE_E = 3e6  # the creature's legs buckle under its weight below about 2.4e6 Pa (Euler's load of a 0.45 m leg of radius 0.11 m, one end free, against a quarter of 786 kg)
 LATTICE_CELLS = (4, 8, 16, 24)  # 125, 729, 4,913 and 15,625 vertices
@@ -84,7 +84,7 @@ def bench_material(quick: bool, log: Callable, data_dir: Path | None, box_dir: P
             p = Params(dt=DT, youngs_modulus=E)
             f = drop(m, p, 2.0 if quick else 4.0)
             rows.append(_row("drop", f"box {m.n:,}", name, m, p, f))
-            log(f"material drop {name:7s} E {E:.0e} Pa, box {m.n:6,d}: largest shape error {100 * f['max_error']:.2f}%, at the end {100 * f['end_error']:.2f}%, "
+            log(f"material drop {name:7s} E {E:.3g} Pa, box {m.n:6,d}: largest shape error {100 * f['max_error']:.2f}%, at the end {100 * f['end_error']:.2f}%, "
                 f"inverted most {f['inverted_max']} / end {f['inverted_end']}, volume {f['volume_end']:.4f}, speed {f['speed_ratio']:.2f} x impact, "
                 f"{f['stats'].iterations:.1f} iterations a step, {f['stats'].steps_per_second * DT:.2f} simulated s/s")
     if not quick:  # the classic solver on the same drops (its default alpha and dt)
