@@ -231,7 +231,7 @@ def test_an_example_file_that_is_not_there_is_refused_before_any_work(tmp_path):
 
 
 def test_rounds_remake_each_view_from_the_combination():
-    """Three perspective views of the 5,634-tet creature: the views' own examples (from the
+    """Three perspective views of the 5,628-tet creature: the views' own examples (from the
     rest shape) disagree where another view moves a vertex along a ray; remade from the
     combination they agree better (the first combination is below 0.97 in some view, the
     kept one above it in every view)."""

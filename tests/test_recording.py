@@ -123,6 +123,14 @@ def test_the_layout_scales_with_the_experiment():
         assert all(v.name.startswith(f"{s.name} ({s.view}): ") for v in (*two_d.contents, three_d))
     summary = _summary(res)
     assert all(f"| {s.name} | {s.view} |" in summary for s in exp.strokes)
+    # its simulation drops the creature onto its floor: it lands without an inverted tet, no
+    # point faster than twice the impact speed, and the weights leave the rest shape on impact
+    from sketchex.mesh import signed_volumes
+
+    sim = res.simulation
+    inverted = [int((signed_volumes(X, res.mesh.T) <= 0).sum()) for X in sim.positions]
+    assert max(inverted) <= 1e-3 * len(res.mesh.T) and inverted[-1] == 0
+    assert sim.stats.max_speed < 2 * np.sqrt(2 * 9.8 * 0.3) and sim.weights[:, 0].min() < 0.9
 
 
 def test_view_errors_are_one_line(tmp_path):

@@ -175,12 +175,17 @@ def _simulation(rows) -> list[str]:
     return out
 
 
+def _iterations(r) -> str:
+    """Iterations a step of a fem row (shape matching's step has none)."""
+    return "" if r.variant == "shape_matching" else f"{r.stages['iterations']:.1f}"
+
+
 def _material(rows) -> list[str]:
     drops = [r for r in rows if r.section == "material" and r.knob in ("drop", "real")]
     out = []
     if drops:
         body = [f"| {r.case} | {r.variant} | {r.tets:,} | {100 * r.error:.2f}% | {100 * r.stages['end_error']:.2f}% | {r.stages['inverted_max']} ({100 * r.stages['inverted_max_fraction']:.2f}%) / "
-                f"{r.inverted_tets} | {r.volume_ratio:.4f} | {r.stages['speed_ratio']:.2f} | {r.stages['min_tet_volume_ratio']:.2f} | {r.stages['iterations']:.1f} | "
+                f"{r.inverted_tets} | {r.volume_ratio:.4f} | {r.stages['speed_ratio']:.2f} | {r.stages['min_tet_volume_ratio']:.2f} | {_iterations(r)} | "
                 f"{r.sim_seconds_per_second:.2f} |" for r in drops]
         out += _table(f"**The material** (`sketchex bench --section material`): a body dropped {0.3} m onto a floor, dt = 1/{round(1 / drops[0].dt)} s for the fem solver "
                       "(shape matching: its own 1/300 s and alpha 0.2); shape error: RMS distance to the rest shape after the best rigid fit, over the diagonal:",
@@ -195,7 +200,7 @@ def _material(rows) -> list[str]:
                        f"{r.steps_per_second:,.0f} |  |" for r in speed])
     parts = [r for r in rows if r.section == "material" and r.knob == "part"]
     if parts:
-        out += _table(f"Cost of each part of a fem step on the {parts[0].case}-vertex lattice with four examples, ms a step (serially; the threaded build runs the tets' and points' passes on both cores):",
+        out += _table(f"Cost of each part of a fem step on the {parts[0].vertices:,}-vertex lattice with four examples, ms a step (serially; the threaded build runs the tets' and points' passes on both cores):",
                       ["part", "ms a step"], [f"| {r.setting} | {1e3 * r.seconds:.2f} |" for r in parts])
     return out
 
