@@ -206,6 +206,37 @@ def test_pulled_and_let_go_returns_to_rest():
     assert shape_error(free.state.X, m.V) < 0.01
 
 
+def test_pulled_with_examples_and_let_go_returns_to_rest():
+    """With an example and beta < 1 the weights fall back toward the rest shape once the pull
+    stops, and the body with them: within 1% of rest."""
+    m = mesh_mod.box(cells=(4, 4, 4))
+    end, base = np.flatnonzero(m.V[:, 0] > 0.49), np.flatnonzero(m.V[:, 0] < -0.49)
+    shapes = [m.V * [1.3, 0.8, 1.0]]
+    scene = make_scene(m.n, (0.0, 0.0, 0.0), handles=[(base, [(0.0, (0, 0, 0))]), (end, [(0.0, (0, 0, 0)), (0.3, (0.3, 0.0, 0))])])
+    p = Params(gravity=0.0, dt=1 / 100, beta=0.95)
+    pulled = FemSimulator(m.V, m.T, shapes, p, scene=scene)
+    pulled.advance(30)
+    assert shape_error(pulled.state.X, m.V) > 0.02 and pulled.state.w[1] > 0.2  # pulled toward the example
+    free = FemSimulator(m.V, m.T, shapes, p)
+    free.reset(pulled.state.X, pulled.state.Vel)
+    free.state.w[:] = pulled.state.w
+    free.advance(300)
+    assert shape_error(free.state.X, m.V) < 0.01 and free.state.w[0] > 0.95
+
+
+def test_weights_rise_on_impact():
+    """Koyama's demo with the default solver: his box (the project's, with the four analytic
+    examples) dropped onto a floor: the rest shape's weight falls on the impact, and every
+    frame's weights sum to 1."""
+    from sketchex.tools.bench_sim import koyama_analytic
+
+    box, shapes = koyama_analytic()
+    p = Params(dt=1 / 100, floor_height=float(box.V[:, 1].min()) - 0.3)
+    r = FemSimulator(box.V, box.T, shapes, p).run(150, 1)
+    np.testing.assert_allclose(r.weights.sum(1), 1.0, atol=1e-9)
+    assert r.weights[:20, 0].min() > 0.99 and r.weights[:, 0].min() < 0.9
+
+
 def test_one_material_at_two_resolutions():
     """The same material meshed with 125 and 729 vertices, dropped on a floor: the largest shape
     errors agree within 1.5x, it gives (1-5% of the diagonal), it is back at rest within 1%
