@@ -91,6 +91,20 @@ def serve_web(path: Path, port: int = 9090) -> int:
     return _call([_rerun(), str(path), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port", str(_free_port())], _env())
 
 
+ICD_DIRS = (Path("/usr/share/vulkan/icd.d"), Path("/etc/vulkan/icd.d"))
+
+
+def vulkan_available() -> bool:
+    """Whether the headless viewer can render here: the Vulkan loader (libvulkan) and a driver
+    (an ICD file, e.g. Mesa's lavapipe from mesa-vulkan-drivers, or ``VK_ICD_FILENAMES``)."""
+    import ctypes.util
+
+    if ctypes.util.find_library("vulkan") is None:
+        return False
+    named = [Path(f) for f in os.environ.get("VK_ICD_FILENAMES", "").split(os.pathsep) if f]
+    return any(f.exists() for f in named) or any(d.is_dir() and any(d.glob("*.json")) for d in ICD_DIRS)
+
+
 def screenshot(path: Path, out: Path, size: str = "1920x1080", frame: int | None = None, timeout: float = 120.0) -> Path:
     """Render the recording's layout with the real viewer, headless, into ``out`` (PNG) of
     exactly ``size`` pixels.

@@ -54,6 +54,10 @@ class _Bar:
     def __exit__(self, *a):
         self.p.__exit__(*a)
 
+    def say(self, line: str) -> None:
+        """A line about a long first step (compiling the kernels), above the bar."""
+        self.p.console.print(line, highlight=False) if not self.p.disable else typer.echo(line, err=True)
+
     def __call__(self, task: str, done: int, total: int):
         if task not in self.tasks:
             self.tasks[task] = self.p.add_task(task, total=total)
@@ -89,7 +93,8 @@ def run(
         exp = _load(experiment)
         out = out or DEFAULT_OUT / exp.name
         with _Bar() as bar:
-            res = run_experiment(exp, out, force=force, progress=bar, record=record, cache=ExampleCache(cache_dir) if cache else None, keep_failed=keep_failed)
+            res = run_experiment(exp, out, force=force, progress=bar, record=record, cache=ExampleCache(cache_dir) if cache else None, keep_failed=keep_failed,
+                                 say=bar.say)
     except CheckError as exc:
         _report_examples(exc.examples, exc.multiview)  # what was made, the failed ones too
         for line in exc.lines:
@@ -187,7 +192,7 @@ def draw(
     try:
         with _Bar() as bar:
             bar("loading the experiment and its mesh", 0, 1)
-            session = DrawSession(experiment)
+            session = DrawSession(experiment, say=lambda line: typer.echo(line, err=True))
             bar("loading the experiment and its mesh", 1, 1)
         server = DrawServer(session, port)
     except _user_errors() as exc:

@@ -9,7 +9,11 @@ imports it (the runner and the benchmark call it).
 
 from __future__ import annotations
 
+import importlib.util
+import os
 import time
+from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -17,8 +21,36 @@ KERNEL_MODULES = ("sketchex.example._untangle_kernels", "sketchex.example._arap2
                   "sketchex.sim._step_kernels", "sketchex.sim._fem_kernels", "sketchex._sparse_kernels")
 
 
-def warm_up() -> float:
-    """Compile or load every kernel; returns the seconds spent."""
+COLD_SECONDS = 150  # about what compiling every kernel takes on a 2-core machine (sketchex bench: "cold compile")
+
+
+def cold_kernels() -> list[str]:
+    """The kernel modules numba has no disk cache of yet (their first use compiles them), as
+    far as can be told: none when ``NUMBA_CACHE_DIR`` moves the cache elsewhere."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return []
+    cold = []
+    for name in KERNEL_MODULES:
+        origin = Path(importlib.util.find_spec(name).origin)
+        if not any((origin.parent / "__pycache__").glob(f"{origin.stem}.*.nbi")):
+            cold.append(name.rsplit(".", 1)[-1].strip("_"))
+    return cold
+
+
+def warm_up(say: Callable[[str], None] | None = None) -> float:
+    """Compile or load every kernel; returns the seconds spent. ``say`` is told, once, when
+    they are to be compiled (the first run on a machine: about ``COLD_SECONDS``) and how long
+    it took."""
+    cold = cold_kernels() if say is not None else []
+    if cold:
+        say(f"compiling the numba kernels ({', '.join(cold)}): first run on this machine only, about {COLD_SECONDS} s; then loaded from the disk cache")
+    took = _warm_up()
+    if cold:
+        say(f"kernels compiled in {took:.0f} s")
+    return took
+
+
+def _warm_up() -> float:
     from .camera import Camera
     from .example.arap2d import Arap2D
     from .example.metrics import silhouette_fidelity

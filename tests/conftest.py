@@ -1,4 +1,5 @@
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +51,20 @@ def paper_sphere():
 @pytest.fixture(scope="session")
 def sphere_1k():
     return mesh.sphere(5)
+
+
+SYSTEM_TESTS = "SKETCHEX_SYSTEM_TESTS"  # set (to 1) by .ci/run, which installs the system packages: then a missing one fails its tests
+
+
+def needs_system(what: str, present: bool, apt: str) -> None:
+    """Skip a test that needs a system package which is not installed (saying which, and the
+    apt line), or fail it where ``SKETCHEX_SYSTEM_TESTS`` says the packages must be there."""
+    if present:
+        return
+    why = f"needs {what}: apt-get install {apt} (.ci/run installs it)"
+    if os.environ.get(SYSTEM_TESTS):
+        pytest.fail(f"{why}; {SYSTEM_TESTS} is set, so it must be installed")
+    pytest.skip(why)
 
 
 @pytest.fixture(scope="session")

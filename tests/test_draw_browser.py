@@ -1,11 +1,12 @@
 """The drawing page in a real browser: Debian's Chromium, headless, driven by Playwright with
-pointer (mouse) events. ``.ci/run`` installs Chromium; as root the test installs it itself."""
+pointer (mouse) events. ``.ci/run`` installs Chromium; without it the tests skip, saying so
+(or fail, where ``SKETCHEX_SYSTEM_TESTS`` says it must be there)."""
 
 import shutil
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, needs_system
 
 from sketchex.draw.server import DrawServer
 from sketchex.draw.session import DrawSession
@@ -18,13 +19,11 @@ TRIANGLE = [(300, 120), (470, 420), (130, 420)]
 def browser():
     from playwright.sync_api import sync_playwright
 
-    from sketchex.tools.browser import BrowserMissing, launch
+    from sketchex.tools.browser import CHROMIUM, launch
 
+    needs_system(f"Chromium ({CHROMIUM}) for the drawing page's browser test", CHROMIUM.exists(), "chromium")
     with sync_playwright() as p:
-        try:
-            b = launch(p, install=True)
-        except BrowserMissing as exc:
-            pytest.fail(str(exc))
+        b = launch(p)
         yield b
         b.close()
 

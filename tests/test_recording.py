@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, needs_system
 from test_cli import sx
 
 rerun = pytest.importorskip("rerun")
@@ -94,6 +94,10 @@ def test_two_runs_give_equal_recordings(runs, tmp_path):
 
 def test_screenshot_of_the_real_viewer_is_not_blank(runs, tmp_path):
     from PIL import Image
+
+    from logging_.viewer import vulkan_available
+
+    needs_system("a Vulkan driver for the headless viewer", vulkan_available(), "mesa-vulkan-drivers libvulkan1")
 
     out = tmp_path / "shot.png"
     r = sx("view", runs["paper_sphere_triangle"], "--screenshot", out, "--size", "1280x720")

@@ -14,7 +14,18 @@ BOX = ("bend", "twist", "shear", "shrink")
 
 
 @pytest.fixture(scope="module")
-def box(shared):
+def box():
+    """Koyama's demo as the project builds it (his box's extent, 4 x 8 x 4 cells, his four
+    examples analytic: the same on every machine; his own files are compared in
+    ``test_his_files_are_equilibria_too`` and ``test_cli``)."""
+    from sketchex.tools.bench_sim import KOYAMA_ANALYTIC, koyama_analytic
+
+    assert tuple(k for k, _, _ in KOYAMA_ANALYTIC) == BOX
+    return koyama_analytic()
+
+
+@pytest.fixture(scope="module")
+def his_box(shared):
     m = mesh.load_mesh(shared / "koyama-box" / "box.ele")
     shapes = [mesh.load_points(shared / "koyama-box" / f"box_{k}.node", m.n) for k in BOX]
     return m, shapes
@@ -96,7 +107,15 @@ def test_example_is_an_equilibrium_plain_matching_is_not(sketched, fast):
 
 
 def test_single_koyama_examples_are_equilibria(box):
-    m, shapes = box
+    _each_example_stays(*box)
+
+
+def test_his_files_are_equilibria_too(his_box):
+    """The same on Koyama's own box and example files (beside the checkout)."""
+    _each_example_stays(*his_box)
+
+
+def _each_example_stays(m, shapes):
     for S in shapes:
         s = Simulator(m.V, m.T, [S], sm.Params(gravity=0.0, beta=1.0))
         s.reset(S)

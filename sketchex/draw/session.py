@@ -33,7 +33,8 @@ def _rounded(a, digits: int = 4) -> list:
 class DrawSession:
     """Everything ``sketchex draw`` serves, for the experiment file ``path``."""
 
-    def __init__(self, path):
+    def __init__(self, path, say=None):
+        """``say`` is told of long first steps (compiling the kernels on a machine's first run)."""
         from ..warmup import warm_up
 
         self.path = Path(path).resolve()
@@ -41,7 +42,7 @@ class DrawSession:
         self.mesh = self.exp.load_mesh()
         self.options = self.exp.pipeline.options()
         self.lock = threading.Lock()  # the pipeline's per-view state is not for two strokes at once
-        warm_up()
+        warm_up(say)
         self.mp = pipeline.prepare_mesh(self.mesh, self.options)
         self._views: dict[str, pipeline.ViewPrep] = {}
         self._pictures: dict[str, bytes] = {}

@@ -93,13 +93,15 @@ def _jsonable(x):
     return x
 
 
-def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCache | None = None, need_views: bool = False, keep_failed: bool = False) -> RunResult:
+def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCache | None = None, need_views: bool = False, keep_failed: bool = False,
+            say: Callable[[str], None] | None = None) -> RunResult:
     """Everything an experiment asks for, in memory (no files written).
 
     With a ``cache``, examples found there are not regenerated; a view whose strokes are all
     cached is not prepared unless ``need_views`` (the recording shows its projection).
     Examples that fail their checks raise :class:`CheckError` before the simulation, unless
-    ``keep_failed`` (then everything runs and the result says what failed).
+    ``keep_failed`` (then everything runs and the result says what failed). ``say`` is told
+    of long first steps (compiling the kernels on a machine's first run).
     """
     progress = progress or (lambda *a: None)
     opts = exp.pipeline.options()
@@ -126,7 +128,7 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
     if todo or exp.simulation is not None:
         from ..warmup import warm_up
 
-        compile_seconds = warm_up()  # compiled once per machine, then loaded from disk
+        compile_seconds = warm_up(say)  # compiled once per machine, then loaded from disk
     mp = pipeline.prepare_mesh(mesh, opts) if todo else None
     views: dict[str, pipeline.ViewPrep] = {}
     for v in exp.views:  # a view nobody draws in (or whose strokes are all cached) costs nothing
@@ -429,7 +431,7 @@ def write_outputs(res: RunResult, folder: Path) -> None:
 
 
 def run(exp: Experiment, out, force: bool = False, progress: Progress | None = None, record: bool = True, cache: ExampleCache | None = None,
-        keep_failed: bool = False) -> RunResult:
+        keep_failed: bool = False, say: Callable[[str], None] | None = None) -> RunResult:
     """Compute the experiment and write ``out/`` atomically.
 
     Examples that fail their checks stop the run with a :class:`CheckError` (nothing is
@@ -440,7 +442,7 @@ def run(exp: Experiment, out, force: bool = False, progress: Progress | None = N
     out = Path(out)
     if out.exists() and not force:
         raise RunError(f"{out}: output folder exists (use --force to replace it)")
-    res = compute(exp, progress, cache=cache, need_views=record, keep_failed=keep_failed)
+    res = compute(exp, progress, cache=cache, need_views=record, keep_failed=keep_failed, say=say)
     tmp = _prepare_out(out, force)
     try:
         write_outputs(res, tmp)
