@@ -204,8 +204,8 @@ def blueprint(res, active_tab: int = 0) -> rrb.Blueprint:
     views = {v.name: v.camera() for v in res.experiment.views}
     overview = [rrb.TextDocumentView(origin="/summary", name="summary: every stroke")]
     if res.simulation is not None:
-        first = next(iter(views.values()))
-        sim = rrb.Vertical(rrb.Spatial3DView(origin="/world", contents=["/world/sim/**"], name="simulation", eye_controls=_eye(first)),
+        first = next(iter(views.values()), None)  # a simulation-only experiment may have no view: the viewer's own eye
+        sim = rrb.Vertical(rrb.Spatial3DView(origin="/world", contents=["/world/sim/**"], name="simulation", eye_controls=_eye(first) if first else None),
                            rrb.Horizontal(rrb.TimeSeriesView(origin="/metrics/weights", name="example weights"), rrb.TimeSeriesView(origin="/metrics/energy", name="energies"),
                                           rrb.TimeSeriesView(origin="/metrics/volume", name="volume / rest volume")),
                            row_shares=[3, 2])

@@ -119,6 +119,9 @@ points = [[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]]
         (BASE.replace('view = "front"', 'view = "side"'), ["side", "front"]),
         (BASE.replace("fov_y_deg = 40.0", "fov_y_deg = 40.0\northo_height = 2.0"), ["ortho_height"]),
         ("name = [", ["not valid TOML"]),
+        (BASE.replace('primitive = "sphere"\nresolution = 1', 'primitive = "box"\ncells = 4'), ["mesh.cells: expected three integers, like [4, 4, 4]"]),
+        (BASE.replace('primitive = "sphere"\nresolution = 1', 'primitive = "box"\ncells = [4, 4]'), ["mesh.cells: expected three integers"]),
+        (BASE.replace('eye = [0.0, 0.0, 5.0]', 'eye = [0.0, 5.0]'), ["views[0].eye: expected three numbers"]),
     ],
 )
 def test_bad_input_is_one_clear_line(tmp_path, text, needles):
@@ -309,3 +312,17 @@ def test_a_file_written_for_shape_matching_keeps_running_it(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "alpha is a shape_matching setting" in r.stderr and "running shape_matching" in r.stderr
     assert json.loads((tmp_path / "out" / "metrics.json").read_text())["simulation"]["solver"] == "shape_matching"
+
+
+def test_a_simulation_only_experiment_needs_no_view(tmp_path):
+    """A mesh and a [simulation] table: no [[views]], no strokes; it runs and records, and the
+    drawing page says it needs a view."""
+    p = write(tmp_path, 'name = "drop"\n[mesh]\nprimitive = "box"\ncells = [2, 2, 2]\n[simulation]\nsteps = 5\ndt = 0.02\nfloor_height = -1.0\n')
+    r = sx("run", p, "--out", tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "out" / "simulation.npz").exists() and (tmp_path / "out" / "recording.rrd").exists()
+    from sketchex.draw.session import DrawSession
+    from sketchex.experiment.schema import ConfigError
+
+    with pytest.raises(ConfigError, match="no \\[\\[views\\]\\] table"):
+        DrawSession(p)

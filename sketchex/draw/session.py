@@ -13,7 +13,7 @@ import numpy as np
 from ..example import pipeline
 from ..experiment.edit import NoSuchStroke, delete_stroke, save_stroke
 from ..experiment.runner import check_stroke
-from ..experiment.schema import StrokeSpec, load_experiment
+from ..experiment.schema import ConfigError, StrokeSpec, load_experiment
 
 MAX_POINTS = 5000  # a stroke with more points than this is refused (a page sends a few hundred)
 
@@ -39,6 +39,8 @@ class DrawSession:
 
         self.path = Path(path).resolve()
         self.exp = load_experiment(self.path)  # a bad file: ConfigError, one line
+        if not self.exp.views:
+            raise ConfigError(f"{self.path}: no [[views]] table: the drawing page draws over a view (add one, e.g. eye = [0.0, 0.0, 5.0], target = [0.0, 0.0, 0.0])")
         self.mesh = self.exp.load_mesh()
         self.options = self.exp.pipeline.options()
         self.lock = threading.Lock()  # the pipeline's per-view state is not for two strokes at once

@@ -10,6 +10,7 @@ import dataclasses
 import enum
 import logging
 import tomllib
+import types
 import typing
 from pathlib import Path
 from typing import Literal, Optional
@@ -387,7 +388,7 @@ class Experiment(_Model):
 
     name: str = "experiment"
     mesh: MeshSpec
-    views: list[ViewSpec] = Field(min_length=1)
+    views: list[ViewSpec] = Field(default_factory=list, description="the cameras strokes are drawn in (a simulation-only experiment needs none)")
     strokes: list[StrokeSpec] = Field(default_factory=list)
     examples: list[MultiViewSpec] = Field(default_factory=list, description="examples from strokes in several views; a stroke named here is still made (and written) as its own view's example, but the simulation uses it only if simulation.examples names it")
     pipeline: PipelineSpec = PipelineSpec()
@@ -498,17 +499,62 @@ PAPER_EXPERIMENT = {
 }
 
 
+WORDS = {2: "two", 3: "three", 4: "four"}
+
+
+def _unwrap(t):
+    """``t`` without ``Optional``."""
+    if typing.get_origin(t) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(t) if a is not type(None)]
+        return args[0] if len(args) == 1 else None
+    return t
+
+
+def _tuple_hint(t) -> str | None:
+    """What a fixed-length tuple of numbers expects (``three integers, like [4, 4, 4]``)."""
+    args = typing.get_args(t)
+    if typing.get_origin(t) is not tuple or not args or Ellipsis in args or not set(args) <= {int, float}:
+        return None
+    n, word = len(args), "integers" if all(a is int for a in args) else "numbers"
+    like = [4] * n if word == "integers" else [0.0] * (n - 1) + [1.0]
+    return f"expected {WORDS.get(n, n)} {word}, like {like}"
+
+
+def _fixed_tuple(loc: tuple) -> tuple[int, str] | None:
+    """Where ``loc`` is in (or at) a fixed-length tuple of numbers of the schema: how many of
+    ``loc``'s parts lead to it, and what it expects."""
+    t = Experiment
+    for k in range(len(loc) + 1):
+        t = _unwrap(t)
+        hint = _tuple_hint(t)
+        if hint is not None:
+            return k, hint
+        if k == len(loc) or t is None:
+            return None
+        part = loc[k]
+        if isinstance(part, int) and typing.get_origin(t) is list:
+            t = typing.get_args(t)[0]
+        elif isinstance(t, type) and issubclass(t, BaseModel) and part in t.model_fields:
+            t = t.model_fields[part].annotation
+        else:
+            return None
+    return None
+
+
 def _format(exc: ValidationError, where: str) -> str:
     err = exc.errors()[0]
+    parts, msg = err["loc"], err["msg"].removeprefix("Value error, ")
+    fixed = _fixed_tuple(tuple(parts))
+    if fixed is not None:  # a wrong length, a non-list or a non-number inside: say what it takes
+        parts, msg = parts[:fixed[0]], fixed[1]
     loc = ""
-    for part in err["loc"]:
+    for part in parts:
         if part in EXAMPLE_TAGS:
             continue  # which kind of example it was read as: not a key of the file
         loc += f"[{part}]" if isinstance(part, int) else (f".{part}" if loc else str(part))
-    msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
         msg = "unknown key"
-    more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
+    more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 and fixed is None else ""
     return f"{where}: {loc + ': ' if loc else ''}{msg}{more}"
 
 
