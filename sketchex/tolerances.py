@@ -18,6 +18,9 @@ STRAIGHT_CONTOUR_DEG = 5.0
 STROKE_DUPLICATE_PX = 1e-6
 # A stroke whose |area| is below this fraction of its bounding box area is degenerate.
 STROKE_MIN_REL_AREA = 1e-3
+# A stroke that crosses itself: loops it encloses beside its largest region are a shaky hand's
+# (and left out) up to this fraction of that region's area; larger ones make it several regions (refused).
+STROKE_LOOP_REL = 0.05
 # A stroke must span at least this many pixels each way (smaller is a slip of the pen).
 STROKE_MIN_PX = 5.0
 # ... and stay within this many pixels of the origin (further is a typo, not a drawing).

@@ -53,3 +53,23 @@ def test_self_crossings_count_every_non_adjacent_pair_once(closed):
         for _ in range(10):
             S = rng.random((n, 2))
             assert self_crossings(S, closed) == self_crossings(S, closed, chunk=3) == brute(S)
+
+
+def test_a_shaky_hand_s_small_loops_resolve_to_the_outer_boundary():
+    """A 400 px square drawn with a 10 px loop out of its bottom edge and its end drawn past
+    its start: the outer boundary is kept, with a note, the square's area within 1%."""
+    loop = [(290, 100), (310, 100), (310, 90), (300, 90), (300, 110), (320, 100)]  # back across the edge at (300, 100)
+    S = np.array([(100, 100), *loop, (500, 100), (500, 500), (100, 500), (95, 110), (110, 95)], float)  # ... and on past the first point
+    assert self_crossings(S) == 2
+    notes = []
+    R = close_stroke(S, notes)
+    assert self_crossings(R) == 0 and len(notes) == 1 and "outer boundary is used" in notes[0] and "small loop" in notes[0]
+    assert abs(abs(polygon_area(R)) / 400.0**2 - 1) < 1e-2  # (the last stretch runs 5 px outside the left edge)
+    assert np.sign(polygon_area(R)) == np.sign(polygon_area(S))  # drawn the same way round
+
+
+def test_a_figure_eight_is_refused():
+    t = np.linspace(0, 2 * np.pi, 80, endpoint=False)
+    eight = np.column_stack([300 + 150 * np.sin(t), 300 + 80 * np.sin(2 * t)])
+    with pytest.raises(StrokeError, match="2 separate regions"):
+        close_stroke(eight)

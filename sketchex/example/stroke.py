@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..tolerances import STROKE_DUPLICATE_PX, STROKE_MIN_REL_AREA
+from ..tolerances import STROKE_DUPLICATE_PX, STROKE_LOOP_REL, STROKE_MIN_REL_AREA
 
 
 class StrokeError(ValueError):
@@ -56,11 +56,37 @@ def self_crossings(S: np.ndarray, closed: bool = True, chunk: int = 512) -> int:
     return total
 
 
-def close_stroke(points) -> np.ndarray:
+def outer_boundary(S: np.ndarray) -> tuple[np.ndarray, int]:
+    """The outer boundary of what the self-crossing closed polyline ``S`` encloses, and how
+    many small loops (a shaky hand's curls, an end drawn past the start) it dropped: the
+    stroke's regions (shapely's ``make_valid``) are its largest and loops of at most
+    ``STROKE_LOOP_REL`` of its area, whose holes and loops are left out. A :class:`StrokeError`
+    where it encloses several regions of comparable size (a figure eight)."""
+    import shapely
+
+    parts = shapely.make_valid(shapely.Polygon(S))
+    polys = [g for g in getattr(parts, "geoms", [parts]) if g.geom_type == "Polygon" and g.area > 0]
+    polys += [q for g in getattr(parts, "geoms", []) if g.geom_type == "MultiPolygon" for q in g.geoms]
+    if not polys:
+        raise StrokeError("stroke encloses (near-)zero area")
+    polys.sort(key=lambda g: -g.area)
+    big = [g for g in polys[1:] if g.area > STROKE_LOOP_REL * polys[0].area]
+    if big:
+        raise StrokeError(f"stroke crosses itself into {len(big) + 1} separate regions (the second {100 * big[0].area / polys[0].area:.0f}% of the first); "
+                          "draw one outline")
+    R = np.asarray(polys[0].exterior.coords)[:-1]
+    if np.sign(polygon_area(R)) != np.sign(polygon_area(S)):  # the stroke's own direction
+        R = R[::-1]
+    return R, len(polys) - 1 + len(polys[0].interiors)
+
+
+def close_stroke(points, notes: list | None = None) -> np.ndarray:
     """Validate a stroke and return it as a closed polygon ``(s, 2)`` without repeated points.
 
-    The last point is joined to the first. Raises :class:`StrokeError` for non-finite
-    values, fewer than 3 distinct points, (near-)zero area, or self-intersection.
+    The last point is joined to the first. A stroke that crosses itself in small loops is
+    resolved to its outer boundary (:func:`outer_boundary`; ``notes`` is told). Raises
+    :class:`StrokeError` for non-finite values, fewer than 3 distinct points, (near-)zero
+    area, or self-crossings that enclose several separate regions.
     """
     S = np.asarray(points, dtype=np.float64)
     if S.ndim != 2 or S.shape[1] != 2:
@@ -84,7 +110,12 @@ def close_stroke(points) -> np.ndarray:
         S = S[~straight]
     n = self_crossings(S)
     if n:
-        raise StrokeError(f"stroke crosses itself ({n} crossing{'s' if n > 1 else ''}); draw a simple outline")
+        S, loops = outer_boundary(S)
+        if self_crossings(S):
+            raise StrokeError(f"stroke crosses itself ({n} crossing{'s' if n > 1 else ''}); draw a simple outline")
+        if notes is not None:
+            notes.append(f"the stroke crosses itself ({n} crossing{'s' if n > 1 else ''}): its outer boundary is used"
+                         + (f", {loops} small loop{'s' if loops > 1 else ''} left out" if loops else ""))
     extent = S.max(0) - S.min(0)
     area = polygon_area(S)
     if abs(area) <= STROKE_MIN_REL_AREA * max(extent[0] * extent[1], 1e-300) or min(extent) <= STROKE_DUPLICATE_PX:

@@ -256,7 +256,8 @@ def check_stroke(points, cam, view: str) -> tuple[np.ndarray, list[str]]:
     far = float(np.abs(P).max()) if P.size and np.isfinite(P).all() else 0.0
     if far > STROKE_MAX_PX:
         raise StrokeError(f"the stroke reaches {far:.3g} px; keep it within {STROKE_MAX_PX:g} px of view {view!r}'s image")
-    S = close_stroke(points)
+    notes = []
+    S = close_stroke(points, notes)
     ext = S.max(0) - S.min(0)
     if min(ext) < STROKE_MIN_PX:
         raise StrokeError(f"the stroke spans only {ext[0]:.1f} x {ext[1]:.1f} px (at least {STROKE_MIN_PX:g} px each way)")
@@ -266,7 +267,7 @@ def check_stroke(points, cam, view: str) -> tuple[np.ndarray, list[str]]:
 
         if not shapely.Polygon(S).intersects(shapely.box(0, 0, cam.width, cam.height)):
             raise StrokeError(f"the stroke lies wholly outside view {view!r}'s {cam.width} x {cam.height} image")
-    return S, ([f"{int((~inside).sum())} of its {len(S)} points are outside view {view!r}'s image"] if not inside.all() else [])
+    return S, notes + ([f"{int((~inside).sum())} of its {len(S)} points are outside view {view!r}'s image"] if not inside.all() else [])
 
 
 def _view_metrics(name: str, vp, exp: Experiment, todo: list) -> dict:
