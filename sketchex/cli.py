@@ -140,8 +140,10 @@ def validate(experiment: Path = typer.Argument(..., help="experiment TOML to che
 
     try:
         exp = _load(experiment)
-        mesh = exp.load_mesh()
+        mesh = exp.load_mesh(say=lambda line: typer.echo(line, err=True))
         warnings = preflight(exp, mesh)
+        if exp.tetrahedralized is not None:
+            warnings = [f"{exp.mesh.path}: {note}" for note in exp.tetrahedralized.notes] + warnings
     except _user_errors() as exc:
         _fail(str(exc))
     for w in warnings:
@@ -189,11 +191,11 @@ def draw(
     from .draw.server import DrawServer
     from .draw.session import DrawSession
 
+    import threading
+
+    say = lambda line: typer.echo(line, err=True)  # noqa: E731
     try:
-        with _Bar() as bar:
-            bar("loading the experiment and its mesh", 0, 1)
-            session = DrawSession(experiment, say=lambda line: typer.echo(line, err=True))
-            bar("loading the experiment and its mesh", 1, 1)
+        session = DrawSession(experiment, say=say, prepare=False)  # the page answers at once; the kernels and the mesh are prepared behind it
         server = DrawServer(session, port)
     except _user_errors() as exc:
         _fail(str(exc))
@@ -201,6 +203,17 @@ def draw(
         _fail(f"cannot serve on 127.0.0.1:{port} ({exc.strerror or exc}); pick another --port")
     server.start()
     typer.echo(f"drawing {experiment} at {server.url} (Ctrl-C stops)")
+
+    def prepare():
+        t = time.perf_counter()
+        try:
+            session.prepare()
+        except Exception as exc:  # the page and every request say so; the server keeps answering
+            say(f"error: {session.failed or exc}")
+            return
+        say(f"ready to draw ({time.perf_counter() - t:.1f} s)")
+
+    threading.Thread(target=prepare, daemon=True).start()
     if not no_browser:
         webbrowser.open(server.url)
     try:

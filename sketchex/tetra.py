@@ -1,18 +1,23 @@
-"""Surface meshes in: a closed triangle surface (.obj, .stl, .off, .ply, ...) becomes a
-tetrahedral mesh with fTetWild (Hu et al. 2020, through ``pytetwild``), cached by content.
+"""Surface meshes in: a triangle surface as people bring it (.obj, .stl, .off, .ply, .glb, ...)
+becomes a tetrahedral mesh with fTetWild (Hu et al. 2020, through ``pytetwild``), cached by
+content.
 
-fTetWild is the tetrahedralizer the real test meshes were made with: it is robust to the
-near-degenerate triangles of scanned and modelled surfaces and needs no repair first. It is
-an optional dependency (``pip install "sketchex[surface]"``, a 3 MB wheel); without it a
-surface file is a one-line error saying so. Before meshing, the surface is checked: an open
-surface (an edge on one triangle only) or a non-manifold one (an edge on more than two) is
-a one-line error naming the file and how many such edges it has, and so is one that
-intersects itself (:func:`sketchex.mesh.crossing_triangles`).
+fTetWild is the tetrahedralizer the real test meshes were made with: it meshes the space
+around the surface, then keeps the tets inside by the surface's generalized winding number,
+so an open surface (the Stanford bunny's holes), a non-manifold one, one that intersects
+itself or a soup of overlapping pieces all become a solid, with no repair first. What the
+surface was is noted (``Tetrahedralized.notes``: holes filled, pieces kept or dropped); only
+a surface that encloses no volume (a flat sheet, a single open patch) is refused, saying so.
+It is an optional dependency (``pip install "sketchex[surface]"``, a 3 MB wheel, with
+trimesh); without it a surface file is a one-line error saying so. A file meshio cannot read
+is read with trimesh (which also reads GLB, and OBJ files whose normals or texture
+coordinates meshio trips on).
 
 fTetWild's output can pinch at thin parts (two pieces of its surface touching at an edge or a
-point); the few tets there are removed (:func:`clean_tets`) so the result is a manifold solid.
-The result is cached under ``<cache>/tetra/<hash>.vtu``, the hash covering the file's bytes,
-the edge length and the tetrahedralizer's version, so a second run reuses it.
+point), and a surface in several pieces gives several solids: the largest face-connected
+solid is kept, without the few tets at pinches (:func:`clean_tets`). The result is cached
+under ``<cache>/tetra/<hash>.vtu``, the hash covering the file's bytes, the settings and the
+tetrahedralizer's version, so a second run reuses it.
 """
 
 from __future__ import annotations
@@ -24,12 +29,13 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from .mesh import MeshError, TetMesh, crossing_triangles, load_mesh, make_mesh, read_mesh_file, save_mesh
 
-SURFACE_SUFFIXES = (".obj", ".stl", ".off", ".ply")
+SURFACE_SUFFIXES = (".obj", ".stl", ".off", ".ply", ".glb", ".gltf")
 DEFAULT_EDGE_LENGTH = 0.05  # fTetWild's default: the ideal edge length over the bounding-box diagonal
 TETWILD_PIN = "pytetwild>=0.2.3,<0.3"  # 0.3 and later import pyvista (VTK) unconditionally
 
@@ -44,7 +50,8 @@ class Tetrahedralized:
     seconds: float
     cache_file: str
     surface_triangles: int | None  # None: a cache entry that did not record it
-    removed_tets: int | None = 0  # at pinches fTetWild left (clean_tets)
+    removed_tets: int | None = 0  # other pieces, and at pinches fTetWild left (clean_tets)
+    notes: tuple[str, ...] = ()  # what the surface was and what was done about it
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -65,11 +72,34 @@ def is_surface(path, raw=None) -> bool:
     return bool(kinds) and kinds <= {"triangle"}
 
 
-def read_surface(path, raw=None) -> tuple[np.ndarray, np.ndarray]:
+def _read_any(path: Path):
+    """The surface in ``path`` as meshio reads it or, where meshio cannot, as trimesh does
+    (as a meshio mesh)."""
+    try:
+        return read_mesh_file(path)
+    except MeshError as first:
+        try:
+            import trimesh
+        except ImportError:
+            raise first from None
+        try:
+            t = trimesh.load(path, force="mesh", process=False)
+        except Exception as exc:  # trimesh raises many types on a bad file
+            raise MeshError(f"{path}: cannot read the surface (meshio: {str(first).split(': ', 1)[-1]}; trimesh: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+        import meshio
+
+        if not len(getattr(t, "faces", ())):
+            raise MeshError(f"{path}: no triangles to tetrahedralize")
+        return meshio.Mesh(np.asarray(t.vertices, float), [("triangle", np.asarray(t.faces, np.int64))])
+
+
+def read_surface(path, raw=None) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """``(V, F)`` of a triangle surface file (``raw``: its meshio mesh, if already read),
-    checked closed, manifold and not crossing itself."""
+    coincident points welded and degenerate triangles dropped, and notes of what it is where
+    it is not a closed manifold (open, non-manifold, intersecting itself, in several pieces):
+    fTetWild's winding number fills such surfaces, and the notes say so."""
     path = Path(path)
-    m = raw if raw is not None else read_mesh_file(path)
+    m = raw if raw is not None else _read_any(path)
     tris = [c.data for c in m.cells if c.type == "triangle"]
     quads = [c.data for c in m.cells if c.type == "quad"]
     if quads:  # split quads: many .obj files have some
@@ -85,16 +115,36 @@ def read_surface(path, raw=None) -> tuple[np.ndarray, np.ndarray]:
     _, first, inv = np.unique(np.round(V, 12), axis=0, return_index=True, return_inverse=True)
     F = first[inv.ravel()][F]
     F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 2] != F[:, 0])]
+    if len(F) == 0:
+        raise MeshError(f"{path}: every triangle is degenerate: no surface to tetrahedralize")
+    used = np.unique(F)
+    remap = np.full(len(V), -1)
+    remap[used] = np.arange(len(used))
+    V, F = V[used], remap[F]
+    notes = []
     E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
     _, count = np.unique(E, axis=0, return_counts=True)
     if (count == 1).any():
-        raise MeshError(f"{path}: the surface is open ({int((count == 1).sum())} edges on one triangle only); close its holes first")
+        notes.append(f"the surface is open ({int((count == 1).sum())} edges on one triangle only): its holes are filled by winding number")
     if (count > 2).any():
-        raise MeshError(f"{path}: the surface is not manifold ({int((count > 2).sum())} edges on more than two triangles)")
+        notes.append(f"the surface is not manifold ({int((count > 2).sum())} edges on more than two triangles)")
+    pieces = _pieces(F, len(V))
+    if pieces > 1:
+        notes.append(f"the surface is in {pieces} pieces")
     crossing = len(crossing_triangles(V, F))
     if crossing:
-        raise MeshError(f"{path}: the surface intersects itself ({crossing} pairs of triangles cross); fTetWild would fill it by winding number, so fix it first")
-    return V, F
+        notes.append(f"the surface intersects itself ({crossing} pairs of triangles cross): what it encloses is filled by winding number")
+    return V, F, notes
+
+
+def _pieces(F: np.ndarray, n: int) -> int:
+    """Connected pieces of the triangles ``F`` (through shared vertices)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    a = np.concatenate([F[:, 0], F[:, 1]])
+    b = np.concatenate([F[:, 1], F[:, 2]])
+    return int(connected_components(sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)), directed=False)[0])
 
 
 def _largest_face_connected(T: np.ndarray) -> np.ndarray:
@@ -145,11 +195,15 @@ def _tetwild():
     return pytetwild
 
 
-def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = None, raw=None) -> tuple[TetMesh, Tetrahedralized]:
-    """The tet mesh of the closed surface in ``path`` (cached); ``edge_length``: the ideal
-    edge length over the bounding-box diagonal (default 0.05); ``raw``: the file's meshio
-    mesh, if already read. A cache hit is those bytes checked and meshed before: it is loaded
-    as it is, without reading or checking the surface again."""
+THREADS = 0  # fTetWild's threads: all cores (the result is cached by content, so that it differs from run to run with threads does not matter)
+
+
+def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = None, raw=None, say: Callable[[str], None] | None = None) -> tuple[TetMesh, Tetrahedralized]:
+    """The tet mesh of the surface in ``path`` (cached); ``edge_length``: the ideal edge length
+    over the bounding-box diagonal (default 0.05); ``raw``: the file's meshio mesh, if already
+    read; ``say`` is told what is being done (meshing takes seconds to minutes) and how long it
+    took. A cache hit is those bytes meshed before: it is loaded as it is, without reading the
+    surface again."""
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"{path}: mesh file not found")
@@ -164,7 +218,7 @@ def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = 
         _tetwild()  # says which extra to install
     h = hashlib.sha256()
     h.update(path.read_bytes())
-    h.update(f"edge={edge!r};pytetwild={tw_version}".encode())
+    h.update(f"edge={edge!r};pytetwild={tw_version};filter=winding".encode())
     folder = Path(cache) if cache is not None else cache_dir()
     hit = folder / f"{h.hexdigest()[:32]}.vtu"
     t = time.perf_counter()
@@ -172,28 +226,37 @@ def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = 
         side = hit.with_suffix(".json")
         info = json.loads(side.read_text()) if side.exists() else {}
         m = load_mesh(hit, source=str(path))
-        return m, Tetrahedralized(str(path), edge, True, time.perf_counter() - t, str(hit), info.get("surface_triangles"), info.get("removed_tets"))
-    V, F = read_surface(path, raw)
+        return m, Tetrahedralized(str(path), edge, True, time.perf_counter() - t, str(hit), info.get("surface_triangles"), info.get("removed_tets"), tuple(info.get("notes", ())))
+    V, F, notes = read_surface(path, raw)
     tw = _tetwild()
+    say = say or (lambda line: None)
+    say(f"tetrahedralizing {path.name} ({len(F):,} triangles, edge length {edge:g} of the diagonal) with fTetWild, on every core; cached afterwards")
     with tempfile.TemporaryDirectory() as work:  # fTetWild writes __tracked_surface.stl where it runs: not in the user's folder
         here = os.getcwd()
         os.chdir(work)
         try:
-            Vt, Tt = tw.tetrahedralize(V.astype(np.float64), F.astype(np.int32), edge_length_fac=edge, quiet=True, num_threads=1)  # one thread: the same tets every time
+            Vt, Tt = tw.tetrahedralize(V.astype(np.float64), F.astype(np.int32), edge_length_fac=edge, quiet=True, num_threads=THREADS)
         finally:
             os.chdir(here)
     Vt, Tt = np.asarray(Vt, float), np.asarray(Tt, np.int64)
+    ext = V.max(0) - V.min(0)
     if len(Tt) == 0:
-        raise MeshError(f"{path}: fTetWild made no tets (is the surface closed and does it enclose a volume?)")
+        raise MeshError(f"{path}: the surface encloses no volume (fTetWild kept no tets inside it)")
     Tt, removed = clean_tets(Tt)
     used = np.unique(Tt)
     remap = np.full(len(Vt), -1)
     remap[used] = np.arange(len(used))
     m = make_mesh(Vt[used], remap[Tt], source=str(path))
+    if m.volumes.sum() <= 1e-6 * float(np.prod(np.maximum(ext, 1e-12 * ext.max()))):
+        raise MeshError(f"{path}: the surface encloses no volume (its tets fill {m.volumes.sum():.3g}, its box {float(np.prod(ext)):.3g})")
+    if removed:
+        notes.append(f"{removed:,} of fTetWild's {removed + len(Tt):,} tets removed: the largest solid is kept (other pieces, and pinches where two parts touch)")
     folder.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".vtu", dir=folder)
     os.close(fd)
     save_mesh(tmp, m.V, m.T)
-    hit.with_suffix(".json").write_text(json.dumps({"source": str(path), "edge_length": edge, "removed_tets": removed, "surface_triangles": len(F)}))
+    hit.with_suffix(".json").write_text(json.dumps({"source": str(path), "edge_length": edge, "removed_tets": removed, "surface_triangles": len(F), "notes": notes}))
     os.replace(tmp, hit)  # atomic: a half-written file is never a hit
-    return m, Tetrahedralized(str(path), edge, False, time.perf_counter() - t, str(hit), len(F), removed)
+    took = time.perf_counter() - t
+    say(f"tetrahedralized into {m.n:,} vertices and {m.m:,} tets in {took:.1f} s")
+    return m, Tetrahedralized(str(path), edge, False, took, str(hit), len(F), removed, tuple(notes))

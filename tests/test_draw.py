@@ -300,3 +300,26 @@ def test_saving_then_deleting_a_stroke_gives_every_shipped_file_back_byte_for_by
     assert load_experiment(exp).strokes[-1].name == "zz_new"
     delete_stroke(exp, "zz_new")
     assert exp.read_bytes() == path.read_bytes()
+
+
+def test_the_page_answers_while_the_session_prepares(tmp_path):
+    """``sketchex draw`` serves before the kernels and the mesh are ready: the page and the
+    experiment answer at once (ready false, saying what it prepares), a stroke gets a 503
+    saying it is still preparing; once prepared, the same stroke makes its example."""
+    import time
+
+    exp = tmp_path / "exp.toml"
+    shutil.copy(PAPER, exp)
+    session = DrawSession(exp, prepare=False)
+    with DrawServer(session, port=0) as server:
+        t = time.perf_counter()
+        status, page = get(server, "/")
+        state = json.loads(get(server, "/api/experiment")[1])
+        assert status == 200 and b"sketchex draw" in page and time.perf_counter() - t < 3
+        assert state["ready"] is False and "compiling the kernels" in state["preparing"]
+        status, r = post(server, "/api/try", {"view": "front", "name": "t", "points": TRIANGLE})
+        assert status == 503 and "still preparing" in r["error"]
+        session.prepare()
+        assert json.loads(get(server, "/api/experiment")[1])["ready"] is True
+        status, r = post(server, "/api/try", {"view": "front", "name": "t", "points": TRIANGLE})
+        assert status == 200 and r["iou"] >= 0.99

@@ -115,3 +115,24 @@ def test_undo_and_delete(page_on):
     page.click("#delete")
     page.wait_for_function("document.getElementById('message').textContent.startsWith('deleted')")
     assert 'name = "s"' not in exp.read_text() and exp.read_text() == PAPER.read_text()
+
+
+def test_the_page_says_it_is_preparing_until_it_is_ready(browser, tmp_path):
+    """A cold ``sketchex draw``: the page loads at once and says it is preparing; when the
+    session is ready it becomes the drawing page and a stroke makes its example."""
+    exp = tmp_path / "exp.toml"
+    shutil.copy(PAPER, exp)
+    session = DrawSession(exp, prepare=False)
+    server = DrawServer(session, port=0).start()
+    page = browser.new_page(viewport={"width": 1200, "height": 820})
+    try:
+        page.goto(server.url)
+        page.wait_for_selector("body[data-preparing='1']", timeout=3000)
+        assert "Preparing" in page.inner_text("#result")
+        session.prepare()
+        page.wait_for_selector("body[data-ready='1']")
+        page.wait_for_function("document.getElementById('picture').complete && document.getElementById('picture').naturalWidth > 0")
+        assert draw(page, TRIANGLE) == "done"
+    finally:
+        page.close()
+        server.stop()

@@ -1,5 +1,6 @@
-"""Surface meshes in: a closed triangle surface becomes a tet mesh (fTetWild), cached, and
-an example in one run; broken surfaces are one line."""
+"""Surface meshes in: a triangle surface becomes a tet mesh (fTetWild), cached, and an example
+in one run; open, self-intersecting and multi-piece surfaces become solids with a note; what
+encloses no volume or cannot be read is one line."""
 
 import json
 
@@ -66,27 +67,78 @@ def test_a_closed_surface_becomes_tets_and_an_example_and_is_cached(tmp_path, mo
     s = runs[0]["strokes"]["box"]
     assert s["iou"] > 0.97 and s["inverted_tets"] == 0 and s["folds"] == 0
     # the tet mesh fills the input surface: the same bounding box and enclosed volume
-    V, F = read_surface(obj)
+    V, F, _ = read_surface(obj)
     enclosed = np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6
     assert tets.volumes.sum() == pytest.approx(abs(enclosed), rel=0.03)
     np.testing.assert_allclose(tets.V.min(0), V.min(0), atol=0.01 * np.linalg.norm(V.max(0) - V.min(0)))
     np.testing.assert_allclose(tets.V.max(0), V.max(0), atol=0.01 * np.linalg.norm(V.max(0) - V.min(0)))
 
 
-def test_broken_surfaces_are_one_line(tmp_path):
-    _, m = creature_surface(tmp_path)
+def sphere_surface(centre=(0.0, 0.0, 0.0), radius=1.0, resolution=2):
+    m = mesh.sphere(resolution)
     used = np.unique(m.F)
     remap = np.full(m.n, -1)
     remap[used] = np.arange(len(used))
-    V, F = m.V[used], remap[m.F]
-    write_obj(tmp_path / "creature.obj", V, F[1:])  # one triangle missing: open
-    one_line_error(sx("validate", write(tmp_path, EXPERIMENT)), "creature.obj", "open", "edges on one triangle only")
-    write_obj(tmp_path / "creature.obj", V, np.vstack([F, F[:1]]))  # a triangle twice: its edges on three triangles
-    one_line_error(sx("validate", write(tmp_path, EXPERIMENT)), "creature.obj", "not manifold")
-    shifted = V + 0.3 * (V.max(0) - V.min(0))  # a second, overlapping copy: closed and manifold, but crossing the first
-    write_obj(tmp_path / "creature.obj", np.vstack([V, shifted]), np.vstack([F, F + len(V)]))
-    one_line_error(sx("validate", write(tmp_path, EXPERIMENT)), "creature.obj", "intersects itself")
+    return m.V[used] * radius / np.abs(m.V).max() + np.asarray(centre), remap[m.F]
+
+
+def _run_surface(tmp_path, V, F, name="s.obj"):
+    from sketchex import tetra
+
+    write_obj(tmp_path / name, V, F)
+    return tetra.tetrahedralize(tmp_path / name, 0.1, cache=tmp_path / "cache")
+
+
+def _enclosed(V, F):
+    return abs(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6)
+
+
+def test_surfaces_as_people_bring_them_become_solids_with_a_note(tmp_path):
+    """fTetWild's winding number fills what a surface encloses: one with a hole, a soup of
+    two overlapping closed pieces, two separate pieces (the larger kept); each with a note."""
+    V, F = sphere_surface()
+    full = _enclosed(V, F)
+    m, info = _run_surface(tmp_path, V, F[3:], "holed.obj")  # three triangles missing
+    assert any("open" in n and "filled" in n for n in info.notes)
+    assert m.volumes.sum() == pytest.approx(full, rel=0.05)
+    W, G = sphere_surface((0.8, 0.0, 0.0))
+    m, info = _run_surface(tmp_path, np.vstack([V, W]), np.vstack([F, G + len(V)]), "soup.obj")
+    assert any("intersects itself" in n for n in info.notes)
+    assert full * 1.2 < m.volumes.sum() < full * 1.9  # the union: more than one ball, less than two
+    assert mesh.non_manifold(m.T) == (0, 0, 0)
+    W, G = sphere_surface((3.0, 0.0, 0.0), 0.5)
+    m, info = _run_surface(tmp_path, np.vstack([V, W]), np.vstack([F, G + len(V)]), "two.obj")
+    assert any("2 pieces" in n for n in info.notes) and any("largest solid is kept" in n for n in info.notes)
+    assert m.V[:, 0].max() < 1.5 and m.volumes.sum() == pytest.approx(full, rel=0.05)
+
+
+def test_what_encloses_no_volume_is_refused(tmp_path):
+    sheet = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    with pytest.raises(mesh.MeshError, match="encloses no volume"):
+        _run_surface(tmp_path, sheet, np.array([[0, 1, 2], [0, 2, 3]]), "sheet.obj")
+
+
+def test_a_file_meshio_cannot_read_is_read_with_trimesh(tmp_path):
+    """An OBJ whose normals are listed in another count than its vertices (meshio refuses it)."""
+    pytest.importorskip("trimesh")
+    from sketchex import tetra
+
+    V, F = sphere_surface()
+    p = tmp_path / "normals.obj"
+    with open(p, "w") as f:
+        f.writelines(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in V)
+        f.writelines("vn 0 0 1\n" for _ in range(3))
+        f.writelines(f"f {a}//1 {b}//2 {c}//3\n" for a, b, c in F + 1)
+    with pytest.raises(mesh.MeshError):
+        mesh.read_mesh_file(p)
+    W, G, notes = tetra.read_surface(p)
+    assert len(W) == len(V) and len(G) == len(F) and notes == []  # welded back to the closed ball
+
+
+def test_unreadable_surfaces_are_one_line(tmp_path):
     (tmp_path / "creature.obj").write_text("v 0 0 0\nv 1 0 0\n")
+    one_line_error(sx("validate", write(tmp_path, EXPERIMENT)), "creature.obj")
+    (tmp_path / "creature.obj").write_bytes(b"\x00\xff garbage")
     one_line_error(sx("validate", write(tmp_path, EXPERIMENT)), "creature.obj")
 
 

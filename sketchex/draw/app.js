@@ -360,6 +360,16 @@ async function reload() {
 
 async function main() {
   state.exp = await api("/api/experiment");
+  while (!state.exp.ready) {  // the server answers at once; the kernels and the mesh are prepared behind it
+    document.body.dataset.preparing = "1";
+    $("result").innerHTML = "";
+    $("result").textContent = `Preparing: ${state.exp.preparing}...`;
+    if (state.exp.preparing.startsWith("preparing failed")) return message(state.exp.preparing);
+    await new Promise((done) => setTimeout(done, 500));
+    state.exp = await api("/api/experiment");
+  }
+  delete document.body.dataset.preparing;
+  $("result").innerHTML = "<em>No stroke yet.</em>";
   $("name").value = freshName();
   $("file").textContent = `${state.exp.name} (${state.exp.file})`;
   for (const v of state.exp.views) {

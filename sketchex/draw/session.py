@@ -33,19 +33,23 @@ def _rounded(a, digits: int = 4) -> list:
 class DrawSession:
     """Everything ``sketchex draw`` serves, for the experiment file ``path``."""
 
-    def __init__(self, path, say=None):
-        """``say`` is told of long first steps (compiling the kernels on a machine's first run)."""
-        from ..warmup import warm_up
-
+    def __init__(self, path, say=None, prepare: bool = True):
+        """``say`` is told of long first steps (tetrahedralizing a surface, compiling the
+        kernels on a machine's first run). With ``prepare=False`` the kernels and the mesh's
+        factorisations are made later, by :meth:`prepare` (the server answers meanwhile, the
+        page says it is preparing, a stroke gets a 503 until it is ready)."""
         self.path = Path(path).resolve()
         self.exp = load_experiment(self.path)  # a bad file: ConfigError, one line
         if not self.exp.views:
             raise ConfigError(f"{self.path}: no [[views]] table: the drawing page draws over a view (add one, e.g. eye = [0.0, 0.0, 5.0], target = [0.0, 0.0, 0.0])")
-        self.mesh = self.exp.load_mesh()
+        self.mesh = self.exp.load_mesh(say)
         self.options = self.exp.pipeline.options()
         self.lock = threading.Lock()  # the pipeline's per-view state is not for two strokes at once
-        warm_up(say)
-        self.mp = pipeline.prepare_mesh(self.mesh, self.options)
+        self.ready = threading.Event()
+        self.preparing = "compiling the kernels (the first run on a machine takes minutes, then seconds) and preparing the mesh"
+        self.failed: str | None = None
+        self.mp = None
+        self._say = say
         self._views: dict[str, pipeline.ViewPrep] = {}
         self._pictures: dict[str, bytes] = {}
         self.examples: dict[str, object] = {}  # the last example made for each stroke name
@@ -54,6 +58,28 @@ class DrawSession:
         local = np.full(self.mesh.n, -1)
         local[used] = np.arange(len(used))
         self._faces = local[self.mesh.F].tolist()
+        if prepare:
+            self.prepare()
+
+    def prepare(self) -> None:
+        """Compile or load the kernels and prepare the mesh; then the session is ready (or,
+        if that fails, says why on every request)."""
+        from ..warmup import warm_up
+
+        try:
+            warm_up(self._say)
+            self.mp = pipeline.prepare_mesh(self.mesh, self.options)
+        except Exception as exc:  # shown on the page and on every request: the server keeps answering
+            self.failed = f"preparing failed: {type(exc).__name__}: {exc}"
+            raise
+        finally:
+            self.ready.set()
+
+    def _wait_ready(self) -> None:
+        if not self.ready.is_set():
+            raise RequestError(503, f"still preparing: {self.preparing}; the page says when it is ready")
+        if self.failed:
+            raise RequestError(500, self.failed)
 
     # ------------------------------------------------------------------ what the page reads
 
@@ -76,6 +102,7 @@ class DrawSession:
         """The PNG to draw over (preparing the view, so the first stroke in it is warm)."""
         from .picture import render_png
 
+        self._wait_ready()
         with self.lock:
             if view not in self._pictures:
                 self._pictures[view] = render_png(self.mesh, self.prepared(view))
@@ -84,7 +111,7 @@ class DrawSession:
     def describe(self) -> dict:
         """The experiment as the page needs it: its views (pixel sizes) and its strokes."""
         exp = load_experiment(self.path)  # as saved now
-        return {"file": self.path.name, "name": exp.name,
+        return {"file": self.path.name, "name": exp.name, "ready": self.ready.is_set() and not self.failed, "preparing": self.failed or self.preparing,
                 "views": [{"name": v.name, "width": v.width, "height": v.height} for v in exp.views],
                 "strokes": [{"name": s.name, "view": s.view, "svg": s.svg, "points": [[float(x), float(y)] for x, y in s.points]} for s in exp.strokes],
                 "max_points": MAX_POINTS}
@@ -120,6 +147,7 @@ class DrawSession:
         """The example of stroke ``points`` drawn in ``view``: its figures, the fitted outline,
         the relaxed 2D mesh and the 3D example against the rest shape. A stroke that cannot
         make an example: ``RequestError(422)`` with the reason the CLI gives."""
+        self._wait_ready()
         name = self._check_name(name)
         points = self._check_points(points)
         spec = self._spec(view)

@@ -107,7 +107,7 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
     opts = exp.pipeline.options()
     t0 = time.perf_counter()
     progress("mesh", 0, 1)  # a surface file is tetrahedralized here (seconds, then cached)
-    mesh = exp.load_mesh()
+    mesh = exp.load_mesh(say)
     progress("mesh", 1, 1)
     t_load = time.perf_counter() - t0
     examples: dict[str, Example] = {}
@@ -124,6 +124,8 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
                 examples[s.name] = hit
     todo = [s for s in exp.strokes if s.name not in examples]
     warnings = preflight(exp, mesh, todo)  # a bad stroke or view is an error before any compiling or solving
+    if exp.tetrahedralized is not None:
+        warnings = [f"{exp.mesh.path}: {note}" for note in exp.tetrahedralized.notes] + warnings
     compile_seconds = None
     if todo or exp.simulation is not None:
         from ..warmup import warm_up
