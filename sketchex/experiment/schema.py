@@ -500,6 +500,7 @@ PAPER_EXPERIMENT = {
 
 
 WORDS = {2: "two", 3: "three", 4: "four"}
+SHAPE_ERRORS = {"tuple_type", "list_type", "too_short", "too_long", "missing", "int_type", "int_parsing", "int_from_float", "float_type", "float_parsing"}  # pydantic's: a list of the wrong shape
 
 
 def _unwrap(t):
@@ -544,7 +545,7 @@ def _fixed_tuple(loc: tuple) -> tuple[int, str] | None:
 def _format(exc: ValidationError, where: str) -> str:
     err = exc.errors()[0]
     parts, msg = err["loc"], err["msg"].removeprefix("Value error, ")
-    fixed = _fixed_tuple(tuple(parts))
+    fixed = _fixed_tuple(tuple(parts)) if err["type"] in SHAPE_ERRORS else None
     if fixed is not None:  # a wrong length, a non-list or a non-number inside: say what it takes
         parts, msg = parts[:fixed[0]], fixed[1]
     loc = ""
