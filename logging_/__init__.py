@@ -1,6 +1,10 @@
 """Turns finished sketchex results into a Rerun recording. Algorithms never call Rerun;
 this package only reads their result objects.
 
+    recording.py   a run's recording: entities and the blueprint (tabs)
+    bench.py       the benchmark's recording
+    viewer.py      the Rerun viewer: native, web, headless screenshots
+
 Entity hierarchy (pixel coordinates in ``views/``, world coordinates in ``world/``)::
 
     views/<view>/rest/front, rest/back        projected surface triangles of each side (edges)

@@ -317,11 +317,12 @@ def sweep(
 
 @app.command()
 def bench(
-    out: Path = typer.Option(DEFAULT_OUT / "bench", "--out", "-o", help="folder for bench.csv, bench.json, bench.md (the README tables), PNG plots and bench.rrd"),
+    out: Path = typer.Option(DEFAULT_OUT / "bench", "--out", "-o", help="folder for bench.csv, bench.json, bench.md (the tables), PNG plots and bench.rrd"),
     quick: bool = typer.Option(False, "--quick", help="about half a minute: smaller meshes, fewer settings, no cold-compile measurement"),
     koyama_box: Path = typer.Option(Path(__file__).resolve().parents[2] / "shared" / "data" / "koyama-box", "--koyama-box", help="folder with Koyama's box (box.ele, box_*.node)"),
     data: Path = typer.Option(Path(__file__).resolve().parents[2] / "shared" / "data", "--data", help="folder with the real meshes (real/cow.vtu, real/fandisk.vtu, spot/spot.vtu); absent: the project's creature only"),
     section: Optional[list[str]] = typer.Option(None, "--section", help="only these sections (repeat): examples, methods, real, volume, multiview, simulation, material, cache"),
+    docs: Optional[Path] = typer.Option(None, "--docs", help="also write the tables as this markdown page, the plots beside it (docs/benchmarks.md)"),
 ):
     """Measure run time against error (examples, real meshes, simulation, the material, caching) on this machine (a few minutes)."""
     from .tools.bench import SECTIONS, run_bench
@@ -333,6 +334,10 @@ def bench(
         raise typer.Exit(1)
     rows = run_bench(quick=quick, log=typer.echo, box_dir=koyama_box if koyama_box.exists() else None, data_dir=data if data.exists() else None, sections=tuple(section or SECTIONS))
     files = write_bench(rows, out)
+    if docs is not None:
+        from .tools.report import write_docs
+
+        files += write_docs(rows, files, docs)
     try:
         from logging_.bench import record_bench
     except ImportError:  # the recording needs rerun-sdk

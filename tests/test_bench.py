@@ -8,8 +8,11 @@ from test_cli import sx
 
 
 def test_bench_quick_writes_tables_plots_and_recording(tmp_path):
-    r = sx("bench", "--quick", "--out", tmp_path / "b")
+    r = sx("bench", "--quick", "--out", tmp_path / "b", "--docs", tmp_path / "docs" / "benchmarks.md")
     assert r.returncode == 0, r.stderr
+    page = (tmp_path / "docs" / "benchmarks.md").read_text()  # the documentation page: the same tables, the plots beside it
+    assert page.startswith("# Benchmarks") and (tmp_path / "b" / "bench.md").read_text().strip() in page
+    assert "](bench_material.png)" in page and (tmp_path / "docs" / "bench_material.png").stat().st_size > 0
     for f in ("bench.csv", "bench.json", "bench.md", "bench_examples.png", "bench_simulation.png", "bench_speed.png", "bench_koyama.png", "bench.rrd"):
         assert (tmp_path / "b" / f).stat().st_size > 0, f
     rows = json.loads((tmp_path / "b" / "bench.json").read_text())
@@ -32,7 +35,7 @@ def test_bench_quick_writes_tables_plots_and_recording(tmp_path):
         assert W.shape[1] == 5 and np.isfinite(r["series"]["kinetic"]).all()
     polar = next(r for r in rows if r["knob"] == "polar" and r["variant"] == "compiled")
     assert polar["difference_to_numpy"] < 1e-9
-    # the README's tables, from the same rows: every measured speed is in them
+    # the tables, from the same rows: every measured speed is in them
     md = (tmp_path / "b" / "bench.md").read_text()
     for r in rows:
         if r["knob"] == "speed":

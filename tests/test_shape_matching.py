@@ -173,7 +173,7 @@ def test_stability_sweep(sketched, dt, alpha):
         r = s.run(10_000 if dt != 1 / 1000 else 3_000, record_every=500)
         assert np.isfinite(r.positions).all() and np.isfinite(r.weights).all()
         # bounded: no step moves a point further than the body's size, nothing flies apart, and the
-        # body hops along the floor no further than the README's known limit (up to 22 diagonals)
+        # body hops along the floor no further than docs/limits.md's known limit (up to 22 diagonals)
         assert s.vmax * dt < 2 * m.diagonal
         assert np.linalg.norm(r.positions - r.positions.mean(1, keepdims=True), axis=2).max() < 10 * m.diagonal
         assert np.linalg.norm(r.positions.mean(1) - r.positions[0].mean(0), axis=1).max() < 25 * m.diagonal

@@ -1,3 +1,7 @@
-"""Drawing strokes over a view: the picture to draw over (:mod:`.picture`), a session that
-makes examples from strokes and saves them into the experiment (:mod:`.session`), and the
-local web page and its server (:mod:`.server`)."""
+"""Drawing strokes over a view (``sketchex draw``).
+
+    picture.py    the view's picture to draw over (PNG; SVG for sketchex snapshot)
+    session.py    the experiment, its mesh and views kept warm; a stroke -> its example; save, delete
+    server.py     the loopback JSON API and the page
+    page.html, app.js   the page: pointer drawing, the 2D overlay, a canvas 3D panel
+"""

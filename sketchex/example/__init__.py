@@ -10,7 +10,9 @@ beside the stage it speeds up (``_<stage>_kernels.py``).
     interior.py    the paper's mass-springs for interior vertices
     untangle.py    Garanzha et al.'s untangling                          (+ _untangle_kernels.py)
     repair.py      local max-min repair of turned elements               (+ _repair_kernels.py)
-    metrics.py     silhouette fidelity (IoU, Hausdorff)
+    metrics.py     silhouette fidelity (IoU, Hausdorff)                  (+ _metrics_kernels.py)
+    volume.py      keeping the rest volume (volume = "preserve")
+    multiview.py   one example from several views' strokes ([[examples]])
     options.py     the pipeline's parameters (one source; no numba)
     results.py     what a stroke produces (Example and its stats)
     pipeline.py    per mesh, per view, per stroke; the method chosen once:

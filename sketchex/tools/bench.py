@@ -1,7 +1,7 @@
 """``sketchex bench``: run time against error, measured on this machine.
 
 Measuring only: every figure is a :class:`Row` with named fields (filtered by those fields,
-never by their labels); :mod:`sketchex.tools.report` turns rows into the README's tables and
+never by their labels); :mod:`sketchex.tools.report` turns rows into the tables of docs/benchmarks.md and
 the plots, :func:`logging_.bench.record_bench` into a recording.
 
 Sections: ``examples`` (the paper's sphere across resolutions, both methods, per stage; the

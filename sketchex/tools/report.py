@@ -1,4 +1,4 @@
-"""The benchmark's rows as the README's tables (``bench.md``), CSV, JSON and Pareto plots.
+"""The benchmark's rows as tables (``bench.md``, and ``docs/benchmarks.md`` with ``--docs``), CSV, JSON and Pareto plots.
 Reads :class:`sketchex.tools.rows.Row` fields; measures nothing."""
 
 from __future__ import annotations
@@ -206,7 +206,7 @@ def _material(rows) -> list[str]:
 
 
 def bench_markdown(rows) -> str:
-    """The README's tables (method comparison, real meshes, speed and accuracy) from benchmark rows."""
+    """The tables (method comparison, real meshes, speed and accuracy) from benchmark rows."""
     out = _methods(rows) + _real(rows) + _volume(rows) + _multiview(rows) + _examples(rows) + _simulation(rows) + _material(rows)
     kern, cold = [r for r in rows if r.knob == "kernels"], [r for r in rows if r.knob == "compile"]
     if kern:
@@ -234,6 +234,29 @@ def write_bench(rows, out: Path) -> list[Path]:
         w.writeheader()
         w.writerows(flat)
     return [out / "bench.csv", out / "bench.json", out / "bench.md"] + _plots(rows, out)
+
+
+def write_docs(rows, plots: list[Path], docs: Path) -> list[Path]:
+    """The benchmark as a documentation page: ``docs`` (markdown: every table, then the
+    plots, copied beside it), saying when and where it was measured."""
+    import os
+    import platform
+    import shutil
+    from datetime import date
+
+    docs = Path(docs)
+    docs.parent.mkdir(parents=True, exist_ok=True)
+    total = next((r.seconds for r in rows if r.knob == "total"), None)
+    head = [f"# Benchmarks: run time against error", "",
+            f"Written by `sketchex bench --docs {docs.name}` on {date.today().isoformat()}, {platform.machine()}, {os.cpu_count()} cores"
+            + (f", {total / 60:.0f} min" if total else "") + "; run it again to refresh every figure here.", ""]
+    pics = []
+    for p in plots:
+        if p.suffix == ".png":
+            shutil.copyfile(p, docs.parent / p.name)
+            pics += [f"![{p.stem.replace('_', ' ')}]({p.name})", ""]
+    docs.write_text("\n".join(head) + bench_markdown(rows) + "\n" + "\n".join(pics))
+    return [docs] + [docs.parent / p.name for p in plots if p.suffix == ".png"]
 
 
 def _plots(rows, out: Path) -> list[Path]:
