@@ -196,6 +196,12 @@ def _tetwild():
 
 
 THREADS = 0  # fTetWild's threads: all cores (the result is cached by content, so that it differs from run to run with threads does not matter)
+# fTetWild's envelope (how far its surface may stray from the input, over the bounding-box
+# diagonal) and the quality its optimisation stops at, chosen by measurement on 2 cores
+# (docs/experiments.md, Surface meshes): a 13,334-triangle surface took 193 s at fTetWild's
+# defaults (1e-3, 10), 121 s at (2e-3, 20), 36 s at (5e-3, 20)
+ENVELOPE = 5e-3
+STOP_ENERGY = 20.0
 
 
 def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = None, raw=None, say: Callable[[str], None] | None = None) -> tuple[TetMesh, Tetrahedralized]:
@@ -218,7 +224,7 @@ def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = 
         _tetwild()  # says which extra to install
     h = hashlib.sha256()
     h.update(path.read_bytes())
-    h.update(f"edge={edge!r};pytetwild={tw_version};filter=winding".encode())
+    h.update(f"edge={edge!r};envelope={ENVELOPE!r};stop={STOP_ENERGY!r};pytetwild={tw_version};filter=winding".encode())
     folder = Path(cache) if cache is not None else cache_dir()
     hit = folder / f"{h.hexdigest()[:32]}.vtu"
     t = time.perf_counter()
@@ -235,7 +241,8 @@ def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = 
         here = os.getcwd()
         os.chdir(work)
         try:
-            Vt, Tt = tw.tetrahedralize(V.astype(np.float64), F.astype(np.int32), edge_length_fac=edge, quiet=True, num_threads=THREADS)
+            Vt, Tt = tw.tetrahedralize(V.astype(np.float64), F.astype(np.int32), edge_length_fac=edge, epsilon=ENVELOPE, stop_energy=STOP_ENERGY, quiet=True,
+                                       num_threads=THREADS)
         finally:
             os.chdir(here)
     Vt, Tt = np.asarray(Vt, float), np.asarray(Tt, np.int64)
