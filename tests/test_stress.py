@@ -106,11 +106,11 @@ def test_random_simulation_parameters_stay_finite(paper_sphere, dt, alpha, beta,
 def test_stress_command_reports_no_crash(tmp_path):
     import json
 
-    r = sx("stress", "--quick", "--cases", "30", "--out", tmp_path / "s.json")
+    r = sx("stress", "--quick", "--cases", "12", "--out", tmp_path / "s.json")  # the command's plumbing (test_random_strokes_give_valid_examples is the random strokes' test)
     assert r.returncode == 0, r.stdout + r.stderr
     rep = json.loads((tmp_path / "s.json").read_text())
-    assert rep["crashes"] == 0 and rep["examples"]["tried"] == 30
-    assert rep["examples"]["valid"] + rep["examples"]["rejected"] == 30
+    assert rep["crashes"] == 0 and rep["examples"]["tried"] == 12
+    assert rep["examples"]["valid"] + rep["examples"]["rejected"] == 12
     assert rep["simulation"]["valid"] == rep["simulation"]["tried"]
     mv = rep["multiview"]  # random strokes in two or three random views: finite and bounded, whatever they say
     assert mv["tried"] >= 4 and mv["invariant_broken"] == 0 and mv["valid"] + mv["rejected"] == mv["tried"]

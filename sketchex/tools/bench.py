@@ -198,7 +198,7 @@ def bench_cache(log: Callable) -> list[Row]:
     log(f"cache: 5 strokes in one run {t_together:.2f} s, in 5 runs {t_apart:.2f} s")
     with tempfile.TemporaryDirectory() as d:
         cache = ExampleCache(Path(d))
-        sims = [experiment_from_dict({**base, "strokes": strokes[:2], "simulation": {"steps": 50, "alpha": a}}) for a in (0.1, 0.2, 0.3, 0.4)]
+        sims = [experiment_from_dict({**base, "strokes": strokes[:2], "simulation": {"steps": 50, "solver": "shape_matching", "alpha": a}}) for a in (0.1, 0.2, 0.3, 0.4)]
         t_cold = sum(best_of(lambda e=e: compute(e), 1)[0] for e in sims)
         compute(sims[0], cache=cache)
         t_warm = sum(best_of(lambda e=e: compute(e, cache=cache), 1)[0] for e in sims)

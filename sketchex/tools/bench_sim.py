@@ -161,7 +161,9 @@ def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[R
             if variant == "one thread":
                 s.use_threads(False)
             steps = (3000 if m.n < 1000 else 1000 if m.n < 5000 else 300 if m.n < 20000 else 60) if fast else (300 if m.n < 1000 else 20 if m.n < 20000 else 5)
-            sps = float(np.median([_steps_per_second(s, steps) for _ in range(3 if fast else 1)]))  # the median of 3 (the peer's figures are medians)
+            if quick:  # the figures' plumbing, not their precision
+                steps = max(steps // 10, 5)
+            sps = float(np.median([_steps_per_second(s, steps) for _ in range(3 if fast and not quick else 1)]))  # the median of 3 (the peer's figures are medians)
             rows.append(Row("simulation", "speed", f"{name}, {variant}", case=name, variant=variant, vertices=m.n, examples=len(shapes), steps_per_second=sps, seconds=1 / sps,
                             peer_steps_per_second=peer, parallel_from=PARALLEL_FROM))
             log(f"simulation {name:22s} {variant:10s}: {sps:9.0f} steps/s" + (f" (peer C++ {peer})" if peer else ""))
