@@ -8,11 +8,14 @@ from test_cli import sx
 
 
 def test_bench_quick_writes_tables_plots_and_recording(tmp_path):
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "benchmarks.md").write_text("# old\n\nold tables\n\n## Measured by hand\n\n| a | b |\n")  # a hand-measured section is kept
     r = sx("bench", "--quick", "--out", tmp_path / "b", "--docs", tmp_path / "docs" / "benchmarks.md")
     assert r.returncode == 0, r.stderr
     page = (tmp_path / "docs" / "benchmarks.md").read_text()  # the documentation page: the same tables, the plots beside it
     assert page.startswith("# Benchmarks") and (tmp_path / "b" / "bench.md").read_text().strip() in page
     assert "](bench_material.png)" in page and (tmp_path / "docs" / "bench_material.png").stat().st_size > 0
+    assert "old tables" not in page and page.endswith("## Measured by hand\n\n| a | b |\n")
     for f in ("bench.csv", "bench.json", "bench.md", "bench_examples.png", "bench_simulation.png", "bench_speed.png", "bench_koyama.png", "bench.rrd"):
         assert (tmp_path / "b" / f).stat().st_size > 0, f
     rows = json.loads((tmp_path / "b" / "bench.json").read_text())

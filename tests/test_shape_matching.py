@@ -325,7 +325,9 @@ def test_the_run_picks_the_faster_build_as_it_goes(monkeypatch):
             return real[on](n, model, state, rec)
         return f
 
-    monkeypatch.setattr(simmod.time, "perf_counter", lambda: clock[0])
+    import types
+
+    monkeypatch.setattr(simmod, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))  # the simulator's clock only
     monkeypatch.setattr(kernels, "sm_step", timed(True))
     monkeypatch.setattr(kernels, "sm_step_serial", timed(False))
     s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.8))
@@ -559,15 +561,22 @@ def test_a_run_that_picks_its_build_tries_the_other_in_short_calls(monkeypatch):
     m, shapes, _ = koyama_lattice((5, 12, 5), None)
     calls = []
     real = {True: kernels.sm_step, False: kernels.sm_step_serial}
+    clock = [0.0]
+    per_step = {True: 2e-4, False: 1e-4}  # the clock the pace reads: the serial build twice as fast, whatever else runs on the machine (the suite's other worker)
 
     def logged(on):
         def f(n, model, state, rec):
             calls.append((on, n))
-            return real[on](n, model, state, rec)
+            out = real[on](n, model, state, rec)
+            clock[0] += out[0] * per_step[on]
+            return out
         return f
 
     monkeypatch.setattr(kernels, "sm_step", logged(True))
     monkeypatch.setattr(kernels, "sm_step_serial", logged(False))
+    import types
+
+    monkeypatch.setattr(simmod, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))  # the simulator's clock only
     s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.8))
     r = s.run(1200, record_every=5)
     assert r.stats.steps == 1200 and len(r.positions) == 241

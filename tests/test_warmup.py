@@ -1,4 +1,5 @@
-"""The kernels' first compile says so (it takes minutes on a new machine); a warm cache is quiet."""
+"""The kernels' first compile says so (it takes minutes on a new machine); a warm cache is quiet;
+a test that needs a missing system package skips, or fails where it must be there."""
 
 from sketchex import warmup
 
@@ -27,3 +28,18 @@ def test_warm_up_says_it_compiles_only_when_it_does(monkeypatch):
     monkeypatch.setattr(warmup, "cold_kernels", lambda: [])
     warmup.warm_up(said.append)
     assert said == []
+
+
+def test_a_missing_system_package_skips_or_fails_as_told(monkeypatch):
+    """Without the package a test skips naming it and its apt line; where SKETCHEX_SYSTEM_TESTS
+    says the packages must be there (.ci/run), it fails."""
+    import pytest
+    from conftest import SYSTEM_TESTS, needs_system
+
+    monkeypatch.delenv(SYSTEM_TESTS, raising=False)
+    needs_system("a thing", True, "thing")  # present: nothing happens
+    with pytest.raises(pytest.skip.Exception, match="apt-get install thing"):
+        needs_system("a thing", False, "thing")
+    monkeypatch.setenv(SYSTEM_TESTS, "1")
+    with pytest.raises(pytest.fail.Exception, match="must be installed"):
+        needs_system("a thing", False, "thing")

@@ -133,9 +133,13 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
         compile_seconds = warm_up(say)  # compiled once per machine, then loaded from disk
     mp = pipeline.prepare_mesh(mesh, opts) if todo else None
     views: dict[str, pipeline.ViewPrep] = {}
-    for v in exp.views:  # a view nobody draws in (or whose strokes are all cached) costs nothing
-        if any(s.view == v.name for s in todo) or (need_views and any(s.view == v.name for s in exp.strokes)):
-            views[v.name] = pipeline.prepare_view(mesh, v.camera(), v.name, opts)
+    wanted = [v for v in exp.views  # a view nobody draws in (or whose strokes are all cached) costs nothing
+              if any(s.view == v.name for s in todo) or (need_views and any(s.view == v.name for s in exp.strokes))]
+    for k, v in enumerate(wanted):
+        progress("preparing views", k, len(wanted))
+        views[v.name] = pipeline.prepare_view(mesh, v.camera(), v.name, opts)
+    if wanted:
+        progress("preparing views", len(wanted), len(wanted))
     total = len(exp.strokes)
     done = total - len(todo)
     for s in todo:

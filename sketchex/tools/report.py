@@ -236,9 +236,13 @@ def write_bench(rows, out: Path) -> list[Path]:
     return [out / "bench.csv", out / "bench.json", out / "bench.md"] + _plots(rows, out)
 
 
+KEPT = "## Measured by hand"  # the heading of docs/benchmarks.md's section that write_docs keeps
+
+
 def write_docs(rows, plots: list[Path], docs: Path) -> list[Path]:
     """The benchmark as a documentation page: ``docs`` (markdown: every table, then the
-    plots, copied beside it), saying when and where it was measured."""
+    plots, copied beside it), saying when and where it was measured. A section of the page
+    headed ``KEPT`` (figures measured by hand, not by the bench) is kept, at the end."""
     import os
     import platform
     import shutil
@@ -255,7 +259,9 @@ def write_docs(rows, plots: list[Path], docs: Path) -> list[Path]:
         if p.suffix == ".png":
             shutil.copyfile(p, docs.parent / p.name)
             pics += [f"![{p.stem.replace('_', ' ')}]({p.name})", ""]
-    docs.write_text("\n".join(head) + bench_markdown(rows) + "\n" + "\n".join(pics))
+    old = docs.read_text() if docs.exists() else ""
+    kept = old[old.index(KEPT):] if KEPT in old else ""
+    docs.write_text("\n".join(head) + bench_markdown(rows) + "\n" + "\n".join(pics) + ("\n" + kept if kept else ""))
     return [docs] + [docs.parent / p.name for p in plots if p.suffix == ".png"]
 
 
