@@ -25,43 +25,64 @@ COLD_SECONDS = 150  # about what compiling every kernel takes on a 2-core machin
 
 
 def cold_kernels() -> list[str]:
-    """The kernel modules numba has no disk cache of yet (their first use compiles them), as
-    far as can be told: none when ``NUMBA_CACHE_DIR`` moves the cache elsewhere."""
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        return []
+    """The kernel modules numba has no disk cache of yet (their first use compiles them): no
+    index file of theirs in ``__pycache__`` beside them (or anywhere under ``NUMBA_CACHE_DIR``)."""
+    elsewhere = os.environ.get("NUMBA_CACHE_DIR")
     cold = []
     for name in KERNEL_MODULES:
         origin = Path(importlib.util.find_spec(name).origin)
-        if not any((origin.parent / "__pycache__").glob(f"{origin.stem}.*.nbi")):
+        found = Path(elsewhere).rglob(f"{origin.stem}.*.nbi") if elsewhere else (origin.parent / "__pycache__").glob(f"{origin.stem}.*.nbi")
+        if not any(found):
             cold.append(name.rsplit(".", 1)[-1].strip("_"))
     return cold
 
 
 def warm_up(say: Callable[[str], None] | None = None) -> float:
-    """Compile or load every kernel; returns the seconds spent. ``say`` is told, once, when
-    they are to be compiled (the first run on a machine: about ``COLD_SECONDS``) and how long
-    it took."""
-    cold = cold_kernels() if say is not None else []
-    if cold:
+    """Compile or load every kernel; returns the seconds spent. On a machine's first run (no
+    disk cache yet) the parts are compiled in processes of their own, at once, on the cores
+    there are. ``say`` is told, once, when they are to be compiled (about ``COLD_SECONDS``) and
+    how long it took."""
+    t = time.perf_counter()
+    cold = cold_kernels()
+    if cold and say is not None:
         say(f"compiling the numba kernels ({', '.join(cold)}): first run on this machine only, about {COLD_SECONDS} s; then loaded from the disk cache")
-    took = _warm_up()
-    if cold:
+    if cold and (os.cpu_count() or 1) > 1:
+        _compile_apart(list(PARTS))  # each part on a core of its own; what failed there is compiled here
+    _warm_up()
+    took = time.perf_counter() - t
+    if cold and say is not None:
         say(f"kernels compiled in {took:.0f} s")
     return took
 
 
 def _warm_up() -> float:
+    """Every part of :data:`PARTS`, in this process."""
+    t = time.perf_counter()
+    for part in PARTS.values():
+        part()
+    return time.perf_counter() - t
+
+
+def _compile_apart(names: list[str]) -> bool:
+    """Compile the parts ``names`` in processes of their own, at once (numba compiles on one
+    core; each process writes its kernels' disk cache, which this one then loads). Whether
+    they all succeeded (if not, this process compiles what is left itself)."""
+    import subprocess
+    import sys
+
+    procs = [subprocess.Popen([sys.executable, "-c", f"from sketchex.warmup import PARTS; PARTS[{n!r}]()"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+             for n in names]
+    return all(p.wait() == 0 for p in procs)
+
+
+def _example_part() -> None:
     from .camera import Camera
     from .example.arap2d import Arap2D
     from .example.metrics import silhouette_fidelity
     from .example.repair import Repair
     from .example.untangle import Untangler
     from .mesh import make_mesh
-    from .sim.fem_simulator import FemSimulator
-    from .sim.shape_matching import Params
-    from .sim.simulator import Simulator
 
-    t = time.perf_counter()
     # 2D ARAP's flip-safe refine and the L-BFGS untangling rounds (2D, 3D, with the screen term)
     P = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], float)
     F = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
@@ -70,8 +91,7 @@ def _warm_up() -> float:
     bent = P.copy()
     bent[4] = [1.5, 0.5]  # folds two triangles
     Untangler(F, P).run(bent, np.arange(5) == 4)
-    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]], float)
-    T = np.array([[0, 1, 2, 3], [1, 2, 3, 4]])
+    V, T = _TETS
     pushed = V.copy()
     pushed[4] = [-1, -1, -1]  # inverts the second tet
     Untangler(T, V).run(pushed, np.arange(5) == 4)
@@ -84,10 +104,26 @@ def _warm_up() -> float:
     Repair(m, cam, P3, d).run(cam.to_view(cam.unproject(moved, d)), moved, np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float), np.arange(5) == 0, 1.0)
     # the silhouette's rasteriser
     silhouette_fidelity(P3, m.F, np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float), samples=20)
-    # both builds of the shape-matching step, and the fem step (both builds of its passes: one call)
-    for parallel in (True, False):
+
+
+def _shape_matching_part() -> None:
+    from .sim.shape_matching import Params
+    from .sim.simulator import Simulator
+
+    V, T = _TETS
+    for parallel in (True, False):  # both builds of the shape-matching step
         s = Simulator(V, T, [V * 1.1], Params(floor_height=-1.0))
         s.use_threads(parallel)
         s.advance(2)
-    FemSimulator(V, T, [V * 1.1], Params(floor_height=-1.0)).advance(2)
-    return time.perf_counter() - t
+
+
+def _fem_part() -> None:
+    from .sim.fem_simulator import FemSimulator
+    from .sim.shape_matching import Params
+
+    V, T = _TETS
+    FemSimulator(V, T, [V * 1.1], Params(floor_height=-1.0)).advance(2)  # both builds of its passes: one call
+
+
+_TETS = (np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]], float), np.array([[0, 1, 2, 3], [1, 2, 3, 4]]))
+PARTS = {"example": _example_part, "shape_matching": _shape_matching_part, "fem": _fem_part}  # what warm_up compiles, in processes of their own when cold

@@ -34,6 +34,16 @@ def example(m, cam, stroke, method="improved", **kw):
     return pipeline.make_example(mp, vp, stroke, "s", opt), vp
 
 
+def pytest_configure(config):
+    """The kernels compiled (or loaded) once, before the workers start: on a clean clone they
+    are compiled in processes of their own at once, and every worker then loads them."""
+    if hasattr(config, "workerinput"):  # a pytest-xdist worker: the controller has done it
+        return
+    from sketchex.warmup import warm_up
+
+    warm_up(lambda line: print(line, flush=True))
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _private_cache(tmp_path_factory):
     """Tests never read or fill the user's example cache."""

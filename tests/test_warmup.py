@@ -14,20 +14,28 @@ def test_cold_kernels_are_those_without_a_disk_cache(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     assert warmup.cold_kernels() == ["cold_kernels"]
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))  # a cache elsewhere: cannot tell, quiet
-    assert warmup.cold_kernels() == []
+    elsewhere = tmp_path / "elsewhere" / "deep"
+    elsewhere.mkdir(parents=True)
+    (elsewhere / "_cold_kernels.g-3.py311.nbi").write_bytes(b"")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "elsewhere"))  # the cache moved: looked for there
+    assert warmup.cold_kernels() == ["hot_kernels"]
 
 
 def test_warm_up_says_it_compiles_only_when_it_does(monkeypatch):
-    said = []
-    monkeypatch.setattr(warmup, "_warm_up", lambda: 42.0)
+    """Cold: it says so, compiles the parts in processes of their own (then loads them here),
+    and says how long it took; warm: quiet, nothing spawned."""
+    said, apart, here = [], [], []
+    monkeypatch.setattr(warmup, "_warm_up", lambda: here.append(1) or 0.0)
+    monkeypatch.setattr(warmup, "_compile_apart", lambda names: apart.append(names) or True)
+    monkeypatch.setattr(warmup.os, "cpu_count", lambda: 2)
     monkeypatch.setattr(warmup, "cold_kernels", lambda: ["step_kernels"])
-    assert warmup.warm_up(said.append) == 42.0
-    assert len(said) == 2 and "compiling the numba kernels (step_kernels)" in said[0] and "first run" in said[0] and said[1] == "kernels compiled in 42 s"
-    said.clear()
+    warmup.warm_up(said.append)
+    assert len(said) == 2 and "compiling the numba kernels (step_kernels)" in said[0] and "first run" in said[0] and said[1].startswith("kernels compiled in ")
+    assert apart == [list(warmup.PARTS)] and here == [1]
+    said.clear(), apart.clear()
     monkeypatch.setattr(warmup, "cold_kernels", lambda: [])
     warmup.warm_up(said.append)
-    assert said == []
+    assert said == [] and apart == [] and here == [1, 1]
 
 
 def test_a_missing_system_package_skips_or_fails_as_told(monkeypatch):

@@ -37,7 +37,7 @@ def _methods(rows) -> list[str]:
     for case in dict.fromkeys(r.case for r in meth):
         a, b = (next(r for r in meth if r.case == case and r.method == m) for m in ("paper", "improved"))
         body.append(f"| {case} | {_n(a.tets)} | {cell(a)} | {cell(b)} | {1000 * b.seconds:.0f} |")
-    return _table(None, ["case", "tets", "paper: IoU / Hausdorff / folds / inverted", "improved: IoU / Hausdorff / folds / inverted", "improved, ms per stroke"], body)
+    return _table("**The two methods** (`pipeline.method`: the paper's, taken literally, against the default, `improved`), one stroke each:", ["case", "tets", "paper: IoU / Hausdorff / folds / inverted", "improved: IoU / Hausdorff / folds / inverted", "improved, ms per stroke"], body)
 
 
 def _real(rows) -> list[str]:
@@ -252,7 +252,7 @@ def write_docs(rows, plots: list[Path], docs: Path) -> list[Path]:
     docs.parent.mkdir(parents=True, exist_ok=True)
     total = next((r.seconds for r in rows if r.knob == "total"), None)
     head = [f"# Benchmarks: run time against error", "",
-            f"Written by `sketchex bench --docs {docs.name}` on {date.today().isoformat()}, {platform.machine()}, {os.cpu_count()} cores"
+            f"Written by `sketchex bench --docs {docs}` on {date.today().isoformat()}, {platform.machine()}, {os.cpu_count()} cores"
             + (f", {total / 60:.0f} min" if total else "") + "; run it again to refresh every figure here.", ""]
     pics = []
     for p in plots:
