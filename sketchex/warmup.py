@@ -21,7 +21,7 @@ KERNEL_MODULES = ("sketchex.example._untangle_kernels", "sketchex.example._arap2
                   "sketchex.sim._step_kernels", "sketchex.sim._fem_kernels", "sketchex._sparse_kernels")
 
 
-COLD_SECONDS = 150  # about what compiling every kernel takes on a 2-core machine (sketchex bench: "cold compile")
+COLD_SECONDS = 110  # about what compiling every kernel takes on a 2-core machine, its parts at once (105 s measured; 157-169 s one part after another)
 
 
 def cold_kernels() -> list[str]:
