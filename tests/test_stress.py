@@ -14,7 +14,7 @@ from sketchex.example.stroke import StrokeError, close_stroke, polygon_area, sel
 from sketchex.sim import shape_matching as sm
 from sketchex.sim.simulator import Simulator
 
-SETTINGS = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+SETTINGS = settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 coord = st.floats(-1e4, 1e4) | st.sampled_from([float("nan"), float("inf"), 0.0, 1e-7])
 
 

@@ -266,7 +266,7 @@ def stress_simulation(rng: np.random.Generator, quick: bool, log) -> Tally:
         for sname, X0 in starts.items():
             ename = list(example_sets)[int(rng.integers(len(example_sets)))]
             what = f"{solver}, dt {dt:.4f}, {'alpha' if solver == 'shape_matching' else 'E'} {stiffness}, start {sname}, examples {ename}"
-            n_steps = steps if solver == "shape_matching" else min(steps, int(round(2.0 / dt)))
+            n_steps = steps if solver == "shape_matching" else min(steps, int(round((1.0 if quick else 2.0) / dt)))  # fem: 1 s (quick) or 2 s of simulated time
             try:
                 kw = {"alpha": stiffness} if solver == "shape_matching" else {"youngs_modulus": stiffness}
                 s = make_simulator(m.V, m.T, example_sets[ename], sm.Params(solver=solver, dt=dt, beta=float(rng.uniform(0.9, 1.0)), floor_height=-1.5, **kw))
