@@ -136,14 +136,12 @@ def _report_examples(examples: dict, multiview: dict, cached=frozenset()) -> Non
 @app.command()
 def validate(experiment: Path = typer.Argument(..., help="experiment TOML to check")):
     """Check an experiment file (schema, views, strokes, mesh) without running it."""
-    from .experiment.runner import preflight
+    from .experiment.runner import mesh_notes, preflight
 
     try:
         exp = _load(experiment)
         mesh = exp.load_mesh(say=lambda line: typer.echo(line, err=True))
-        warnings = preflight(exp, mesh)
-        if exp.tetrahedralized is not None:
-            warnings = [f"{exp.mesh.path}: {note}" for note in exp.tetrahedralized.notes] + warnings
+        warnings = mesh_notes(exp) + preflight(exp, mesh)
     except _user_errors() as exc:
         _fail(str(exc))
     for w in warnings:

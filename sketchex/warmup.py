@@ -70,7 +70,7 @@ def _compile_apart(names: list[str]) -> bool:
     import subprocess
     import sys
 
-    procs = [subprocess.Popen([sys.executable, "-c", f"from sketchex.warmup import PARTS; PARTS[{n!r}]()"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    procs = [subprocess.Popen([sys.executable, "-c", f"from sketchex.warmup import PARTS; PARTS[{n!r}]()"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
              for n in names]
     return all(p.wait() == 0 for p in procs)
 

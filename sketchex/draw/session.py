@@ -12,7 +12,7 @@ import numpy as np
 
 from ..example import pipeline
 from ..experiment.edit import NoSuchStroke, delete_stroke, save_stroke
-from ..experiment.runner import check_stroke
+from ..experiment.runner import check_stroke, mesh_notes
 from ..experiment.schema import ConfigError, StrokeSpec, load_experiment
 
 MAX_POINTS = 5000  # a stroke with more points than this is refused (a page sends a few hundred)
@@ -43,6 +43,8 @@ class DrawSession:
         if not self.exp.views:
             raise ConfigError(f"{self.path}: no [[views]] table: the drawing page draws over a view (add one, e.g. eye = [0.0, 0.0, 5.0], target = [0.0, 0.0, 0.0])")
         self.mesh = self.exp.load_mesh(say)
+        for note in mesh_notes(self.exp) if say is not None else ():  # what meshing a surface file did
+            say(f"warning: {note}")
         self.options = self.exp.pipeline.options()
         self.lock = threading.Lock()  # the pipeline's per-view state is not for two strokes at once
         self.ready = threading.Event()

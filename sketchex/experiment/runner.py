@@ -123,9 +123,7 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
             if hit is not None:
                 examples[s.name] = hit
     todo = [s for s in exp.strokes if s.name not in examples]
-    warnings = preflight(exp, mesh, todo)  # a bad stroke or view is an error before any compiling or solving
-    if exp.tetrahedralized is not None:
-        warnings = [f"{exp.mesh.path}: {note}" for note in exp.tetrahedralized.notes] + warnings
+    warnings = mesh_notes(exp) + preflight(exp, mesh, todo)  # a bad stroke or view is an error before any compiling or solving
     compile_seconds = None
     if todo or exp.simulation is not None:
         from ..warmup import warm_up
@@ -209,6 +207,13 @@ def _multiview(exp: Experiment, mesh: TetMesh, examples: dict[str, Example], vie
         except ValueError as exc:
             raise RunError(f"{exp.source}: examples[{exp.examples.index(spec)}] ({spec.name!r}): {exc}") from None
     return out
+
+
+def mesh_notes(exp: Experiment) -> list[str]:
+    """What turning the experiment's surface file into tets noted (holes filled, pieces
+    dropped), one line each naming the file; none for a tet mesh or a primitive."""
+    info = exp.tetrahedralized
+    return [] if info is None else [f"{exp.mesh.path}: {note}" for note in info.notes]
 
 
 def preflight(exp: Experiment, mesh: TetMesh, strokes=None) -> list[str]:
