@@ -167,6 +167,14 @@ def stress(F: np.ndarray, snh: tuple[float, float, float]) -> np.ndarray:
     return (mu * (1 - 1 / (IC + 1)))[:, None, None] * F + (lam * (J - a))[:, None, None] * cofactor(F)
 
 
+def _scatter(g: np.ndarray, T: np.ndarray, H: np.ndarray) -> None:
+    """Add each tet's ``dE/dDs`` ``H (m, 3, 3)`` to the gradient ``g`` of its points: column j
+    at vertex j + 1, minus their sum at vertex 0."""
+    for j in range(3):
+        np.add.at(g, T[:, j + 1], H[:, :, j])
+    np.add.at(g, T[:, 0], -H.sum(2))
+
+
 def barrier(X: np.ndarray, el: Elements, B: np.ndarray, guard: np.ndarray, kb: float) -> tuple[float, np.ndarray]:
     """The energy that keeps a guarded tet from being crushed, and its gradient: ``V kb b(J)``
     with ``b(J) = -(J - J0)^2 log(J / J0)`` below ``J0 = BARRIER_FROM`` (0 above, smooth there,
@@ -185,10 +193,7 @@ def barrier(X: np.ndarray, el: Elements, B: np.ndarray, guard: np.ndarray, kb: f
     E = float((el.vol[on] * kb * (-((Jo - BARRIER_FROM) ** 2) * lg)).sum())
     dB = el.vol[on] * kb * (-2.0 * (Jo - BARRIER_FROM) * lg - (Jo - BARRIER_FROM) ** 2 / Jo)
     H = dB[:, None, None] * cofactor(F[on]) @ np.swapaxes(B[on], 1, 2)
-    T = el.T[on]
-    for j in range(3):
-        np.add.at(g, T[:, j + 1], H[:, :, j])
-    np.add.at(g, T[:, 0], -H.sum(2))
+    _scatter(g, el.T[on], H)
     return E, g
 
 
@@ -219,10 +224,7 @@ def viscous_energy(X: np.ndarray, Xs: np.ndarray, el: Elements, frames: tuple[np
     D = 0.5 * (A + np.swapaxes(A, 1, 2))
     c = eta * el.vol[on] / h
     H = (2.0 * c)[:, None, None] * D @ np.swapaxes(Dn_inv[on], 1, 2)  # dE/dDs
-    T = el.T[on]
-    for j in range(3):
-        np.add.at(g, T[:, j + 1], H[:, :, j])
-    np.add.at(g, T[:, 0], -H.sum(2))
+    _scatter(g, el.T[on], H)
     return float((c * (D * D).sum((1, 2))).sum()), g
 
 
@@ -235,9 +237,7 @@ def elastic_gradient(X: np.ndarray, el: Elements, B: np.ndarray, snh) -> tuple[f
     F = deformation_gradients(X, el.T, B)
     H = el.vol[:, None, None] * stress(F, snh) @ np.swapaxes(B, 1, 2)  # dE/dDs: columns are vertices 1..3
     g = np.zeros_like(X)
-    for j in range(3):
-        np.add.at(g, el.T[:, j + 1], H[:, :, j])
-    np.add.at(g, el.T[:, 0], -H.sum(2))
+    _scatter(g, el.T, H)
     return float(el.vol @ energy_density(F, snh)), g
 
 
