@@ -1,4 +1,4 @@
-"""The README's pictures of the paper's open problems, from the shipped experiments:
+"""The documentation's pictures (docs/method.md) of the paper's open problems, from the shipped experiments:
 ``python -m sketchex.tools.figures docs/`` writes ``multiview.png`` (one example from a front
 and a side stroke: in each view, each stroke's own example and the example from both) and ``volume.png`` (a
 squashed stroke with ``keep_depth`` and with ``preserve``, seen from the stroke's view and
