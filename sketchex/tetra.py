@@ -137,21 +137,23 @@ def read_surface(path, raw=None) -> tuple[np.ndarray, np.ndarray, list[str]]:
     return V, F, notes
 
 
-def _pieces(F: np.ndarray, n: int) -> int:
-    """Connected pieces of the triangles ``F`` (through shared vertices)."""
+def _components(a: np.ndarray, b: np.ndarray, n: int) -> tuple[int, np.ndarray]:
+    """Connected components of the graph on ``n`` nodes with edges ``a[k]-b[k]``: how many,
+    and each node's."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
-    a = np.concatenate([F[:, 0], F[:, 1]])
-    b = np.concatenate([F[:, 1], F[:, 2]])
-    return int(connected_components(sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)), directed=False)[0])
+    count, comp = connected_components(sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)), directed=False)
+    return int(count), comp
+
+
+def _pieces(F: np.ndarray, n: int) -> int:
+    """Connected pieces of the triangles ``F`` (through shared vertices)."""
+    return _components(np.concatenate([F[:, 0], F[:, 1]]), np.concatenate([F[:, 1], F[:, 2]]), n)[0]
 
 
 def _largest_face_connected(T: np.ndarray) -> np.ndarray:
     """The tets of ``T`` in its largest component, tets joined through shared faces."""
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-
     from .mesh import TET_FACES
 
     key = np.sort(T[:, TET_FACES].reshape(-1, 3), axis=1)
@@ -161,7 +163,7 @@ def _largest_face_connected(T: np.ndarray) -> np.ndarray:
     order = np.argsort(inv, kind="stable")
     same = inv[order][1:] == inv[order][:-1]
     a, b = tet[order][:-1][same], tet[order][1:][same]
-    _, comp = connected_components(sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(len(T), len(T))), directed=False)
+    _, comp = _components(a, b, len(T))
     return T[comp == np.argmax(np.bincount(comp))]
 
 

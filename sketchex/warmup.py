@@ -55,24 +55,23 @@ def warm_up(say: Callable[[str], None] | None = None) -> float:
     return took
 
 
-def _warm_up() -> float:
+def _warm_up() -> None:
     """Every part of :data:`PARTS`, in this process."""
-    t = time.perf_counter()
     for part in PARTS.values():
         part()
-    return time.perf_counter() - t
 
 
-def _compile_apart(names: list[str]) -> bool:
+def _compile_apart(names: list[str]) -> None:
     """Compile the parts ``names`` in processes of their own, at once (numba compiles on one
-    core; each process writes its kernels' disk cache, which this one then loads). Whether
-    they all succeeded (if not, this process compiles what is left itself)."""
+    core; each process writes its kernels' disk cache, which this one then loads; what one of
+    them failed to compile, this process compiles itself)."""
     import subprocess
     import sys
 
     procs = [subprocess.Popen([sys.executable, "-c", f"from sketchex.warmup import PARTS; PARTS[{n!r}]()"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
              for n in names]
-    return all(p.wait() == 0 for p in procs)
+    for p in procs:
+        p.wait()
 
 
 def _example_part() -> None:

@@ -101,7 +101,7 @@ def bench_material(quick: bool, log: Callable, data_dir: Path | None, box_dir: P
             if (Path(data_dir) / rel).exists():
                 meshes[name] = _normalised(mesh_mod.load_mesh(Path(data_dir) / rel))
     runs = [(name, m, "default", Params(dt=DT)) for name, m in meshes.items()]
-    runs.insert(1, ("creature", meshes["creature"], "E 3e6 (its legs carry it)", Params(dt=DT, youngs_modulus=CREATURE_E)))
+    runs.insert(1, ("creature", meshes["creature"], f"E {CREATURE_E:.0e} (its legs carry it)".replace("e+0", "e"), Params(dt=DT, youngs_modulus=CREATURE_E)))
     for name, m, variant, p in runs:
         f = drop(m, p, 1.5 if quick else 3.0)
         rows.append(_row("real", name, variant, m, p, f))
@@ -111,6 +111,18 @@ def bench_material(quick: bool, log: Callable, data_dir: Path | None, box_dir: P
     return rows
 
 
+def _seconds_per_step(box, shapes, p: Params, seconds: float):
+    """The simulator of ``p`` on ``box`` dropped 0.3 m, warm, and its seconds per step over
+    ``seconds`` of simulated time."""
+    s = make_simulator(box.V, box.T, shapes, p)
+    s.reset(box.V + [0, 0.3, 0])
+    s.advance(2)  # loaded from the cache, warm
+    steps = int(round(seconds / p.dt))
+    t = time.perf_counter()
+    s.advance(steps)
+    return s, (time.perf_counter() - t) / steps
+
+
 def _speed(quick: bool, log: Callable, box_dir: Path | None) -> list[Row]:
     from .bench_sim import LATTICES, koyama_files, koyama_lattice
 
@@ -118,31 +130,16 @@ def _speed(quick: bool, log: Callable, box_dir: Path | None) -> list[Row]:
     rows = []
     for cells in LATTICES[:1] if quick else (LATTICES[0], LATTICES[2]):
         box, shapes, which = koyama_lattice(cells, files)
-        p = Params(dt=DT, floor_height=-0.5)
-        s = make_simulator(box.V, box.T, shapes, p)
-        s.reset(box.V + [0, 0.3, 0])
-        s.advance(2)  # loaded from the cache, warm
-        steps = int(round((1.0 if quick else 3.0) / DT))
-        t = time.perf_counter()
-        s.advance(steps)
-        sec = (time.perf_counter() - t) / steps
-        rows.append(Row("material", "speed", f"box {box.n:,}, 4 examples ({which}), fem", case=f"box {box.n:,}", variant="fem", vertices=box.n, tets=box.m, examples=4, dt=DT,
-                        seconds=sec, steps_per_second=1 / sec, sim_seconds_per_second=DT / sec, stages={"iterations": s.iterations_mean or 0.0}))
-        log(f"material speed box {box.n:6,d} with 4 examples ({which}), fem, dt 1/{round(1 / DT)}: {DT / sec:.2f} simulated s per s ({1 / sec:.0f} steps/s, "
-            f"{s.iterations_mean:.1f} iterations a step)")
-        if box.n > 1000:  # each part's cost per step (serially, on the falling box)
-            for name, part in s.part_costs(30).items():
-                rows.append(Row("material", "part", name, case=f"box {box.n:,}", variant="fem", vertices=box.n, seconds=part))
-                log(f"  fem part {name:50s} {1e3 * part:8.2f} ms a step")
-        ps = Params(solver="shape_matching", floor_height=-0.5)  # the classic solver beside it, at its own dt
-        c = make_simulator(box.V, box.T, shapes, ps)
-        c.reset(box.V + [0, 0.3, 0])
-        c.advance(2)
-        steps = int(round((0.5 if quick else 1.0) / ps.dt))
-        t = time.perf_counter()
-        c.advance(steps)
-        sec = (time.perf_counter() - t) / steps
-        rows.append(Row("material", "speed", f"box {box.n:,}, 4 examples ({which}), shape_matching", case=f"box {box.n:,}", variant="shape_matching", vertices=box.n, tets=box.m,
-                        examples=4, dt=ps.dt, seconds=sec, steps_per_second=1 / sec, sim_seconds_per_second=ps.dt / sec, stages={}))
-        log(f"material speed box {box.n:6,d} with 4 examples ({which}), shape_matching, dt 1/{round(1 / ps.dt)}: {ps.dt / sec:.2f} simulated s per s ({1 / sec:.0f} steps/s)")
+        # fem at the bench's dt, then the classic solver beside it at its own
+        for p, seconds in ((Params(dt=DT, floor_height=-0.5), 1.0 if quick else 3.0), (Params(solver="shape_matching", floor_height=-0.5), 0.5 if quick else 1.0)):
+            s, sec = _seconds_per_step(box, shapes, p, seconds)
+            iters = {"iterations": s.iterations_mean or 0.0} if p.solver == "fem" else {}
+            rows.append(Row("material", "speed", f"box {box.n:,}, 4 examples ({which}), {p.solver}", case=f"box {box.n:,}", variant=p.solver, vertices=box.n, tets=box.m,
+                            examples=4, dt=p.dt, seconds=sec, steps_per_second=1 / sec, sim_seconds_per_second=p.dt / sec, stages=iters))
+            log(f"material speed box {box.n:6,d} with 4 examples ({which}), {p.solver}, dt 1/{round(1 / p.dt)}: {p.dt / sec:.2f} simulated s per s ({1 / sec:.0f} steps/s"
+                + (f", {iters['iterations']:.1f} iterations a step)" if iters else ")"))
+            if p.solver == "fem" and box.n > 1000:  # each part's cost per step (serially, on the falling box)
+                for name, part in s.part_costs(30).items():
+                    rows.append(Row("material", "part", name, case=f"box {box.n:,}", variant="fem", vertices=box.n, seconds=part))
+                    log(f"  fem part {name:50s} {1e3 * part:8.2f} ms a step")
     return rows

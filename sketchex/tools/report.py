@@ -195,9 +195,8 @@ def _material(rows) -> list[str]:
     if speed:
         out += _table("Speed, both cores, a drop with Koyama's four examples: fem at dt = 1/30 s, shape matching at its 1/300 s:",
                       ["mesh", "solver", "dt", "simulated s per s", "steps/s", "iterations a step"],
-                      [f"| {r.case}, 4 examples | {r.variant} | 1/{round(1 / r.dt)} | {r.sim_seconds_per_second:.2f} | {r.steps_per_second:,.0f} | "
-                       f"{r.stages['iterations']:.1f} |" if r.stages else f"| {r.case}, 4 examples | {r.variant} | 1/{round(1 / r.dt)} | {r.sim_seconds_per_second:.2f} | "
-                       f"{r.steps_per_second:,.0f} |  |" for r in speed])
+                      [f"| {r.case}, 4 examples | {r.variant} | 1/{round(1 / r.dt)} | {r.sim_seconds_per_second:.2f} | {r.steps_per_second:,.0f} | {_iterations(r)} |"
+                       for r in speed])
     parts = [r for r in rows if r.section == "material" and r.knob == "part"]
     if parts:
         out += _table(f"Cost of each part of a fem step on the {parts[0].vertices:,}-vertex lattice with four examples, ms a step (serially; the threaded build runs the tets' and points' passes on both cores):",
