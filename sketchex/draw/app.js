@@ -392,16 +392,16 @@ async function main() {
     if (state.result && state.result.failures.length && !confirm(`This example fails its checks (${state.result.failures.join("; ")}): sketchex run will stop on it. Save anyway?`)) return message("not saved");
     try {
       const r = await api("/api/save", { view: state.view, name: $("name").value, points: state.points });
+      await reload();  // the list shows the saved stroke before the page says it is saved
       message(`saved ${r.saved} into ${r.file} (the previous version is ${r.backup})`, true);
-      await reload();
     } catch (e) { message(e.message); }
   });
   $("delete").addEventListener("click", async () => {
     try {
       const r = await api("/api/delete", { name: $("name").value });
-      message(`deleted ${r.deleted} from ${r.file} (the previous version is ${r.backup})`, true);
       await reload();
       renderOverlay();
+      message(`deleted ${r.deleted} from ${r.file} (the previous version is ${r.backup})`, true);
     } catch (e) { message(e.message); }
   });
   setupDrawing();
