@@ -3,7 +3,7 @@ shape-matching step and its parts, and the clusters' rotations (polar decomposit
 maps; reference ``rotations.polar_rotations``, SVD):
 
 - :func:`rotations_newton`: the step's own, a block of clusters at a time in vector code,
-  three Newton steps on SO(3) each from a start predicted by last step's turn;
+  two Newton steps on SO(3) each (three in a block one lane of which needs it) from a start predicted by last step's turn;
 - :func:`_rotation_robust`: what Newton leaves (a start too far off, an inverted or a
   collapsed cluster): Newton until it converges (:func:`_polar_newton`), else Higham's scaled
   Newton iteration or Mueller et al. 2016's (:func:`_polar_scalar`, :func:`extract_rotation`).
@@ -215,9 +215,9 @@ def _polar_newton(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z, max_i
 @njit(cache=True, error_model="numpy", fastmath=FAST)
 def rotations_newton(rin, qout, tol):
     """One block's rotations (``rin (17, B)``, ``qout (6, B)``: ``State.rin[b]``,
-    ``State.qout[b]``) by three Newton steps on SO(3) each, in vector code: the loop has no
-    branch and runs over a whole block of contiguous rows, so LLVM runs it four clusters at a
-    time.
+    ``State.qout[b]``) by two or three Newton steps on SO(3) each, in vector code: the loops
+    have no branch and run over a whole block of contiguous rows, so LLVM runs them four
+    clusters at a time.
     ``rin``: rows 0-8 the maps F, 9-12 last step's quaternions, 13-16 the step's before;
     ``qout``: row 0 1 where the rotation is taken (every Hessian positive definite, the last
     step shorter than ``sqrt(tol)``, F not 0), rows 1-4 its quaternion, row 5 1 where F is
@@ -225,15 +225,14 @@ def rotations_newton(rin, qout, tol):
     :func:`_take_rotation`).
 
     The start is last step's rotation turned on by last step's turn, ``q1 q0^-1 q1``: a body
-    turning steadily starts one step nearer. Newton's convergence is quadratic, so three steps
-    from there leave :func:`_rotation_robust` a few clusters in a thousand. The rotation of F
-    is that of F / |F|max, so a collapsed cluster does not underflow."""
+    turning steadily starts one step nearer. Newton's convergence is quadratic: two steps from
+    there converge most blocks; a block with a lane that has not takes a third step in all its
+    lanes (a second vector loop), which leaves :func:`_rotation_robust` a few clusters in a
+    thousand. The rotation of F is that of F / |F|max, so a collapsed cluster does not
+    underflow."""
+    again = 0
     for c in range(rin.shape[1]):
-        f00, f01, f02, f10, f11, f12, f20, f21, f22 = rin[0, c], rin[1, c], rin[2, c], rin[3, c], rin[4, c], rin[5, c], rin[6, c], rin[7, c], rin[8, c]
-        sc = max(abs(f00), abs(f01), abs(f02), abs(f10), abs(f11), abs(f12), abs(f20), abs(f21), abs(f22))
-        big = sc > 1e-290  # 0 or subnormal (whose inverse overflows) says nothing
-        si = 1.0 / sc if big else 0.0
-        f00, f01, f02, f10, f11, f12, f20, f21, f22 = f00 * si, f01 * si, f02 * si, f10 * si, f11 * si, f12 * si, f20 * si, f21 * si, f22 * si
+        big, f00, f01, f02, f10, f11, f12, f20, f21, f22 = _scaled_map(rin, c)
         qw, qx, qy, qz = rin[9, c], rin[10, c], rin[11, c], rin[12, c]
         pw, px, py, pz = rin[13, c], -rin[14, c], -rin[15, c], -rin[16, c]
         dw = qw * pw - qx * px - qy * py - qz * pz  # the turn d = q1 q0^-1, then the start d q1
@@ -245,13 +244,33 @@ def rotations_newton(rin, qout, tol):
         y = dw * qy - dx * qz + dy * qw + dz * qx
         z = dw * qz + dx * qy - dy * qx + dz * qw
         ok1, _, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
-        ok2, _, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
-        ok3, size, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
+        ok2, size, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, w, x, y, z)
+        newton = big & ok1 & ok2
         det = f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
-        newton = big & ok1 & ok2 & ok3
-        qout[0, c] = 1.0 if newton & (size < tol) else 0.0
+        qout[0, c] = (1.0 if size < tol else 0.5) if newton else 0.0  # 0.5: a third step may converge it
         qout[1, c], qout[2, c], qout[3, c], qout[4, c] = w, x, y, z
         qout[5, c] = 1.0 if newton & (det <= 0.0) else 0.0  # inverted or flat: its turn may be held (_take_rotation)
+        again += np.int64(newton & (size >= tol))
+    if again == 0:
+        return
+    for c in range(rin.shape[1]):
+        _, f00, f01, f02, f10, f11, f12, f20, f21, f22 = _scaled_map(rin, c)
+        ok3, size, w, x, y, z = _newton_step(f00, f01, f02, f10, f11, f12, f20, f21, f22, qout[1, c], qout[2, c], qout[3, c], qout[4, c])
+        newton = (qout[0, c] != 0.0) & ok3
+        qout[0, c] = 1.0 if newton & (size < tol) else 0.0
+        qout[1, c], qout[2, c], qout[3, c], qout[4, c] = w, x, y, z
+        qout[5, c] = qout[5, c] if newton else 0.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _scaled_map(rin, c):
+    """Whether lane c's map F (``rin`` rows 0-8) is not 0 or subnormal (whose inverse
+    overflows), and F / |F|max."""
+    f00, f01, f02, f10, f11, f12, f20, f21, f22 = rin[0, c], rin[1, c], rin[2, c], rin[3, c], rin[4, c], rin[5, c], rin[6, c], rin[7, c], rin[8, c]
+    sc = max(abs(f00), abs(f01), abs(f02), abs(f10), abs(f11), abs(f12), abs(f20), abs(f21), abs(f22))
+    big = sc > 1e-290
+    si = 1.0 / sc if big else 0.0
+    return big, f00 * si, f01 * si, f02 * si, f10 * si, f11 * si, f12 * si, f20 * si, f21 * si, f22 * si
 
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
@@ -476,12 +495,13 @@ def _finish(X, Vel, vel0, mass, k_damp, h, pn, pc, pf, pr, resting, vcap, handle
     return contacts, capped, np.sqrt(vmax)
 
 
-@njit(cache=True, error_model="numpy", fastmath=FAST)
+@njit(cache=True, error_model="numpy", fastmath=FAST, inline="always")
 def _deformation(c, X, ptr, members, wn, mwqb, rin, centre):
     """Cluster c's centre and best-fit map ``F = A_pq A_qq`` (row-major into its block of ``rin``, rows 0-8), in one
     pass over its members: since sum_i m_i q_i = 0, ``A_pq = sum m_i x_i q_i^T``, and
     ``mwqb`` = ``A_qq^T m_i q_i`` folds the moment in, so ``F = sum_i x_i mwqb_i^T``; taken
-    relative to the first member for precision far from the origin."""
+    relative to the first member for precision far from the origin. Inlined: as a call per
+    cluster it cost half as much again on Koyama's box (14.6 against 9.7 us a step)."""
     i0 = members[ptr[c]]
     ox, oy, oz = X[i0, 0], X[i0, 1], X[i0, 2]
     cx = cy = cz = 0.0
@@ -562,7 +582,7 @@ def _held(qout):
 
 @njit(cache=True, error_model="numpy", fastmath=FAST)
 def _robust_rotation(c, rin, rot, max_iter, tol, max_turn):
-    """Cluster c's rotation where Newton's three steps did not take it, from last step's
+    """Cluster c's rotation where Newton's two or three steps did not take it, from last step's
     (:func:`_rotation_robust`), stored over :func:`_take_rotation`'s; where F is inverted or
     flat (det <= 0) it turns at most ``max_turn`` from last step's, toward it (slerp;
     reference ``rotations.limit_turns``). Returns whether it was limited."""
@@ -754,12 +774,12 @@ def _pull(i, X, Vel, vel0, gx, gy, gz, cnt, alpha, h, g, lin_damp):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _goals_scatter(X, Vel, vel0, ptr, members, mpos, vptr, offsets, rot, centre, w, active, alpha, h, g, lin_damp, l, gsum):
+def _goals_scatter(X, Vel, vel0, ptr, members, vptr, offsets, rot, centre, w, active, alpha, h, g, lin_damp, l, gsum):
     """:func:`_goals_velocities` for all points, cluster by cluster: each cluster's rotation
     read once for its members, their goals added into ``gsum`` (n, 3) in cluster order, as the
-    point-major sum adds them, so the numbers are the same (tested). ``l`` (3M): the blended
-    offsets, point-major; ``mpos``: each membership's point-major row. Serial (the sums
-    scatter): the small meshes' way, 10-15% faster there."""
+    point-major sum adds them, so the numbers are the same (tested). ``offsets`` and ``l`` (3M,
+    the blended offsets) are cluster-major here, so the loop reads them in turn. Serial (the
+    sums scatter): the small meshes' way, 10-15% faster there."""
     _blend_examples(offsets, 0, vptr[X.shape[0]], w, active, l)
     gsum[:] = 0.0
     for c in range(ptr.shape[0] - 1):
@@ -768,7 +788,7 @@ def _goals_scatter(X, Vel, vel0, ptr, members, mpos, vptr, offsets, rot, centre,
         c0, c1, c2 = centre[c, 0], centre[c, 1], centre[c, 2]
         for j in range(ptr[c], ptr[c + 1]):
             i = members[j]
-            t = 3 * mpos[j]
+            t = 3 * j
             lx, ly, lz = l[t], l[t + 1], l[t + 2]
             gsum[i, 0] += r0 * lx + r1 * ly + r2 * lz + c0
             gsum[i, 1] += r3 * lx + r4 * ly + r5 * lz + c1
@@ -785,7 +805,7 @@ def _goals(X, Vel, vel0, m, rot, centre, w, lbuf, lfull, gsum):
     active = np.flatnonzero(w).astype(np.uint32)
     vptr, offsets, alpha, h, g, lin_damp = m.vptr, m.offsets, m.p.alpha, m.p.dt, m.gravity, m.lin_damp
     if m.scatter:
-        _goals_scatter(X, Vel, vel0, m.ptr, m.members, m.mpos, vptr, offsets, rot, centre, w, active, alpha, h, g, lin_damp, lfull, gsum)
+        _goals_scatter(X, Vel, vel0, m.ptr, m.members, vptr, offsets, rot, centre, w, active, alpha, h, g, lin_damp, lfull, gsum)
     else:
         vcid = m.vcid
         for b in prange((X.shape[0] + POINT_BLOCK - 1) // POINT_BLOCK):
@@ -805,9 +825,8 @@ class Model(NamedTuple):
     mwqb: np.ndarray  # (M, 3) A_qq^T (member mass times rest offset): F = sum_i x_i mwqb_i^T
     vptr: np.ndarray  # (n + 1,) point -> its memberships, point-major
     vcid: np.ndarray  # (M,) the cluster of each point-major membership
-    mpos: np.ndarray  # (M,) the point-major row of each (cluster-major) membership
     scatter: bool  # the goals cluster by cluster, serially (small meshes): _goals
-    offsets: np.ndarray  # (K, 3M) each example's offsets of the memberships, point-major, flat: U_ck q_i (+ the residual from the cluster's linear fit)
+    offsets: np.ndarray  # (K, 3M) each example's offsets of the memberships, flat: U_ck q_i (+ the residual from the cluster's linear fit); point-major, cluster-major where scatter
     K: int  # examples, rest included
     D: np.ndarray  # (blocks, K - 1, 6, ROTATION_BLOCK) weight solve's projection (stretch_projection)
     normal_inv: np.ndarray  # (K - 1, K - 1)

@@ -151,14 +151,16 @@ class Simulator:
         self._t = np.zeros(1)
         self._D = kernels.stretch_projection(self.ex.D if self.ex is not None else np.zeros((C, 9, 1)), C)
         # each member's offset in each example (M, K, 3), U_ck q_r plus its residual from the
-        # linear fit, point-major (the goal kernel reads a point's memberships in turn)
+        # linear fit, point-major (the goal kernel reads a point's memberships in turn) or, where
+        # the goals go cluster by cluster (small meshes), cluster-major
         if self.ex is not None:
             off = np.einsum("kmij,mj->mki", self.ex.U[:, cl.cid], cl.q)
             if params.example_residuals:
                 off = off + np.swapaxes(self.ex.residual, 0, 1)
         else:
             off = cl.q[:, None, :]
-        self._offsets = np.ascontiguousarray(np.swapaxes(off[self.vrows], 0, 1).reshape(off.shape[1], -1))  # (K, 3M), flat per example
+        scatter = len(self.V) < SCATTER_BELOW
+        self._offsets = np.ascontiguousarray(np.swapaxes(off if scatter else off[self.vrows], 0, 1).reshape(off.shape[1], -1))  # (K, 3M), flat per example
         self.clamped_total = 0
         self.capped = 0
         self.turns_limited = 0
@@ -175,7 +177,7 @@ class Simulator:
         self.model = kernels.Model(
             p=kernels.typed_params(params), mass=self.mass, ptr=cl.ptr.astype(INDEX), members=cl.members.astype(INDEX), wn=self.wn,
             mwqb=np.ascontiguousarray(np.einsum("mji,mj->mi", cl.Aqq[cl.cid], cl.mw[:, None] * cl.q)), vptr=self.vptr.astype(INDEX), vcid=cl.cid[self.vrows].astype(INDEX),
-            mpos=np.argsort(self.vrows).astype(INDEX), scatter=len(self.V) < SCATTER_BELOW,
+            scatter=scatter,
             offsets=self._offsets, K=self.K, D=self._D, normal_inv=ex.normal_inv if ex is not None else np.zeros((1, 1)), lin_damp=max(0.0, 1 - params.linear_damping * params.dt), k_damp=1 - np.exp(-params.damping * params.dt),
             gravity=sc.gravity, pn=sc.normal, pc=sc.offset, pf=sc.friction, pr=sc.restitution, handle=sc.handle, key_ptr=sc.key_ptr, key_t=sc.key_t,
             key_off=sc.key_offset, resting=sm.resting_speed(sc.gravity, params.dt), vcap=self.speed_cap,
