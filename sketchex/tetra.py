@@ -25,6 +25,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
+import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -206,12 +209,99 @@ ENVELOPE = 5e-3
 STOP_ENERGY = 20.0
 
 
-def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = None, raw=None, say: Callable[[str], None] | None = None) -> tuple[TetMesh, Tetrahedralized]:
+# fTetWild's stages, as its log tells them (:class:`_TetwildLog`)
+TETWILD_STAGES = ("simplifying the surface", "meshing its box (Delaunay)", "inserting the surface", "optimising the tets", "keeping the inside (winding number)")
+
+
+class _TetwildLog:
+    """fTetWild's log, line by line, as progress: the stage (:data:`TETWILD_STAGES`) it is in,
+    and a line for ``say`` at the end of each optimisation pass (its largest tet energy, which
+    fTetWild drives under :data:`STOP_ENERGY`). A line it does not know changes nothing, so
+    another fTetWild version's log at worst shows less."""
+
+    MARKS = ((1, re.compile(r"^Starting tetrahedralization")), (2, re.compile(r"^Tetrahedralization performed")), (3, re.compile(r"^initializing")),
+             (4, re.compile(r"^Tetrahedralization completed")))
+
+    def __init__(self, name: str, say, progress, clock=time.perf_counter):
+        self.task = f"tetrahedralizing {name}"
+        self.say, self.progress, self.clock = say, progress, clock
+        self.t0 = clock()
+        self.stage, self.starts, self.passes, self.energy = 0, 0, 0, None
+        self.tail: list[str] = []  # the last lines, for an error
+        progress(self.task, 0, len(TETWILD_STAGES))
+
+    def feed(self, line: str) -> None:
+        line = line.strip()
+        self.tail = (self.tail + [line])[-8:]
+        if line.startswith("Starting tetrahedralization"):  # the wrapper's first line, then fTetWild's Delaunay
+            self.starts += 1
+            if self.starts < 2:
+                return
+        for stage, mark in self.MARKS:
+            if mark.match(line) and stage > self.stage:
+                if stage == 4:
+                    self._pass_done()
+                self.stage = stage
+                self.progress(self.task, stage, len(TETWILD_STAGES))
+        m = re.match(r"^/+ pass (\d+) /+$", line)
+        if m and self.stage >= 3:
+            self._pass_done()
+            self.passes = int(m.group(1)) + 1
+        m = re.match(r"^max_energy = ([0-9.eE+-]+|inf|nan)$", line)
+        if m:
+            self.energy = float(m.group(1))
+
+    def _pass_done(self) -> None:
+        if self.passes and self.energy is not None:
+            self.say(f"  fTetWild pass {self.passes}: largest tet energy {self.energy:,.1f} (it stops under {STOP_ENERGY:g}), {self.clock() - self.t0:.0f} s")
+
+
+def _run_tetwild(path: Path, V: np.ndarray, F: np.ndarray, edge: float, say, progress) -> tuple[np.ndarray, np.ndarray]:
+    """fTetWild on ``(V, F)``, in a process of its own (:func:`_worker`) whose log is read as it
+    goes (:class:`_TetwildLog`); in a scratch folder, as fTetWild writes
+    ``__tracked_surface.stl`` where it runs."""
+    log = _TetwildLog(path.name, say, progress)
+    with tempfile.TemporaryDirectory() as work:
+        np.savez(Path(work) / "surface.npz", V=V.astype(np.float64), F=F.astype(np.int32))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[1])] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+        cmd = [sys.executable, "-m", "sketchex.tetra", work, repr(edge), repr(ENVELOPE), repr(STOP_ENERGY), str(THREADS)]
+        with subprocess.Popen(cmd, cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, errors="replace") as proc:
+            try:
+                for line in proc.stdout:
+                    log.feed(line)
+            except BaseException:  # interrupted: fTetWild stops too
+                proc.kill()
+                raise
+        if proc.returncode != 0:
+            raise MeshError(f"{path}: fTetWild failed (exit {proc.returncode}): {' / '.join(log.tail[-3:])}")
+        out = np.load(Path(work) / "tets.npz")
+        return out["V"], out["T"]
+
+
+def _worker(work: str, edge: str, envelope: str, stop: str, threads: str) -> None:
+    """The fTetWild process (:func:`_run_tetwild`): the surface from ``work``, its tets into it;
+    the C library's output line-buffered so that the log arrives as it is written."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        libc.setvbuf(ctypes.c_void_p.in_dll(libc, "stdout"), None, 1, 0)  # _IOLBF (glibc); elsewhere the log arrives in blocks
+    except (OSError, ValueError, AttributeError):
+        pass
+    tw = _tetwild()
+    d = np.load(Path(work) / "surface.npz")
+    Vt, Tt = tw.tetrahedralize(d["V"], d["F"], edge_length_fac=float(edge), epsilon=float(envelope), stop_energy=float(stop), quiet=False, num_threads=int(threads))
+    np.savez(Path(work) / "tets.npz", V=np.asarray(Vt, float), T=np.asarray(Tt, np.int64))
+
+
+def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = None, raw=None, say: Callable[[str], None] | None = None,
+                   progress: Callable[[str, int, int], None] | None = None) -> tuple[TetMesh, Tetrahedralized]:
     """The tet mesh of the surface in ``path`` (cached); ``edge_length``: the ideal edge length
     over the bounding-box diagonal (default 0.05); ``raw``: the file's meshio mesh, if already
-    read; ``say`` is told what is being done (meshing takes seconds to minutes) and how long it
-    took. A cache hit is those bytes meshed before: it is loaded as it is, without reading the
-    surface again."""
+    read; ``say`` is told what is being done (meshing takes seconds to minutes), each of
+    fTetWild's optimisation passes and how long it took; ``progress`` (task, done, total) its
+    stages (:data:`TETWILD_STAGES`). A cache hit is those bytes meshed before: it is loaded as
+    it is, without reading the surface again."""
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"{path}: mesh file not found")
@@ -236,17 +326,10 @@ def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = 
         m = load_mesh(hit, source=str(path))
         return m, Tetrahedralized(str(path), edge, True, time.perf_counter() - t, str(hit), info.get("surface_triangles"), info.get("removed_tets"), tuple(info.get("notes", ())))
     V, F, notes = read_surface(path, raw)
-    tw = _tetwild()
+    _tetwild()  # here, before the process starts: a missing fTetWild is a line naming the extra
     say = say or (lambda line: None)
     say(f"tetrahedralizing {path.name} ({len(F):,} triangles, edge length {edge:g} of the diagonal) with fTetWild, on every core; cached afterwards")
-    with tempfile.TemporaryDirectory() as work:  # fTetWild writes __tracked_surface.stl where it runs: not in the user's folder
-        here = os.getcwd()
-        os.chdir(work)
-        try:
-            Vt, Tt = tw.tetrahedralize(V.astype(np.float64), F.astype(np.int32), edge_length_fac=edge, epsilon=ENVELOPE, stop_energy=STOP_ENERGY, quiet=True,
-                                       num_threads=THREADS)
-        finally:
-            os.chdir(here)
+    Vt, Tt = _run_tetwild(path, V, F, edge, say, progress or (lambda *a: None))
     Vt, Tt = np.asarray(Vt, float), np.asarray(Tt, np.int64)
     ext = V.max(0) - V.min(0)
     if len(Tt) == 0:
@@ -269,3 +352,7 @@ def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = 
     took = time.perf_counter() - t
     say(f"tetrahedralized into {m.n:,} vertices and {m.m:,} tets in {took:.1f} s")
     return m, Tetrahedralized(str(path), edge, False, took, str(hit), len(F), removed, tuple(notes))
+
+
+if __name__ == "__main__":
+    _worker(*sys.argv[1:6])

@@ -171,3 +171,35 @@ def test_without_fTetWild_the_error_names_the_extra(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "pytetwild", None)  # as if not installed
     with pytest.raises(mesh.MeshError, match=r'pip install "sketchex\[surface\]"'):
         tetra.tetrahedralize(obj, 0.08, cache=tmp_path / "cache")
+
+
+def test_fTetWild_reports_its_stages_and_passes_as_it_goes(tmp_path):
+    """The real log, read from fTetWild's process: every stage in order, a line per
+    optimisation pass with its largest tet energy, and the mesh."""
+    from sketchex import tetra
+
+    V, F = sphere_surface()
+    write_obj(tmp_path / "ball.obj", V, F)
+    lines, stages = [], []
+    m, _ = tetra.tetrahedralize(tmp_path / "ball.obj", 0.1, cache=tmp_path / "cache", say=lines.append, progress=lambda task, k, n: stages.append((task, k, n)))
+    assert [k for _, k, _ in stages] == list(range(len(tetra.TETWILD_STAGES))) and {t for t, _, _ in stages} == {"tetrahedralizing ball.obj"}
+    passes = [line for line in lines if "fTetWild pass" in line]
+    assert passes and passes[0].strip().startswith("fTetWild pass 1: largest tet energy") and f"under {tetra.STOP_ENERGY:g}" in passes[0]
+    assert lines[-1].startswith("tetrahedralized into") and m.m > 100
+
+
+def test_the_log_reader_follows_fTetWild_s_format():
+    """Stages from their marks, a pass's line when the next begins or the mesh is done (with
+    the pass's last energy), and lines it does not know change nothing."""
+    from sketchex.tetra import STOP_ENERGY, _TetwildLog
+
+    said, progress = [], []
+    clock = iter(range(0, 100, 5)).__next__
+    log = _TetwildLog("s.obj", said.append, lambda t, k, n: progress.append(k), clock=clock)
+    for line in ["Starting tetrahedralization...", "collapsing 0.28", "Starting tetrahedralization...", "Tetrahedralization performed.", "#boundary_e1 = 0",
+                 "initializing...", "max_energy = 527.5", "//////////////// pass 0 ////////////////", "max_energy = 651.9", "max_energy = 7.1",
+                 "//////////////// pass 1 ////////////////", "something else = 3", "max_energy = 5.7", "Tetrahedralization completed. Extracting mesh data..."]:
+        log.feed(line + "\n")
+    assert progress == [0, 1, 2, 3, 4]
+    stop = f"(it stops under {STOP_ENERGY:g})"
+    assert said == [f"  fTetWild pass 1: largest tet energy 7.1 {stop}, 5 s", f"  fTetWild pass 2: largest tet energy 5.7 {stop}, 10 s"]

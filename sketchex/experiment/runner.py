@@ -107,7 +107,7 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
     opts = exp.pipeline.options()
     t0 = time.perf_counter()
     progress("mesh", 0, 1)  # a surface file is tetrahedralized here (seconds, then cached)
-    mesh = exp.load_mesh(say)
+    mesh = exp.load_mesh(say, progress)
     progress("mesh", 1, 1)
     t_load = time.perf_counter() - t0
     examples: dict[str, Example] = {}

@@ -464,16 +464,17 @@ class Experiment(_Model):
         p = Path(rel)
         return p if p.is_absolute() else Path(self._base_dir) / p
 
-    def load_mesh(self, say=None) -> mesh_mod.TetMesh:
+    def load_mesh(self, say=None, progress=None) -> mesh_mod.TetMesh:
         """The rest mesh: a primitive, a tet mesh file, or a surface file tetrahedralized (cached;
-        what that did is in :attr:`tetrahedralized`; ``say`` is told of the meshing)."""
+        what that did is in :attr:`tetrahedralized`; ``say`` is told of the meshing, ``progress``
+        (task, done, total) of its stages)."""
         if self.mesh.path is not None:
             from .. import tetra
 
             path = self.resolve(self.mesh.path)
             raw = None if tetra.is_surface(path) else mesh_mod.read_mesh_file(path)  # the file is read once
             if tetra.is_surface(path, raw):
-                m, info = tetra.tetrahedralize(path, self.mesh.edge_length, raw=raw, say=say)
+                m, info = tetra.tetrahedralize(path, self.mesh.edge_length, raw=raw, say=say, progress=progress)
                 self._tetra = info
                 return m
             if self.mesh.edge_length is not None:
