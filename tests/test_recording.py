@@ -108,7 +108,7 @@ def test_screenshot_of_the_real_viewer_is_not_blank(runs, tmp_path):
     assert len(np.unique((img[::4, ::4] // 16).reshape(-1, 3), axis=0)) > 20  # many colours: meshes, strokes, plots
 
 
-def test_the_layout_scales_with_the_experiment():
+def test_the_layout_scales_with_the_experiment(runs):
     """Eight strokes over two views: an overview tab (the summary of every stroke and the
     simulation), one tab per stroke with its full name (its 2D stages and its 3D example
     seen from its view's camera), one per view; the summary has a row for each stroke."""
@@ -117,7 +117,7 @@ def test_the_layout_scales_with_the_experiment():
     from sketchex.experiment.schema import load_experiment
 
     exp = load_experiment(ROOT / "experiments" / "creature_eight_strokes.toml")
-    res = compute(exp)
+    res = compute(exp.model_copy(update={"simulation": exp.simulation.model_copy(update={"steps": 4})}))  # the layout: a short simulation
     tabs = blueprint(res).root_container
     names = [t.name for t in tabs.contents]
     strokes = [f"{s.name} ({s.view})" for s in exp.strokes]
@@ -127,14 +127,21 @@ def test_the_layout_scales_with_the_experiment():
         assert all(v.name.startswith(f"{s.name} ({s.view}): ") for v in (*two_d.contents, three_d))
     summary = _summary(res)
     assert all(f"| {s.name} | {s.view} |" in summary for s in exp.strokes)
-    # its simulation drops the creature onto its floor: it lands without an inverted tet, no
-    # point faster than twice the impact speed, and the weights leave the rest shape on impact
-    from sketchex.mesh import signed_volumes
+    # its simulation (the shipped run, as the CLI made it) drops the creature onto its floor: it
+    # lands without an inverted tet, no point faster than twice the impact speed, and the
+    # weights leave the rest shape on impact
+    import json
 
-    sim = res.simulation
-    inverted = [int((signed_volumes(X, res.mesh.T) <= 0).sum()) for X in sim.positions]
-    assert max(inverted) <= 1e-3 * len(res.mesh.T) and inverted[-1] == 0
-    assert sim.stats.max_speed < 2 * np.sqrt(2 * 9.8 * 0.3) and sim.weights[:, 0].min() < 0.9
+    from sketchex.mesh import load_mesh, signed_volumes
+
+    run = runs["creature_eight_strokes"]
+    sim = np.load(run / "simulation.npz")
+    T = load_mesh(run / "mesh.vtu").T
+    inverted = [int((signed_volumes(X, T) <= 0).sum()) for X in sim["positions"]]
+    assert len(inverted) == exp.simulation.steps // exp.simulation.record_every + 1
+    assert max(inverted) <= 1e-3 * len(T) and inverted[-1] == 0
+    speed = json.loads((run / "metrics.json").read_text())["simulation"]["max_speed"]
+    assert speed < 2 * np.sqrt(2 * 9.8 * 0.3) and sim["weights"][:, 0].min() < 0.9
 
 
 def test_view_errors_are_one_line(tmp_path):

@@ -50,7 +50,7 @@ def test_the_recording_and_metrics_carry_the_volume(tmp_path):
     from sketchex.experiment.runner import run
     from sketchex.experiment.schema import load_experiment
 
-    exp = load_experiment(ROOT / "experiments" / "squash_volume.toml")
+    exp = load_experiment(ROOT / "experiments" / "squash_volume.toml").model_copy(update={"simulation": None})  # the example's figures: no drop
     run(exp, tmp_path / "r", record=False)
     s = json.loads((tmp_path / "r" / "metrics.json").read_text())["strokes"]["squashed"]
     assert s["volume"] == "keep_depth" and 0.5 < s["volume_ratio"] < 0.7 and s["tet_volume_ratio_min"] > 0
