@@ -122,6 +122,10 @@ points = [[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]]
         (BASE.replace('primitive = "sphere"\nresolution = 1', 'primitive = "box"\ncells = 4'), ["mesh.cells: expected three integers, like [4, 4, 4]"]),
         (BASE.replace('primitive = "sphere"\nresolution = 1', 'primitive = "box"\ncells = [4, 4]'), ["mesh.cells: expected three integers"]),
         (BASE.replace('eye = [0.0, 0.0, 5.0]', 'eye = [0.0, 5.0]'), ["views[0].eye: expected three numbers"]),
+        (BASE.replace('name = "tri"', f'name = "{"s" * 300}"'), ["e.toml", "strokes[0].name", "at most 64 characters"]),  # a file name too long for the run
+        (BASE.replace('name = "tri"', 'name = "my stroke"'), ["e.toml", "strokes[0].name", "'my stroke' must be letters, digits"]),
+        (BASE.replace('name = "front"', 'name = "<img src=x onerror=alert(1)>"'), ["e.toml", "views[0].name", "must be letters, digits"]),
+        (BASE.replace('name = "t"', 'name = "../t"'), ["e.toml", "name: experiment name '../t'"]),
     ],
 )
 def test_bad_input_is_one_clear_line(tmp_path, text, needles):
@@ -139,7 +143,7 @@ def test_partly_off_screen_is_a_warning_recorded_in_metrics(tmp_path):
     r = sx("validate", p)
     assert r.returncode == 0, r.stderr
     assert "warning: " in r.stderr and "views[0] ('front')" in r.stderr and "outside the image" in r.stderr
-    assert "strokes[0] ('tri')" in r.stderr and "1 of its 3 points are outside" in r.stderr
+    assert "strokes[0] ('tri')" in r.stderr and "1 of its 3 points are outside the image of view 'front'" in r.stderr
     r = sx("run", p, "--no-record", "--out", tmp_path / "o", "--keep-failed")
     m = json.loads((tmp_path / "o" / "metrics.json").read_text())
     assert len(m["warnings"]) == 2 and any("mesh's vertices are outside the image" in w for w in m["warnings"])

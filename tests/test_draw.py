@@ -95,15 +95,15 @@ def test_the_picture_is_the_view_at_its_pixel_size(served):
     ("/api/try", {"view": "front", "name": "s", "points": [[100, 100], [300, 300], [300, 100], [100, 300]]}, 422, "crosses itself"),
     ("/api/try", {"view": "front", "name": "s", "points": [[100, 100], [102, 100], [101, 102]]}, 422, "spans only"),
     ("/api/save", {"view": "front", "name": "s", "points": TRIANGLE, "path": "/tmp/elsewhere.toml"}, 400, "unknown key 'path'"),
-    ("/api/save", {"view": "front", "name": "../../elsewhere", "points": TRIANGLE}, 400, "plain file name"),
+    ("/api/save", {"view": "front", "name": "../../elsewhere", "points": TRIANGLE}, 400, "must be letters, digits"),
     ("/api/save", {"view": "front", "points": TRIANGLE}, 400, "missing key 'name'"),
     ("/api/save", {"view": "front", "name": "s", "points": [[100, 100], [300, 300], [300, 100], [100, 300]]}, 422, "crosses itself"),
     ("/api/delete", {"name": "no-such-stroke"}, 404, "no stroke named"),
     ("/api/write", {"file": "x"}, 404, "no such endpoint"),
     ("/api/try", b"[" * 100000 + b"]" * 100000, 400, "nested too deeply"),
     ("/api/try", {"view": "front", "name": "s", "points": [[1e300, 1], [2, 3e300], [4, 5]]}, 422, "keep it within"),
-    ("/api/save", {"view": "front", "name": "a\u0000b", "points": TRIANGLE}, 400, "plain file name"),
-    ("/api/save", {"view": "front", "name": " padded ", "points": TRIANGLE}, 400, "plain file name"),
+    ("/api/save", {"view": "front", "name": "a\u0000b", "points": TRIANGLE}, 400, "must be letters, digits"),
+    ("/api/save", {"view": "front", "name": " padded ", "points": TRIANGLE}, 400, "must be letters, digits"),
 ])
 def test_bad_requests_get_a_4xx_with_one_line_and_change_nothing(served, path, body, status, words):
     server, _, exp = served

@@ -137,7 +137,7 @@ BASE = {"mesh": {"primitive": "sphere", "resolution": 2},
     ([{"name": "e", "strokes": ["a", "b"]}, {"name": "e", "strokes": ["b", "c"]}], "the name is already another example's"),
     ([{"name": "e", "strokes": []}], "examples[0].strokes: name at least one stroke (one per view)"),
     ([{"name": "e", "strokes": ["a", "a"]}], "examples[0] ('e'): a stroke is listed twice ('a')"),
-    ([{"name": "e/1", "strokes": ["a", "b"]}], "example name 'e/1' must be a plain file name"),
+    ([{"name": "e/1", "strokes": ["a", "b"]}], "example name 'e/1' must be letters, digits"),
     ([{"name": "e", "strokes": ["a", "b"], "stroke": "a"}], "examples[0].stroke: unknown key"),
 ])
 def test_bad_examples_tables_are_one_line(examples, message):

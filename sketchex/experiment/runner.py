@@ -266,7 +266,7 @@ def check_stroke(points, cam, view: str) -> tuple[np.ndarray, list[str]]:
     P = np.asarray(points, dtype=np.float64)
     far = float(np.abs(P).max()) if P.size and np.isfinite(P).all() else 0.0
     if far > STROKE_MAX_PX:
-        raise StrokeError(f"the stroke reaches {far:.3g} px; keep it within {STROKE_MAX_PX:g} px of view {view!r}'s image")
+        raise StrokeError(f"the stroke reaches {far:.3g} px; keep it within {STROKE_MAX_PX:g} px of the image of view {view!r}")
     notes = []
     S = close_stroke(points, notes)
     ext = S.max(0) - S.min(0)
@@ -278,7 +278,7 @@ def check_stroke(points, cam, view: str) -> tuple[np.ndarray, list[str]]:
 
         if not shapely.Polygon(S).intersects(shapely.box(0, 0, cam.width, cam.height)):
             raise StrokeError(f"the stroke lies wholly outside view {view!r}'s {cam.width} x {cam.height} image")
-    return S, notes + ([f"{int((~inside).sum())} of its {len(S)} points are outside view {view!r}'s image"] if not inside.all() else [])
+    return S, notes + ([f"{int((~inside).sum())} of its {len(S)} points are outside the image of view {view!r}"] if not inside.all() else [])
 
 
 def _view_metrics(name: str, vp, exp: Experiment, todo: list) -> dict:

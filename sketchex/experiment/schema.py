@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import logging
+import re
 import tomllib
 import types
 import typing
@@ -89,6 +90,11 @@ class ViewSpec(_Model):
     width: int = 600
     height: int = 600
 
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v):
+        return _checked_name(v, "view")
+
     @model_validator(mode="after")
     def _projection_keys(self):
         if self.projection == "perspective" and self.ortho_height is not None:
@@ -130,14 +136,19 @@ class StrokeSpec(_Model):
 
     @field_validator("name")
     @classmethod
-    def _safe_name(cls, v):
-        return _file_name(v, "stroke")
+    def _name(cls, v):
+        return _checked_name(v, "stroke")
 
 
-def _file_name(v: str, kind: str) -> str:
-    """``v`` if it can name a file (an example's mesh is written under it)."""
-    if not v.strip() or v != v.strip() or any(c in v for c in '/\\:*?"<>|') or v.startswith(".") or not v.isprintable():
-        raise ValueError(f"{kind} name {v!r} must be a plain file name (printable, no path separators, no leading dot or outer spaces)")
+NAME_CHARS = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+NAME_MAX = 64  # characters: a name is a file name (examples/<name>.vtu) and a Rerun entity path
+
+
+def _checked_name(v: str, kind: str) -> str:
+    """``v`` if it is a safe name: it names files, Rerun entities and text on the drawing page."""
+    if not NAME_CHARS.fullmatch(v) or len(v) > NAME_MAX:
+        shown = v if len(v) <= NAME_MAX else v[:NAME_MAX] + "..."
+        raise ValueError(f"{kind} name {shown!r} must be letters, digits, '_', '-' and '.', not starting with '.' or '-', at most {NAME_MAX} characters")
     return v
 
 
@@ -157,8 +168,8 @@ class MultiViewSpec(_Model):
 
     @field_validator("name")
     @classmethod
-    def _safe_name(cls, v):
-        return _file_name(v, "example")
+    def _name(cls, v):
+        return _checked_name(v, "example")
 
 
 def _fields_of(cls) -> dict:
@@ -193,6 +204,11 @@ class DeformationSpec(_Model):
     strain: Optional[float] = Field(None, ge=-5, le=5, description="shear: displacement per unit length along the axis")
     taper: Optional[float] = Field(None, gt=-1, lt=1, description="taper: the ends' cross-sections scale by 1 - taper and 1 + taper")
     factor: Optional[Vec3] = Field(None, description="scale: the factor per axis")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v):
+        return _checked_name(v, "example")
 
     @model_validator(mode="after")
     def _params(self):
@@ -396,6 +412,11 @@ class Experiment(_Model):
     _base_dir: str = PrivateAttr(".")  # folder relative paths are resolved against
     _source: str = PrivateAttr("experiment")  # the file it came from, for messages
     _tetra: object = PrivateAttr(None)  # set by load_mesh for a surface file
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v):
+        return _checked_name(v, "experiment")
 
     @model_validator(mode="after")
     def _names(self):
