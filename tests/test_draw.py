@@ -13,6 +13,7 @@ from conftest import ROOT, TRIANGLE
 
 from sketchex.draw.server import MAX_BODY, DrawServer
 from sketchex.draw.session import MAX_POINTS, DrawSession
+from sketchex.experiment.edit import backups
 from sketchex.experiment.runner import compute
 from sketchex.experiment.schema import ConfigError, load_experiment
 
@@ -104,6 +105,14 @@ def test_the_picture_is_the_view_at_its_pixel_size(served):
     ("/api/try", {"view": "front", "name": "s", "points": [[1e300, 1], [2, 3e300], [4, 5]]}, 422, "keep it within"),
     ("/api/save", {"view": "front", "name": "a\u0000b", "points": TRIANGLE}, 400, "must be letters, digits"),
     ("/api/save", {"view": "front", "name": " padded ", "points": TRIANGLE}, 400, "must be letters, digits"),
+    ("/api/save", {"view": "front", "name": "s" * 300, "points": TRIANGLE}, 400, "at most 64 characters"),
+    ("/api/try", b'{"view": "front", "name": "s", "points": [[18446744073709551616, 1], [2, 3], [4, 5]]}', 422, "keep it within"),  # 2^64
+    ("/api/try", b'{"view": "front", "name": "s", "points": [[1' + b"0" * 400 + b', 1], [2, 3], [4, 5]]}', 400, "finite"),  # beyond any float
+    ("/api/try", {"view": ["front"], "name": "s", "points": TRIANGLE}, 404, "unknown view"),
+    ("/api/try", {"view": "front", "name": 7, "points": TRIANGLE}, 400, "name must be a string"),
+    ("/api/try", {"view": "front", "name": "s", "points": {"x": 1}}, 400, "list of [x, y] pairs"),
+    ("/api/restore", {"backup": "../exp.toml"}, 404, "no backup named"),
+    ("/api/restore", {"backup": 3}, 400, "must be a string"),
 ])
 def test_bad_requests_get_a_4xx_with_one_line_and_change_nothing(served, path, body, status, words):
     server, _, exp = served
@@ -147,7 +156,7 @@ def test_saving_keeps_the_file_and_run_reproduces_the_example(tmp_path):
     r = session.try_stroke("front", "square", SQUARE)
     assert r["failures"] == []
     saved = session.save("front", "square", SQUARE)
-    assert saved["backup"] == "exp.toml.bak" and (tmp_path / "exp.toml.bak").read_text() == original
+    assert [b.name for b in backups(exp)] == [saved["backup"]] and (tmp_path / saved["backup"]).read_text() == original
     text = exp.read_text()
     for line in original.splitlines():  # comments, order and formatting of everything else kept
         if line.strip():
@@ -323,3 +332,226 @@ def test_the_page_answers_while_the_session_prepares(tmp_path):
         assert json.loads(get(server, "/api/experiment")[1])["ready"] is True
         status, r = post(server, "/api/try", {"view": "front", "name": "t", "points": TRIANGLE})
         assert status == 200 and r["iou"] >= 0.99
+
+
+def raw_request(server, data: bytes, wait: float = 10.0) -> bytes:
+    """What the server answers to the bytes ``data`` on a fresh connection (to its close)."""
+    import socket
+
+    host, port = server.httpd.server_address[:2]
+    with socket.create_connection((host, port), timeout=wait) as s:
+        s.sendall(data)
+        out = b""
+        while chunk := s.recv(65536):
+            out += chunk
+    return out
+
+
+@pytest.mark.parametrize("request_bytes", [
+    b"GET / HTTP/1.1\r\nHost: {host}\r\n\r\n",
+    b"GET /api/picture?view=front HTTP/1.1\r\nHost: {host}\r\n\r\n",
+    b"GET /api/experiment HTTP/1.1\r\nHost: {host}\r\n\r\n",
+    b"GET /nope HTTP/1.1\r\nHost: {host}\r\n\r\n",
+    b"GET / HTTP/1.1\r\nHost: evil.example\r\n\r\n",
+    b"PUT / HTTP/1.1\r\nHost: {host}\r\n\r\n",
+    b"GET / HTTP/1.1 extra\r\n\r\n",  # the server's own 400
+])
+def test_everything_served_is_for_this_origin_only_and_runs_no_inline_script(served, request_bytes):
+    server, _, _ = served
+    host = server.url.split("/")[2].encode()
+    answer = raw_request(server, request_bytes.replace(b"{host}", host))
+    head = answer.split(b"\r\n\r\n")[0].decode("latin-1").lower()
+    status = int(head.split()[1])
+    assert status < 500, head
+    assert "cross-origin-resource-policy: same-origin" in head and "x-content-type-options: nosniff" in head
+    csp = next(line for line in head.splitlines() if line.startswith("content-security-policy:"))
+    assert "script-src 'self';" in csp and "unsafe-inline" not in csp and "default-src 'none'" in csp
+
+
+def test_the_page_has_no_inline_script_or_style():
+    import re
+
+    from sketchex.draw.server import HERE
+
+    html = (HERE / "page.html").read_text()
+    assert re.findall(r"<script(?![^>]*\bsrc=)", html) == []  # every script is a file
+    assert re.findall(r"\son[a-z]+\s*=", html) == [] and " style=" not in html and "<style" not in html
+    assert "innerHTML" not in (HERE / "app.js").read_text()  # data is set as text
+
+
+def test_the_server_keeps_a_backlog_and_closes_silent_connections(tmp_path):
+    import socket
+    import subprocess
+    import time
+
+    exp = tmp_path / "exp.toml"
+    shutil.copy(PAPER, exp)
+    with DrawServer(DrawSession(exp, prepare=False), port=0, timeout=0.5) as server:
+        port = server.httpd.server_address[1]
+        listening = subprocess.run(["ss", "-ltnH", f"sport = :{port}"], capture_output=True, text=True).stdout.split()
+        if listening:  # ss shows a listening socket's backlog as its Send-Q
+            assert int(listening[2]) >= 64, listening
+        assert server.httpd.request_queue_size >= 64
+        t = time.perf_counter()
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+            assert s.recv(1) == b""  # closed by the server, not held
+        assert time.perf_counter() - t < 5
+        status, _ = get(server, "/api/experiment")  # and it still serves
+        assert status == 200
+
+
+def test_host_checks_accept_the_default_port():
+    from sketchex.draw.server import allowed_hosts
+
+    assert allowed_hosts(80) == {"127.0.0.1", "localhost", "127.0.0.1:80", "localhost:80"}
+    assert allowed_hosts(8765) == {"127.0.0.1:8765", "localhost:8765"}
+
+
+def test_a_server_on_port_80_answers_its_own_page(tmp_path):
+    exp = tmp_path / "exp.toml"
+    shutil.copy(PAPER, exp)
+    try:
+        server = DrawServer(DrawSession(exp, prepare=False), port=80)
+    except OSError as exc:
+        pytest.skip(f"cannot listen on port 80 here ({exc.strerror})")
+    with server:
+        for host, status in ((b"127.0.0.1", 200), (b"localhost", 200), (b"127.0.0.1:80", 200), (b"127.0.0.1:81", 403)):
+            answer = raw_request(server, b"GET /api/experiment HTTP/1.1\r\nHost: " + host + b"\r\n\r\n")
+            assert int(answer.split()[1]) == status, (host, answer[:200])
+        answer = raw_request(server, b"GET /api/experiment HTTP/1.1\r\nHost: 127.0.0.1\r\nOrigin: http://127.0.0.1\r\n\r\n")
+        assert int(answer.split()[1]) == 200
+
+
+def test_a_broken_file_is_a_409_with_the_reason(tmp_path):
+    exp = tmp_path / "exp.toml"
+    shutil.copy(PAPER, exp)
+    with DrawServer(DrawSession(exp), port=0) as server:
+        exp.write_text(exp.read_text() + "\n[mesh2\n")
+        status, body = get(server, "/api/experiment")
+        assert status == 409 and "not valid TOML" in json.loads(body)["error"]
+        exp.write_text(PAPER.read_text().replace('name = "front"', 'name = "fr ont"'))
+        status, body = get(server, "/api/experiment")
+        error = json.loads(body)["error"]
+        assert status == 409 and "views[0].name" in error and "\n" not in error
+
+
+def test_saves_write_a_symlinks_target_and_backups_follow_no_symlink(tmp_path, monkeypatch):
+    """A symlinked experiment file stays a symlink and its target gets the stroke; a symlink
+    where a backup goes is neither followed nor replaced (the backup takes another name)."""
+    from datetime import datetime
+
+    from sketchex.experiment import edit
+
+    real = tmp_path / "real"
+    real.mkdir()
+    target = real / "exp.toml"
+    shutil.copy(PAPER, target)
+    link = tmp_path / "exp.toml"
+    link.symlink_to(target)
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me")
+    now = datetime(2030, 1, 2, 3, 4, 5, 6)
+    monkeypatch.setattr(edit, "datetime", type("Fixed", (), {"now": staticmethod(lambda: now)}))
+    trap = real / f"exp.toml.{now:%Y%m%d-%H%M%S-%f}.bak"
+    trap.symlink_to(victim)
+    (real / "exp.toml.bak").symlink_to(victim)  # where the one backup used to go
+    backup = edit.save_stroke(link, "sq", "front", SQUARE)
+    assert link.is_symlink() and link.resolve() == target
+    assert 'name = "sq"' in target.read_text() and victim.read_text() == "keep me"
+    assert trap.is_symlink() and backup.parent == real and not backup.is_symlink() and backup != trap
+    assert backup.read_text() == PAPER.read_text()
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == [] and [p for p in real.iterdir() if p.suffix == ".tmp"] == []
+
+
+def test_several_backups_are_kept_and_a_restore_undoes_a_save(tmp_path):
+    from sketchex.experiment.edit import BACKUPS
+
+    exp = tmp_path / "exp.toml"
+    shutil.copy(PAPER, exp)
+    session = DrawSession(exp)
+    versions = []
+    for i in range(BACKUPS + 2):
+        versions.append(exp.read_bytes())
+        session.save("front", f"s{i}", [[x + i, y] for x, y in SQUARE])
+    kept = backups(exp)
+    assert len(kept) == BACKUPS and [b.read_bytes() for b in kept] == versions[-BACKUPS:]  # the newest, oldest first
+    last = exp.read_bytes()
+    undo = session.restore(kept[-1].name)  # the page's Undo file edit
+    assert exp.read_bytes() == versions[-1] and undo["restored"] == kept[-1].name
+    redo = session.restore(undo["backup"])  # and its Redo
+    assert exp.read_bytes() == last and redo["restored"] == undo["backup"]
+    assert len(backups(exp)) == BACKUPS
+    from sketchex.draw.session import RequestError
+
+    with pytest.raises(RequestError) as e:
+        session.restore("exp.toml")
+    assert e.value.status == 404 and exp.read_bytes() == last
+
+
+def test_a_slow_stroke_holds_up_only_strokes_of_its_view(tmp_path, monkeypatch):
+    """While a stroke is being made in one view, the experiment, a stroke in another view and
+    a save are answered; of two strokes waiting for the busy view, the newer supersedes the
+    older (409, not made), and the newer is made."""
+    import threading
+
+    from sketchex.example import pipeline
+
+    exp = tmp_path / "e.toml"
+    shutil.copy(ROOT / "experiments" / "two_view_example.toml", exp)
+    session = DrawSession(exp)
+    started, release = threading.Event(), threading.Event()
+    made = []
+    real = pipeline.make_example
+
+    def slow(mp, vp, points, name, *a, **k):
+        if name == "first":
+            started.set()
+            release.wait(60)
+        made.append(name)
+        return real(mp, vp, points, name, *a, **k)
+
+    monkeypatch.setattr(pipeline, "make_example", slow)
+    with DrawServer(session, port=0) as server:
+        answers = {}
+
+        def stroke(name):
+            answers[name] = post(server, "/api/try", {"view": "front", "name": name, "points": SQUARE})
+
+        threads = [threading.Thread(target=stroke, args=("first",))]
+        threads[0].start()
+        assert started.wait(60)
+        try:
+            assert get(server, "/api/experiment")[0] == 200
+            assert post(server, "/api/try", {"view": "side", "name": "other", "points": SQUARE})[0] == 200
+            assert post(server, "/api/save", {"view": "front", "name": "kept", "points": SQUARE})[0] == 200
+            for name in ("older", "newer"):
+                asked = session._latest["front"]
+                threads.append(threading.Thread(target=stroke, args=(name,)))
+                threads[-1].start()
+                while session._latest["front"] == asked:  # it has its ticket: it waits for the view
+                    threads[-1].join(0.01)
+        finally:
+            release.set()
+        for t in threads:
+            t.join(60)
+    assert answers["first"][0] == 200 and answers["newer"][0] == 200
+    assert answers["older"][0] == 409 and "superseded by a newer stroke" in answers["older"][1]["error"]
+    assert made == ["other", "first", "newer"]
+
+
+def test_the_svg_writes_names_as_text(tmp_path):
+    """A name that reaches the SVG (written past validation) is text in it, never markup."""
+    import xml.etree.ElementTree as ET
+
+    from sketchex.draw.picture import render_svg
+    from sketchex.example import pipeline
+
+    exp = load_experiment(PAPER)
+    mesh = exp.load_mesh()
+    hostile = '</title><script>alert(1)</script><title a="'
+    vp = pipeline.prepare_view(mesh, exp.view("front").camera(), hostile, exp.pipeline.options())
+    root = ET.fromstring(render_svg(mesh, vp, {'x"><script>alert(2)</script>': TRIANGLE}))
+    ns = "{http://www.w3.org/2000/svg}"
+    assert root.findall(f".//{ns}script") == [] and root.findall(".//script") == []
+    assert hostile in root.find(f"{ns}title").text
+    assert [p.get("id") for p in root.findall(f"{ns}path")] == ["silhouette", 'x"><script>alert(2)</script>']

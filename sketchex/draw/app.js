@@ -5,15 +5,29 @@ const SPACING = 4.0;      // px between the points a stroke is resampled to
 const SMOOTHING = 2;      // passes of neighbour averaging over the raw pointer samples
 const $ = (id) => document.getElementById(id);
 
-const state = { exp: null, view: null, raw: null, points: null, result: null, history: {}, drawing: false, orbit: null };
+// history, future: per stroke (view and name), its earlier drawings and those Undo went back
+// from; dirty: the drawing is not in the file as shown; inflight: the stroke being made;
+// fileUndo, fileRedo: backups this page's file edits made, and those its undos made
+const state = { exp: null, view: null, raw: null, points: null, result: null, history: {}, future: {}, dirty: false, drawing: false, orbit: null,
+                inflight: null, fileUndo: [], fileRedo: [] };
 
-async function api(path, body) {
-  const opts = body === undefined ? {} : { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) };
+async function api(path, body, signal) {
+  const opts = body === undefined ? { signal } : { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body), signal };
   const r = await fetch(path, opts);
-  const data = await r.json();
+  let data;
+  try { data = await r.json(); } catch (e) { throw new Error(`HTTP ${r.status}: the server's answer is not JSON`); }
   if (!r.ok) throw new Error(data.error || `HTTP ${r.status}`);
   return data;
 }
+
+function el(tag, text, props = {}) {
+  // an element whose text is text: whatever the text holds, it is shown, never read as HTML
+  const e = Object.assign(document.createElement(tag), props);
+  if (text !== undefined) e.textContent = text;
+  return e;
+}
+
+function showNote(text) { $("result").replaceChildren(el("em", text)); }
 
 function message(text, ok = false) {
   const m = $("message");
@@ -143,50 +157,93 @@ function strokeKey() { return `${state.view}\u0000${$("name").value}`; }
 function setPoints(pts, t0, remember = true) {
   // the points before are this stroke's previous version only if they were this stroke's
   const key = strokeKey();
-  if (remember && state.points && state.pointsKey === key) (state.history[key] = state.history[key] || []).push(state.points);
+  if (remember && state.points && state.pointsKey === key) {
+    (state.history[key] = state.history[key] || []).push(state.points);
+    state.future[key] = [];
+  }
   state.points = pts;
   state.pointsKey = key;
+  state.dirty = true;
   renderOverlay();
   tryStroke(t0 === undefined ? performance.now() : t0);
 }
 
+function stepHistory(from, to, none) {
+  // Undo (from history to future) and Redo (the other way) of this stroke's drawing
+  const key = strokeKey(), back = from[key];
+  if (!back || !back.length) return message(none);
+  if (state.points && state.pointsKey === key) (to[key] = to[key] || []).push(state.points);
+  setPoints(back.pop(), undefined, false);
+}
+
+function leaveStroke(doing) {
+  // true if the drawing may be dropped: it is in the file as shown, or the user says so
+  return !state.dirty || !state.points || confirm(`Stroke ${$("name").value} in view ${state.view} is not saved: ${doing} and drop it?`);
+}
+
+function stopWaiting() {
+  // the stroke being made is not waited for any more: its answer, when it comes, is ignored
+  if (state.inflight) state.inflight.abort();
+  state.inflight = null;
+  $("busy").hidden = true;
+}
+
 async function tryStroke(t0) {
+  stopWaiting();  // a new stroke supersedes the one in flight
+  const ctl = new AbortController();
+  state.inflight = ctl;
   const res = $("result");
   res.dataset.state = "busy";
+  $("busy").hidden = false;
+  let r = null, error = null;
   try {
-    const r = await api("/api/try", { view: state.view, name: $("name").value, points: state.points });
-    state.result = r;
+    r = await api("/api/try", { view: state.view, name: $("name").value, points: state.points }, ctl.signal);
+  } catch (e) { error = e; }
+  if (ctl.signal.aborted) return;  // cancelled or superseded: not this drawing's answer
+  state.inflight = null;
+  $("busy").hidden = true;
+  state.result = r;
+  if (r) {
     message("");
     renderResult(r);
-    renderOverlay();
-    render3d();
-  } catch (e) {
-    state.result = null;
-    res.innerHTML = "<em>No example: see the message below.</em>";
-    message(e.message);
-    renderOverlay();
+  } else {
+    showNote("No example: see the message below.");
+    message(error.message);
   }
+  renderOverlay();
+  render3d();
   requestAnimationFrame(() => {
     res.dataset.feedbackMs = (performance.now() - t0).toFixed(1);
     res.dataset.state = state.result ? "done" : "refused";
   });
 }
 
+function cancelStroke() {
+  if (!state.inflight) return;
+  stopWaiting();
+  state.result = null;
+  showNote("Cancelled: no example for this drawing (draw again, or Undo).");
+  $("result").dataset.state = "cancelled";
+  message("cancelled: the example of this stroke is not shown", true);
+  renderOverlay();
+  render3d();
+}
+
 function renderResult(r) {
   const ok = r.failures.length === 0;
   const cls = (good) => (good ? "good" : "bad");
-  $("result").innerHTML = `
-    <strong>${r.name}</strong> (${r.view}): <span class="${cls(ok)}" id="verdict">${ok ? "passes its checks" : "fails: " + r.failures.join("; ")}</span>
-    <table>
-      <tr><td>silhouette IoU</td><td id="iou" class="${cls(r.iou >= 0.97)}">${r.iou.toFixed(4)}</td></tr>
-      <tr><td>Hausdorff</td><td id="hausdorff">${(100 * r.hausdorff_rel).toFixed(2)}% of the stroke's diagonal</td></tr>
-      <tr><td>folded triangles</td><td id="folds" class="${cls(r.folds === 0)}">${r.folds}</td></tr>
-      <tr><td>inverted tets</td><td id="inverted" class="${cls(r.inverted_tets === 0)}">${r.inverted_tets}</td></tr>
-      <tr><td>fit rounds</td><td>${r.rounds}</td></tr>
-      <tr><td>example made in</td><td>${r.server_ms.toFixed(0)} ms</td></tr>
-    </table>
-    ${r.warnings.map((w) => `<div class="hint">${w}</div>`).join("")}`;
+  const head = el("div");
+  head.append(el("strong", r.name), ` (${r.view}): `, el("span", ok ? "passes its checks" : "fails: " + r.failures.join("; "), { id: "verdict", className: cls(ok) }));
+  const table = el("table");
+  const row = (label, value, props) => { const tr = el("tr"); tr.append(el("td", label), el("td", value, props)); table.append(tr); };
+  row("silhouette IoU", r.iou.toFixed(4), { id: "iou", className: cls(r.iou >= r.min_iou), title: `the check asks for at least ${r.min_iou}` });
+  row("Hausdorff", `${(100 * r.hausdorff_rel).toFixed(2)}% of the stroke's diagonal`, { id: "hausdorff" });
+  row("folded triangles", `${r.folds}`, { id: "folds", className: cls(r.folds === 0) });
+  row("inverted tets", `${r.inverted_tets}`, { id: "inverted", className: cls(r.inverted_tets === 0) });
+  row("fit rounds", `${r.rounds}`);
+  row("example made in", `${r.server_ms.toFixed(0)} ms`);
   const res = $("result");
+  res.replaceChildren(head, table, ...r.warnings.map((w) => el("div", w, { className: "hint" })));
   res.dataset.iou = r.iou;
   res.dataset.folds = r.folds;
   res.dataset.inverted = r.inverted_tets;
@@ -313,16 +370,18 @@ function currentView() { return state.exp.views.find((v) => v.name === state.vie
 
 function renderStrokeList() {
   const ul = $("strokes");
-  ul.innerHTML = "";
+  ul.replaceChildren();
   for (const s of state.exp.strokes) {
     const li = document.createElement("li");
     li.textContent = `${s.name} (${s.view}, ${s.points.length} points)`;
     li.dataset.name = s.name;
     if (s.name === $("name").value) li.className = "current";
     li.addEventListener("click", () => {
+      if (!leaveStroke(`open stroke ${s.name}`)) return;
       $("name").value = s.name;
       if (s.view !== state.view) selectView(s.view);
       setPoints(s.points);
+      state.dirty = false;  // as the file has it
       renderStrokeList();
     });
     ul.appendChild(li);
@@ -338,8 +397,9 @@ function selectView(name) {
   img.width = v.width; img.height = v.height;
   c.width = v.width; c.height = v.height;
   board.style.width = `${v.width}px`; board.style.height = `${v.height}px`;
-  state.points = null; state.result = null; state.orbit = null; state.pointsKey = null;
-  $("result").innerHTML = "<em>No stroke yet.</em>";
+  stopWaiting();
+  state.points = null; state.result = null; state.orbit = null; state.pointsKey = null; state.dirty = false;
+  showNote("No stroke yet.");
   delete $("result").dataset.state;
   message("");
   renderOverlay();
@@ -358,18 +418,44 @@ async function reload() {
   renderStrokeList();
 }
 
+function fileButtons() {
+  $("undo-file").disabled = state.fileUndo.length === 0;
+  $("redo-file").disabled = state.fileRedo.length === 0;
+}
+
+function edited(backup) {
+  // a save or delete of this page: undone by restoring the backup it made
+  state.fileUndo.push(backup);
+  state.fileRedo = [];
+  fileButtons();
+}
+
+async function restore(from, to, what) {
+  const backup = from.pop();
+  try {
+    const r = await api("/api/restore", { backup });
+    to.push(r.backup);  // what the file was: restoring it takes this back
+    await reload();
+    renderOverlay();
+    message(`${what}: ${r.file} is as ${r.restored} has it (what it was is ${r.backup})`, true);
+  } catch (e) {
+    from.push(backup);
+    message(e.message);
+  }
+  fileButtons();
+}
+
 async function main() {
   state.exp = await api("/api/experiment");
   while (!state.exp.ready) {  // the server answers at once; the kernels and the mesh are prepared behind it
     document.body.dataset.preparing = "1";
-    $("result").innerHTML = "";
     $("result").textContent = `Preparing: ${state.exp.preparing}...`;
     if (state.exp.preparing.startsWith("preparing failed")) return message(state.exp.preparing);
     await new Promise((done) => setTimeout(done, 500));
     state.exp = await api("/api/experiment");
   }
   delete document.body.dataset.preparing;
-  $("result").innerHTML = "<em>No stroke yet.</em>";
+  showNote("No stroke yet.");
   $("name").value = freshName();
   $("file").textContent = `${state.exp.name} (${state.exp.file})`;
   for (const v of state.exp.views) {
@@ -377,36 +463,54 @@ async function main() {
     o.value = o.textContent = v.name;
     $("view").appendChild(o);
   }
-  $("view").addEventListener("change", () => selectView($("view").value));
-  $("name").addEventListener("input", () => { renderStrokeList(); renderOverlay(); });
-  $("undo").addEventListener("click", () => {
-    const h = state.history[strokeKey()];
-    if (h && h.length) setPoints(h.pop(), undefined, false);
-    else message("nothing to undo for this stroke");
+  $("view").addEventListener("change", () => {
+    if (!leaveStroke(`switch to view ${$("view").value}`)) { $("view").value = state.view; return message("still in view " + state.view); }
+    selectView($("view").value);
   });
-  $("clear").addEventListener("click", () => { state.points = null; state.result = null; renderOverlay(); render3d(); $("result").innerHTML = "<em>No stroke yet.</em>"; message(""); });
+  $("name").addEventListener("input", () => { renderStrokeList(); renderOverlay(); });
+  $("undo").addEventListener("click", () => stepHistory(state.history, state.future, "nothing to undo for this stroke"));
+  $("redo").addEventListener("click", () => stepHistory(state.future, state.history, "nothing to redo for this stroke"));
+  $("cancel").addEventListener("click", cancelStroke);
+  $("clear").addEventListener("click", () => {
+    stopWaiting();
+    state.points = null; state.result = null; state.dirty = false;
+    renderOverlay(); render3d(); showNote("No stroke yet."); message("");
+  });
   $("save").addEventListener("click", async () => {
     if (!state.points) return message("draw a stroke first");
     const name = $("name").value, there = state.exp.strokes.find((s) => s.name === name);
     if (there && (there.view !== state.view || there.svg) && !confirm(`Stroke ${name} is in the file already (${there.svg ? "read from " + there.svg : "in view " + there.view}): replace it?`)) return message("not saved");
     if (state.result && state.result.failures.length && !confirm(`This example fails its checks (${state.result.failures.join("; ")}): sketchex run will stop on it. Save anyway?`)) return message("not saved");
     try {
-      const r = await api("/api/save", { view: state.view, name: $("name").value, points: state.points });
+      const r = await api("/api/save", { view: state.view, name, points: state.points });
+      edited(r.backup);
+      state.dirty = false;
       await reload();  // the list shows the saved stroke before the page says it is saved
-      message(`saved ${r.saved} into ${r.file} (the previous version is ${r.backup})`, true);
+      $("name").value = freshName();  // so the next stroke is a new one, not this one replaced
+      state.pointsKey = strokeKey();
+      renderStrokeList();
+      renderOverlay();
+      message(`saved ${r.saved} into ${r.file} (the previous version is ${r.backup}); the next stroke is ${$("name").value}`, true);
     } catch (e) { message(e.message); }
   });
   $("delete").addEventListener("click", async () => {
+    const name = $("name").value;
+    if (!state.exp.strokes.some((s) => s.name === name)) return message(`no stroke named ${name} in the file`);
+    if (!confirm(`Delete stroke ${name} from ${state.exp.file}? (Undo file edit brings it back)`)) return message("not deleted");
     try {
-      const r = await api("/api/delete", { name: $("name").value });
+      const r = await api("/api/delete", { name });
+      edited(r.backup);
       await reload();
       renderOverlay();
       message(`deleted ${r.deleted} from ${r.file} (the previous version is ${r.backup})`, true);
     } catch (e) { message(e.message); }
   });
+  $("undo-file").addEventListener("click", () => restore(state.fileUndo, state.fileRedo, "undone"));
+  $("redo-file").addEventListener("click", () => restore(state.fileRedo, state.fileUndo, "redone"));
   setupDrawing();
   setupOrbit();
   selectView(state.exp.views[0].name);
+  renderStrokeList();
   document.body.dataset.ready = "1";
 }
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import base64
 import io
-from xml.sax.saxutils import quoteattr
+from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
 
@@ -80,7 +80,7 @@ def render_svg(mesh, vp, strokes: dict | None = None) -> str:
     w, h = vp.camera.width, vp.camera.height
     png = base64.b64encode(render_png(mesh, vp)).decode()
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" xmlns:xlink="http://www.w3.org/1999/xlink" width="{w}" height="{h}" viewBox="0 0 {w} {h}">',
-             f'  <title>view {vp.name}: draw a closed path over it; strokes.svg / strokes.element name it in the experiment</title>',
+             f'  <title>view {escape(vp.name)}: draw a closed path over it; strokes.svg / strokes.element name it in the experiment</title>',
              f'  <image id="picture" x="0" y="0" width="{w}" height="{h}" xlink:href="data:image/png;base64,{png}"/>']
     if vp.outline is not None:
         parts.append(f'  <path id="silhouette" d="{_path(vp.outline.points)}" fill="none" stroke="#1b1f27" stroke-width="1.5"/>')

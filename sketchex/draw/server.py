@@ -4,17 +4,22 @@
     GET  /api/experiment        views (pixel sizes) and strokes of the experiment file
     GET  /api/picture?view=V    the view's picture to draw over (PNG, the view's pixel size)
     POST /api/try    {view, name, points}   the stroke's example: figures, fit, 2D mesh, 3D
-    POST /api/save   {view, name, points}   into the experiment file (backup kept)
+    POST /api/save   {view, name, points}   into the experiment file (a backup kept)
     POST /api/delete {name}                 out of it
+    POST /api/restore {backup}              the file as one of its backups has it (undo, redo)
 
 Bad requests get a 4xx and ``{"error": one line}`` and change nothing: a body that is not
 JSON or is larger than ``MAX_BODY``, unknown keys (so no request can name another file),
-too many points, non-finite numbers, an unknown view or route. Other web pages cannot use it:
-a POST must say ``Content-Type: application/json`` (which a page of another origin cannot
-send without the browser asking first, and this server never says yes), any ``Origin`` must
-be this server's own, and the ``Host`` must be the loopback address it listens on (no DNS
-rebinding). The only file ever written is the experiment file the server was started with
-(and its ``.bak``).
+too many points, numbers that are not finite floats, an unknown view or route; a file edited
+into a broken one meanwhile is a 409 with the reason. Other web pages cannot use it: a POST
+must say ``Content-Type: application/json`` (which a page of another origin cannot send
+without the browser asking first, and this server never says yes), any ``Origin`` must be
+this server's own, the ``Host`` must be the loopback address it listens on (no DNS
+rebinding), and everything is served ``Cross-Origin-Resource-Policy: same-origin`` (no other
+page can load even the picture). The page runs under a Content-Security-Policy allowing only
+its own script and style files: no inline script runs, whatever text reaches it. Each request
+has its own thread (a slow stroke holds up only strokes of its view) and socket timeout. The
+only files ever written are the experiment file the server was started with and its backups.
 """
 
 from __future__ import annotations
@@ -29,9 +34,25 @@ from urllib.parse import parse_qs, urlparse
 from .session import DrawSession, RequestError
 
 HERE = Path(__file__).parent
-STATIC = {"/": ("page.html", "text/html; charset=utf-8"), "/app.js": ("app.js", "text/javascript; charset=utf-8")}
+STATIC = {"/": ("page.html", "text/html; charset=utf-8"), "/app.js": ("app.js", "text/javascript; charset=utf-8"), "/page.css": ("page.css", "text/css; charset=utf-8")}
 MAX_BODY = 1 << 20  # bytes
-KEYS = {"/api/try": {"view", "name", "points"}, "/api/save": {"view", "name", "points"}, "/api/delete": {"name"}}
+KEYS = {"/api/try": {"view", "name", "points"}, "/api/save": {"view", "name", "points"}, "/api/delete": {"name"}, "/api/restore": {"backup"}}
+BACKLOG = 64  # connections waiting to be accepted (a browser opens several at once)
+TIMEOUT = 30.0  # seconds a connection may stay silent before it is closed
+HEADERS = {  # on every answer
+    "Content-Security-Policy": "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'",
+    "Cross-Origin-Resource-Policy": "same-origin",
+    "X-Content-Type-Options": "nosniff",
+    "Referrer-Policy": "no-referrer",
+    "Cache-Control": "no-store",
+}
+
+
+def allowed_hosts(port: int) -> set[str]:
+    """The ``Host`` headers of this server's own page: the loopback address and ``localhost``,
+    with the port (and without it on port 80, where browsers leave it out)."""
+    hosts = {f"127.0.0.1:{port}", f"localhost:{port}"}
+    return hosts | {"127.0.0.1", "localhost"} if port == 80 else hosts
 
 
 def _reject_constant(c):
@@ -56,18 +77,32 @@ def _json_body(raw: bytes, keys: set[str]) -> dict:
     return data
 
 
-def make_handler(session: DrawSession):
+def make_handler(session: DrawSession, timeout: float = TIMEOUT):
     class Handler(BaseHTTPRequestHandler):
         server_version = "sketchex-draw"
 
+        def setup(self):
+            self.timeout = timeout  # the socket's: a silent connection does not hold its thread
+            super().setup()
+
+        default_request_version = "HTTP/1.0"  # a malformed request line is answered with headers too
+
         def log_message(self, fmt, *args):  # quiet: the terminal shows the address only
             pass
+
+        def send_error(self, code, message=None, explain=None):  # the server's own refusals (a bad request line): one JSON line too
+            self.close_connection = True
+            self._error(code, message or self.responses.get(code, ("error",))[0])
+
+        def end_headers(self):  # every answer, the server's own errors (a malformed request line) too
+            for k, v in HEADERS.items():
+                self.send_header(k, v)
+            super().end_headers()
 
         def _send(self, status: int, body: bytes, ctype: str):
             self.send_response(status)
             self.send_header("Content-Type", ctype)
             self.send_header("Content-Length", str(len(body)))
-            self.send_header("Cache-Control", "no-store")
             self.end_headers()
             self.wfile.write(body)
 
@@ -86,9 +121,9 @@ def make_handler(session: DrawSession):
             except ValueError:
                 return "this server answers on loopback only"
             port = self.server.server_address[1]
-            hosts = {f"127.0.0.1:{port}", f"localhost:{port}"}
+            hosts = allowed_hosts(port)
             if self.headers.get("Host") not in hosts:
-                return f"Host {self.headers.get('Host')!r} is not this server ({sorted(hosts)[0]})"
+                return f"Host {self.headers.get('Host')!r} is not this server (127.0.0.1:{port})"
             origin = self.headers.get("Origin")
             if origin is not None and origin not in {f"http://{h}" for h in hosts}:
                 return f"requests from {origin!r} are refused: only this server's own page may write"
@@ -133,11 +168,17 @@ def make_handler(session: DrawSession):
                 raise RequestError(400, "bad Content-Length")
             if n > MAX_BODY:
                 raise RequestError(413, f"the body is {n} bytes (at most {MAX_BODY})")
-            data = _json_body(self.rfile.read(n), KEYS[url.path])
+            try:
+                raw = self.rfile.read(n)
+            except TimeoutError:
+                raise RequestError(408, f"the body ended before its Content-Length ({n} bytes)") from None
+            data = _json_body(raw, KEYS[url.path])
             if url.path == "/api/try":
                 return self._json(200, session.try_stroke(data["view"], data["name"], data["points"]))
             if url.path == "/api/save":
                 return self._json(200, session.save(data["view"], data["name"], data["points"]))
+            if url.path == "/api/restore":
+                return self._json(200, session.restore(data["backup"]))
             return self._json(200, session.delete(data["name"]))
 
         def do_GET(self):
@@ -146,16 +187,29 @@ def make_handler(session: DrawSession):
         def do_POST(self):
             self._answer(self._post)
 
+        def _other(self, url):
+            raise RequestError(405, f"{self.command} is not answered here (GET the page, POST to the API)")
+
+        def do_HEAD(self):
+            self._answer(self._other)
+
+        do_PUT = do_DELETE = do_PATCH = do_OPTIONS = do_HEAD
+
     return Handler
 
 
-class DrawServer:
-    """The server on ``127.0.0.1:port`` (0: any free port), in a background thread."""
+class _Server(ThreadingHTTPServer):
+    request_queue_size = BACKLOG
+    daemon_threads = True
 
-    def __init__(self, session: DrawSession, port: int = 8765):
+
+class DrawServer:
+    """The server on ``127.0.0.1:port`` (0: any free port), in a background thread; a
+    connection silent for ``timeout`` seconds is closed."""
+
+    def __init__(self, session: DrawSession, port: int = 8765, timeout: float = TIMEOUT):
         self.session = session
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", port), make_handler(session))
-        self.httpd.daemon_threads = True
+        self.httpd = _Server(("127.0.0.1", port), make_handler(session, timeout))
         self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
 
     @property

@@ -4,6 +4,8 @@ saved into (or deleted from) that file and no other."""
 
 from __future__ import annotations
 
+import itertools
+import math
 import threading
 import time
 from pathlib import Path
@@ -11,11 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from ..example import pipeline
-from ..experiment.edit import NoSuchStroke, delete_stroke, save_stroke
+from ..experiment.edit import NoSuchBackup, NoSuchStroke, delete_stroke, restore_backup, save_stroke
 from ..experiment.runner import check_stroke, mesh_notes
 from ..experiment.schema import ConfigError, StrokeSpec, load_experiment
 
-MAX_POINTS = 5000  # a stroke with more points than this is refused (a page sends a few hundred)
+MAX_POINTS = 2000  # a stroke with more points than this is refused (the page sends one every 4 px: a few hundred)
 
 
 class RequestError(ValueError):
@@ -46,7 +48,12 @@ class DrawSession:
         for note in mesh_notes(self.exp) if say is not None else ():  # what meshing a surface file did
             say(f"warning: {note}")
         self.options = self.exp.pipeline.options()
-        self.lock = threading.Lock()  # the pipeline's per-view state is not for two strokes at once
+        # a view's preparation is not for two strokes at once; strokes in other views, pictures of
+        # other views, saves and reads go on meanwhile (the file has its own lock)
+        self._view_locks = {v.name: threading.Lock() for v in self.exp.views}
+        self._file_lock = threading.Lock()
+        self._tickets = itertools.count(1)
+        self._latest: dict[str, int] = {}  # view -> the ticket of the newest stroke asked for in it
         self.ready = threading.Event()
         self.preparing = "compiling the kernels (the first run on a machine takes minutes, then seconds) and preparing the mesh"
         self.failed: str | None = None
@@ -105,14 +112,18 @@ class DrawSession:
         from .picture import render_png
 
         self._wait_ready()
-        with self.lock:
+        self._spec(view)
+        with self._view_locks[view]:
             if view not in self._pictures:
                 self._pictures[view] = render_png(self.mesh, self.prepared(view))
             return self._pictures[view]
 
     def describe(self) -> dict:
         """The experiment as the page needs it: its views (pixel sizes) and its strokes."""
-        exp = load_experiment(self.path)  # as saved now
+        try:
+            exp = load_experiment(self.path)  # as saved now
+        except ConfigError as exc:  # edited by hand into a broken file meanwhile: say why, change nothing
+            raise RequestError(409, f"the experiment file cannot be read now: {str(exc).removeprefix(str(self.path) + ': ')}") from None
         return {"file": self.path.name, "name": exp.name, "ready": self.ready.is_set() and not self.failed, "preparing": self.failed or self.preparing,
                 "views": [{"name": v.name, "width": v.width, "height": v.height} for v in exp.views],
                 "strokes": [{"name": s.name, "view": s.view, "svg": s.svg, "points": [[float(x), float(y)] for x, y in s.points]} for s in exp.strokes],
@@ -135,20 +146,26 @@ class DrawSession:
         if not isinstance(points, list):
             raise RequestError(400, "points must be a list of [x, y] pairs")
         if len(points) > MAX_POINTS:
-            raise RequestError(400, f"too many points ({len(points)} > {MAX_POINTS})")
+            raise RequestError(400, f"too many points ({len(points)} > {MAX_POINTS}; the page sends one every 4 px)")
         out = []
         for p in points:
             if not (isinstance(p, list) and len(p) == 2 and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p)):
                 raise RequestError(400, "points must be a list of [x, y] pairs of numbers")
-            if not all(np.isfinite(p)):
+            try:
+                xy = [float(p[0]), float(p[1])]
+            except OverflowError:  # an integer beyond any float
+                xy = [math.inf]
+            if not all(map(math.isfinite, xy)):
                 raise RequestError(400, "points must be finite numbers")
-            out.append([float(p[0]), float(p[1])])
+            out.append(xy)
         return out
 
     def try_stroke(self, view: str, name, points) -> dict:
         """The example of stroke ``points`` drawn in ``view``: its figures, the fitted outline,
         the relaxed 2D mesh and the 3D example against the rest shape. A stroke that cannot
-        make an example: ``RequestError(422)`` with the reason the CLI gives."""
+        make an example: ``RequestError(422)`` with the reason the CLI gives. A stroke still
+        waiting for its view when a newer one is asked for in that view is not made (409): the
+        newer one supersedes it."""
         self._wait_ready()
         name = self._check_name(name)
         points = self._check_points(points)
@@ -157,8 +174,11 @@ class DrawSession:
             S, warnings = check_stroke(points, spec.camera(), view)
         except ValueError as exc:
             raise RequestError(422, str(exc)) from None
-        t0 = time.perf_counter()
-        with self.lock:
+        ticket = self._latest[view] = next(self._tickets)
+        with self._view_locks[view]:
+            if self._latest[view] != ticket:
+                raise RequestError(409, f"stroke {name!r} was superseded by a newer stroke in view {view!r} before it was made")
+            t0 = time.perf_counter()
             vp = self.prepared(view)
             try:
                 ex = pipeline.make_example(self.mp, vp, points, name, self.options)
@@ -170,7 +190,7 @@ class DrawSession:
         cam = spec.camera()
         return {
             "name": name, "view": view, "server_ms": 1000 * seconds,
-            "iou": st.iou, "hausdorff_rel": st.hausdorff_rel, "folds": st.folds, "inverted_tets": st.inverted_tets,
+            "iou": st.iou, "min_iou": self.options.min_iou, "hausdorff_rel": st.hausdorff_rel, "folds": st.folds, "inverted_tets": st.inverted_tets,
             "failures": list(ex.failures), "warnings": warnings, "rounds": len(st.rounds),
             "stroke": _rounded(ex.stroke, 3), "fitted": _rounded(ex.fitted, 3),
             "planar": {"points": _rounded(ex.planar, 2), "triangles": np.asarray(ex.planar_T).tolist()},
@@ -180,7 +200,7 @@ class DrawSession:
 
     def save(self, view: str, name, points) -> dict:
         """Stroke ``name`` into the experiment file (replacing one of that name); the file's
-        previous version is kept as ``<file>.bak``."""
+        previous version is kept as a new backup (``edit.backups``)."""
         name = self._check_name(name)
         points = self._check_points(points)
         spec = self._spec(view)
@@ -188,9 +208,7 @@ class DrawSession:
             check_stroke(points, spec.camera(), view)
         except ValueError as exc:
             raise RequestError(422, str(exc)) from None
-        from ..experiment.schema import ConfigError
-
-        with self.lock:
+        with self._file_lock:
             try:
                 backup = save_stroke(self.path, name, view, points)
             except ConfigError as exc:  # the file would no longer be a valid experiment (a multi-view example's two strokes in one view)
@@ -198,13 +216,24 @@ class DrawSession:
         return {"saved": name, "file": self.path.name, "backup": backup.name}
 
     def delete(self, name) -> dict:
-        from ..experiment.schema import ConfigError
-
         name = self._check_name(name)
-        with self.lock:
+        with self._file_lock:
             try:
                 backup = delete_stroke(self.path, name)
             except ConfigError as exc:  # none of that name: 404; one the file still needs: 409
                 raise RequestError(404 if isinstance(exc, NoSuchStroke) else 409, str(exc).split(": ", 1)[-1]) from None
         self.examples.pop(name, None)
         return {"deleted": name, "file": self.path.name, "backup": backup.name}
+
+    def restore(self, backup) -> dict:
+        """The experiment file as its backup ``backup`` (a file name of ``edit.backups``) has
+        it: the page's undo and redo of a save or a delete; what the file was becomes a backup."""
+        if not isinstance(backup, str):
+            raise RequestError(400, "backup must be a string (a backup's file name)")
+        with self._file_lock:
+            try:
+                made = restore_backup(self.path, backup)
+            except ConfigError as exc:  # no such backup: 404; one that is no longer a valid experiment here: 409
+                raise RequestError(404 if isinstance(exc, NoSuchBackup) else 409, str(exc).split(": ", 1)[-1]) from None
+        self.examples.clear()
+        return {"restored": backup, "file": self.path.name, "backup": made.name}

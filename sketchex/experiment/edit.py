@@ -3,16 +3,19 @@
 The file is edited with tomlkit (a style-preserving TOML library): comments, key order,
 spacing and the other tables stay as they were; only the ``[[strokes]]`` table named is
 replaced (or appended, or removed). The new text is validated as an experiment before it is
-written, written to a temporary file beside it and renamed into place (atomic), and the
-previous version is kept as ``<file>.bak``.
+written, written to a temporary file beside the file (a symlink's target) and renamed onto
+it (atomic), and the previous version is kept as a new ``<file>.<time>.bak`` beside it (the
+newest ``BACKUPS`` kept; a backup is always a new file, so a symlink is never written through).
 """
 
 from __future__ import annotations
 
+import glob
 import os
-import shutil
+import re
 import stat
 import tempfile
+from datetime import datetime, timedelta
 from pathlib import Path
 
 from .schema import ConfigError, experiment_from_dict
@@ -39,32 +42,92 @@ def _trailing_trivia(table) -> list:
     return out
 
 
-def _write(path: Path, doc, tidy_end: bool = False) -> Path:
-    """Validate ``doc``, back the old file up, replace it atomically; the backup's path.
-    ``tidy_end``: the text ends in one newline (what a removed last table left is dropped)."""
+BACKUPS = 10  # the newest backups of an experiment file kept beside it
+_STAMP = re.compile(r"\d{8}-\d{6}-\d{6}")
+
+
+def backups(path) -> list[Path]:
+    """The backups of experiment file ``path``, oldest first: ``<file>.<stamp>.bak`` beside
+    the file ``path`` names (after symlinks), regular files only."""
+    target = Path(path).resolve()
+    n = len(target.name) + 1
+    return sorted(p for p in target.parent.glob(glob.escape(target.name) + ".*.bak")
+                  if _STAMP.fullmatch(p.name[n:-4]) and not p.is_symlink() and p.is_file())
+
+
+def _new_backup(target: Path, data: bytes) -> Path:
+    """``data`` into a new timestamped backup beside ``target`` (created, never opened: a
+    symlink or file of that name is not followed nor overwritten); older ones beyond
+    ``BACKUPS`` removed."""
+    t = datetime.now()
+    while True:
+        backup = target.with_name(f"{target.name}.{t:%Y%m%d-%H%M%S-%f}.bak")
+        try:
+            fd = os.open(backup, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, stat.S_IMODE(os.stat(target).st_mode))
+            break
+        except FileExistsError:
+            t += timedelta(microseconds=1)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    for old in backups(target)[:-BACKUPS]:
+        old.unlink()
+    return backup
+
+
+def _replace(path: Path, text: str) -> Path:
+    """Validate ``text`` as the experiment ``path``, back the old file up, write the file
+    ``path`` names (a symlink's target) atomically; the backup's path."""
     import tomlkit
 
-    text = tomlkit.dumps(doc)
-    if tidy_end:
-        text = text.rstrip("\n") + "\n"
-    experiment_from_dict(tomlkit.parse(text).unwrap(), str(path), path.parent.resolve())  # never write a broken experiment
-    if b"\r\n" in path.read_bytes():  # the file's line endings kept
-        text = text.replace("\r\n", "\n").replace("\n", "\r\n")
-    backup = path.with_name(path.name + ".bak")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        os.chmod(tmp, stat.S_IMODE(os.stat(path).st_mode))  # its permissions too
+        data = tomlkit.parse(text).unwrap()
+    except Exception as exc:  # tomlkit's parse errors
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    experiment_from_dict(data, str(path), path.parent.resolve())  # never write a broken experiment
+    target = path.resolve()
+    old = target.read_bytes()
+    if b"\r\n" in old:  # the file's line endings kept
+        text = text.replace("\r\n", "\n").replace("\n", "\r\n")
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        os.chmod(tmp, stat.S_IMODE(os.stat(target).st_mode))  # its permissions too
         with os.fdopen(fd, "w", newline="") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
-        shutil.copy2(path, backup)
-        os.replace(tmp, path)
+        backup = _new_backup(target, old)
+        os.replace(tmp, target)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
     return backup
+
+
+def _write(path: Path, doc, tidy_end: bool = False) -> Path:
+    """``doc`` into the file (:func:`_replace`). ``tidy_end``: the text ends in one newline
+    (what a removed last table left is dropped)."""
+    import tomlkit
+
+    text = tomlkit.dumps(doc)
+    if tidy_end:
+        text = text.rstrip("\n") + "\n"
+    return _replace(path, text)
+
+
+def restore_backup(path, name: str) -> Path:
+    """Experiment file ``path`` as its backup ``name`` (one of :func:`backups`, by file name)
+    has it; what it was becomes a backup too (whose path is returned), so a restore is undone
+    by restoring that."""
+    path = Path(path)
+    found = {b.name: b for b in backups(path)}
+    if name not in found:
+        raise NoSuchBackup(f"{path}: no backup named {name!r} (the newest {BACKUPS} are kept)")
+    try:
+        text = found[name].read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: backup {name!r} is not text ({exc})") from None
+    return _replace(path, text)
 
 
 def _load(path: Path):
@@ -120,6 +183,10 @@ def save_stroke(path, name: str, view: str, points) -> Path:
 
 class NoSuchStroke(ConfigError):
     """The file has no stroke of that name."""
+
+
+class NoSuchBackup(ConfigError):
+    """The file has no backup of that name."""
 
 
 def delete_stroke(path, name: str) -> Path:

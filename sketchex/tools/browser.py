@@ -46,7 +46,7 @@ def draw_stroke(page, points) -> str:
     for x, y in pts[1:] + pts[:1]:
         page.mouse.move(box["x"] + x, box["y"] + y)
     page.mouse.up()
-    page.wait_for_function("['done', 'refused'].includes(document.getElementById('result').dataset.state)")
+    page.wait_for_function("() => ['done', 'refused'].includes(document.getElementById('result').dataset.state)")
     return page.get_attribute("#result", "data-state")
 
 
