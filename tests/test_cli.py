@@ -47,6 +47,16 @@ def test_run_without_arguments_runs_the_paper_experiment(default_run):
     assert cfg["pipeline"]["method"] == "improved" and cfg["mesh"]["resolution"] == 1
 
 
+def test_the_run_folder_has_a_new_folders_permissions(default_run):
+    import os
+    import stat
+
+    out, _ = default_run
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o777 & ~umask  # not mkdtemp's 0700
+
+
 def test_example_file_keeps_order_and_cells(default_run):
     out, _ = default_run
     from sketchex import mesh

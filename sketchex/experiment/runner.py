@@ -24,6 +24,7 @@ from ..example.results import Example, Stage
 from ..example.stroke import StrokeError, close_stroke
 from ..mesh import TetMesh, save_mesh
 from .cache import ExampleCache, example_key, mesh_digest
+from ..settings import plain_mode
 from .schema import Experiment
 
 log = logging.getLogger(__name__)
@@ -416,7 +417,9 @@ def _prepare_out(out: Path, force: bool) -> Path:
     if out.exists() and not out.is_dir():
         raise RunError(f"{out}: exists and is not a folder")
     out.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    plain_mode(tmp, folder=True)  # renamed into the run folder: a folder's usual permissions, not mkdtemp's private ones
+    return tmp
 
 
 def _commit(tmp: Path, out: Path) -> None:
