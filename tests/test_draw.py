@@ -5,13 +5,16 @@ is tested in a real browser in ``test_draw_browser.py``."""
 import json
 import shutil
 import urllib.error
+import urllib.parse
 import urllib.request
 
 import numpy as np
 import pytest
 from conftest import ROOT, TRIANGLE
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from sketchex.draw.server import MAX_BODY, DrawServer
+from sketchex.draw.server import KEYS, MAX_BODY, DrawServer
 from sketchex.draw.session import MAX_POINTS, DrawSession
 from sketchex.experiment.edit import backups
 from sketchex.experiment.runner import compute
@@ -555,3 +558,50 @@ def test_the_svg_writes_names_as_text(tmp_path):
     assert root.findall(f".//{ns}script") == [] and root.findall(".//script") == []
     assert hostile in root.find(f"{ns}title").text
     assert [p.get("id") for p in root.findall(f"{ns}path")] == ["silhouette", 'x"><script>alert(2)</script>']
+
+
+NUMBER = (st.integers(-2**70, 2**70) | st.floats() | st.sampled_from([2**64, -2**64, 10**400, 0.5]))  # NaN, infinity, past float64, past any float
+JSON = st.recursive(st.none() | st.booleans() | NUMBER | st.text(max_size=12), lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=3), max_leaves=12)
+POINTS = (st.lists(st.lists(NUMBER, min_size=2, max_size=2), min_size=1, max_size=6) | st.lists(st.lists(NUMBER, max_size=3) | JSON, max_size=6)
+          | st.lists(st.tuples(st.floats(-50, 700), st.floats(-50, 700)).map(list), min_size=3, max_size=8) | JSON)
+FIELDS = {"view": st.sampled_from(["front", "side", ""]) | JSON, "name": st.sampled_from(["triangle", "fz", "a b", "x" * 70]) | st.text(max_size=70) | JSON,
+          "points": POINTS, "backup": st.sampled_from(["exp.toml", "../exp.toml", "exp.toml.20300101-000000-000000.bak"]) | st.text(max_size=40) | JSON}
+
+
+def _body(path):
+    keys = sorted(KEYS[path])
+    exact = st.fixed_dictionaries({k: FIELDS[k] for k in keys})
+    return exact | exact.flatmap(lambda d: st.dictionaries(st.sampled_from(keys + ["path", "file"]), JSON, max_size=3).map(lambda extra: {**d, **extra})) | JSON
+
+
+@pytest.fixture(scope="module")
+def fuzzed(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("fuzz")
+    exp = folder / "exp.toml"
+    shutil.copy(PAPER, exp)
+    with DrawServer(DrawSession(exp), port=0) as server:
+        yield server, exp
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(data=st.data())
+def test_fuzzing_every_endpoint_finds_no_500_and_no_change_to_the_file(fuzzed, data):
+    """Any body to any endpoint, any view asked for a picture: a 4xx with one line (or a 200
+    for what is valid), never a 5xx; the file changes only by a save or delete answered 200."""
+    server, exp = fuzzed
+    before = exp.read_bytes()
+    path = data.draw(st.sampled_from(sorted(KEYS) + ["/api/picture", "/api/experiment", "/", "/nope"]))
+    if path in KEYS:
+        body = data.draw(_body(path))
+        raw = data.draw(st.binary(max_size=64)) if data.draw(st.integers(0, 9)) == 0 else json.dumps(body).encode()
+        status, answer = post(server, path, raw, raw=True)
+    else:
+        view = data.draw(st.text(max_size=30))
+        status, payload = get(server, path + "?" + urllib.parse.urlencode({"view": view}))
+        answer = json.loads(payload) if status >= 400 else {}
+    assert status < 500, (path, answer)
+    if status >= 400:
+        assert isinstance(answer.get("error"), str) and "\n" not in answer["error"]
+    if status == 200 and path in ("/api/save", "/api/delete", "/api/restore"):
+        exp.write_bytes(before)  # a valid edit: put the file back for the next request
+    assert exp.read_bytes() == before
