@@ -181,8 +181,8 @@ def draw(
     no_browser: bool = typer.Option(False, "--no-browser", help="print the address only, do not open a browser"),
 ):
     """Draw strokes over the experiment's views in a browser page (127.0.0.1 only): each
-    stroke's example at once, saved into the experiment file (the previous version kept as
-    <file>.bak). Ctrl-C stops."""
+    stroke's example at once, saved into the experiment file (the previous versions kept as
+    <file>.<time>.bak, the newest ten). Ctrl-C stops."""
     import time
     import webbrowser
 
