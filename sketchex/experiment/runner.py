@@ -24,6 +24,7 @@ from ..example.results import Example, Stage
 from ..example.stroke import StrokeError, close_stroke
 from ..mesh import TetMesh, save_mesh
 from .cache import ExampleCache, example_key, mesh_digest
+from ..settings import plain_mode
 from .schema import Experiment
 
 log = logging.getLogger(__name__)
@@ -266,7 +267,7 @@ def check_stroke(points, cam, view: str) -> tuple[np.ndarray, list[str]]:
     P = np.asarray(points, dtype=np.float64)
     far = float(np.abs(P).max()) if P.size and np.isfinite(P).all() else 0.0
     if far > STROKE_MAX_PX:
-        raise StrokeError(f"the stroke reaches {far:.3g} px; keep it within {STROKE_MAX_PX:g} px of view {view!r}'s image")
+        raise StrokeError(f"the stroke reaches {far:.3g} px; keep it within {STROKE_MAX_PX:g} px of the image of view {view!r}")
     notes = []
     S = close_stroke(points, notes)
     ext = S.max(0) - S.min(0)
@@ -278,7 +279,7 @@ def check_stroke(points, cam, view: str) -> tuple[np.ndarray, list[str]]:
 
         if not shapely.Polygon(S).intersects(shapely.box(0, 0, cam.width, cam.height)):
             raise StrokeError(f"the stroke lies wholly outside view {view!r}'s {cam.width} x {cam.height} image")
-    return S, notes + ([f"{int((~inside).sum())} of its {len(S)} points are outside view {view!r}'s image"] if not inside.all() else [])
+    return S, notes + ([f"{int((~inside).sum())} of its {len(S)} points are outside the image of view {view!r}"] if not inside.all() else [])
 
 
 def _view_metrics(name: str, vp, exp: Experiment, todo: list) -> dict:
@@ -416,7 +417,9 @@ def _prepare_out(out: Path, force: bool) -> Path:
     if out.exists() and not out.is_dir():
         raise RunError(f"{out}: exists and is not a folder")
     out.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    plain_mode(tmp, folder=True)  # renamed into the run folder: a folder's usual permissions, not mkdtemp's private ones
+    return tmp
 
 
 def _commit(tmp: Path, out: Path) -> None:
