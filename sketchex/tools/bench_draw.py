@@ -75,7 +75,7 @@ def measure(out: Path, repeats: int = 3) -> list[dict]:
                 page = browser.new_page(viewport={"width": 1200, "height": 820})
                 page.goto(server.url)
                 page.wait_for_selector("body[data-ready='1']")
-                page.wait_for_function("document.getElementById('picture').complete && document.getElementById('picture').naturalWidth > 0")
+                page.wait_for_function("() => document.getElementById('picture').complete && document.getElementById('picture').naturalWidth > 0")
                 feedback, server_ms, ious = [], [], []
                 for _ in range(repeats):
                     for name, pts in strokes.items():
