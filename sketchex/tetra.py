@@ -215,8 +215,9 @@ TETWILD_STAGES = ("simplifying the surface", "meshing its box (Delaunay)", "inse
 
 class _TetwildLog:
     """fTetWild's log, line by line, as progress: the stage (:data:`TETWILD_STAGES`) it is in,
-    and a line for ``say`` at the end of each optimisation pass (its largest tet energy, which
-    fTetWild drives under :data:`STOP_ENERGY`). A line it does not know changes nothing, so
+    a line for ``say`` at the end of each optimisation pass but the last (its largest tet
+    energy, which fTetWild drives under :data:`STOP_ENERGY`), and one when the optimisation is
+    done (how many passes, the energy; there may be none). A line it does not know changes nothing, so
     another fTetWild version's log at worst shows less."""
 
     MARKS = ((1, re.compile(r"^Starting tetrahedralization")), (2, re.compile(r"^Tetrahedralization performed")), (3, re.compile(r"^initializing")),
@@ -240,7 +241,7 @@ class _TetwildLog:
         for stage, mark in self.MARKS:
             if mark.match(line) and stage > self.stage:
                 if stage == 4:
-                    self._pass_done()
+                    self._optimised()
                 self.stage = stage
                 self.progress(self.task, stage, len(TETWILD_STAGES))
         m = re.match(r"^/+ pass (\d+) /+$", line)
@@ -254,6 +255,11 @@ class _TetwildLog:
     def _pass_done(self) -> None:
         if self.passes and self.energy is not None:
             self.say(f"  fTetWild pass {self.passes}: largest tet energy {self.energy:,.1f} (it stops under {STOP_ENERGY:g}), {self.clock() - self.t0:.0f} s")
+
+    def _optimised(self) -> None:
+        if self.energy is not None:
+            n = f"{self.passes} pass" + ("" if self.passes == 1 else "es")
+            self.say(f"  fTetWild optimised in {n}: largest tet energy {self.energy:,.1f} (it stops under {STOP_ENERGY:g}), {self.clock() - self.t0:.0f} s")
 
 
 def _run_tetwild(path: Path, V: np.ndarray, F: np.ndarray, edge: float, say, progress) -> tuple[np.ndarray, np.ndarray]:

@@ -79,9 +79,13 @@ def test_refuses_to_overwrite_then_force(default_run):
 
 
 def test_shipped_experiments_validate():
-    for p in sorted((ROOT / "experiments").glob("*.toml")):
-        r = sx("validate", p)
-        assert r.returncode == 0, (p, r.stderr)
+    from typer.testing import CliRunner
+
+    from sketchex.cli import app
+
+    for p in sorted((ROOT / "experiments").glob("*.toml")):  # in this process: the command's own process start is tested elsewhere
+        r = CliRunner().invoke(app, ["validate", str(p)])
+        assert r.exit_code == 0 and ": ok (" in r.output, (p, r.output)
 
 
 def test_paper_file_equals_built_in_default():

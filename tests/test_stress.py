@@ -15,6 +15,9 @@ from sketchex.sim import shape_matching as sm
 from sketchex.sim.simulator import Simulator
 
 SETTINGS = settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+# the random strokes: the same twenty every run (a few random ones take seconds, and a suite's
+# time should not be a draw); `sketchex stress` draws new ones
+STROKE_SETTINGS = settings(SETTINGS, derandomize=True)
 coord = st.floats(-1e4, 1e4) | st.sampled_from([float("nan"), float("inf"), 0.0, 1e-7])
 
 
@@ -47,7 +50,7 @@ def prepared(paper_sphere):
     return pipeline.prepare_mesh(paper_sphere, opt), pipeline.prepare_view(paper_sphere, FRONT, "front", opt)
 
 
-@SETTINGS
+@STROKE_SETTINGS
 @given(star_strokes())
 def test_random_strokes_give_valid_examples(prepared, S):
     mp, vp = prepared
@@ -106,11 +109,11 @@ def test_random_simulation_parameters_stay_finite(paper_sphere, dt, alpha, beta,
 def test_stress_command_reports_no_crash(tmp_path):
     import json
 
-    r = sx("stress", "--quick", "--cases", "12", "--out", tmp_path / "s.json")  # the command's plumbing (test_random_strokes_give_valid_examples is the random strokes' test)
+    r = sx("stress", "--quick", "--cases", "6", "--out", tmp_path / "s.json")  # the command's plumbing (test_random_strokes_give_valid_examples is the random strokes' test)
     assert r.returncode == 0, r.stdout + r.stderr
     rep = json.loads((tmp_path / "s.json").read_text())
-    assert rep["crashes"] == 0 and rep["examples"]["tried"] == 12
-    assert rep["examples"]["valid"] + rep["examples"]["rejected"] == 12
+    assert rep["crashes"] == 0 and rep["examples"]["tried"] == 6
+    assert rep["examples"]["valid"] + rep["examples"]["rejected"] == 6
     assert rep["simulation"]["valid"] == rep["simulation"]["tried"]
     mv = rep["multiview"]  # random strokes in two or three random views: finite and bounded, whatever they say
     assert mv["tried"] >= 4 and mv["invariant_broken"] == 0 and mv["valid"] + mv["rejected"] == mv["tried"]

@@ -174,8 +174,8 @@ def test_without_fTetWild_the_error_names_the_extra(tmp_path, monkeypatch):
 
 
 def test_fTetWild_reports_its_stages_and_passes_as_it_goes(tmp_path):
-    """The real log, read from fTetWild's process: every stage in order, a line per
-    optimisation pass with its largest tet energy, and the mesh."""
+    """The real log, read from fTetWild's process: every stage in order, the optimisation's
+    line with its largest tet energy, and the mesh."""
     from sketchex import tetra
 
     V, F = sphere_surface()
@@ -183,14 +183,15 @@ def test_fTetWild_reports_its_stages_and_passes_as_it_goes(tmp_path):
     lines, stages = [], []
     m, _ = tetra.tetrahedralize(tmp_path / "ball.obj", 0.1, cache=tmp_path / "cache", say=lines.append, progress=lambda task, k, n: stages.append((task, k, n)))
     assert [k for _, k, _ in stages] == list(range(len(tetra.TETWILD_STAGES))) and {t for t, _, _ in stages} == {"tetrahedralizing ball.obj"}
-    passes = [line for line in lines if "fTetWild pass" in line]
-    assert passes and passes[0].strip().startswith("fTetWild pass 1: largest tet energy") and f"under {tetra.STOP_ENERGY:g}" in passes[0]
+    done = [line for line in lines if "fTetWild optimised in" in line]  # passes vary from run to run (threads): 0 to 3 here
+    assert len(done) == 1 and "largest tet energy" in done[0] and f"under {tetra.STOP_ENERGY:g}" in done[0]
     assert lines[-1].startswith("tetrahedralized into") and m.m > 100
 
 
 def test_the_log_reader_follows_fTetWild_s_format():
-    """Stages from their marks, a pass's line when the next begins or the mesh is done (with
-    the pass's last energy), and lines it does not know change nothing."""
+    """Stages from their marks, a pass's line when the next begins (with the pass's last
+    energy), the optimisation's when the mesh is done, and lines it does not know change
+    nothing."""
     from sketchex.tetra import STOP_ENERGY, _TetwildLog
 
     said, progress = [], []
@@ -202,4 +203,4 @@ def test_the_log_reader_follows_fTetWild_s_format():
         log.feed(line + "\n")
     assert progress == [0, 1, 2, 3, 4]
     stop = f"(it stops under {STOP_ENERGY:g})"
-    assert said == [f"  fTetWild pass 1: largest tet energy 7.1 {stop}, 5 s", f"  fTetWild pass 2: largest tet energy 5.7 {stop}, 10 s"]
+    assert said == [f"  fTetWild pass 1: largest tet energy 7.1 {stop}, 5 s", f"  fTetWild optimised in 2 passes: largest tet energy 5.7 {stop}, 10 s"]
