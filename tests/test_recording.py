@@ -18,11 +18,17 @@ EXPERIMENTS = sorted(p.stem for p in (ROOT / "experiments").glob("*.toml"))
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
+    """Every shipped experiment run by the CLI's command, in this process (a process of its own
+    per run is tested in test_cli)."""
+    from typer.testing import CliRunner
+
+    from sketchex.cli import app
+
     base = tmp_path_factory.mktemp("rec")
     out = {}
     for name in EXPERIMENTS:
-        r = sx("run", ROOT / "experiments" / f"{name}.toml", "--out", base / name)
-        assert r.returncode == 0, (name, r.stderr)
+        r = CliRunner().invoke(app, ["run", str(ROOT / "experiments" / f"{name}.toml"), "--out", str(base / name)])
+        assert r.exit_code == 0, (name, r.output)
         out[name] = base / name
     return out
 
