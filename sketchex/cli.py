@@ -78,6 +78,8 @@ def run(
     cache: bool = typer.Option(True, "--cache/--no-cache", help="reuse examples cached by content hash (mesh, view, stroke, pipeline)"),
     cache_dir: Optional[Path] = typer.Option(None, "--cache-dir", help="example cache folder (default: $SKETCHEX_CACHE or ~/.cache/sketchex)"),
     keep_failed: bool = typer.Option(False, "--keep-failed", help="write examples that fail their checks (marked failed in metrics.json and a FAILED file) instead of writing nothing; still exits 1"),
+    live: Optional[str] = typer.Option(None, "--live", metavar="viewer|web|URL",
+                                       help="stream the simulation to a Rerun viewer as it runs: a spawned one (--live viewer), a web viewer on localhost (--live web, served until Ctrl-C), or a rerun+http:// URL; the run folder is written as without it"),
 ):
     """Generate the examples of an experiment (and its simulation) into a run folder.
 
@@ -89,13 +91,27 @@ def run(
     from .experiment.runner import CheckError
     from .experiment.runner import run as run_experiment
 
+    stream = None
     try:
         exp = _load(experiment)
         out = out or DEFAULT_OUT / exp.name
+        if live is not None:
+            from logging_.live import LiveStream, check_target
+
+            if exp.simulation is None:
+                _fail(f"--live: {exp.source} has no [simulation] table to stream")
+            if out.exists() and not force:  # before a viewer opens
+                _fail(f"{out}: output folder exists (use --force to replace it)")
+            try:
+                stream = LiveStream(check_target(live), exp.name, say=lambda line: typer.echo(line, err=True))
+            except (ValueError, RuntimeError) as exc:
+                _fail(str(exc))
         with _Bar() as bar:
             res = run_experiment(exp, out, force=force, progress=bar, record=record, cache=ExampleCache(cache_dir) if cache else None, keep_failed=keep_failed,
-                                 say=bar.say)
+                                 say=bar.say, live=stream)
     except CheckError as exc:
+        if stream is not None:
+            stream.close(wait=False)
         _report_examples(exc.examples, exc.multiview)  # what was made, the failed ones too
         for line in exc.lines:
             typer.echo(f"error: {line}", err=True)
@@ -105,6 +121,8 @@ def run(
             typer.echo("error: nothing written (--keep-failed writes the failed examples for inspection)", err=True)
         raise typer.Exit(1)
     except _user_errors() as exc:
+        if stream is not None:
+            stream.close(wait=False)
         _fail(str(exc))
     for w in res.metrics.get("warnings", []):
         typer.echo(f"warning: {w}", err=True)
@@ -114,6 +132,8 @@ def run(
         typer.echo(f"simulation: {s.steps} steps ({s.frames} frames) at {s.steps_per_second:.0f} steps/s with {_count(len(res.extras['example_names']), 'example')}, "
                    f"max speed {s.max_speed:.2f} m/s, min tet volume ratio {s.min_tet_volume_ratio:.2f}, {s.weights_clamped} weights clamped")
     typer.echo(f"wrote {out}")
+    if stream is not None:
+        stream.close()  # a web viewer is served until Ctrl-C
 
 
 def _count(k: int, what: str) -> str:

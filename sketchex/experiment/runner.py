@@ -95,7 +95,7 @@ def _jsonable(x):
 
 
 def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCache | None = None, need_views: bool = False, keep_failed: bool = False,
-            say: Callable[[str], None] | None = None) -> RunResult:
+            say: Callable[[str], None] | None = None, live=None) -> RunResult:
     """Everything an experiment asks for, in memory (no files written).
 
     With a ``cache``, examples found there are not regenerated; a view whose strokes are all
@@ -160,7 +160,7 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
     simulation = None
     sim_names: list[str] = []
     if exp.simulation is not None:
-        simulation, sim_names = _simulate(exp, mesh, examples | multiview, progress)
+        simulation, sim_names = _simulate(exp, mesh, examples | multiview, progress, live)
     metrics = {
         "experiment": exp.name,
         "status": "failed" if failed else "ok",
@@ -313,8 +313,9 @@ def _stages(ex, cached: bool, todo: list, mp) -> dict[str, Stage]:
             "refit": ran if len(ex.stats.rounds) > 1 else Stage.SKIPPED}
 
 
-def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress):
-    """The simulation table of ``exp``, with the examples from strokes or files."""
+def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress, live=None):
+    """The simulation table of ``exp``, with the examples from strokes or files; its frames
+    streamed to ``live`` (``logging_.live.LiveStream``) as they are made, if given."""
     from ..mesh import load_points
     from ..sim.fem_simulator import make_simulator
 
@@ -343,8 +344,10 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
         c = (sim.mass[:, None] * X0).sum(0) / sim.mass.sum()
         Vel += np.cross(np.asarray(spec.initial_angular_velocity, float), X0 - c)
     sim.reset(X0, Vel)
+    if live is not None:
+        live.start(mesh, sim.scene.colliders, names)
     try:
-        result = sim.run(spec.steps, spec.record_every, progress, spec.stop_at_rest)
+        result = sim.run(spec.steps, spec.record_every, progress, spec.stop_at_rest, on_frame=live.frame if live is not None else None)
     except FloatingPointError as exc:
         raise RunError(f"simulation: {exc}") from None
     return result, names
@@ -446,7 +449,7 @@ def write_outputs(res: RunResult, folder: Path) -> None:
 
 
 def run(exp: Experiment, out, force: bool = False, progress: Progress | None = None, record: bool = True, cache: ExampleCache | None = None,
-        keep_failed: bool = False, say: Callable[[str], None] | None = None) -> RunResult:
+        keep_failed: bool = False, say: Callable[[str], None] | None = None, live=None) -> RunResult:
     """Compute the experiment and write ``out/`` atomically.
 
     Examples that fail their checks stop the run with a :class:`CheckError` (nothing is
@@ -457,7 +460,7 @@ def run(exp: Experiment, out, force: bool = False, progress: Progress | None = N
     out = Path(out)
     if out.exists() and not force:
         raise RunError(f"{out}: output folder exists (use --force to replace it)")
-    res = compute(exp, progress, cache=cache, need_views=record, keep_failed=keep_failed, say=say)
+    res = compute(exp, progress, cache=cache, need_views=record, keep_failed=keep_failed, say=say, live=live)
     tmp = _prepare_out(out, force)
     try:
         write_outputs(res, tmp)

@@ -117,6 +117,19 @@ def figures(metrics: dict) -> dict:
     }
 
 
+def _reachable(scheduler: str, timeout: float = 3.0) -> None:
+    """Raise OSError when nothing listens at a ``tcp://host:port`` scheduler address (other
+    addresses are left to dask)."""
+    from urllib.parse import urlparse
+
+    u = urlparse(scheduler)
+    if u.scheme == "tcp" and u.hostname and u.port:
+        import socket
+
+        with socket.create_connection((u.hostname, u.port), timeout=timeout):
+            pass
+
+
 def run_sweep(sweep: dict, out, jobs: int = 1, scheduler: str | None = None, record: bool = False, progress: Callable | None = None) -> list[dict]:
     """Run every point not already finished; write the summary table and plot; return rows."""
     out = Path(out)
@@ -142,6 +155,7 @@ def run_sweep(sweep: dict, out, jobs: int = 1, scheduler: str | None = None, rec
         from .runner import RunError
 
         try:
+            _reachable(scheduler)  # a refused address answers at once (dask's Client retries for its whole timeout)
             client = Client(scheduler, timeout=10)
         except (OSError, TimeoutError, ValueError) as exc:
             raise RunError(f"--scheduler {scheduler}: cannot connect ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None

@@ -337,12 +337,13 @@ class Simulator:
         el = 0.5 * self.p.alpha / self.p.dt**2 * float(np.sum(self.mass * ((g - X) ** 2).sum(1)))
         return pot, el
 
-    def run(self, steps: int, record_every: int = 5, progress=None, stop_at_rest: float | None = None) -> SimResult:
+    def run(self, steps: int, record_every: int = 5, progress=None, stop_at_rest: float | None = None, on_frame=None) -> SimResult:
         """Step ``steps`` times, recording every ``record_every`` steps (and the start and the
         end). The compiled step records inside its calls, ``CALL_STEPS`` steps a call at most;
         ``stop_at_rest``: stop at the first frame after the tenth whose fastest point is slower
         (once no handle has a move still to make). The frames' energies and volumes are
-        worked out after the stepping, so that the calls run back to back."""
+        worked out after the stepping, so that the calls run back to back. ``on_frame(t, X,
+        w)`` is given each frame as it is recorded (``sketchex run --live``)."""
         frames, times, weights, kinetic = [], [], [], []
 
         def record(k, X, Vel, w):
@@ -352,6 +353,8 @@ class Simulator:
             times.append(k * self.p.dt)
             weights.append(w.copy())
             kinetic.append(0.5 * float(np.sum(self.mass * (Vel**2).sum(1))))
+            if on_frame is not None:
+                on_frame(times[-1], frames[-1], weights[-1])
 
         t0 = time.perf_counter()
         sc = self.scene
