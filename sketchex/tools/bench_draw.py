@@ -88,7 +88,7 @@ def measure(out: Path, repeats: int = 3) -> list[dict]:
                 shot = out / f"draw_{path.stem}.png"
                 page.screenshot(path=str(shot))
                 page.close()
-            rows.append({"mesh": label, "strokes": len(feedback), "feedback_ms_median": statistics.median(feedback), "feedback_ms_max": max(feedback),
+            rows.append({"mesh": label, "strokes": len(feedback), "feedback_ms_median": statistics.median(feedback), "feedback_ms_p95": float(np.percentile(feedback, 95)), "feedback_ms_max": max(feedback),
                          "example_ms_median": statistics.median(server_ms), "worst_iou": min(ious), "screenshot": shot.name})
         browser.close()
     (out / "bench_draw.json").write_text(json.dumps(rows, indent=2))
@@ -105,10 +105,10 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args(argv)
     rows = measure(a.out, a.repeats)
-    print("| mesh | strokes | pointer-up to result on the page, ms: median (max) | example made, ms (median) | worst IoU |")
+    print("| mesh | strokes | pointer-up to result on the page, ms: median / p95 (max) | example made, ms (median) | worst IoU |")
     print("|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['mesh']} | {r['strokes']} | {r['feedback_ms_median']:.0f} ({r['feedback_ms_max']:.0f}) | {r['example_ms_median']:.0f} | {r['worst_iou']:.3f} |")
+        print(f"| {r['mesh']} | {r['strokes']} | {r['feedback_ms_median']:.0f} / {r['feedback_ms_p95']:.0f} ({r['feedback_ms_max']:.0f}) | {r['example_ms_median']:.0f} | {r['worst_iou']:.3f} |")
     print(f"wrote {a.out / 'bench_draw.json'} and the screenshots beside it")
 
 
