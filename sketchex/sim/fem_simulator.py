@@ -60,6 +60,7 @@ class FemSimulator(Simulator):
         self.reset(self.V.copy())
 
     def reset(self, X: np.ndarray, Vel: np.ndarray | None = None) -> None:
+        self.release()  # a live handle (the mouse's) lets go
         w = np.zeros(self.K)
         w[0] = 1.0
         self.state = fem.State(np.asarray(X, float).copy(), np.zeros_like(self.V) if Vel is None else np.asarray(Vel, float).copy(), w)
@@ -72,6 +73,17 @@ class FemSimulator(Simulator):
         self._steps = 0
         self.evaluations = 0  # energy evaluations of the compiled step (the line search's trials)
         self.iterations_max = 0
+        st = self.state
+        self.kstate = kernels.make_state(self.model, st.X, st.Vel, st.w, self._base, self._t)
+
+    def _set_scene(self, scene: Scene) -> None:
+        """Step in ``scene`` from now on (its handles only differ): the free points' factor
+        and the compiled step's bundles made again for them."""
+        self.scene = scene
+        self.free = scene.handle < 0
+        self.factor = fem.initial_hessian(self.el, self.p.dt, self.material.hessian_scale, self.free)
+        self.model = kernels.build_model(self.el, self.ex, self.material, self.p, scene, self.factor, self.free, self.diagonal, self.speed_cap,
+                                         resting_speed(scene.gravity, self.p.dt))._replace(threads=self.model.threads)
         st = self.state
         self.kstate = kernels.make_state(self.model, st.X, st.Vel, st.w, self._base, self._t)
 

@@ -127,3 +127,16 @@ def select(V: np.ndarray, box=None, plane=None, vertices=None) -> np.ndarray:
             raise ValueError(f"vertex indices must be in 0..{len(V) - 1}")
         mask[idx] = True
     return np.flatnonzero(mask)
+
+
+def with_live_handle(scene: Scene, vertices) -> Scene:
+    """``scene`` with one more handle, over ``vertices (k,) int`` (free ones: a vertex the
+    scene already holds keeps its handle), whose one keyframe is no offset: the vertices go
+    to their start positions (``base``), which the caller sets to the targets it wants (the
+    mouse's drag, ``Simulator.hold``)."""
+    verts = np.asarray(vertices, np.int64)
+    verts = verts[scene.handle[verts] < 0]
+    handle = scene.handle.copy()
+    handle[verts] = scene.handles
+    return dataclasses.replace(scene, handle=handle, key_ptr=np.append(scene.key_ptr, scene.key_ptr[-1] + 1), key_t=np.append(scene.key_t, 0.0),
+                               key_offset=np.vstack([scene.key_offset, np.zeros((1, 3))]))

@@ -20,7 +20,7 @@ from ..mesh import signed_volumes
 from . import _step_kernels as kernels
 from . import shape_matching as sm
 from .colliders import Colliders, min_distance
-from .scene import Scene, scene_for
+from .scene import Scene, scene_for, with_live_handle
 
 ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
 ROTATION_TOL = 1e-14
@@ -195,6 +195,7 @@ class Simulator:
 
     def reset(self, X: np.ndarray, Vel: np.ndarray | None = None) -> None:
         """Start again from positions ``X`` (the handles' offsets are from these) at time 0."""
+        self.release()  # a live handle (the mouse's) lets go
         w = np.zeros(self.K)
         w[0] = 1.0
         self.state = sm.State(np.asarray(X, float).copy(), np.zeros_like(self.V) if Vel is None else np.asarray(Vel, float).copy(), w)
@@ -264,6 +265,41 @@ class Simulator:
             if probe:  # tries get rarer: a try of the slow build costs, and so does a switch that does not last
                 self._probe_every = min(2 * self._probe_every, PROBE_MAX)
         return out
+
+    # ------------------------------------------------------------------ the mouse's handle
+    _held = None  # the vertices a live handle holds (None: none)
+    _scene0 = None  # the scene without it
+
+    def hold(self, vertices, targets) -> None:
+        """A live kinematic handle (the mouse's drag): ``vertices (k,) int`` are at
+        ``targets (k, 3) float`` after the next step, and move with the velocity that takes
+        them there, until :meth:`release`; call again each frame with new targets. Vertices
+        a pin or keyframed handle of the scene holds stay with it."""
+        verts = np.asarray(vertices, np.int64).reshape(-1)
+        X = np.asarray(targets, float)
+        if X.shape != (len(verts), 3):
+            raise ValueError(f"targets must be ({len(verts)}, 3), got {X.shape}")
+        if len(verts) == 0 or verts.min() < 0 or verts.max() >= len(self.V):
+            raise ValueError(f"vertices must be some of 0..{len(self.V) - 1}")
+        if not np.isfinite(X).all():
+            raise ValueError("targets must be finite")
+        if self._held is None or not np.array_equal(self._held, verts):
+            if self._scene0 is None:
+                self._scene0 = self.scene
+            self._set_scene(with_live_handle(self._scene0, verts))
+            self._held = verts
+        self._base[verts] = X  # the live handle's keyframe is no offset: it puts them at base
+
+    def release(self) -> None:
+        """Let go of the vertices :meth:`hold` holds (they keep the velocity the drag gave them)."""
+        if self._held is not None:
+            self._set_scene(self._scene0)
+            self._held = None
+
+    def _set_scene(self, scene: Scene) -> None:
+        """Step in ``scene`` from now on (its handles only differ)."""
+        self.scene = scene
+        self.model = self.model._replace(handle=scene.handle, key_ptr=scene.key_ptr, key_t=scene.key_t, key_off=scene.key_offset)
 
     # ------------------------------------------------------------------ stepping
     def step(self) -> None:
