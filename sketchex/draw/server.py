@@ -7,6 +7,14 @@
     POST /api/save   {view, name, points}   into the experiment file (a backup kept)
     POST /api/delete {name}                 out of it
     POST /api/restore {backup}              the file as one of its backups has it (undo, redo)
+    GET  /api/sim/scene         the live simulation's surface (faces, rest positions) and planes
+    GET  /api/sim/stream        its frames, as server-sent events (text/event-stream)
+    POST /api/sim/control {action}          play, pause, step, reset
+    POST /api/sim/grab {vertex}             the mouse's handle: the surface vertex pressed on ...
+    POST /api/sim/move {point}              ... moved to this point ...
+    POST /api/sim/release {}                ... and let go
+    POST /api/sim/params {values}           live parameters (the schema's bounds)
+    POST /api/sim/save-params {}            into the file's [simulation] table (a backup kept)
 
 Bad requests get a 4xx and ``{"error": one line}`` and change nothing: a body that is not
 JSON or is larger than ``MAX_BODY``, unknown keys (so no request can name another file),
@@ -36,7 +44,9 @@ from .session import DrawSession, RequestError
 HERE = Path(__file__).parent
 STATIC = {"/": ("page.html", "text/html; charset=utf-8"), "/app.js": ("app.js", "text/javascript; charset=utf-8"), "/page.css": ("page.css", "text/css; charset=utf-8")}
 MAX_BODY = 1 << 20  # bytes
-KEYS = {"/api/try": {"view", "name", "points"}, "/api/save": {"view", "name", "points"}, "/api/delete": {"name"}, "/api/restore": {"backup"}}
+KEYS = {"/api/try": {"view", "name", "points"}, "/api/save": {"view", "name", "points"}, "/api/delete": {"name"}, "/api/restore": {"backup"},
+        "/api/sim/control": {"action"}, "/api/sim/grab": {"vertex"}, "/api/sim/move": {"point"}, "/api/sim/release": set(), "/api/sim/params": {"values"},
+        "/api/sim/save-params": set()}
 BACKLOG = 64  # connections waiting to be accepted (a browser opens several at once)
 TIMEOUT = 30.0  # seconds a connection may stay silent before it is closed
 HEADERS = {  # on every answer
@@ -148,6 +158,10 @@ def make_handler(session: DrawSession, timeout: float = TIMEOUT):
                 return self._send(204, b"", "image/x-icon")
             if url.path == "/api/experiment":
                 return self._json(200, session.describe())
+            if url.path == "/api/sim/scene":
+                return self._json(200, session.sim_scene())
+            if url.path == "/api/sim/stream":
+                return self._stream()
             if url.path == "/api/picture":
                 view = parse_qs(url.query).get("view", [None])[0]
                 if view is None:
@@ -179,7 +193,37 @@ def make_handler(session: DrawSession, timeout: float = TIMEOUT):
                 return self._json(200, session.save(data["view"], data["name"], data["points"]))
             if url.path == "/api/restore":
                 return self._json(200, session.restore(data["backup"]))
+            live = session.live
+            if url.path == "/api/sim/control":
+                return self._json(200, live.control(data["action"]))
+            if url.path == "/api/sim/grab":
+                return self._json(200, live.drag("grab", vertex=data["vertex"]))
+            if url.path == "/api/sim/move":
+                return self._json(200, live.drag("move", point=data["point"]))
+            if url.path == "/api/sim/release":
+                return self._json(200, live.drag("release"))
+            if url.path == "/api/sim/params":
+                return self._json(200, live.set_params(data["values"]))
+            if url.path == "/api/sim/save-params":
+                return self._json(200, session.save_params())
             return self._json(200, session.delete(data["name"]))
+
+        def _stream(self):
+            """The live simulation's frames to this page until it goes (or the server stops)."""
+            session._wait_ready()
+            self.send_response(200)
+            self.send_header("Content-Type", "text/event-stream")
+            self.end_headers()
+            self.close_connection = True
+
+            def write(b: bytes):
+                self.wfile.write(b)
+                self.wfile.flush()
+
+            try:
+                session.live.stream(write)
+            except OSError:  # the page closed (a broken pipe, a reset, a timeout)
+                pass
 
         def do_GET(self):
             self._answer(self._get)
@@ -222,6 +266,7 @@ class DrawServer:
         return self
 
     def stop(self):
+        self.session.close()  # the live simulation and its streams end
         self.httpd.shutdown()
         self.httpd.server_close()
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..example import pipeline
-from ..experiment.edit import NoSuchBackup, NoSuchStroke, delete_stroke, restore_backup, save_stroke
+from ..experiment.edit import NoSuchBackup, NoSuchStroke, delete_stroke, restore_backup, save_simulation, save_stroke
 from ..experiment.runner import check_stroke, mesh_notes
 from ..experiment.schema import ConfigError, StrokeSpec, load_experiment
 
@@ -67,6 +67,9 @@ class DrawSession:
         local = np.full(self.mesh.n, -1)
         local[used] = np.arange(len(used))
         self._faces = local[self.mesh.F].tolist()
+        from .live import LiveSimulation
+
+        self.live = LiveSimulation(self)
         if prepare:
             self.prepare()
 
@@ -89,6 +92,22 @@ class DrawSession:
             raise RequestError(503, f"still preparing: {self.preparing}; the page says when it is ready")
         if self.failed:
             raise RequestError(500, self.failed)
+
+    @property
+    def surface(self) -> np.ndarray:
+        """``(s,) int``: the mesh vertices on its surface, in the order the page's 3D view has them."""
+        return self._surface
+
+    def current_experiment(self):
+        """The experiment file as saved now (a file broken meanwhile: 409)."""
+        try:
+            return load_experiment(self.path)
+        except ConfigError as exc:
+            raise RequestError(409, f"the experiment file cannot be read now: {str(exc).removeprefix(str(self.path) + ': ')}") from None
+
+    def close(self) -> None:
+        """Stop the live simulation (the server stops)."""
+        self.live.close()
 
     # ------------------------------------------------------------------ what the page reads
 
@@ -120,10 +139,7 @@ class DrawSession:
 
     def describe(self) -> dict:
         """The experiment as the page needs it: its views (pixel sizes) and its strokes."""
-        try:
-            exp = load_experiment(self.path)  # as saved now
-        except ConfigError as exc:  # edited by hand into a broken file meanwhile: say why, change nothing
-            raise RequestError(409, f"the experiment file cannot be read now: {str(exc).removeprefix(str(self.path) + ': ')}") from None
+        exp = self.current_experiment()  # as saved now; edited by hand into a broken file meanwhile: 409, nothing changed
         return {"file": self.path.name, "name": exp.name, "ready": self.ready.is_set() and not self.failed, "preparing": self.failed or self.preparing,
                 "views": [{"name": v.name, "width": v.width, "height": v.height} for v in exp.views],
                 "strokes": [{"name": s.name, "view": s.view, "svg": s.svg, "points": [[float(x), float(y)] for x, y in s.points]} for s in exp.strokes],
@@ -186,6 +202,7 @@ class DrawSession:
                 raise RequestError(422, str(exc)) from None
         seconds = time.perf_counter() - t0
         self.examples[name] = ex
+        self.live.changed()  # joins the running simulation
         st = ex.stats
         cam = spec.camera()
         return {
@@ -223,6 +240,7 @@ class DrawSession:
             except ConfigError as exc:  # none of that name: 404; one the file still needs: 409
                 raise RequestError(404 if isinstance(exc, NoSuchStroke) else 409, str(exc).split(": ", 1)[-1]) from None
         self.examples.pop(name, None)
+        self.live.changed()
         return {"deleted": name, "file": self.path.name, "backup": backup.name}
 
     def restore(self, backup) -> dict:
@@ -236,4 +254,54 @@ class DrawSession:
             except ConfigError as exc:  # no such backup: 404; one that is no longer a valid experiment here: 409
                 raise RequestError(404 if isinstance(exc, NoSuchBackup) else 409, str(exc).split(": ", 1)[-1]) from None
         self.examples.clear()
+        self.live.changed()
         return {"restored": backup, "file": self.path.name, "backup": made.name}
+
+    # ------------------------------------------------------------------ the live simulation
+
+    def example_of(self, name: str, exp):
+        """The example of the file's stroke ``name``: the one this session made last, else made
+        now (None: it cannot be made, or the stroke is not drawn in a view)."""
+        if name in self.examples:
+            return self.examples[name]
+        self._wait_ready()
+        stroke = next((s for s in exp.strokes if s.name == name), None)
+        if stroke is None or stroke.view not in self._view_locks:
+            return None
+        with self._view_locks[stroke.view]:
+            try:
+                ex = pipeline.make_example(self.mp, self.prepared(stroke.view), [[float(x), float(y)] for x, y in stroke.points], name, self.options)
+            except ValueError:
+                return None
+        self.examples[name] = ex
+        return ex
+
+    def sim_scene(self) -> dict:
+        """What the page draws the live simulation with: the surface's triangles and rest
+        positions, the collision planes (a point and a normal each), the grab radius."""
+        from .live import GRAB_RADIUS
+
+        self._wait_ready()
+        sc = self.live.scene()
+        return {"triangles": self._faces, "rest": _rounded(self.mesh.V[self._surface]), "planes": sc, "grab_radius": GRAB_RADIUS * self.mesh.diagonal,
+                "views": [{"name": v.name, "eye": list(v.camera().eye), "target": list(v.camera().target), "up": list(v.camera().up)} for v in self.exp.views]}
+
+    def live_examples(self) -> tuple[list, list[str]]:
+        """``(shapes, names)`` the live simulation runs with (``live.example_shapes``)."""
+        from .live import example_shapes
+
+        self._wait_ready()
+        return example_shapes(self, self.current_experiment())
+
+    def save_params(self) -> dict:
+        """The live parameters into the file's ``[simulation]`` table (a backup kept)."""
+        values = self.live.saved_values()
+        if not values:
+            raise RequestError(409, "no live parameter was changed: nothing to save")
+        with self._file_lock:
+            try:
+                backup = save_simulation(self.path, values)
+            except ConfigError as exc:
+                raise RequestError(409, str(exc).split(": ", 1)[-1]) from None
+        self.live.overrides = {}  # the file has them now
+        return {"saved": sorted(values), "file": self.path.name, "backup": backup.name}

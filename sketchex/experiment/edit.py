@@ -2,7 +2,7 @@
 
 The file is edited with tomlkit (a style-preserving TOML library): comments, key order,
 spacing and the other tables stay as they were; only the ``[[strokes]]`` table named is
-replaced (or appended, or removed). The new text is validated as an experiment before it is
+replaced (or appended, or removed), or the ``[simulation]`` keys given set. The new text is validated as an experiment before it is
 written, written to a temporary file beside the file (a symlink's target) and renamed onto
 it (atomic), and the previous version is kept as a new ``<file>.<time>.bak`` beside it (the
 newest ``BACKUPS`` kept; a backup is always a new file, so a symlink is never written through).
@@ -178,6 +178,22 @@ def save_stroke(path, name: str, view: str, points) -> Path:
         for item in trailing:  # what introduced the next table still does
             t.value.body.append(item)
         strokes.append(t)
+    return _write(path, doc)
+
+
+def save_simulation(path, values: dict) -> Path:
+    """Set the keys ``values`` of the file's ``[simulation]`` table (made if it has none),
+    everything else of it as it was. Returns the backup's path."""
+    import tomlkit
+
+    path = Path(path)
+    doc = _load(path)
+    table = doc.get("simulation")
+    if table is None:
+        table = tomlkit.table()
+        doc.append("simulation", table)
+    for k, v in values.items():
+        table[k] = v
     return _write(path, doc)
 
 

@@ -317,12 +317,10 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
     """The simulation table of ``exp``, with the examples from strokes or files; its frames
     streamed to ``live`` (``logging_.live.LiveStream``) as they are made, if given."""
     from ..mesh import load_points
-    from ..sim.fem_simulator import make_simulator
+    from .schema import DeformationSpec, Source
 
     spec = exp.simulation
     shapes, names = [], []
-    from .schema import DeformationSpec, Source
-
     for name, src in exp.example_sources():
         try:
             if isinstance(src, DeformationSpec):
@@ -332,18 +330,7 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
         except ValueError as exc:
             raise RunError(f"{exp.source}: simulation.examples: {name}: {exc}") from None
         names.append(name)
-    try:
-        sim = make_simulator(mesh.V, mesh.T, shapes, spec.params(), scene=scene_of(spec, mesh, exp.source))
-    except ValueError as exc:
-        raise RunError(f"{exp.source}: simulation: {exc}") from None
-    start = mesh.V if spec.start == "rest" else shapes[names.index(spec.start)]
-    X0 = start + np.asarray(spec.offset)
-    check_start(X0, mesh, sim.scene, spec, exp.source)
-    Vel = np.tile(np.asarray(spec.initial_velocity, float), (mesh.n, 1))
-    if any(spec.initial_angular_velocity):  # a spin about the start shape's centre of mass
-        c = (sim.mass[:, None] * X0).sum(0) / sim.mass.sum()
-        Vel += np.cross(np.asarray(spec.initial_angular_velocity, float), X0 - c)
-    sim.reset(X0, Vel)
+    sim, X0, Vel = start_simulation(spec, mesh, shapes, names, exp.source)
     if live is not None:
         live.start(mesh, sim.scene.colliders, names)
     try:
@@ -351,6 +338,27 @@ def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress
     except FloatingPointError as exc:
         raise RunError(f"simulation: {exc}") from None
     return result, names
+
+
+def start_simulation(spec, mesh: TetMesh, shapes: list, names: list[str], where: str = "experiment"):
+    """The simulator of the simulation table ``spec`` on ``mesh`` with the example shapes
+    ``shapes`` (named ``names``), reset to its start (``spec.start``, ``offset``, initial
+    velocities): ``(sim, X0, Vel)``. A bad table is a RunError naming ``where``."""
+    from ..sim.fem_simulator import make_simulator
+
+    try:
+        sim = make_simulator(mesh.V, mesh.T, shapes, spec.params(), scene=scene_of(spec, mesh, where))
+    except ValueError as exc:
+        raise RunError(f"{where}: simulation: {exc}") from None
+    start = mesh.V if spec.start == "rest" else shapes[names.index(spec.start)]
+    X0 = start + np.asarray(spec.offset)
+    check_start(X0, mesh, sim.scene, spec, where)
+    Vel = np.tile(np.asarray(spec.initial_velocity, float), (mesh.n, 1))
+    if any(spec.initial_angular_velocity):  # a spin about the start shape's centre of mass
+        c = (sim.mass[:, None] * X0).sum(0) / sim.mass.sum()
+        Vel += np.cross(np.asarray(spec.initial_angular_velocity, float), X0 - c)
+    sim.reset(X0, Vel)
+    return sim, X0, Vel
 
 
 def _collider_key(spec, q: int) -> str:

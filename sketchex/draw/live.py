@@ -1,0 +1,343 @@
+"""The drawing page's live simulation: one per session (so one per experiment file the server
+serves), stepped in its own thread, built as ``sketchex run`` builds it from the file's
+``[simulation]`` table (``runner.start_simulation``), with the examples of the strokes the
+session has made (and those of the file's strokes, made when it starts).
+
+The thread steps only while a page watches (an open event stream, ``stream``) and the page
+said play (or asked for steps); it pauses when the last page goes, and ends after
+``idle_stop`` seconds without one, or when the session closes. Every page on the server
+watches the same simulation. A new or edited stroke's example, or new parameters, rebuild the
+simulator, the positions and velocities carried over. The mouse's drag is the simulator's live
+handle (``Simulator.hold``): the vertices within ``GRAB_RADIUS`` body diagonals of the one
+grabbed follow the pointer's point, translated with it.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import logging
+import math
+import threading
+import time
+
+import numpy as np
+
+from ..experiment.runner import RunError, start_simulation
+from ..experiment.schema import DeformationSpec, SimulationSpec, Source
+from .session import RequestError as LiveError
+
+log = logging.getLogger(__name__)
+
+FPS = 30.0  # frames a second the thread makes and a stream sends at most (the latest; stale ones dropped)
+GRAB_RADIUS = 0.08  # body diagonals: the vertices the mouse's handle holds, around the one grabbed
+IDLE_STOP = 10.0  # seconds without a watching page after which the thread ends
+KEEPALIVE = 1.0  # seconds: a stream with no new frame says so this often (a closed page is found out)
+FLOOR_BELOW = 0.02  # body diagonals: the default floor's gap under the rest shape
+LIVE_PARAMS = ("youngs_modulus", "alpha", "beta", "viscosity", "damping", "gravity")  # what the page may change while it runs
+
+
+def _pydantic_line(exc) -> str:
+    if hasattr(exc, "errors"):
+        e = exc.errors()[0]
+        where = ".".join(str(x) for x in e.get("loc", ()))
+        return (f"{where}: " if where else "") + str(e["msg"]).removeprefix("Value error, ")
+    return str(exc)
+
+
+class LiveSimulation:
+    """The session's simulation; ``examples()`` gives ``(shapes, names)`` of the examples it
+    runs with (the session's)."""
+
+    def __init__(self, session, idle_stop: float = IDLE_STOP):
+        self.session = session
+        self.idle_stop = idle_stop
+        self._lock = threading.RLock()
+        self._cond = threading.Condition(self._lock)
+        self.sim = None
+        self.names: list[str] = []
+        self.overrides: dict = {}  # live parameters set from the page (not yet in the file)
+        self.playing = False
+        self._pending = 0  # frames asked for by "step"
+        self._dirty = False  # examples or parameters changed: rebuild at the next frame
+        self._frame: str | None = None
+        self.seq = 0
+        self.watchers = 0
+        self._idle_since = time.monotonic()
+        self.thread: threading.Thread | None = None
+        self._closed = threading.Event()
+        self._grab = None  # (vertices, their positions at the grab, the grabbed point there)
+        self.drag_seq = 0  # the last drag move applied (frames say which they include)
+        self.error: str | None = None
+        self.frames_made = 0
+
+    # ------------------------------------------------------------------ what it runs
+
+    def spec(self, overrides: dict | None = None):
+        """The file's simulation table as saved now, with ``overrides`` (default: the live
+        parameters) on it; a file without one: the default solver, gravity, a floor just under the body."""
+        exp = self.session.current_experiment()
+        table = exp.simulation.model_dump(exclude_unset=True) if exp.simulation is not None else {"floor_height": self.default_floor()}
+        table["solver"] = exp.simulation.solver if exp.simulation is not None else table.get("solver", "fem")  # a live parameter never switches it
+        try:
+            return SimulationSpec.model_validate({**table, **(self.overrides if overrides is None else overrides)})
+        except Exception as exc:  # pydantic's ValidationError: the bound it breaks, one line
+            raise LiveError(400, _pydantic_line(exc)) from None
+
+    def default_floor(self) -> float:
+        V = self.session.mesh.V
+        return float(V[:, 1].min() - FLOOR_BELOW * self.session.mesh.diagonal)
+
+    def _build(self) -> None:
+        """The simulator of the spec and examples now; the state carried over from the last."""
+        spec = self.spec()
+        shapes, names = self.session.live_examples()
+        if spec.start != "rest" and spec.start not in names:
+            spec = spec.model_copy(update={"start": "rest"})
+        old = self.sim
+        sim, _, _ = start_simulation(spec, self.session.mesh, shapes, names, self.session.path.name)
+        if old is not None:  # carried over: positions, velocities, and the start and time the scene's handles move from
+            sim.reset(old.state.X, old.state.Vel)
+            sim._base[:] = old._base
+            sim._t[0] = old.time
+            if self._grab is not None:
+                sim.hold(self._grab[0], old._base[self._grab[0]])
+        self.sim, self.names, self._dirty = sim, names, False
+
+    def scene(self) -> list[dict]:
+        """The collision planes of the simulation (built or not yet): a point and a normal each."""
+        from ..experiment.runner import scene_of
+        from ..sim.scene import scene_for
+
+        with self._cond:
+            sc = self.sim.scene if self.sim is not None else None
+        if sc is None:
+            spec = self.spec()
+            sc = scene_for(self.session.mesh.n, spec.params(), scene_of(spec, self.session.mesh, self.session.path.name))
+        return [{"point": (sc.normal[i] * sc.offset[i]).tolist(), "normal": sc.normal[i].tolist()} for i in range(sc.planes)]
+
+    def changed(self) -> None:
+        """The examples changed (a stroke made, deleted, a file restored): rebuilt at the next frame."""
+        with self._cond:
+            self._dirty = self.sim is not None
+            self._cond.notify_all()
+
+    # ------------------------------------------------------------------ the thread
+
+    def _ensure_thread(self) -> None:
+        if self._closed.is_set():
+            raise LiveError(503, "the server is stopping")
+        if self.thread is None or not self.thread.is_alive():
+            self.thread = threading.Thread(target=self._loop, name="sketchex-live-sim", daemon=True)
+            self.thread.start()
+
+    def _loop(self) -> None:
+        period = 1.0 / FPS
+        next_at = time.perf_counter()
+        while True:
+            with self._cond:
+                while not self._closed.is_set() and (self.watchers == 0 or not (self.playing or self._pending or self._dirty or self.sim is None)):
+                    if self.watchers == 0 and time.monotonic() - self._idle_since > self.idle_stop:
+                        self.playing = False
+                        return
+                    self._cond.wait(0.1)
+                if self._closed.is_set():
+                    return
+                try:
+                    if self.sim is None or self._dirty:
+                        self._build()
+                    if self.playing or self._pending:
+                        self.sim.advance(max(1, round(period / self.sim.p.dt)))
+                        self._pending = max(0, self._pending - 1)
+                        self.frames_made += 1
+                    self.error = None
+                    self._publish()
+                except (RunError, LiveError, FloatingPointError, ValueError) as exc:
+                    self.error, self.playing, self._pending = str(exc).split("\n")[0], False, 0
+                    self._publish()
+                    self._cond.wait(0.5)
+            next_at = max(next_at + period, time.perf_counter())
+            time.sleep(max(0.0, next_at - time.perf_counter()))
+
+    def _publish(self) -> None:
+        """The frame pages are sent: the surface's positions (float32, base64) and the weights."""
+        sim = self.sim
+        X = sim.state.X[self.session.surface].astype(np.float32) if sim is not None else None
+        ok = X is not None and bool(np.isfinite(X).all())
+        if X is not None and not ok:
+            self.error, self.playing = "the simulation diverged (reset, or soften the parameters)", False
+        w = sim.state.w if sim is not None else np.ones(1)
+        w = w if w.ndim == 1 else w.mean(0)
+        self.seq += 1
+        self._frame = json.dumps({
+            "seq": self.seq, "t": sim.time if sim is not None else 0.0, "playing": self.playing, "names": ["rest"] + self.names,
+            "w": [float(x) for x in w] if np.isfinite(w).all() else [], "X": base64.b64encode(X.tobytes()).decode() if ok else None,
+            "held": int(len(self._grab[0])) if self._grab is not None else 0, "drag_seq": self.drag_seq, "error": self.error,
+            "params": self.params_now(),
+        }, allow_nan=False)
+        self._cond.notify_all()
+
+    def params_now(self) -> dict:
+        if self.sim is None:
+            return {}
+        p = self.sim.p
+        keys = ("youngs_modulus", "viscosity") if p.solver == "fem" else ("alpha", "damping")
+        return {"solver": p.solver, **{k: getattr(p, k) for k in keys}, "beta": p.beta, "gravity": -p.gravity_vector[1] if isinstance(p.gravity, (int, float)) else list(p.gravity)}
+
+    def stream(self, write) -> None:
+        """Send frames to one page through ``write(bytes)`` (an event stream) until it fails
+        (the page closed) or the session closes: the newest frame at most ``FPS`` a second."""
+        with self._cond:
+            self._ensure_thread()
+            self.watchers += 1
+            self._cond.notify_all()
+        try:
+            last, sent_at = -1, 0.0
+            while not self._closed.is_set():
+                with self._cond:
+                    self._cond.wait_for(lambda: self.seq != last or self._closed.is_set(), timeout=KEEPALIVE)
+                    if self._closed.is_set():
+                        break
+                wait = sent_at + 1.0 / FPS - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
+                with self._cond:
+                    frame, seq = self._frame, self.seq
+                if frame is not None and seq != last:
+                    write(f"event: frame\ndata: {frame}\n\n".encode())
+                    last, sent_at = seq, time.perf_counter()
+                else:
+                    write(b": still here\n\n")
+        finally:
+            with self._cond:
+                self.watchers -= 1
+                if self.watchers == 0:
+                    self._idle_since = time.monotonic()
+                self._cond.notify_all()
+
+    def close(self) -> None:
+        """Stop the thread and every stream (the server stops)."""
+        self._closed.set()
+        with self._cond:
+            self._cond.notify_all()
+        if self.thread is not None:
+            self.thread.join(timeout=5)
+
+    # ------------------------------------------------------------------ the page's requests
+
+    def control(self, action) -> dict:
+        if action not in ("play", "pause", "step", "reset"):
+            raise LiveError(400, f"action must be play, pause, step or reset, got {action!r}")
+        with self._cond:
+            self._ensure_thread()
+            if action == "play":
+                self.playing = True
+            elif action == "pause":
+                self.playing = False
+            elif action == "step":
+                self.playing = False
+                self._pending += 1
+            else:
+                self.playing, self._pending, self._grab = False, 0, None
+                self.sim = None  # built again from the file, at its start
+            self._cond.notify_all()
+            return self.status()
+
+    def status(self) -> dict:
+        return {"playing": self.playing, "watchers": self.watchers, "running": self.thread is not None and self.thread.is_alive(), "seq": self.seq,
+                "frames": self.frames_made, "error": self.error, "names": ["rest"] + self.names, "params": self.params_now()}
+
+    def drag(self, action, vertex=None, point=None) -> dict:
+        """``grab`` surface vertex ``vertex`` (the page's index), ``move`` the grabbed point
+        to ``point`` (x, y, z), ``release``."""
+        with self._cond:
+            if self.sim is None:
+                raise LiveError(409, "no simulation yet: press play (or step) first")
+            sim = self.sim
+            if action == "grab":
+                surf = self.session.surface
+                if not (isinstance(vertex, int) and not isinstance(vertex, bool) and 0 <= vertex < len(surf)):
+                    raise LiveError(400, f"vertex must be a surface vertex index, 0..{len(surf) - 1}")
+                X = sim.state.X
+                v = int(surf[vertex])
+                verts = np.flatnonzero(np.linalg.norm(X - X[v], axis=1) <= GRAB_RADIUS * self.session.mesh.diagonal)
+                verts = verts[sim.scene.handle[verts] < 0] if sim._held is None else verts
+                if len(verts) == 0:
+                    raise LiveError(409, "that vertex is held by the scene (a pin or handle)")
+                self._grab = (verts, X[verts].copy(), X[v].copy())
+                sim.hold(verts, X[verts])
+                return {"held": int(len(verts)), "point": X[v].tolist()}
+            if action == "move":
+                if self._grab is None:
+                    raise LiveError(409, "nothing grabbed")
+                if not (isinstance(point, list) and len(point) == 3 and all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in point)):
+                    raise LiveError(400, "point must be [x, y, z], finite numbers")
+                verts, X0, p0 = self._grab
+                sim.hold(verts, X0 + (np.asarray(point, float) - p0))
+                self.drag_seq += 1
+                return {"drag_seq": self.drag_seq}
+            if action == "release":
+                self._grab = None
+                sim.release()
+                return {"released": True}
+            raise LiveError(400, f"action must be grab, move or release, got {action!r}")
+
+    def held(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The held vertices and where the handle puts them (for tests and the bench)."""
+        with self._cond:
+            if self._grab is None or self.sim is None:
+                return None
+            return self._grab[0].copy(), self.sim._base[self._grab[0]].copy()
+
+    def set_params(self, values) -> dict:
+        """Live parameters (``LIVE_PARAMS``), validated as the file's ``[simulation]`` table
+        would be; the simulator rebuilt with them, its state carried over."""
+        if not isinstance(values, dict) or not values:
+            raise LiveError(400, f"values must be an object of some of {list(LIVE_PARAMS)}")
+        bad = sorted(set(values) - set(LIVE_PARAMS))
+        if bad:
+            raise LiveError(400, f"{bad[0]!r} is not a live parameter (live: {list(LIVE_PARAMS)})")
+        for k, v in values.items():
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
+                raise LiveError(400, f"{k} must be a finite number")
+        new = {**self.overrides, **{k: float(v) for k, v in values.items()}}
+        self.spec(new)  # refused here, with the schema's own bound, before anything changes
+        with self._cond:
+            self.overrides = new
+            self._dirty = self.sim is not None
+            self._cond.notify_all()
+        return {"params": new}
+
+    def saved_values(self) -> dict:
+        """What saving the live parameters writes into the file's ``[simulation]`` table."""
+        exp = self.session.current_experiment()
+        return ({} if exp.simulation is not None else {"floor_height": self.default_floor()}) | self.overrides
+
+
+def example_shapes(session, exp) -> tuple[list[np.ndarray], list[str]]:
+    """The live simulation's examples: the file's simulation examples (the session's example of
+    a stroke where it made one, else made now; multi-view ones skipped), then every other
+    stroke the session has made."""
+    from ..mesh import load_points
+
+    shapes, names = [], []
+    sources = exp.example_sources() if exp.simulation is not None else [(s.name, Source.STROKE) for s in exp.strokes]
+    for name, src in sources:
+        if isinstance(src, DeformationSpec):
+            shapes.append(src.shape(session.mesh.V))
+        elif src is Source.STROKE:
+            ex = session.example_of(name, exp)
+            if ex is None:
+                continue
+            shapes.append(ex.X)
+        elif src is Source.VIEWS:
+            log.info("live simulation: multi-view example %s skipped", name)
+            continue
+        else:
+            shapes.append(load_points(exp.resolve(src), session.mesh.n))
+        names.append(name)
+    for name, ex in sorted(session.examples.items()):
+        if name not in names:
+            shapes.append(ex.X)
+            names.append(name)
+    return shapes, names
