@@ -301,7 +301,7 @@ function rotate(v, axis, ang) {  // Rodrigues
 
 function resetOrbit(turned = true) {
   // the view's camera; turned: 30 degrees around and 15 down from it, so depth shows
-  const m = state.result && state.result.mesh3d;
+  const m = showingSim() ? live.scene.views[0] : state.result && state.result.mesh3d;
   if (!m) return;
   let f = norm(m.target.map((t, i) => t - m.eye[i]));
   let r = norm(cross(f, m.up)), u = cross(r, f);
@@ -312,23 +312,10 @@ function resetOrbit(turned = true) {
   state.orbit = { f: norm(f), r: norm(r), u: norm(u) };
 }
 
-function render3d() {
-  const c = $("view3d"), ctx = c.getContext("2d");
-  ctx.clearRect(0, 0, c.width, c.height);
-  const r = state.result;
-  if (!r) return;
-  if (!state.orbit) resetOrbit();
-  const { f, r: right, u } = state.orbit;
-  const m = r.mesh3d, X = m.example, V = m.rest;
-  let lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
-  for (const p of V.concat(X)) for (let i = 0; i < 3; i++) { lo[i] = Math.min(lo[i], p[i]); hi[i] = Math.max(hi[i], p[i]); }
-  const ctr = lo.map((l, i) => (l + hi[i]) / 2);
-  const rad = Math.hypot(...hi.map((h, i) => h - lo[i])) / 2 || 1;
-  const scale = (0.9 * Math.min(c.width, c.height)) / (2 * rad);
-  const proj = (p) => { const d = [p[0] - ctr[0], p[1] - ctr[1], p[2] - ctr[2]]; return [c.width / 2 + scale * dot(d, right), c.height / 2 - scale * dot(d, u), dot(d, f)]; };
-  const PV = V.map(proj), PX = X.map(proj);
-  // example: shaded triangles, far first
-  const tris = m.triangles.map((t) => [t, (PX[t[0]][2] + PX[t[1]][2] + PX[t[2]][2]) / 3]).sort((a, b) => b[1] - a[1]);
+function drawBody(ctx, proj, X, triangles, f) {
+  // X's surface as shaded triangles, far first (the painter's algorithm)
+  const PX = X.map(proj);
+  const tris = triangles.map((t) => [t, (PX[t[0]][2] + PX[t[1]][2] + PX[t[2]][2]) / 3]).sort((a, b) => b[1] - a[1]);
   for (const [[a, b, d]] of tris) {
     const e1 = [0, 1, 2].map((i) => X[b][i] - X[a][i]), e2 = [0, 1, 2].map((i) => X[d][i] - X[a][i]);
     const n = norm(cross(e1, e2));
@@ -338,6 +325,33 @@ function render3d() {
     ctx.moveTo(PX[a][0], PX[a][1]); ctx.lineTo(PX[b][0], PX[b][1]); ctx.lineTo(PX[d][0], PX[d][1]); ctx.closePath();
     ctx.fill();
   }
+  return PX;
+}
+
+function projector(c, ctr, scale) {
+  const { f, r: right, u } = state.orbit;
+  return (p) => { const d = [p[0] - ctr[0], p[1] - ctr[1], p[2] - ctr[2]]; return [c.width / 2 + scale * dot(d, right), c.height / 2 - scale * dot(d, u), dot(d, f)]; };
+}
+
+function bounds(P) {
+  let lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+  for (const p of P) for (let i = 0; i < 3; i++) { lo[i] = Math.min(lo[i], p[i]); hi[i] = Math.max(hi[i], p[i]); }
+  return { ctr: lo.map((l, i) => (l + hi[i]) / 2), rad: Math.hypot(...hi.map((h, i) => h - lo[i])) / 2 || 1 };
+}
+
+function render3d() {
+  const c = $("view3d"), ctx = c.getContext("2d");
+  ctx.clearRect(0, 0, c.width, c.height);
+  if (showingSim()) return renderSim(c, ctx);
+  const r = state.result;
+  if (!r) return;
+  if (!state.orbit) resetOrbit();
+  const m = r.mesh3d, X = m.example, V = m.rest;
+  const { ctr, rad } = bounds(V.concat(X));
+  const scale = (0.9 * Math.min(c.width, c.height)) / (2 * rad);
+  const proj = projector(c, ctr, scale);
+  const PV = V.map(proj);
+  drawBody(ctx, proj, X, m.triangles, state.orbit.f);
   // the rest shape over it: its edges, faint
   ctx.strokeStyle = "rgba(60,60,80,0.16)";
   ctx.lineWidth = 0.5;
@@ -349,8 +363,13 @@ function render3d() {
 function setupOrbit() {
   const c = $("view3d");
   let last = null;
-  c.addEventListener("pointerdown", (ev) => { c.setPointerCapture(ev.pointerId); last = [ev.clientX, ev.clientY]; });
+  c.addEventListener("pointerdown", (ev) => {
+    c.setPointerCapture(ev.pointerId);
+    if (showingSim() && grab(ev)) return;
+    last = [ev.clientX, ev.clientY];
+  });
   c.addEventListener("pointermove", (ev) => {
+    if (live.grab) return dragTo(ev);
     if (!last || !state.orbit) return;
     const dx = ev.clientX - last[0], dy = ev.clientY - last[1];
     last = [ev.clientX, ev.clientY];
@@ -360,8 +379,227 @@ function setupOrbit() {
     state.orbit = { f: norm(f), r: norm(r), u: norm(u) };
     render3d();
   });
-  c.addEventListener("pointerup", () => { last = null; });
+  const up = () => { last = null; if (live.grab) release(); };
+  c.addEventListener("pointerup", up);
+  c.addEventListener("pointercancel", up);
   c.addEventListener("dblclick", () => { resetOrbit(false); render3d(); });
+}
+
+// ------------------------------------------------------------------ the live simulation
+
+const PICK_PX = 14;        // a press this near (px) a surface vertex grabs the body
+const WEIGHT_FRAMES = 200; // frames of weights the plot keeps
+const COLOURS = ["#888", "#d62728", "#3b6fd8", "#2e7d32", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2", "#bcbd22"];
+const PARAM_LABELS = { youngs_modulus: "Young's modulus (Pa)", alpha: "alpha", beta: "beta", viscosity: "viscosity (Pa s)", damping: "damping (1/s)", gravity: "gravity (m/s\u00b2)" };
+
+// scene: the surface and planes (GET /api/sim/scene); frame: the newest frame; X: its positions
+// as [x, y, z] rows; frame box: the 3D view's fixed centre and scale; grab: the drag under way
+const live = { source: null, scene: null, frame: null, X: null, box: null, weights: [], shown: [], grab: null, moving: false, pendingMove: null,
+               sentAt: {}, latencies: [], drawn: 0, paramsShown: false };
+
+function showingSim() { return $("sim-show").checked && live.scene !== null && live.X !== null; }
+
+async function openStream() {
+  // the page watches the simulation from its first press of a button (the server steps only while a page watches)
+  if (live.source) return;
+  live.scene = await api("/api/sim/scene");
+  live.source = new EventSource("/api/sim/stream");
+  live.source.addEventListener("frame", (ev) => onFrame(JSON.parse(ev.data)));
+  live.source.addEventListener("error", () => { $("sim-status").textContent = "reconnecting..."; });
+}
+
+function decode(b64) {
+  const bin = atob(b64), bytes = new Uint8Array(bin.length);
+  for (let i = 0; i < bin.length; i++) bytes[i] = bin.charCodeAt(i);
+  const F = new Float32Array(bytes.buffer), X = new Array(F.length / 3);
+  for (let i = 0; i < X.length; i++) X[i] = [F[3 * i], F[3 * i + 1], F[3 * i + 2]];
+  return X;
+}
+
+function onFrame(fr) {
+  const first = live.frame === null;
+  live.frame = fr;
+  if (fr.X) live.X = decode(fr.X);
+  if (first && live.X) {  // the view's box: the rest shape and the start, with room to move
+    const b = bounds(live.scene.rest.concat(live.X));
+    live.box = { ctr: b.ctr, rad: 1.6 * b.rad };
+  }
+  live.weights.push(fr.w);
+  if (live.weights.length > WEIGHT_FRAMES) live.weights.shift();
+  if (!live.paramsShown && fr.params && fr.params.solver) showParams(fr.params);
+  if (!live.drawPending) { live.drawPending = true; requestAnimationFrame(drawFrame); }  // the newest frame only
+}
+
+function drawFrame() {
+  live.drawPending = false;
+  const fr = live.frame, now = performance.now();
+  if (showingSim()) render3d();
+  renderWeights();
+  live.drawn += 1;
+  live.shown.push(now);
+  while (live.shown.length && live.shown[0] < now - 1000) live.shown.shift();
+  const v = $("view3d");
+  v.dataset.frames = live.drawn;
+  v.dataset.seq = fr.seq;
+  v.dataset.t = fr.t;
+  v.dataset.fps = live.shown.length;
+  for (const k of Object.keys(live.sentAt)) {  // pointer move to the body moved, as shown
+    if (+k <= fr.drag_seq) { live.latencies.push(now - live.sentAt[k]); delete live.sentAt[k]; }
+  }
+  if (live.latencies.length) v.dataset.latencyMs = live.latencies[live.latencies.length - 1].toFixed(1);
+  $("weights").dataset.w = JSON.stringify(fr.w);
+  $("sim-status").textContent = fr.error ? fr.error : `t = ${fr.t.toFixed(2)} s, ${fr.playing ? "playing" : "paused"}, ${live.shown.length} frames/s${fr.held ? `, ${fr.held} vertices held` : ""}`;
+  if (fr.error) message(fr.error);
+}
+
+function renderSim(c, ctx) {
+  if (!state.orbit) resetOrbit();
+  const { ctr, rad } = live.box;
+  const scale = (0.9 * Math.min(c.width, c.height)) / (2 * rad);
+  const proj = projector(c, ctr, scale);
+  live.proj = { ctr, scale };
+  for (const pl of live.scene.planes) {  // a square of each plane around the body, with a grid
+    const n = pl.normal, a = norm(Math.abs(n[0]) < 0.9 ? cross(n, [1, 0, 0]) : cross(n, [0, 1, 0])), b = cross(n, a);
+    const o = ctr.map((x, i) => x - (dot(ctr, n) - dot(pl.point, n)) * n[i]);
+    const at = (s, t) => proj(o.map((x, i) => x + rad * (s * a[i] + t * b[i])));
+    ctx.fillStyle = "rgba(90,110,140,0.10)";
+    ctx.strokeStyle = "rgba(90,110,140,0.35)";
+    ctx.lineWidth = 0.6;
+    ctx.beginPath();
+    const q = [at(-1, -1), at(1, -1), at(1, 1), at(-1, 1)];
+    ctx.moveTo(q[0][0], q[0][1]); for (const p of q.slice(1)) ctx.lineTo(p[0], p[1]); ctx.closePath(); ctx.fill();
+    for (let k = -4; k <= 4; k++) {
+      const s = k / 4, p1 = at(s, -1), p2 = at(s, 1), p3 = at(-1, s), p4 = at(1, s);
+      ctx.moveTo(p1[0], p1[1]); ctx.lineTo(p2[0], p2[1]); ctx.moveTo(p3[0], p3[1]); ctx.lineTo(p4[0], p4[1]);
+    }
+    ctx.stroke();
+  }
+  live.PX = drawBody(ctx, proj, live.X, live.scene.triangles, state.orbit.f);
+  if (live.grab && live.grab.at) {
+    ctx.fillStyle = "#d62728";
+    ctx.beginPath(); ctx.arc(live.grab.at[0], live.grab.at[1], 4, 0, 2 * Math.PI); ctx.fill();
+  }
+}
+
+function renderWeights() {
+  const c = $("weights"), ctx = c.getContext("2d"), W = live.weights;
+  ctx.clearRect(0, 0, c.width, c.height);
+  if (!W.length) return;
+  const K = W[W.length - 1].length, y = (w) => c.height - 4 - (c.height - 8) * Math.max(0, Math.min(1, w));
+  ctx.strokeStyle = "#e4e6ec";
+  ctx.beginPath(); ctx.moveTo(0, y(0)); ctx.lineTo(c.width, y(0)); ctx.moveTo(0, y(1)); ctx.lineTo(c.width, y(1)); ctx.stroke();
+  for (let k = 0; k < K; k++) {
+    ctx.strokeStyle = COLOURS[k % COLOURS.length];
+    ctx.lineWidth = 1.5;
+    ctx.beginPath();
+    W.forEach((w, i) => { const x = (i * c.width) / (WEIGHT_FRAMES - 1); if (i === 0) ctx.moveTo(x, y(w[k] || 0)); else ctx.lineTo(x, y(w[k] || 0)); });
+    ctx.stroke();
+  }
+  const names = live.frame.names;
+  if (live.legend !== names.join()) {
+    live.legend = names.join();
+    $("sim-legend").replaceChildren(...names.flatMap((n, k) => { const sw = el("span"); sw.style.background = COLOURS[k % COLOURS.length]; return [sw, n]; }));
+  }
+}
+
+function showParams(p) {
+  live.paramsShown = true;
+  const box = $("sim-params");
+  const keys = p.solver === "fem" ? ["youngs_modulus", "beta", "viscosity", "gravity"] : ["alpha", "beta", "damping", "gravity"];
+  box.replaceChildren(...keys.map((k) => {
+    const lab = el("label", PARAM_LABELS[k] + " ");
+    lab.append(el("input", undefined, { id: `param-${k}`, value: String(p[k]), type: "text" }));
+    return lab;
+  }));
+  const apply = el("button", "Apply", { id: "sim-apply", title: "these values in the running simulation (checked against the experiment schema's bounds)" });
+  const save = el("button", "Save parameters", { id: "sim-save-params", title: "write them into the file's [simulation] table (a backup keeps the previous version)" });
+  apply.addEventListener("click", async () => {
+    const values = {};
+    for (const k of keys) {
+      const v = Number($(`param-${k}`).value);
+      if ($(`param-${k}`).value.trim() === "" || !Number.isFinite(v)) return message(`${k} must be a number`);
+      if (v !== p[k]) values[k] = v;
+    }
+    if (!Object.keys(values).length) return message("no parameter changed");
+    try { await api("/api/sim/params", { values }); Object.assign(p, values); message(`applied ${Object.keys(values).join(", ")}`, true); } catch (e) { message(e.message); }
+  });
+  save.addEventListener("click", async () => {
+    try {
+      const r = await api("/api/sim/save-params", {});
+      edited(r.backup);
+      message(`saved ${r.saved.join(", ")} into ${r.file} (the previous version is ${r.backup})`, true);
+    } catch (e) { message(e.message); }
+  });
+  box.append(apply, save);
+}
+
+async function control(action) {
+  try {
+    await openStream();
+    $("sim-show").checked = true;
+    const r = await api("/api/sim/control", { action });
+    if (r.error) message(r.error);
+  } catch (e) { message(e.message); }
+}
+
+function canvasPoint(ev) {
+  const c = $("view3d"), r = c.getBoundingClientRect();
+  return [((ev.clientX - r.left - c.clientLeft) * c.width) / c.clientWidth, ((ev.clientY - r.top - c.clientTop) * c.height) / c.clientHeight];
+}
+
+function grab(ev) {
+  // the surface vertex nearest the pointer on the screen, if near enough: the drag's handle
+  if (!live.PX) return false;
+  const [x, y] = canvasPoint(ev);
+  let best = -1, bd = PICK_PX;
+  live.PX.forEach((p, i) => { const d = Math.hypot(p[0] - x, p[1] - y); if (d < bd || (d === bd && best >= 0 && p[2] < live.PX[best][2])) { bd = d; best = i; } });
+  if (best < 0) return false;
+  const g = { vertex: best, point: null, at: [x, y] };
+  live.grab = g;
+  g.req = api("/api/sim/grab", { vertex: best }).then((r) => { g.point = r.point; if (g.pendingAt) dragTo(null); }).catch((e) => { live.grab = null; message(e.message); });
+  $("view3d").dataset.grabbed = best;
+  return true;
+}
+
+function dragTo(ev) {
+  // the pointer's point in the plane through the grabbed point facing the camera
+  const g = live.grab;
+  if (ev) g.at = canvasPoint(ev);
+  if (!g.point || !live.proj) { g.pendingAt = true; return; }
+  const c = $("view3d"), { ctr, scale } = live.proj, { f, r, u } = state.orbit;
+  const depth = dot(g.point.map((x, i) => x - ctr[i]), f);
+  const sx = (g.at[0] - c.width / 2) / scale, sy = -(g.at[1] - c.height / 2) / scale;
+  const point = ctr.map((x, i) => x + sx * r[i] + sy * u[i] + depth * f[i]);
+  live.pendingMove = point;
+  sendMove();
+}
+
+async function sendMove() {
+  // one move in flight at a time; the newest point waits for it (stale ones dropped)
+  if (live.moving || !live.pendingMove || !live.grab) return;
+  const point = live.pendingMove, t = performance.now();
+  live.pendingMove = null;
+  live.moving = true;
+  try {
+    const r = await api("/api/sim/move", { point });
+    live.sentAt[r.drag_seq] = t;
+  } catch (e) { message(e.message); }
+  live.moving = false;
+  sendMove();
+}
+
+async function release() {
+  const g = live.grab;
+  live.grab = null;
+  live.pendingMove = null;
+  delete $("view3d").dataset.grabbed;
+  await g.req;  // let go after the grab, not before it
+  try { await api("/api/sim/release", {}); } catch (e) { message(e.message); }
+}
+
+function setupSimulation() {
+  for (const a of ["play", "pause", "step", "reset"]) $(`sim-${a}`).addEventListener("click", () => control(a));
+  $("sim-show").addEventListener("change", () => { state.orbit = null; render3d(); });
 }
 
 // ------------------------------------------------------------------ the experiment file
@@ -509,6 +747,7 @@ async function main() {
   $("redo-file").addEventListener("click", () => restore(state.fileRedo, state.fileUndo, "redone"));
   setupDrawing();
   setupOrbit();
+  setupSimulation();
   selectView(state.exp.views[0].name);
   renderStrokeList();
   document.body.dataset.ready = "1";

@@ -59,6 +59,7 @@ class LiveSimulation:
         self.overrides: dict = {}  # live parameters set from the page (not yet in the file)
         self.playing = False
         self._pending = 0  # frames asked for by "step"
+        self._owed = 0.0  # steps the clock has asked for and the thread not made yet
         self._dirty = False  # examples or parameters changed: rebuild at the next frame
         self._frame: str | None = None
         self.seq = 0
@@ -146,9 +147,15 @@ class LiveSimulation:
                 try:
                     if self.sim is None or self._dirty:
                         self._build()
-                    if self.playing or self._pending:
+                    if self.playing:  # the simulation's time keeps up with the clock's (when the step is fast enough)
+                        self._owed += period / self.sim.p.dt
+                        n = max(1, int(self._owed))
+                        self._owed -= n
+                        self.sim.advance(n)
+                        self.frames_made += 1
+                    elif self._pending:
                         self.sim.advance(max(1, round(period / self.sim.p.dt)))
-                        self._pending = max(0, self._pending - 1)
+                        self._pending -= 1
                         self.frames_made += 1
                     self.error = None
                     self._publish()
