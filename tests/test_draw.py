@@ -565,7 +565,10 @@ JSON = st.recursive(st.none() | st.booleans() | NUMBER | st.text(max_size=12), l
 POINTS = (st.lists(st.lists(NUMBER, min_size=2, max_size=2), min_size=1, max_size=6) | st.lists(st.lists(NUMBER, max_size=3) | JSON, max_size=6)
           | st.lists(st.tuples(st.floats(-50, 700), st.floats(-50, 700)).map(list), min_size=3, max_size=8) | JSON)
 FIELDS = {"view": st.sampled_from(["front", "side", ""]) | JSON, "name": st.sampled_from(["triangle", "fz", "a b", "x" * 70]) | st.text(max_size=70) | JSON,
-          "points": POINTS, "backup": st.sampled_from(["exp.toml", "../exp.toml", "exp.toml.20300101-000000-000000.bak"]) | st.text(max_size=40) | JSON}
+          "points": POINTS, "backup": st.sampled_from(["exp.toml", "../exp.toml", "exp.toml.20300101-000000-000000.bak"]) | st.text(max_size=40) | JSON,
+          "action": st.sampled_from(["play", "pause", "step", "reset", "fly"]) | JSON, "vertex": st.integers(-5, 10**6) | NUMBER | JSON,
+          "point": st.lists(NUMBER, min_size=3, max_size=3) | JSON,
+          "values": st.dictionaries(st.sampled_from(["youngs_modulus", "alpha", "beta", "viscosity", "damping", "gravity", "dt"]), NUMBER | JSON, max_size=3) | JSON}
 
 
 def _body(path):
@@ -602,6 +605,6 @@ def test_fuzzing_every_endpoint_finds_no_500_and_no_change_to_the_file(fuzzed, d
     assert status < 500, (path, answer)
     if status >= 400:
         assert isinstance(answer.get("error"), str) and "\n" not in answer["error"]
-    if status == 200 and path in ("/api/save", "/api/delete", "/api/restore"):
+    if status == 200 and path in ("/api/save", "/api/delete", "/api/restore", "/api/sim/save-params"):
         exp.write_bytes(before)  # a valid edit: put the file back for the next request
     assert exp.read_bytes() == before

@@ -37,6 +37,16 @@ FLOOR_BELOW = 0.02  # body diagonals: the default floor's gap under the rest sha
 LIVE_PARAMS = ("youngs_modulus", "alpha", "beta", "viscosity", "damping", "gravity")  # what the page may change while it runs
 
 
+def _finite(v) -> bool:
+    """A JSON number that is a finite float (not a bool, not an integer past any float)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
 def _pydantic_line(exc) -> str:
     if hasattr(exc, "errors"):
         e = exc.errors()[0]
@@ -277,7 +287,7 @@ class LiveSimulation:
             if action == "move":
                 if self._grab is None:
                     raise LiveError(409, "nothing grabbed")
-                if not (isinstance(point, list) and len(point) == 3 and all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in point)):
+                if not (isinstance(point, list) and len(point) == 3 and all(_finite(c) for c in point)):
                     raise LiveError(400, "point must be [x, y, z], finite numbers")
                 verts, X0, p0 = self._grab
                 sim.hold(verts, X0 + (np.asarray(point, float) - p0))
@@ -305,7 +315,7 @@ class LiveSimulation:
         if bad:
             raise LiveError(400, f"{bad[0]!r} is not a live parameter (live: {list(LIVE_PARAMS)})")
         for k, v in values.items():
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
+            if not _finite(v):
                 raise LiveError(400, f"{k} must be a finite number")
         new = {**self.overrides, **{k: float(v) for k, v in values.items()}}
         self.spec(new)  # refused here, with the schema's own bound, before anything changes
