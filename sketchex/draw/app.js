@@ -395,7 +395,7 @@ const PARAM_LABELS = { youngs_modulus: "Young's modulus (Pa)", alpha: "alpha", b
 // scene: the surface and planes (GET /api/sim/scene); frame: the newest frame; X: its positions
 // as [x, y, z] rows; frame box: the 3D view's fixed centre and scale; grab: the drag under way
 const live = { source: null, scene: null, frame: null, X: null, box: null, weights: [], shown: [], grab: null, moving: false, pendingMove: null,
-               sentAt: {}, latencies: [], drawn: 0, paramsShown: false };
+               sentAt: {}, latencies: [], applied: [], renderMs: [], drawn: 0, paramsShown: false };
 
 function showingSim() { return $("sim-show").checked && live.scene !== null && live.X !== null; }
 
@@ -435,6 +435,7 @@ function drawFrame() {
   const fr = live.frame, now = performance.now();
   if (showingSim()) render3d();
   renderWeights();
+  live.renderMs.push(performance.now() - now);
   live.drawn += 1;
   live.shown.push(now);
   while (live.shown.length && live.shown[0] < now - 1000) live.shown.shift();
@@ -570,19 +571,20 @@ function dragTo(ev) {
   const depth = dot(g.point.map((x, i) => x - ctr[i]), f);
   const sx = (g.at[0] - c.width / 2) / scale, sy = -(g.at[1] - c.height / 2) / scale;
   const point = ctr.map((x, i) => x + sx * r[i] + sy * u[i] + depth * f[i]);
-  live.pendingMove = point;
+  live.pendingMove = { point, t: performance.now() };  // t: the pointer's move, for the latency the page shows
   sendMove();
 }
 
 async function sendMove() {
   // one move in flight at a time; the newest point waits for it (stale ones dropped)
   if (live.moving || !live.pendingMove || !live.grab) return;
-  const point = live.pendingMove, t = performance.now();
+  const { point, t } = live.pendingMove;
   live.pendingMove = null;
   live.moving = true;
   try {
     const r = await api("/api/sim/move", { point });
     live.sentAt[r.drag_seq] = t;
+    live.applied.push(performance.now() - t);  // pointer move to the server's handle moved (the bench's breakdown)
   } catch (e) { message(e.message); }
   live.moving = false;
   sendMove();

@@ -30,6 +30,7 @@ from .session import RequestError as LiveError
 log = logging.getLogger(__name__)
 
 FPS = 30.0  # frames a second the thread makes and a stream sends at most (the latest; stale ones dropped)
+SEND_GAP = 0.5 / FPS  # seconds a stream leaves between two frames at least (the thread makes FPS a second: a frame is not held back for a period)
 GRAB_RADIUS = 0.08  # body diagonals: the vertices the mouse's handle holds, around the one grabbed
 IDLE_STOP = 10.0  # seconds without a watching page after which the thread ends
 KEEPALIVE = 1.0  # seconds: a stream with no new frame says so this often (a closed page is found out)
@@ -79,6 +80,7 @@ class LiveSimulation:
         self._closed = threading.Event()
         self._grab = None  # (vertices, their positions at the grab, the grabbed point there)
         self.drag_seq = 0  # the last drag move applied (frames say which they include)
+        self._moved = False  # a drag move since the last frame
         self.error: str | None = None
         self.frames_made = 0
 
@@ -173,8 +175,17 @@ class LiveSimulation:
                     self.error, self.playing, self._pending = str(exc).split("\n")[0], False, 0
                     self._publish()
                     self._cond.wait(0.5)
+            # the next frame a period on, or half of one when the mouse moved the body meanwhile
             next_at = max(next_at + period, time.perf_counter())
-            time.sleep(max(0.0, next_at - time.perf_counter()))
+            early = time.perf_counter() + period / 2
+            with self._cond:
+                self._cond.wait_for(lambda: self._moved or self._closed.is_set(), timeout=max(0.0, next_at - time.perf_counter()))
+            wait = early - time.perf_counter()
+            if self._moved and wait > 0:
+                time.sleep(wait)
+            if self._moved:
+                next_at = time.perf_counter()
+            self._moved = False
 
     def _publish(self) -> None:
         """The frame pages are sent: the surface's positions (float32, base64) and the weights."""
@@ -215,7 +226,7 @@ class LiveSimulation:
                     self._cond.wait_for(lambda: self.seq != last or self._closed.is_set(), timeout=KEEPALIVE)
                     if self._closed.is_set():
                         break
-                wait = sent_at + 1.0 / FPS - time.perf_counter()
+                wait = sent_at + SEND_GAP - time.perf_counter()
                 if wait > 0:
                     time.sleep(wait)
                 with self._cond:
@@ -292,6 +303,8 @@ class LiveSimulation:
                 verts, X0, p0 = self._grab
                 sim.hold(verts, X0 + (np.asarray(point, float) - p0))
                 self.drag_seq += 1
+                self._moved = True
+                self._cond.notify_all()
                 return {"drag_seq": self.drag_seq}
             if action == "release":
                 self._grab = None

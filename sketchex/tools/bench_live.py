@@ -1,0 +1,109 @@
+"""The drawing page's live simulation, measured in a real browser (headless Chromium): the
+frames per second the page shows while the simulation plays, and the time from a pointer move
+(a drag of the body in the 3D view) to the frame that includes it drawn (the page's own
+clock), on the creature with its eight examples (``experiments/creature_eight_strokes.toml``,
+the default solver) and on the paper's ball.
+
+    python -m sketchex.tools.bench_live [--out DIR] [--seconds S]
+
+prints a table and writes ``bench_live.json`` into DIR.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+CASES = ("creature_eight_strokes.toml", "paper_sphere_triangle.toml")
+
+
+def _shown(page, key: str) -> float:
+    return float(page.evaluate(f"() => Number(document.getElementById('view3d').dataset.{key} || 0)"))
+
+
+def measure_one(browser, path: Path, seconds: float) -> dict:
+    from ..draw.server import DrawServer
+    from ..draw.session import DrawSession
+
+    session = DrawSession(path)
+    with DrawServer(session, port=0) as server:
+        page = browser.new_page(viewport={"width": 1200, "height": 820})
+        page.goto(server.url)
+        page.wait_for_selector("body[data-ready='1']")
+        page.click("#sim-play")
+        page.wait_for_function("() => Number(document.getElementById('view3d').dataset.t || 0) > 0.5", timeout=300_000)
+        fps, t0, n0, s0 = [], time.perf_counter(), _shown(page, "frames"), _shown(page, "t")
+        while time.perf_counter() - t0 < seconds:  # the page's own count of the frames it drew in the last second
+            page.wait_for_timeout(250)
+            fps.append(_shown(page, "fps"))
+        wall = time.perf_counter() - t0
+        mean_fps = (_shown(page, "frames") - n0) / wall
+        sim_rate = (_shown(page, "t") - s0) / wall
+        # a drag: the surface vertex drawn lowest on the screen (a leg), moved about for `seconds`
+        leg = int(page.evaluate("() => live.PX.reduce((b, p, i, P) => (p[1] > P[b][1] ? i : b), 0)"))
+        start = np.array(page.evaluate(f"""() => {{
+            const c = document.getElementById('view3d'), r = c.getBoundingClientRect(), p = live.PX[{leg}];
+            return [r.left + c.clientLeft + p[0] * c.clientWidth / c.width, r.top + c.clientTop + p[1] * c.clientHeight / c.height];
+        }}"""))
+        page.mouse.move(*start)
+        page.mouse.down()
+        page.wait_for_function("() => live.grab && live.grab.point !== null")
+        page.evaluate("() => { live.latencies = []; live.applied = []; live.renderMs = []; }")
+        t0, k = time.perf_counter(), 0
+        while time.perf_counter() - t0 < seconds:
+            k += 1
+            page.mouse.move(*(start + [40 * np.sin(k / 10), -30 + 20 * np.cos(k / 13)]))
+            page.wait_for_timeout(16)
+        page.wait_for_timeout(300)
+        lat, applied, render = page.evaluate("() => [live.latencies, live.applied, live.renderMs]")
+        page.mouse.up()
+        page.close()
+    return {"experiment": path.stem, "vertices": session.mesh.n, "tets": session.mesh.m, "surface_vertices": len(session.surface), "examples": len(session.live.names),
+            "dt": session.live.sim.p.dt if session.live.sim is not None else None, "fps_shown_median": statistics.median(fps), "fps_mean": mean_fps,
+            "sim_seconds_per_second": sim_rate, "moves": k, "latency_ms_median": statistics.median(lat) if lat else None,
+            "latency_ms_p90": float(np.percentile(lat, 90)) if lat else None, "latency_ms_max": max(lat) if lat else None,
+            "move_applied_ms_median": statistics.median(applied) if applied else None, "render_ms_median": statistics.median(render) if render else None}
+
+
+def measure(out: Path, seconds: float = 5.0) -> list[dict]:
+    from playwright.sync_api import sync_playwright
+
+    from .browser import launch
+
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
+        browser = launch(p)
+        for name in CASES:
+            path = Path(tmp) / name
+            shutil.copy(ROOT / "experiments" / name, path)
+            rows.append(measure_one(browser, path, seconds))
+        browser.close()
+    (out / "bench_live.json").write_text(json.dumps(rows, indent=2))
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("runs/bench_live"))
+    ap.add_argument("--seconds", type=float, default=5.0, help="seconds of playing, then of dragging, measured")
+    a = ap.parse_args(argv)
+    rows = measure(a.out, a.seconds)
+    print("| experiment | tets (surface vertices) | examples | frames/s shown: median (mean) | simulated s per s | pointer move to moved body drawn, ms: median (p90, max) | of which: move applied on the server, a frame drawn (medians, ms) |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        lat = f"{r['latency_ms_median']:.0f} ({r['latency_ms_p90']:.0f}, {r['latency_ms_max']:.0f})" if r["latency_ms_median"] is not None else "-"
+        print(f"| {r['experiment']} | {r['tets']:,} ({r['surface_vertices']}) | {r['examples']} | {r['fps_shown_median']:.0f} ({r['fps_mean']:.1f}) | {r['sim_seconds_per_second']:.2f} | {lat} | {r['move_applied_ms_median'] or 0:.0f}, {r['render_ms_median'] or 0:.0f} |")
+    print(f"wrote {a.out / 'bench_live.json'}")
+
+
+if __name__ == "__main__":
+    main()
