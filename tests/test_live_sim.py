@@ -214,3 +214,29 @@ def test_live_parameters_are_bounded_applied_and_saved(served):
     assert table["youngs_modulus"] == 1e6 and table["beta"] == 0.9 and table["gravity"] == 4.0 and table["floor_height"] == -1.5
     assert post(server, "/api/sim/save-params", {})[0] == 409  # nothing new to save
     s.close()
+
+
+def test_a_file_without_a_simulation_table_falls_onto_a_floor_under_the_body(tmp_path):
+    text = PAPER.read_text()
+    exp = tmp_path / "exp.toml"
+    exp.write_text(text[: text.index("[simulation]")])
+    session = DrawSession(exp)
+    server = DrawServer(session, port=0).start()
+    try:
+        s = Stream(server)
+        first = s.wait(lambda f: f["X"] is not None)
+        assert first["names"] == ["rest", "triangle"] and first["params"]["solver"] == "fem"  # the default solver, every stroke's example
+        V = session.mesh.V
+        floor = V[:, 1].min() - 0.02 * session.mesh.diagonal
+        host, port = server.httpd.server_address[:2]
+        c = http.client.HTTPConnection(host, port, timeout=60)
+        c.request("GET", "/api/sim/scene")
+        planes = json.loads(c.getresponse().read())["planes"]
+        assert len(planes) == 1 and planes[0]["normal"] == [0.0, 1.0, 0.0] and planes[0]["point"][1] == pytest.approx(floor)
+        post(server, "/api/sim/control", {"action": "play"})
+        f = s.wait(lambda f: f["t"] > 1.0)
+        y = X_of(f)[:, 1]
+        assert y.min() < V[:, 1].min() - 0.01 * session.mesh.diagonal and y.min() > floor - 0.01  # fell, onto the floor
+        s.close()
+    finally:
+        server.stop()

@@ -417,10 +417,9 @@ function decode(b64) {
 }
 
 function onFrame(fr) {
-  const first = live.frame === null;
   live.frame = fr;
   if (fr.X) live.X = decode(fr.X);
-  if (first && live.X) {  // the view's box: the rest shape and the start, with room to move
+  if (!live.box && live.X) {  // the view's box: the rest shape and the start, with room to move
     const b = bounds(live.scene.rest.concat(live.X));
     live.box = { ctr: b.ctr, rad: 1.6 * b.rad };
   }

@@ -72,6 +72,7 @@ class LiveSimulation:
         self._pending = 0  # frames asked for by "step"
         self._owed = 0.0  # steps the clock has asked for and the thread not made yet
         self._dirty = False  # examples or parameters changed: rebuild at the next frame
+        self._broken = False  # the simulator could not be built from what there is (the error says why)
         self._frame: str | None = None
         self.seq = 0
         self.watchers = 0
@@ -132,7 +133,7 @@ class LiveSimulation:
     def changed(self) -> None:
         """The examples changed (a stroke made, deleted, a file restored): rebuilt at the next frame."""
         with self._cond:
-            self._dirty = self.sim is not None
+            self._dirty, self._broken = self.sim is not None, False
             self._cond.notify_all()
 
     # ------------------------------------------------------------------ the thread
@@ -149,7 +150,7 @@ class LiveSimulation:
         next_at = time.perf_counter()
         while True:
             with self._cond:
-                while not self._closed.is_set() and (self.watchers == 0 or not (self.playing or self._pending or self._dirty or self.sim is None)):
+                while not self._closed.is_set() and (self.watchers == 0 or not (self.playing or self._pending or self._dirty or (self.sim is None and not self._broken))):
                     if self.watchers == 0 and time.monotonic() - self._idle_since > self.idle_stop:
                         self.playing = False
                         return
@@ -173,6 +174,7 @@ class LiveSimulation:
                     self._publish()
                 except (RunError, LiveError, FloatingPointError, ValueError) as exc:
                     self.error, self.playing, self._pending = str(exc).split("\n")[0], False, 0
+                    self._broken, self._dirty = self.sim is None, False  # not tried again until something changes
                     self._publish()
                     self._cond.wait(0.5)
             # the next frame a period on, or half of one when the mouse moved the body meanwhile
@@ -258,6 +260,7 @@ class LiveSimulation:
             raise LiveError(400, f"action must be play, pause, step or reset, got {action!r}")
         with self._cond:
             self._ensure_thread()
+            self._broken = False
             if action == "play":
                 self.playing = True
             elif action == "pause":
@@ -334,7 +337,7 @@ class LiveSimulation:
         self.spec(new)  # refused here, with the schema's own bound, before anything changes
         with self._cond:
             self.overrides = new
-            self._dirty = self.sim is not None
+            self._dirty, self._broken = self.sim is not None, False
             self._cond.notify_all()
         return {"params": new}
 
