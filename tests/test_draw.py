@@ -605,6 +605,6 @@ def test_fuzzing_every_endpoint_finds_no_500_and_no_change_to_the_file(fuzzed, d
     assert status < 500, (path, answer)
     if status >= 400:
         assert isinstance(answer.get("error"), str) and "\n" not in answer["error"]
-    if status == 200 and path in ("/api/save", "/api/delete", "/api/restore", "/api/sim/save-params"):
+    if status == 200 and path in ("/api/save", "/api/delete", "/api/restore", "/api/sim/save-params", "/api/sim/save-gesture"):
         exp.write_bytes(before)  # a valid edit: put the file back for the next request
     assert exp.read_bytes() == before

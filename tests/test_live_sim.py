@@ -190,6 +190,15 @@ def test_the_mouse_handle_holds_the_grabbed_vertices_at_the_pointer(served):
     later = s.wait(lambda g: g["t"] > f["t"] + 0.3)
     assert np.linalg.norm(X_of(later)[top] - (p0 + [0.5, 0.3, 0.0])) > 0.05  # let go: it falls away
     assert post(server, "/api/sim/move", {"point": [0, 0, 0]}) == (409, {"error": "nothing grabbed"})
+    # the drag saved as a keyframed handle: the vertices held, the offsets in time from the grab
+    status, r = post(server, "/api/sim/save-gesture", {})
+    assert status == 200, r
+    h = tomllib.loads(session.path.read_text())["simulation"]["handles"][-1]
+    assert sorted(h["vertices"]) == sorted(verts.tolist())
+    keys = h["keyframes"]
+    assert keys[0] == [0.0, [0.0, 0.0, 0.0]] and all(b[0] > a[0] for a, b in zip(keys, keys[1:]))
+    np.testing.assert_allclose(keys[-1][1], [0.5, 0.3, 0.0], atol=1e-6)  # where it was let go
+    assert post(server, "/api/sim/save-gesture", {})[0] == 409  # saved once
     assert post(server, "/api/sim/grab", {"vertex": 10**9})[0] == 400
     assert post(server, "/api/sim/move", {"point": [0, "a", 0]})[0] in (400, 409)
     s.close()

@@ -87,6 +87,10 @@ def test_play_see_frames_drag_a_leg_and_let_go(browser, tmp_path):  # noqa: F811
         wait_frames(page, 30)
         assert np.linalg.norm(on_screen(page, leg) - target) > 5.0  # it springs back from where it was let go
         assert page.evaluate("() => document.getElementById('weights').dataset.w") != w1  # the weights move
+        page.click("#sim-save-gesture")  # the drag, as a keyframed handle in the file
+        page.wait_for_function("() => document.getElementById('message').textContent.startsWith('saved a handle')")
+        handle = tomllib.loads(exp.read_text())["simulation"]["handles"][-1]
+        assert sorted(handle["vertices"]) == sorted(verts.tolist()) and len(handle["keyframes"]) > 3
     finally:
         page.close()
         server.stop()

@@ -595,12 +595,20 @@ async function release() {
   live.pendingMove = null;
   delete $("view3d").dataset.grabbed;
   await g.req;  // let go after the grab, not before it
-  try { await api("/api/sim/release", {}); } catch (e) { message(e.message); }
+  try { await api("/api/sim/release", {}); $("sim-save-gesture").disabled = false; } catch (e) { message(e.message); }
 }
 
 function setupSimulation() {
   for (const a of ["play", "pause", "step", "reset"]) $(`sim-${a}`).addEventListener("click", () => control(a));
   $("sim-show").addEventListener("change", () => { state.orbit = null; render3d(); });
+  $("sim-save-gesture").addEventListener("click", async () => {
+    try {
+      const r = await api("/api/sim/save-gesture", {});
+      edited(r.backup);
+      $("sim-save-gesture").disabled = true;
+      message(`saved ${r.saved} into ${r.file} (the previous version is ${r.backup})`, true);
+    } catch (e) { message(e.message); }
+  });
 }
 
 // ------------------------------------------------------------------ the experiment file

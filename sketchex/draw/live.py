@@ -9,7 +9,8 @@ said play (or asked for steps); it pauses when the last page goes, and ends afte
 watches the same simulation. A new or edited stroke's example, or new parameters, rebuild the
 simulator, the positions and velocities carried over. The mouse's drag is the simulator's live
 handle (``Simulator.hold``): the vertices within ``GRAB_RADIUS`` body diagonals of the one
-grabbed follow the pointer's point, translated with it.
+grabbed follow the pointer's point, translated with it; the last drag can be saved into the
+file as a keyframed handle (``gesture_table``).
 """
 
 from __future__ import annotations
@@ -57,8 +58,7 @@ def _pydantic_line(exc) -> str:
 
 
 class LiveSimulation:
-    """The session's simulation; ``examples()`` gives ``(shapes, names)`` of the examples it
-    runs with (the session's)."""
+    """The session's simulation (``session.live_examples()`` gives the examples it runs with)."""
 
     def __init__(self, session, idle_stop: float = IDLE_STOP):
         self.session = session
@@ -80,6 +80,8 @@ class LiveSimulation:
         self.thread: threading.Thread | None = None
         self._closed = threading.Event()
         self._grab = None  # (vertices, their positions at the grab, the grabbed point there)
+        self._gesture = None  # the drag under way, as keyframes (``gesture_table``)
+        self.gesture = None  # the last one let go
         self.drag_seq = 0  # the last drag move applied (frames say which they include)
         self._moved = False  # a drag move since the last frame
         self.error: str | None = None
@@ -296,6 +298,7 @@ class LiveSimulation:
                 if len(verts) == 0:
                     raise LiveError(409, "that vertex is held by the scene (a pin or handle)")
                 self._grab = (verts, X[verts].copy(), X[v].copy())
+                self._gesture = {"vertices": verts, "t0": sim.time, "keys": [(0.0, (0.0, 0.0, 0.0))]}
                 sim.hold(verts, X[verts])
                 return {"held": int(len(verts)), "point": X[v].tolist()}
             if action == "move":
@@ -304,16 +307,42 @@ class LiveSimulation:
                 if not (isinstance(point, list) and len(point) == 3 and all(_finite(c) for c in point)):
                     raise LiveError(400, "point must be [x, y, z], finite numbers")
                 verts, X0, p0 = self._grab
-                sim.hold(verts, X0 + (np.asarray(point, float) - p0))
+                offset = np.asarray(point, float) - p0
+                sim.hold(verts, X0 + offset)
+                self._record_key(sim.time, offset)
                 self.drag_seq += 1
                 self._moved = True
                 self._cond.notify_all()
                 return {"drag_seq": self.drag_seq}
             if action == "release":
-                self._grab = None
+                if self._grab is not None and self._gesture is not None:
+                    self._record_key(sim.time, self._gesture["last"] if "last" in self._gesture else np.zeros(3))
+                    self.gesture = self._gesture
+                self._grab = self._gesture = None
                 sim.release()
                 return {"released": True}
             raise LiveError(400, f"action must be grab, move or release, got {action!r}")
+
+    def _record_key(self, t: float, offset) -> None:
+        """A keyframe of the drag under way: the grabbed point's offset at the time the step
+        takes it there (the next frame's), one per step's time (the newest kept)."""
+        g = self._gesture
+        dt = t + self.sim.p.dt - g["t0"]
+        key = (round(dt, 6), tuple(round(float(x), 6) for x in offset))
+        if key[0] <= g["keys"][-1][0]:
+            if len(g["keys"]) > 1:
+                g["keys"][-1] = key
+        else:
+            g["keys"].append(key)
+        g["last"] = np.asarray(offset, float)
+
+    def gesture_table(self) -> dict:
+        """The last drag (grab to release) as a ``[[simulation.handles]]`` table: the vertices
+        it held (their indices) and the grabbed point's offsets in time from the grab."""
+        g = self.gesture
+        if g is None or len(g["keys"]) < 2:
+            raise LiveError(409, "no drag to save: drag the body in the 3D view, let go, then save it")
+        return {"vertices": [int(i) for i in g["vertices"]], "keyframes": [[t, list(o)] for t, o in g["keys"]]}
 
     def held(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The held vertices and where the handle puts them (for tests and the bench)."""

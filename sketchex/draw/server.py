@@ -15,6 +15,7 @@
     POST /api/sim/release {}                ... and let go
     POST /api/sim/params {values}           live parameters (the schema's bounds)
     POST /api/sim/save-params {}            into the file's [simulation] table (a backup kept)
+    POST /api/sim/save-gesture {}           the last drag, as a keyframed handle there
 
 Bad requests get a 4xx and ``{"error": one line}`` and change nothing: a body that is not
 JSON or is larger than ``MAX_BODY``, unknown keys (so no request can name another file),
@@ -46,7 +47,7 @@ STATIC = {"/": ("page.html", "text/html; charset=utf-8"), "/app.js": ("app.js", 
 MAX_BODY = 1 << 20  # bytes
 KEYS = {"/api/try": {"view", "name", "points"}, "/api/save": {"view", "name", "points"}, "/api/delete": {"name"}, "/api/restore": {"backup"},
         "/api/sim/control": {"action"}, "/api/sim/grab": {"vertex"}, "/api/sim/move": {"point"}, "/api/sim/release": set(), "/api/sim/params": {"values"},
-        "/api/sim/save-params": set()}
+        "/api/sim/save-params": set(), "/api/sim/save-gesture": set()}
 BACKLOG = 64  # connections waiting to be accepted (a browser opens several at once)
 TIMEOUT = 30.0  # seconds a connection may stay silent before it is closed
 HEADERS = {  # on every answer
@@ -206,6 +207,8 @@ def make_handler(session: DrawSession, timeout: float = TIMEOUT):
                 return self._json(200, live.set_params(data["values"]))
             if url.path == "/api/sim/save-params":
                 return self._json(200, session.save_params())
+            if url.path == "/api/sim/save-gesture":
+                return self._json(200, session.save_gesture())
             return self._json(200, session.delete(data["name"]))
 
         def _stream(self):

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..example import pipeline
-from ..experiment.edit import NoSuchBackup, NoSuchStroke, delete_stroke, restore_backup, save_simulation, save_stroke
+from ..experiment.edit import NoSuchBackup, NoSuchStroke, add_handle, delete_stroke, restore_backup, save_simulation, save_stroke
 from ..experiment.runner import check_stroke, mesh_notes
 from ..experiment.schema import ConfigError, StrokeSpec, load_experiment
 
@@ -305,3 +305,15 @@ class DrawSession:
                 raise RequestError(409, str(exc).split(": ", 1)[-1]) from None
         self.live.overrides = {}  # the file has them now
         return {"saved": sorted(values), "file": self.path.name, "backup": backup.name}
+
+    def save_gesture(self) -> dict:
+        """The last drag into the file as a keyframed handle (``[[simulation.handles]]``, a backup kept)."""
+        handle = self.live.gesture_table()
+        defaults = {} if self.current_experiment().simulation is not None else {"floor_height": self.live.default_floor()}
+        with self._file_lock:
+            try:
+                backup = add_handle(self.path, handle, defaults)
+            except ConfigError as exc:
+                raise RequestError(409, str(exc).split(": ", 1)[-1]) from None
+        self.live.gesture = None
+        return {"saved": f"a handle of {len(handle['vertices'])} vertices, {len(handle['keyframes'])} keyframes", "file": self.path.name, "backup": backup.name}

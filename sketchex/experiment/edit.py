@@ -197,6 +197,31 @@ def save_simulation(path, values: dict) -> Path:
     return _write(path, doc)
 
 
+def add_handle(path, handle: dict, defaults: dict | None = None) -> Path:
+    """Append ``handle`` (a ``[[simulation.handles]]`` table: a selection and its keyframes)
+    to the file's ``[simulation]`` table (made, with ``defaults``, if it has none). Returns
+    the backup's path."""
+    import tomlkit
+
+    path = Path(path)
+    doc = _load(path)
+    table = doc.get("simulation")
+    if table is None:
+        table = tomlkit.table()
+        for k, v in (defaults or {}).items():
+            table[k] = v
+        doc.append("simulation", table)
+    handles = table.get("handles")
+    if handles is None:
+        handles = tomlkit.aot()
+        table.append("handles", handles)
+    t = tomlkit.table()
+    for k, v in handle.items():
+        t[k] = v
+    handles.append(t)
+    return _write(path, doc)
+
+
 class NoSuchStroke(ConfigError):
     """The file has no stroke of that name."""
 
