@@ -805,7 +805,7 @@ def _predict(m, s):
                 y[i, c] = X[i, c] + h * h * m.gravity[c]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")  # the GIL let go while it steps: a server's other threads (the drawing page's requests) run meanwhile
 def _fem_steps(n_steps, m, s, rec):
     """``n_steps`` backward-Euler steps (reference: ``fem.step_reference``), recording as
     ``_step_kernels._sm_step`` does. Returns (steps made, stopped at rest, clamped, contacts,
