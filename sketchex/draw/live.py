@@ -82,8 +82,11 @@ class LiveSimulation:
         self._grab = None  # (vertices, their positions at the grab, the grabbed point there)
         self._gesture = None  # the drag under way, as keyframes (``gesture_table``)
         self.gesture = None  # the last one let go
-        self.drag_seq = 0  # the last drag move applied (frames say which they include)
-        self._moved = False  # a drag move since the last frame
+        self.drag_seq = 0  # the last drag move asked for
+        self._drag = threading.Lock()  # the drag's wishes, apart from the simulator's lock (a step under way does not hold them up)
+        self._want = None  # the newest: ("hold", vertices, targets, drag_seq) or ("release", ...)
+        self._applied_seq = 0  # the last drag move handed to the simulator (frames say which they include)
+        self._wake = threading.Event()  # a drag move: the next frame half a period after the last
         self.error: str | None = None
         self.frames_made = 0
 
@@ -116,8 +119,8 @@ class LiveSimulation:
             sim.reset(old.state.X, old.state.Vel)
             sim._base[:] = old._base
             sim._t[0] = old.time
-            if self._grab is not None:
-                sim.hold(self._grab[0], old._base[self._grab[0]])
+            if old._held is not None:
+                sim.hold(old._held, old._base[old._held])
         self.sim, self.names, self._dirty = sim, names, False
 
     def scene(self) -> list[dict]:
@@ -162,6 +165,7 @@ class LiveSimulation:
                 try:
                     if self.sim is None or self._dirty:
                         self._build()
+                    self._apply_drag()
                     if self.playing:  # the simulation's time keeps up with the clock's (when the step is fast enough)
                         self._owed += period / self.sim.p.dt
                         n = max(1, int(self._owed))
@@ -182,14 +186,11 @@ class LiveSimulation:
             # the next frame a period on, or half of one when the mouse moved the body meanwhile
             next_at = max(next_at + period, time.perf_counter())
             early = time.perf_counter() + period / 2
-            with self._cond:
-                self._cond.wait_for(lambda: self._moved or self._closed.is_set(), timeout=max(0.0, next_at - time.perf_counter()))
-            wait = early - time.perf_counter()
-            if self._moved and wait > 0:
-                time.sleep(wait)
-            if self._moved:
+            moved = self._wake.wait(timeout=max(0.0, next_at - time.perf_counter()))
+            self._wake.clear()
+            if moved:
+                time.sleep(max(0.0, early - time.perf_counter()))
                 next_at = time.perf_counter()
-            self._moved = False
 
     def _publish(self) -> None:
         """The frame pages are sent: the surface's positions (float32, base64) and the weights."""
@@ -204,7 +205,7 @@ class LiveSimulation:
         self._frame = json.dumps({
             "seq": self.seq, "t": sim.time if sim is not None else 0.0, "playing": self.playing, "names": ["rest"] + self.names,
             "w": [float(x) for x in w] if np.isfinite(w).all() else [], "X": base64.b64encode(X.tobytes()).decode() if ok else None,
-            "held": int(len(self._grab[0])) if self._grab is not None else 0, "drag_seq": self.drag_seq, "error": self.error,
+            "held": int(len(sim._held)) if sim is not None and sim._held is not None else 0, "drag_seq": self._applied_seq, "error": self.error,
             "params": self.params_now(),
         }, allow_nan=False)
         self._cond.notify_all()
@@ -271,7 +272,9 @@ class LiveSimulation:
                 self.playing = False
                 self._pending += 1
             else:
-                self.playing, self._pending, self._grab = False, 0, None
+                self.playing, self._pending = False, 0
+                with self._drag:
+                    self._grab = self._gesture = self._want = None
                 self.sim = None  # built again from the file, at its start
             self._cond.notify_all()
             return self.status()
@@ -282,24 +285,25 @@ class LiveSimulation:
 
     def drag(self, action, vertex=None, point=None) -> dict:
         """``grab`` surface vertex ``vertex`` (the page's index), ``move`` the grabbed point
-        to ``point`` (x, y, z), ``release``."""
-        with self._cond:
-            if self.sim is None:
-                raise LiveError(409, "no simulation yet: press play (or step) first")
-            sim = self.sim
+        to ``point`` (x, y, z), ``release``. Answered at once, without waiting for a step
+        under way: the thread hands the newest wish to the simulator before its next frame."""
+        sim = self.sim
+        if sim is None:
+            raise LiveError(409, "no simulation yet: press play (or step) first")
+        with self._drag:
             if action == "grab":
                 surf = self.session.surface
                 if not (isinstance(vertex, int) and not isinstance(vertex, bool) and 0 <= vertex < len(surf)):
                     raise LiveError(400, f"vertex must be a surface vertex index, 0..{len(surf) - 1}")
-                X = sim.state.X
+                X = sim.state.X.copy()  # as the last frame left it (or the step under way has it: close enough to choose vertices)
                 v = int(surf[vertex])
                 verts = np.flatnonzero(np.linalg.norm(X - X[v], axis=1) <= GRAB_RADIUS * self.session.mesh.diagonal)
-                verts = verts[sim.scene.handle[verts] < 0] if sim._held is None else verts
+                verts = verts[(sim._scene0 if sim._scene0 is not None else sim.scene).handle[verts] < 0]
                 if len(verts) == 0:
                     raise LiveError(409, "that vertex is held by the scene (a pin or handle)")
                 self._grab = (verts, X[verts].copy(), X[v].copy())
                 self._gesture = {"vertices": verts, "t0": sim.time, "keys": [(0.0, (0.0, 0.0, 0.0))]}
-                sim.hold(verts, X[verts])
+                self._want = ("hold", verts, X[verts].copy(), self.drag_seq)
                 return {"held": int(len(verts)), "point": X[v].tolist()}
             if action == "move":
                 if self._grab is None:
@@ -308,20 +312,33 @@ class LiveSimulation:
                     raise LiveError(400, "point must be [x, y, z], finite numbers")
                 verts, X0, p0 = self._grab
                 offset = np.asarray(point, float) - p0
-                sim.hold(verts, X0 + offset)
-                self._record_key(sim.time, offset)
                 self.drag_seq += 1
-                self._moved = True
-                self._cond.notify_all()
+                self._want = ("hold", verts, X0 + offset, self.drag_seq)
+                self._record_key(sim.time, offset)
+                self._wake.set()
                 return {"drag_seq": self.drag_seq}
             if action == "release":
                 if self._grab is not None and self._gesture is not None:
-                    self._record_key(sim.time, self._gesture["last"] if "last" in self._gesture else np.zeros(3))
+                    self._record_key(sim.time, self._gesture.get("last", np.zeros(3)))
                     self.gesture = self._gesture
                 self._grab = self._gesture = None
-                sim.release()
+                self._want = ("release", None, None, self.drag_seq)
+                self._wake.set()
                 return {"released": True}
             raise LiveError(400, f"action must be grab, move or release, got {action!r}")
+
+    def _apply_drag(self) -> None:
+        """The page's newest drag wish to the simulator (the thread's, between steps)."""
+        with self._drag:
+            want, self._want = self._want, None
+        if want is None or self.sim is None:
+            return
+        kind, verts, targets, seq = want
+        if kind == "hold":
+            self.sim.hold(verts, targets)
+        else:
+            self.sim.release()
+        self._applied_seq = seq
 
     def _record_key(self, t: float, offset) -> None:
         """A keyframe of the drag under way: the grabbed point's offset at the time the step
@@ -347,9 +364,10 @@ class LiveSimulation:
     def held(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The held vertices and where the handle puts them (for tests and the bench)."""
         with self._cond:
-            if self._grab is None or self.sim is None:
+            sim = self.sim
+            if sim is None or sim._held is None:
                 return None
-            return self._grab[0].copy(), self.sim._base[self._grab[0]].copy()
+            return sim._held.copy(), sim._base[sim._held].copy()
 
     def set_params(self, values) -> dict:
         """Live parameters (``LIVE_PARAMS``), validated as the file's ``[simulation]`` table
