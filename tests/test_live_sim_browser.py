@@ -8,7 +8,6 @@ import time
 import tomllib
 
 import numpy as np
-import pytest
 from conftest import ROOT
 from test_draw_browser import ANSWER, browser, open_page  # noqa: F401 (browser: the fixture)
 
