@@ -2,7 +2,7 @@
 
 The file is edited with tomlkit (a style-preserving TOML library): comments, key order,
 spacing and the other tables stay as they were; only the ``[[strokes]]`` table named is
-replaced (or appended, or removed). The new text is validated as an experiment before it is
+replaced (or appended, or removed), or the ``[simulation]`` keys given set. The new text is validated as an experiment before it is
 written, written to a temporary file beside the file (a symlink's target) and renamed onto
 it (atomic), and the previous version is kept as a new ``<file>.<time>.bak`` beside it (the
 newest ``BACKUPS`` kept; a backup is always a new file, so a symlink is never written through).
@@ -178,6 +178,47 @@ def save_stroke(path, name: str, view: str, points) -> Path:
         for item in trailing:  # what introduced the next table still does
             t.value.body.append(item)
         strokes.append(t)
+    return _write(path, doc)
+
+
+def save_simulation(path, values: dict) -> Path:
+    """Set the keys ``values`` of the file's ``[simulation]`` table (made if it has none),
+    everything else of it as it was. Returns the backup's path."""
+    import tomlkit
+
+    path = Path(path)
+    doc = _load(path)
+    table = doc.get("simulation")
+    if table is None:
+        table = tomlkit.table()
+        doc.append("simulation", table)
+    for k, v in values.items():
+        table[k] = v
+    return _write(path, doc)
+
+
+def add_handle(path, handle: dict, defaults: dict | None = None) -> Path:
+    """Append ``handle`` (a ``[[simulation.handles]]`` table: a selection and its keyframes)
+    to the file's ``[simulation]`` table (made, with ``defaults``, if it has none). Returns
+    the backup's path."""
+    import tomlkit
+
+    path = Path(path)
+    doc = _load(path)
+    table = doc.get("simulation")
+    if table is None:
+        table = tomlkit.table()
+        for k, v in (defaults or {}).items():
+            table[k] = v
+        doc.append("simulation", table)
+    handles = table.get("handles")
+    if handles is None:
+        handles = tomlkit.aot()
+        table.append("handles", handles)
+    t = tomlkit.table()
+    for k, v in handle.items():
+        t[k] = v
+    handles.append(t)
     return _write(path, doc)
 
 
