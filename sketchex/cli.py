@@ -222,10 +222,16 @@ def draw(
     server.start()
     typer.echo(f"drawing {experiment} at {server.url} (Ctrl-C stops)")
 
+    bad_input = threading.Event()
+
     def prepare():
         t = time.perf_counter()
         try:
             session.prepare()
+        except _user_errors() as exc:  # a surface file that cannot be meshed: the user's to fix, one line and exit 1
+            say(f"error: {exc}")
+            bad_input.set()
+            return
         except Exception as exc:  # the page and every request say so; the server keeps answering
             say(f"error: {session.failed or exc}")
             return
@@ -235,8 +241,10 @@ def draw(
     if not no_browser:
         webbrowser.open(server.url)
     try:
-        while True:
-            time.sleep(3600)
+        while not bad_input.wait(timeout=1.0):  # a timeout, so that Ctrl-C is seen
+            pass
+        server.stop()
+        raise typer.Exit(1)
     except KeyboardInterrupt:
         server.stop()
 

@@ -280,8 +280,8 @@ def _run_tetwild(path: Path, V: np.ndarray, F: np.ndarray, edge: float, say, pro
                 raise
         if proc.returncode != 0:
             raise MeshError(f"{path}: fTetWild failed (exit {proc.returncode}): {' / '.join(log.tail[-3:])}")
-        out = np.load(Path(work) / "tets.npz")
-        return out["V"], out["T"]
+        with np.load(Path(work) / "tets.npz") as out:
+            return out["V"], out["T"]
 
 
 def _worker(work: str, edge: str, envelope: str, stop: str, threads: str) -> None:

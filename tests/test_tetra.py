@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from test_cli import one_line_error, sx, write
 
-from sketchex import mesh
+from sketchex import mesh, tetra
 from sketchex.tetra import clean_tets, read_surface
 
 pytest.importorskip("pytetwild")
@@ -204,3 +204,44 @@ def test_the_log_reader_follows_fTetWild_s_format():
     assert progress == [0, 1, 2, 3, 4]
     stop = f"(it stops under {STOP_ENERGY:g})"
     assert said == [f"  fTetWild pass 1: largest tet energy 7.1 {stop}, 5 s", f"  fTetWild optimised in 2 passes: largest tet energy 5.7 {stop}, 10 s"]
+
+
+DRAW_SURFACE = """
+name = "surface-draw"
+[mesh]
+path = "ball.obj"
+edge_length = 0.1
+[[views]]
+name = "front"
+eye = [0.0, 0.0, 5.0]
+fov_y_deg = 40.0
+"""
+
+
+def test_the_drawing_page_answers_before_a_surface_is_meshed(tmp_path, monkeypatch):
+    """sketchex draw serves at once: a surface file is tetrahedralized by the session's
+    preparation, behind the page, which says so meanwhile."""
+    from sketchex.draw.session import DrawSession
+
+    monkeypatch.setenv("SKETCHEX_CACHE", str(tmp_path / "cache"))
+    V, F = sphere_surface()
+    write_obj(tmp_path / "ball.obj", V, F)
+    session = DrawSession(write(tmp_path, DRAW_SURFACE), prepare=False)
+    assert session.mesh is None and session.describe()["ready"] is False  # answered, not meshed yet
+    seen = []
+    real = tetra.tetrahedralize
+
+    def spy(*a, **kw):
+        seen.append(session.describe()["preparing"])
+        return real(*a, **kw)
+
+    monkeypatch.setattr(tetra, "tetrahedralize", spy)
+    session.prepare()
+    assert seen and seen[0].startswith("tetrahedralizing ball.obj") and session.mesh.m > 100 and session.describe()["ready"] is True
+
+
+def test_a_surface_that_cannot_be_meshed_ends_sketchex_draw_with_one_line(tmp_path):
+    (tmp_path / "ball.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")  # a single triangle: no volume
+    r = sx("draw", write(tmp_path, DRAW_SURFACE), "--no-browser", "--port", "0")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "encloses no volume" in r.stderr.strip().splitlines()[-1]

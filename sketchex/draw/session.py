@@ -16,8 +16,12 @@ from ..example import pipeline
 from ..experiment.edit import NoSuchBackup, NoSuchStroke, add_handle, delete_stroke, restore_backup, save_simulation, save_stroke
 from ..experiment.runner import check_stroke, mesh_notes
 from ..experiment.schema import ConfigError, StrokeSpec, load_experiment
+from ..tetra import is_surface
 
 MAX_POINTS = 2000  # a stroke with more points than this is refused (the page sends one every 4 px: a few hundred)
+
+
+PREPARING = "compiling the kernels (the first run on a machine takes minutes, then seconds) and preparing the mesh"
 
 
 class RequestError(ValueError):
@@ -44,9 +48,13 @@ class DrawSession:
         self.exp = load_experiment(self.path)  # a bad file: ConfigError, one line
         if not self.exp.views:
             raise ConfigError(f"{self.path}: no [[views]] table: the drawing page draws over a view (add one, e.g. eye = [0.0, 0.0, 5.0], target = [0.0, 0.0, 0.0])")
-        self.mesh = self.exp.load_mesh(say)
-        for note in mesh_notes(self.exp) if say is not None else ():  # what meshing a surface file did
-            say(f"warning: {note}")
+        self._say = say
+        self.mesh = None
+        # a surface file may take fTetWild a minute: with prepare=False it is meshed by prepare(),
+        # behind the page; a tet mesh or a primitive is read here, so a bad one is a line at once
+        surface = self.exp.mesh.path is not None and is_surface(self.exp.resolve(self.exp.mesh.path))
+        if prepare or not surface:
+            self._load_mesh()
         self.options = self.exp.pipeline.options()
         # a view's preparation is not for two strokes at once; strokes in other views, pictures of
         # other views, saves and reads go on meanwhile (the file has its own lock)
@@ -55,30 +63,40 @@ class DrawSession:
         self._tickets = itertools.count(1)
         self._latest: dict[str, int] = {}  # view -> the ticket of the newest stroke asked for in it
         self.ready = threading.Event()
-        self.preparing = "compiling the kernels (the first run on a machine takes minutes, then seconds) and preparing the mesh"
+        self.preparing = PREPARING
         self.failed: str | None = None
         self.mp = None
-        self._say = say
         self._views: dict[str, pipeline.ViewPrep] = {}
         self._pictures: dict[str, bytes] = {}
         self.examples: dict[str, object] = {}  # the last example made for each stroke name
-        used = np.unique(self.mesh.F)
-        self._surface = used
-        local = np.full(self.mesh.n, -1)
-        local[used] = np.arange(len(used))
-        self._faces = local[self.mesh.F].tolist()
         from .live import LiveSimulation
 
         self.live = LiveSimulation(self)
         if prepare:
             self.prepare()
 
+    def _load_mesh(self) -> None:
+        """The experiment's mesh (a surface file tetrahedralized, with its notes said), and its
+        surface as the page's 3D view has it."""
+        self.mesh = self.exp.load_mesh(self._say)
+        for note in mesh_notes(self.exp) if self._say is not None else ():  # what meshing a surface file did
+            self._say(f"warning: {note}")
+        used = np.unique(self.mesh.F)
+        self._surface = used
+        local = np.full(self.mesh.n, -1)
+        local[used] = np.arange(len(used))
+        self._faces = local[self.mesh.F].tolist()
+
     def prepare(self) -> None:
-        """Compile or load the kernels and prepare the mesh; then the session is ready (or,
-        if that fails, says why on every request)."""
+        """Mesh a surface file not meshed yet, compile or load the kernels and prepare the mesh;
+        then the session is ready (or, if that fails, says why on every request)."""
         from ..warmup import warm_up
 
         try:
+            if self.mesh is None:
+                self.preparing = f"tetrahedralizing {Path(self.exp.mesh.path).name} (fTetWild: seconds to minutes, once; then cached)"
+                self._load_mesh()
+                self.preparing = PREPARING
             warm_up(self._say)
             self.mp = pipeline.prepare_mesh(self.mesh, self.options)
         except Exception as exc:  # shown on the page and on every request: the server keeps answering

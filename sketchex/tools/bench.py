@@ -150,8 +150,9 @@ def bench_real(quick: bool, log: Callable, data_dir: Path | None) -> list[Row]:
             if (Path(data_dir) / rel).exists():
                 meshes[name] = mesh_mod.load_mesh(Path(data_dir) / rel)
     rows = []
+    views = list(REAL_VIEWS.items())[:1] if quick else REAL_VIEWS.items()  # quick: the front view only
     for name, m in meshes.items():
-        for view, cam in REAL_VIEWS.items():
+        for view, cam in views:
             improved = pipeline.Options()
             t = time.perf_counter()
             vp = pipeline.prepare_view(m, cam, view, improved)
