@@ -996,7 +996,8 @@ def typed_params(params: Params) -> ParamsTuple:
 
 
 # two builds: threaded (prange over both cores) for large meshes, serial for small ones,
-# where starting threads costs more than the work
+# where starting threads costs more than the work; both let go of the GIL while they step (the
+# drawing server's request and stream threads run meanwhile, as with fem's)
 def _clone(fn, name):
     """A copy of ``fn`` under another name: numba's disk cache is keyed by the function's
     name, so two builds of one function would otherwise overwrite each other's cache."""
@@ -1005,5 +1006,5 @@ def _clone(fn, name):
     return g
 
 
-sm_step = njit(cache=True, parallel=True, error_model="numpy")(_clone(_sm_step, "sm_step"))
-sm_step_serial = njit(cache=True, error_model="numpy")(_clone(_sm_step, "sm_step_serial"))
+sm_step = njit(cache=True, parallel=True, nogil=True, error_model="numpy")(_clone(_sm_step, "sm_step"))
+sm_step_serial = njit(cache=True, nogil=True, error_model="numpy")(_clone(_sm_step, "sm_step_serial"))
