@@ -96,14 +96,14 @@ def run(
         exp = _load(experiment)
         out = out or DEFAULT_OUT / exp.name
         if live is not None:
-            from logging_.live import LiveStream, check_target
+            from logging_.live import LiveStream
 
             if exp.simulation is None:
                 _fail(f"--live: {exp.source} has no [simulation] table to stream")
             if out.exists() and not force:  # before a viewer opens
                 _fail(f"{out}: output folder exists (use --force to replace it)")
             try:
-                stream = LiveStream(check_target(live), exp.name, say=lambda line: typer.echo(line, err=True))
+                stream = LiveStream(live, exp.name, say=lambda line: typer.echo(line, err=True))  # a target it does not know: ValueError
             except (ValueError, RuntimeError) as exc:
                 _fail(str(exc))
         with _Bar() as bar:

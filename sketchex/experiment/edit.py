@@ -145,6 +145,22 @@ def _load(path: Path):
     return doc
 
 
+def _child(parent, key: str, make):
+    """``parent[key]`` (a table or an array of tables), appended as ``make()`` if it is not there."""
+    child = parent.get(key)
+    if child is None:
+        child = make()
+        parent.append(key, child)
+    return child
+
+
+def _filled(table, values: dict):
+    """``table`` with the keys ``values`` set."""
+    for k, v in values.items():
+        table[k] = v
+    return table
+
+
 def save_stroke(path, name: str, view: str, points) -> Path:
     """Put stroke ``name`` (drawn in ``view``, ``points`` in pixels) into the experiment file
     ``path``: its table replaced if it has one (an svg source becomes these points), appended
@@ -153,10 +169,7 @@ def save_stroke(path, name: str, view: str, points) -> Path:
 
     path = Path(path)
     doc = _load(path)
-    strokes = doc.get("strokes")
-    if strokes is None:
-        strokes = tomlkit.aot()
-        doc.append("strokes", strokes)
+    strokes = _child(doc, "strokes", tomlkit.aot)
     fresh = len(strokes) == 0
     for t in strokes:
         if t.get("name") == name:
@@ -188,12 +201,7 @@ def save_simulation(path, values: dict) -> Path:
 
     path = Path(path)
     doc = _load(path)
-    table = doc.get("simulation")
-    if table is None:
-        table = tomlkit.table()
-        doc.append("simulation", table)
-    for k, v in values.items():
-        table[k] = v
+    _filled(_child(doc, "simulation", tomlkit.table), values)
     return _write(path, doc)
 
 
@@ -205,20 +213,8 @@ def add_handle(path, handle: dict, defaults: dict | None = None) -> Path:
 
     path = Path(path)
     doc = _load(path)
-    table = doc.get("simulation")
-    if table is None:
-        table = tomlkit.table()
-        for k, v in (defaults or {}).items():
-            table[k] = v
-        doc.append("simulation", table)
-    handles = table.get("handles")
-    if handles is None:
-        handles = tomlkit.aot()
-        table.append("handles", handles)
-    t = tomlkit.table()
-    for k, v in handle.items():
-        t[k] = v
-    handles.append(t)
+    table = _child(doc, "simulation", lambda: _filled(tomlkit.table(), defaults or {}))
+    _child(table, "handles", tomlkit.aot).append(_filled(tomlkit.table(), handle))
     return _write(path, doc)
 
 
