@@ -11,6 +11,7 @@ from conftest import ROOT, needs_system
 from sketchex.draw.server import DrawServer
 from sketchex.draw.session import DrawSession
 from sketchex.experiment.schema import load_experiment
+from sketchex.tools.browser import open_drawing_page
 
 PAPER = ROOT / "experiments" / "paper_sphere_triangle.toml"
 TRIANGLE = [(300, 120), (470, 420), (130, 420)]
@@ -33,13 +34,13 @@ def open_page(browser, exp):
     """The drawing page on experiment file ``exp``: (page, session, server, dialogs seen, page errors)."""
     session = DrawSession(exp)
     server = DrawServer(session, port=0).start()
-    page = browser.new_page(viewport={"width": 1200, "height": 820})
     errors, dialogs = [], []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    page.on("dialog", lambda d: (dialogs.append(d.message), d.accept() if ANSWER["confirm"] else d.dismiss()))
-    page.goto(server.url)
-    page.wait_for_selector("body[data-ready='1']")
-    page.wait_for_function("() => document.getElementById('picture').complete && document.getElementById('picture').naturalWidth > 0")
+
+    def listen(page):
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.on("dialog", lambda d: (dialogs.append(d.message), d.accept() if ANSWER["confirm"] else d.dismiss()))
+
+    page = open_drawing_page(browser, server.url, before=listen)
     return page, session, server, dialogs, errors
 
 

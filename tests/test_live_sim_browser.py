@@ -11,16 +11,14 @@ import numpy as np
 from conftest import ROOT
 from test_draw_browser import ANSWER, browser, open_page  # noqa: F401 (browser: the fixture)
 
+from sketchex.tools.browser import shown
+
 CREATURE = ROOT / "experiments" / "creature_eight_strokes.toml"
 PAPER = ROOT / "experiments" / "paper_sphere_triangle.toml"
 
 
 def canvas_png(page) -> bytes:
     return base64.b64decode(page.evaluate("() => document.getElementById('view3d').toDataURL('image/png').split(',')[1]"))
-
-
-def shown(page, key: str) -> float:
-    return float(page.evaluate(f"() => Number(document.getElementById('view3d').dataset.{key} || 0)"))
 
 
 def wait_frames(page, more: int = 3, timeout: float = 60_000):

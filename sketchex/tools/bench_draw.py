@@ -63,7 +63,7 @@ def measure(out: Path, repeats: int = 3) -> list[dict]:
 
     from ..draw.server import DrawServer
     from ..draw.session import DrawSession
-    from .browser import draw_stroke, launch
+    from .browser import draw_stroke, launch, open_drawing_page
 
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -72,10 +72,7 @@ def measure(out: Path, repeats: int = 3) -> list[dict]:
         for label, path, strokes in _cases(Path(tmp)):
             session = DrawSession(path)
             with DrawServer(session, port=0) as server:
-                page = browser.new_page(viewport={"width": 1200, "height": 820})
-                page.goto(server.url)
-                page.wait_for_selector("body[data-ready='1']")
-                page.wait_for_function("() => document.getElementById('picture').complete && document.getElementById('picture').naturalWidth > 0")
+                page = open_drawing_page(browser, server.url)
                 feedback, server_ms, ious = [], [], []
                 for _ in range(repeats):
                     for name, pts in strokes.items():

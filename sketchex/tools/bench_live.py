@@ -25,28 +25,23 @@ ROOT = Path(__file__).resolve().parents[2]
 CASES = ("creature_eight_strokes.toml", "paper_sphere_triangle.toml")
 
 
-def _shown(page, key: str) -> float:
-    return float(page.evaluate(f"() => Number(document.getElementById('view3d').dataset.{key} || 0)"))
-
-
 def measure_one(browser, path: Path, seconds: float) -> dict:
     from ..draw.server import DrawServer
     from ..draw.session import DrawSession
+    from .browser import open_drawing_page, shown
 
     session = DrawSession(path)
     with DrawServer(session, port=0) as server:
-        page = browser.new_page(viewport={"width": 1200, "height": 820})
-        page.goto(server.url)
-        page.wait_for_selector("body[data-ready='1']")
+        page = open_drawing_page(browser, server.url)
         page.click("#sim-play")
         page.wait_for_function("() => Number(document.getElementById('view3d').dataset.t || 0) > 0.5", timeout=300_000)
-        fps, t0, n0, s0 = [], time.perf_counter(), _shown(page, "frames"), _shown(page, "t")
+        fps, t0, n0, s0 = [], time.perf_counter(), shown(page, "frames"), shown(page, "t")
         while time.perf_counter() - t0 < seconds:  # the page's own count of the frames it drew in the last second
             page.wait_for_timeout(250)
-            fps.append(_shown(page, "fps"))
+            fps.append(shown(page, "fps"))
         wall = time.perf_counter() - t0
-        mean_fps = (_shown(page, "frames") - n0) / wall
-        sim_rate = (_shown(page, "t") - s0) / wall
+        mean_fps = (shown(page, "frames") - n0) / wall
+        sim_rate = (shown(page, "t") - s0) / wall
         # a drag: the surface vertex drawn lowest on the screen (a leg), moved about for `seconds`
         leg = int(page.evaluate("() => live.PX.reduce((b, p, i, P) => (p[1] > P[b][1] ? i : b), 0)"))
         start = np.array(page.evaluate(f"""() => {{

@@ -35,6 +35,27 @@ def launch(playwright, install: bool = False):
     return playwright.chromium.launch(executable_path=str(chromium(install)), args=FLAGS, headless=True)
 
 
+VIEWPORT = {"width": 1200, "height": 820}  # the page's layout: the view, its panels beside it
+
+
+def open_drawing_page(browser, url: str, before=None):
+    """A page of Chromium ``browser`` on the drawing page at ``url``, ready to draw (the session
+    prepared, the view's picture loaded); ``before(page)`` is called before it loads (to
+    listen to its errors and dialogs)."""
+    page = browser.new_page(viewport=VIEWPORT)
+    if before is not None:
+        before(page)
+    page.goto(url)
+    page.wait_for_selector("body[data-ready='1']")
+    page.wait_for_function("() => document.getElementById('picture').complete && document.getElementById('picture').naturalWidth > 0")
+    return page
+
+
+def shown(page, key: str) -> float:
+    """The 3D view's figure ``key`` (its ``data-`` attribute: frames, t, fps, ...), 0 when unset."""
+    return float(page.evaluate(f"() => Number(document.getElementById('view3d').dataset.{key} || 0)"))
+
+
 def draw_stroke(page, points) -> str:
     """Draw the closed polyline ``points`` (pixels of the view) on the drawing page with
     pointer events, as a hand would (down, moves, up, back to the start); wait for the page's
