@@ -22,7 +22,7 @@ def _fail(msg: str, code: int = 1):
 
 def _user_errors():
     from .camera import CameraError
-    from .example.stroke import StrokeError
+    from .example.shared.stroke import StrokeError
     from .experiment.runner import RunError
     from .experiment.schema import ConfigError
     from .mesh import MeshError

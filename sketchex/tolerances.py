@@ -58,7 +58,7 @@ NUDGE_STEP = 0.5
 # away (a refit closes the notches the last round left without reshuffling the rest).
 SNAP_REL = 0.1
 
-# Repair (sketchex.example.repair): elements below REPAIR_MARGIN relative measure are repaired and
+# Repair (sketchex.example.improved.repair): elements below REPAIR_MARGIN relative measure are repaired and
 # lifted to REPAIR_TARGET where they can be; a vertex moves at most REPAIR_RADIUS mean
 # incident edge lengths per move (four times that in all); a vertex that cannot mend its
 # elements alone waits REPAIR_PATIENCE sweeps before taking its best move anyway; sweeping

@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-KERNEL_MODULES = ("sketchex.example._untangle_kernels", "sketchex.example._arap2d_kernels", "sketchex.example._repair_kernels", "sketchex.example._metrics_kernels",
+KERNEL_MODULES = ("sketchex.example.improved._untangle_kernels", "sketchex.example.shared._arap2d_kernels", "sketchex.example.improved._repair_kernels", "sketchex.example.shared._metrics_kernels",
                   "sketchex.sim._step_kernels", "sketchex.sim._fem_kernels", "sketchex._sparse_kernels")
 
 
@@ -76,10 +76,10 @@ def _compile_apart(names: list[str]) -> None:
 
 def _example_part() -> None:
     from .camera import Camera
-    from .example.arap2d import Arap2D
-    from .example.metrics import silhouette_fidelity
-    from .example.repair import Repair
-    from .example.untangle import Untangler
+    from .example.shared.arap2d import Arap2D
+    from .example.shared.metrics import silhouette_fidelity
+    from .example.improved.repair import Repair
+    from .example.improved.untangle import Untangler
     from .mesh import make_mesh
 
     # 2D ARAP's flip-safe refine and the L-BFGS untangling rounds (2D, 3D, with the screen term)

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 from test_contour import grid_mesh
 
-from sketchex.example.arap2d import Arap2D, count_folds, triangle_flip_steps
-from sketchex.example.contour import contour_loops, signed_areas_2d
+from sketchex.example.shared.arap2d import Arap2D, count_folds, triangle_flip_steps
+from sketchex.example.shared.contour import contour_loops, signed_areas_2d
 
 
 def similarity(P, angle, scale, shift):
@@ -72,7 +72,7 @@ def test_flip_step_hand_case():
 
 
 def test_kernels_match_numpy_reference(grid):
-    from sketchex.example import _arap2d_kernels as kernels
+    from sketchex.example.shared import _arap2d_kernels as kernels
 
     P, F, h = grid
     a = Arap2D(P, F, h)

@@ -3,7 +3,7 @@ import pytest
 from conftest import FRONT
 
 from sketchex import mesh
-from sketchex.example.contour import contour_loops, contour_normals, front_facing, loop_areas, points_in_triangles
+from sketchex.example.shared.contour import contour_loops, contour_normals, front_facing, loop_areas, points_in_triangles
 
 
 def grid_mesh(nx, ny):

@@ -1,8 +1,11 @@
 import numpy as np
 import pytest
 
-from sketchex.example.fitting import fit_contour_along_stroke, nearest_on_polygon, normal_line_hits
-from sketchex.example.stroke import close_stroke, self_crossings
+from sketchex.example.improved.fitting import fit_contour_along_stroke
+from sketchex.example.paper.fitting import normal_line_hits
+from sketchex.polygon import nearest_on_polygon
+from sketchex.example.shared.stroke import close_stroke
+from sketchex.polygon import self_crossings
 
 
 def circle(r, k, c=(0.0, 0.0)):

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 
 from sketchex import mesh
-from sketchex.example.contour import signed_areas_2d
-from sketchex.example.interior import MassSpring
-from sketchex.example.untangle import untangle
+from sketchex.example.shared.contour import signed_areas_2d
+from sketchex.example.paper.interior import MassSpring
+from sketchex.example.improved.untangle import untangle
 from sketchex.sim.rotations import polar_rotations
 
 
@@ -80,8 +80,8 @@ def test_untangle_compiled_and_reference_minimisers_agree(compiled):
     untangles; one coordinate of one vertex is held, which both must respect."""
     from scipy.optimize import minimize
 
-    from sketchex.example import _untangle_kernels as kernels
-    from sketchex.example.untangle import Untangler, _energy
+    from sketchex.example.improved import _untangle_kernels as kernels
+    from sketchex.example.improved.untangle import Untangler, _energy
 
     m = mesh.sphere(2)
     X = m.V.copy()
@@ -139,8 +139,8 @@ def test_untangle_lbfgs_is_scale_free():
     (fandisk's front square stroke took 7.5 s, now under 0.1 s)."""
     from scipy.optimize import minimize
 
-    from sketchex.example import _untangle_kernels as kernels
-    from sketchex.example.untangle import Untangler, _energy
+    from sketchex.example.improved import _untangle_kernels as kernels
+    from sketchex.example.improved.untangle import Untangler, _energy
 
     m = mesh.sphere(2)
     its = {}
@@ -169,8 +169,8 @@ def test_untangle_lbfgs_is_scale_free():
 
 @pytest.mark.parametrize("d", [2, 3])
 def test_untangle_kernel_matches_numpy_reference(d):
-    from sketchex.example import _untangle_kernels as kernels
-    from sketchex.example.untangle import _energy
+    from sketchex.example.improved import _untangle_kernels as kernels
+    from sketchex.example.improved.untangle import _energy
 
     rng = np.random.default_rng(d)
     n, m = 30, 60
@@ -201,7 +201,7 @@ def test_stuck_untangling_stops_early():
     """A tet that only a forbidden move could mend (its free vertex may slide along x only,
     and it is inverted through z): the run reports it still inverted after a few rounds
     instead of spending all of them."""
-    from sketchex.example.untangle import STALL_ROUNDS, Untangler
+    from sketchex.example.improved.untangle import STALL_ROUNDS, Untangler
 
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.2, 0.2, 1.0]])
     T = np.array([[0, 1, 2, 3]])

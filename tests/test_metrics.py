@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from sketchex.example.metrics import make_grid, polygon_mask, silhouette_fidelity
+from sketchex.example.shared.metrics import make_grid, polygon_mask, silhouette_fidelity
 
 
 def square(x0, y0, s):
@@ -44,7 +44,7 @@ def test_compiled_rasteriser_matches_its_reference():
     orientations, some off the grid), and the compiled hole filling equals SciPy's."""
     from scipy.ndimage import binary_fill_holes
 
-    from sketchex.example.metrics import fill_holes, nonzero_winding, triangles_mask
+    from sketchex.example.shared.metrics import fill_holes, nonzero_winding, triangles_mask
 
     rng = np.random.default_rng(3)
     P = rng.uniform(-50, 650, size=(300, 2))

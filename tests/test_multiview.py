@@ -1,4 +1,4 @@
-"""One example from strokes in several views (``example.multiview``, ``[[examples]]``)."""
+"""One example from strokes in several views (``example.post.multiview``, ``[[examples]]``)."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ from conftest import ROOT
 
 from sketchex import mesh
 from sketchex.example import pipeline
-from sketchex.example.multiview import combine_views, nearest_to_rays, view_rays
+from sketchex.example.post.multiview import combine_views, nearest_to_rays, view_rays
 from sketchex.experiment.schema import ConfigError, Source, experiment_from_dict
 from sketchex.tools.bench_future import STROKE_SETS, VIEW_SETS, looking_at_origin
 
@@ -104,7 +104,7 @@ def test_an_untangling_that_squashes_the_body_is_not_kept():
     then saw IoU 0 and an infinite Hausdorff distance)."""
     from types import SimpleNamespace
 
-    from sketchex.example.multiview import _combine
+    from sketchex.example.post.multiview import _combine
 
     m = mesh.sphere(1)
     mirrored = m.V * [-1.0, 1.0, 1.0]  # every tet inverted; both views' rays meet there
@@ -268,8 +268,8 @@ def test_unused_vertices_are_carried_and_a_bad_untangling_is_not_kept(monkeypatc
     one that makes things worse) is thrown away, so the combination is never worse for it."""
     from meshes import with_unused_vertex
 
-    from sketchex.example import multiview as mvm
-    from sketchex.example.untangle import Untangler, UntangleResult
+    from sketchex.example.post import multiview as mvm
+    from sketchex.example.improved.untangle import Untangler, UntangleResult
 
     m, k = with_unused_vertex(mesh.sphere(2))
     parts = _parts(m, VIEW_SETS["front perspective + side orthographic"], SQUASH_STRETCH)

@@ -8,9 +8,9 @@ from scipy.spatial import ConvexHull
 
 from sketchex import mesh
 from sketchex.camera import Camera
-from sketchex.example.contour import front_facing
-from sketchex.example.outline import visible_outline
-from sketchex.example.stroke import polygon_area, self_crossings
+from sketchex.example.shared.contour import front_facing
+from sketchex.example.improved.outline import visible_outline
+from sketchex.polygon import polygon_area, self_crossings
 
 
 def front_union(P, F):

@@ -8,7 +8,7 @@ from sketchex import mesh
 from sketchex.camera import Camera
 from sketchex.example import pipeline
 from sketchex.example.results import Stage
-from sketchex.example.stroke import StrokeError
+from sketchex.example.shared.stroke import StrokeError
 
 L_STROKE = [[170, 150], [430, 150], [430, 260], [290, 260], [290, 450], [170, 450]]
 

@@ -10,9 +10,9 @@ import pytest
 from conftest import SHARED, outline_cases
 
 from sketchex import mesh
-from sketchex.example import pipeline
+from sketchex.example import methods, pipeline
 from sketchex.example.results import Stage
-from sketchex.example.stroke import outline_strokes
+from sketchex.example.shared.stroke import outline_strokes
 
 STROKES = ["outline", "inflated", "squashed", "sheared", "ellipse", "square"]
 PEER = {"cow": "real/cow.vtu", "fandisk": "real/fandisk.vtu", "spot": "spot/spot.vtu"}
@@ -105,15 +105,16 @@ def test_an_example_that_turns_elements_over_is_made_again_on_coarser_picture_me
     m, mp, vp = prepared("creature", "front")
     S = outline_strokes(vp.outline.points)["ellipse"]
     fine = len(vp.picture.Q)
-    real = pipeline.make_improved_example
+    improved = methods.METHODS["improved"]
+    real = improved.make_example
 
-    def fine_map_turns_one_over(mp_, vp_, *a):
-        ex = real(mp_, vp_, *a)
+    def fine_map_turns_one_over(mp_, vp_, job):
+        ex = real(mp_, vp_, job)
         if len(vp_.picture.Q) == fine:
             ex = dataclasses.replace(ex, stats=ex.stats.replace(inverted_tets=1))
         return ex
 
-    monkeypatch.setattr(pipeline, "make_improved_example", fine_map_turns_one_over)
+    monkeypatch.setattr(improved, "make_example", fine_map_turns_one_over)
     try:
         ex = pipeline.make_example(mp, vp, S, "e")
         assert ex.failures == [] and ex.stats.planar_nodes < fine
@@ -131,7 +132,7 @@ def test_a_nudge_pushes_the_nodes_on_no_vertex_out_and_closes_the_notches():
     map solved again misses the stroke by less; the rounds are recorded with their kind."""
     import shapely
 
-    from sketchex.example import improved_method as im
+    from sketchex.example.improved import method as im
 
     m, mp, vp = prepared("creature", "front")
     S = outline_strokes(vp.outline.points)["square"]
@@ -153,7 +154,7 @@ def test_a_nudge_pushes_the_nodes_on_no_vertex_out_and_closes_the_notches():
 
 
 def test_outward_normals_point_out_whichever_way_the_polygon_runs():
-    from sketchex.example.improved_method import outward_normals
+    from sketchex.example.improved.method import outward_normals
 
     t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
     C = np.column_stack([300 + 50 * np.cos(t), 200 + 50 * np.sin(t)])

@@ -5,8 +5,8 @@ import pytest
 from conftest import FRONT
 
 from sketchex import mesh
-from sketchex.example._repair_kernels import MAX_ROWS, interior_point_lp, vertex_rows
-from sketchex.example.repair import Repair, solve_lp_reference, vertex_rows_reference
+from sketchex.example.improved._repair_kernels import MAX_ROWS, interior_point_lp, vertex_rows
+from sketchex.example.improved.repair import Repair, solve_lp_reference, vertex_rows_reference
 
 STROKE = np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float)
 
@@ -158,8 +158,8 @@ def test_stroke_rows_keep_every_allowed_move_inside_the_stroke(kind):
     next to reflex corners and across narrow slits too. The compiled rows equal the reference."""
     import shapely
 
-    from sketchex.example._repair_kernels import stroke_rows
-    from sketchex.example.repair import stroke_rows_reference
+    from sketchex.example.improved._repair_kernels import stroke_rows
+    from sketchex.example.improved.repair import stroke_rows_reference
 
     S = np.ascontiguousarray(comb())
     poly = shapely.Polygon(S)

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from sketchex.example.stroke import StrokeError, arc_lengths, close_stroke, point_at, polygon_area, self_crossings, turning_angles
+from sketchex.example.shared.stroke import StrokeError, close_stroke
+from sketchex.polygon import arc_lengths, point_at, polygon_area, self_crossings, turning_angles
 
 
 def test_closing_drops_repeats_and_collinear_points():
@@ -41,7 +42,7 @@ def test_arc_length_parametrisation():
 
 @pytest.mark.parametrize("closed", [True, False])
 def test_self_crossings_count_every_non_adjacent_pair_once(closed):
-    from sketchex.example.stroke import segments_cross
+    from sketchex.polygon import segments_cross
 
     def brute(S):
         B = np.roll(S, -1, 0) if closed else S[1:]

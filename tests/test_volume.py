@@ -9,7 +9,7 @@ from conftest import FRONT, FRONT_ORTHO
 
 from sketchex import mesh
 from sketchex.example import pipeline
-from sketchex.example.stroke import outline_strokes
+from sketchex.example.shared.stroke import outline_strokes
 
 CASES = [("sphere", lambda: mesh.sphere(3)), ("box", lambda: mesh.box(cells=(5, 5, 5))), ("creature", lambda: mesh.creature(16))]
 

@@ -4,19 +4,20 @@ written here once; the experiment schema's ``[pipeline]`` table is built from th
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 from ..settings import check_bounds, setting
 from ..tolerances import CORNER_ANGLE_DEG, OUTLINE_REACH_REL, STRAIGHT_CONTOUR_DEG
 
-METHODS = ("improved", "paper")
+MethodName = Literal["improved", "paper"]
+METHOD_NAMES = get_args(MethodName)  # example.methods.METHODS holds them
 
 
 @dataclass(frozen=True)
 class Options:
     """How an example is made from a stroke (defaults: the improved method)."""
 
-    method: Literal["improved", "paper"] = setting("improved", "'paper': the method of the paper taken literally")
+    method: MethodName = setting("improved", "'paper': the method of the paper taken literally")
     straight_deg: float = setting(STRAIGHT_CONTOUR_DEG, "contour normals: below this deviation from straight, use the edge perpendicular", gt=0, lt=90)
     corner_deg: float = setting(CORNER_ANGLE_DEG, "stroke vertices turning more than this are corners the contour must reach", gt=0, lt=180)
     arap_iterations: int = setting(200, "flip-safe ARAP iterations (improved: of the outline region's mesh)", ge=0)
@@ -30,6 +31,6 @@ class Options:
     min_iou: float = setting(0.95, "an example whose silhouette IoU is below this fails its checks (so do non-finite positions, inverted tets and folded triangles)", ge=0, le=1)
 
     def __post_init__(self):
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.method not in METHOD_NAMES:
+            raise ValueError(f"method must be one of {METHOD_NAMES}, got {self.method!r}")
         check_bounds(self)

@@ -1,13 +1,25 @@
-"""The example-generation pipeline: per-mesh and per-view preparation, then one example per stroke.
+"""The example-generation pipeline: per-mesh and per-view preparation, then one example per
+stroke, in this order:
 
-Two methods, chosen once per stroke (:func:`make_example`):
+    prepare_mesh   per mesh: the vertices some tet uses; the method's own work (paper: the
+                   interior's mass-spring factorization)
+    prepare_view   per view: project (camera.py), front/back sides and their contour loops and
+                   normals (shared/contour.py); the method's own work (improved: the visible
+                   outline, its region meshed and factored, the repair's element lists; paper:
+                   each side's ARAP factorization)
+    make_example   per stroke: validate and close the stroke (shared/stroke.py), the method's
+                   stages (:class:`methods.Method`), the volume post-stage (post/volume.py),
+                   then the checks (shared/metrics.py); an improved example that turns
+                   elements over is made again on coarser picture meshes
 
-``"paper"`` (METHOD.md section 2, literally; :mod:`.paper_method`): every contour point of
+Two methods (``options.method``, :data:`methods.METHODS`):
+
+``"paper"`` (METHOD.md section 2, literally; :mod:`.paper.method`): every contour point of
 each side moves along its normal line to the stroke; Igarashi's two-step ARAP runs on the
 front and on the back triangles separately, merged through the shared contour vertices;
 surface vertices are un-projected at their own depth; mass-springs relax the interior.
 
-``"improved"`` (default; :mod:`.improved_method`), one mechanism for every mesh: the
+``"improved"`` (default; :mod:`.improved.method`), one mechanism for every mesh: the
 visible outline (per view) is fitted to the stroke, its region is mapped onto the stroke's
 without folding and carries every vertex at its own depth, what turns over is repaired
 locally, and the example's own outline is fitted again while its silhouette misses.
@@ -20,98 +32,46 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..camera import Camera
 from ..mesh import TetMesh
-from .arap2d import Arap2D
-from .contour import Loops, contour_loops, contour_normals, front_facing
-from .improved_method import make_improved_example, planar_nodes
-from .interior import MassSpring
-from .metrics import failures
-from .options import METHODS, Options  # noqa: F401  (re-exported: the pipeline's parameters)
-from .outline import Outline, visible_outline
-from .paper_method import make_paper_example
-from .planar import PictureMap
-from .repair import Repair
+from .improved.method import planar_nodes, repair
+from .improved.planar import PictureMap
+from .methods import method_of
+from .options import Options
+from .post.volume import preserve_volume, volume_figures
+from .prep import MeshPrep, Side, StrokeJob, Timer, ViewPrep
 from .results import Example
-from .stroke import close_stroke
+from .shared.contour import contour_loops, contour_normals, front_facing
+from .shared.metrics import example_figures, failures
+from .shared.stroke import close_stroke
+
+__all__ = ["MeshPrep", "Options", "Side", "StrokeJob", "Timer", "ViewPrep", "make_example", "prepare_mesh", "prepare_view"]
 
 # ----------------------------------------------------------------------------- per mesh
-
-
-@dataclass
-class MeshPrep:
-    """Work that depends only on the mesh (and the method): the paper's interior factorization."""
-
-    mesh: TetMesh
-    interior: MassSpring | None
-    seconds: float
-    active: np.ndarray  # (n,) bool, vertices some tet uses (the others are carried unchanged)
 
 
 def prepare_mesh(mesh: TetMesh, options: Options = Options()) -> MeshPrep:
     t0 = time.perf_counter()
     active = np.zeros(mesh.n, bool)
     active[mesh.T.ravel()] = True
-    interior = None
-    if options.method == "paper" and len(mesh.interior_vertices):
-        fixed = np.union1d(mesh.surface_vertices, np.flatnonzero(~active))  # unused vertices stay put
-        interior = MassSpring(mesh.V, mesh.T, mesh.edges, fixed)
+    interior = method_of(options).prepare_mesh(mesh, active)
     return MeshPrep(mesh, interior, time.perf_counter() - t0, active)
 
 
 # ----------------------------------------------------------------------------- per view
 
 
-@dataclass(frozen=True)
-class Side:
-    """One side (front or back) of the projected surface."""
-
-    name: str
-    F: np.ndarray  # (f, 3) surface triangles of this side
-    loops: Loops
-    normals: np.ndarray  # (c, 2) paper contour normals, aligned with loops.vertices
-    arap: Arap2D | None  # paper method: this side's own factorization
-
-
-@dataclass
-class ViewPrep:
-    """Work that depends only on the mesh and the view, shared by all strokes drawn in it."""
-
-    name: str
-    camera: Camera
-    P: np.ndarray  # (n, 2) window coordinates of every vertex
-    depth: np.ndarray  # (n,) view-space depth
-    F: np.ndarray  # (f, 3) surface
-    front: Side
-    back: Side
-    outline: Outline | None = None  # improved: the visible outline
-    picture: PictureMap | None = None  # improved: its region, meshed and factored
-    repair: Repair | None = None  # improved: what the repair of this view needs
-    notes: list = field(default_factory=list)
-    seconds: dict = field(default_factory=dict)
-    coarser: dict = field(default_factory=dict)  # improved: planar node count -> this view with a coarser picture mesh (on first need)
-
-    @property
-    def handles(self) -> np.ndarray:
-        """Vertices fitted to the stroke: the outline's (improved) or every contour vertex (paper)."""
-        if self.picture is not None:
-            return np.flatnonzero(self.picture.pinned)
-        return np.unique(np.concatenate([self.front.loops.vertices, self.back.loops.vertices]))
-
-
-def _side(name: str, P: np.ndarray, F: np.ndarray, straight_deg: float, paper: bool) -> Side:
+def _side(name: str, P: np.ndarray, F: np.ndarray, straight_deg: float) -> Side:
     loops = contour_loops(P, F)
     normals = contour_normals(P, loops, straight_deg) if len(loops.vertices) else np.zeros((0, 2))
-    arap = Arap2D(P, F, np.unique(loops.vertices)) if paper and len(F) else None
-    return Side(name, F, loops, normals, arap)
+    return Side(name, F, loops, normals, None)
 
 
 def prepare_view(mesh: TetMesh, camera: Camera, name: str = "view", options: Options = Options()) -> ViewPrep:
-    """Project the surface, find its contours and outline, and factor what the strokes share."""
+    """Project the surface, find its contours, and do the method's per-view work."""
     sec = {}
     tick = Timer(sec)
     active = np.zeros(mesh.n, bool)
@@ -120,44 +80,16 @@ def prepare_view(mesh: TetMesh, camera: Camera, name: str = "view", options: Opt
     F = mesh.F
     tick("project")
     front_mask = front_facing(P, F)
-    paper = options.method == "paper"
-    front = _side("front", P, F[front_mask], options.straight_deg, paper)
-    back = _side("back", P, F[~front_mask], options.straight_deg, paper)
+    front = _side("front", P, F[front_mask], options.straight_deg)
+    back = _side("back", P, F[~front_mask], options.straight_deg)
     if len(front.loops) == 0:
         raise ValueError(f"view {name!r}: the mesh shows no contour from this camera")
     tick("contours")
     vp = ViewPrep(name, camera, P, depth, F, front, back, seconds=sec)
-    if paper:
-        return vp
-    try:
-        vp.outline = visible_outline(P, F)
-    except ValueError as exc:
-        raise ValueError(f"view {name!r}: {exc}") from None
-    tick("outline")
-    vp.picture = PictureMap(vp.outline.points, P, active, nodes=planar_nodes(vp.outline, options))
-    tick("planar_factor")
-    vp.repair = Repair(mesh, camera, P, depth)
-    tick("repair_setup")
-    if len(front.loops) > 1:
-        vp.notes.append(f"{len(front.loops)} contour loops on the front side; the visible outline ({len(vp.outline.points)} points, {vp.outline.junctions} at T-junctions) is fitted")
-    if vp.outline.pieces > 1:
-        vp.notes.append(f"the projected surface is {vp.outline.pieces} pieces that do not touch on screen; they are bridged into one outline")
-    return vp
+    return method_of(options).prepare_view(vp, mesh, active, options, tick)
 
 
 # ----------------------------------------------------------------------------- per stroke
-
-
-class Timer:
-    """Seconds per stage: ``tick(stage)`` adds the time since the last tick to ``sec[stage]``."""
-
-    def __init__(self, sec: dict):
-        self.sec, self.t = sec, time.perf_counter()
-
-    def __call__(self, stage: str) -> None:
-        now = time.perf_counter()
-        self.sec[stage] = self.sec.get(stage, 0.0) + now - self.t
-        self.t = now
 
 
 def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke", options: Options = Options(), evaluate: bool = True, coarser: bool = True) -> Example:
@@ -170,31 +102,23 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
     evaluation. An evaluated example of the improved method that turns tets or triangles over
     is made again on coarser picture meshes (``coarser``; :func:`_coarser`).
     """
-    sec: dict = {}
-    tick = Timer(sec)
+    tick = Timer({})
     S = close_stroke(points)
     tick("stroke")
-    run = make_paper_example if options.method == "paper" else make_improved_example
-    ex = run(mp, vp, S, stroke_name, options, sec, tick, evaluate)
+    ex = method_of(options).make_example(mp, vp, StrokeJob(S, stroke_name, options, tick, evaluate))
+    sec = tick.sec
     if options.volume == "preserve":
-        from .metrics import example_figures
-        from .volume import preserve_volume
-
         X, s = preserve_volume(ex.X, mp.mesh, vp.camera, mp.active)
         U = ex.U2d
         if vp.repair is not None and vp.camera.projection == "perspective":
             # straight tets across diverging rays: the few a large scale turns over are mended
             # at their new depths, as the improved method mends the map's (screen positions kept)
-            from .improved_method import repair
-
             U, X, _ = repair(mp.mesh, vp, vp.picture, U, X, S, options.outline_reach)
         tick("volume")
         sec["total"] = sum(v for k, v in sec.items() if k not in ("evaluate", "total"))
         figures, _ = example_figures(mp.mesh, vp, U, X, S if evaluate else None)
         ex = _with_stats(dataclasses.replace(ex, X=X, U2d=U), ex.stats.replace(**figures, volume="preserve", depth_scale=s))
     if evaluate:
-        from .volume import volume_figures
-
         stats = ex.stats.replace(**volume_figures(ex.X, mp.mesh))
         ex = _with_stats(ex, stats.replace(failed=tuple(failures(ex.X, stats, options.min_iou))))
         if coarser and ex.failures and vp.picture is not None and (ex.stats.inverted_tets or ex.stats.folds):
@@ -237,6 +161,4 @@ def _defects(ex: Example) -> tuple:
 
 
 def _with_stats(ex: Example, stats) -> Example:
-    import dataclasses
-
     return dataclasses.replace(ex, stats=stats)

@@ -94,7 +94,7 @@ class ExampleStats:
     repair: RepairStats | None = None
     rounds: tuple[RoundStats, ...] = ()
     round_kept: int | None = None
-    # volume (example.volume): for either setting of pipeline.volume
+    # volume (example.post.volume): for either setting of pipeline.volume
     volume: str = "keep_depth"
     rest_volume: float | None = None
     example_volume: float | None = None

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..example import pipeline
 from ..example.results import Example, Stage
-from ..example.stroke import StrokeError, close_stroke
+from ..example.shared.stroke import StrokeError, close_stroke
 from ..mesh import TetMesh, save_mesh
 from .cache import ExampleCache, example_key, mesh_digest
 from ..settings import plain_mode
@@ -70,7 +70,7 @@ class RunResult:
     simulation: object | None = None
     extras: dict = field(default_factory=dict)
     cached: frozenset = frozenset()  # strokes whose examples came from the cache
-    multiview: dict = field(default_factory=dict)  # name -> example.multiview.MultiViewExample
+    multiview: dict = field(default_factory=dict)  # name -> example.post.multiview.MultiViewExample
 
     @property
     def failures(self) -> dict[str, list[str]]:
@@ -191,7 +191,7 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
 def _multiview(exp: Experiment, mesh: TetMesh, examples: dict[str, Example], views: dict, opts) -> dict:
     """The multi-view examples of ``exp`` from their strokes' single-view examples; a view they
     are judged in is prepared (into ``views``) if its strokes all came from the cache."""
-    from ..example.multiview import combine_views
+    from ..example.post.multiview import combine_views
 
     if not exp.examples:
         return {}

@@ -153,7 +153,7 @@ def _checked_name(v: str, kind: str) -> str:
 
 
 class MultiViewSpec(_Model):
-    """One example from strokes in several views (``example.multiview``): its silhouette in
+    """One example from strokes in several views (``example.post.multiview``): its silhouette in
     each of those views matches that view's stroke."""
 
     name: str = Field(description="the example's name (for simulation.examples, simulation.start and the outputs)")

@@ -25,7 +25,7 @@ import numpy as np
 from .. import mesh as mesh_mod
 from ..camera import Camera
 from ..example import pipeline
-from ..example.stroke import outline_strokes
+from ..example.shared.stroke import outline_strokes
 from .bench_future import bench_multiview, bench_volume
 from .bench_material import bench_material
 from .bench_sim import bench_simulation

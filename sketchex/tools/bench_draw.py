@@ -39,7 +39,7 @@ height = 600
 
 def _cases(folder: Path) -> list[tuple[str, Path, dict]]:
     from ..example import pipeline
-    from ..example.stroke import outline_strokes
+    from ..example.shared.stroke import outline_strokes
     from ..experiment.schema import load_experiment
     from .browser import polyline
 

@@ -13,8 +13,8 @@ import numpy as np
 from .. import mesh as mesh_mod
 from ..camera import Camera
 from ..example import pipeline
-from ..example.multiview import combine_views
-from ..example.stroke import outline_strokes
+from ..example.post.multiview import combine_views
+from ..example.shared.stroke import outline_strokes
 from .rows import Row, best_of
 
 

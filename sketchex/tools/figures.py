@@ -48,7 +48,7 @@ def multiview_figure(out: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..example.metrics import silhouette_fidelity
+    from ..example.shared.metrics import silhouette_fidelity
     from ..experiment.runner import compute
     from ..experiment.schema import load_experiment
 

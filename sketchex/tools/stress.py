@@ -17,7 +17,7 @@ import numpy as np
 from .. import mesh as mesh_mod
 from ..camera import Camera, CameraError
 from ..example import pipeline
-from ..example.stroke import StrokeError
+from ..example.shared.stroke import StrokeError
 from ..mesh import MeshError
 from ..sim import shape_matching as sm
 from ..sim.fem_simulator import make_simulator
@@ -192,7 +192,7 @@ def stress_multiview(rng: np.random.Generator, cases: int, quick: bool, log) -> 
     (contradicting, tiny, far apart), the combination is finite, the input's shape, within
     twice the reach of the views' own examples, its figures finite; a failed check is a
     result, not a crash."""
-    from ..example.multiview import combine_views
+    from ..example.post.multiview import combine_views
 
     tally = Tally()
     meshes = stress_meshes(rng, quick)

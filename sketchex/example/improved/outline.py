@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .contour import front_facing
-from .stroke import polygon_area, roll1
+from ...polygon import polygon_area, roll1
+from ..shared.contour import front_facing
 
 # A point of the outline within this fraction of the picture's diagonal of a projected
 # vertex is that vertex (the overlay keeps input coordinates; this only absorbs round-off).

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..mesh import signed_volumes
+from ...mesh import signed_volumes
 
 VOLUME_RTOL = 1e-6  # the total volume is matched to this (relative)
 MAX_SECANT = 30

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from ..sparse import Factor
-from ..tolerances import EDGE_ON_REL_AREA
+from ...sparse import Factor
+from ...tolerances import EDGE_ON_REL_AREA
 from . import _arap2d_kernels as kernels
 from .contour import count_folds, folded, signed_areas_2d  # noqa: F401  (folds are the contour module's)
 

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..tolerances import EDGE_ON_REL_AREA, STRAIGHT_CONTOUR_DEG
-from .stroke import roll1
+from ...polygon import roll1
+from ...tolerances import EDGE_ON_REL_AREA, STRAIGHT_CONTOUR_DEG
 
 
 def signed_areas_2d(P: np.ndarray, F: np.ndarray) -> np.ndarray:

@@ -4,7 +4,7 @@ The projected surface of a real mesh overlaps itself many times (front and back,
 parts in front of parts), so it is no 2D mesh to deform. The region inside its visible
 outline is: ``PictureMap`` meshes it once per view (a conforming Delaunay triangulation
 with a lattice inside, :func:`triangulate_polygon`), factors Igarashi's two-step ARAP on
-it with the outline as handles (:class:`~sketchex.example.arap2d.Arap2D`), and records where every
+it with the outline as handles (:class:`~sketchex.example.shared.arap2d.Arap2D`), and records where every
 mesh vertex lies in it (triangle and barycentric coordinates). Per stroke the outline's
 nodes move onto the stroke, the planar mesh follows without folding (two-step ARAP,
 untangling where it folds, flip-safe local/global ARAP), and every vertex -- front,
@@ -20,10 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
-from ..tolerances import EDGE_ON_REL_AREA
-from .arap2d import Arap2D, count_folds
-from .contour import signed_areas_2d
-from .stroke import polygon_area, roll1
+from ...polygon import polygon_area, roll1
+from ...tolerances import EDGE_ON_REL_AREA
+from ..shared.arap2d import Arap2D, count_folds
+from ..shared.contour import signed_areas_2d
 
 LATTICE_CLEARANCE = 0.6  # lattice points closer than this many spacings to the outline are dropped
 CONFORM_ROUNDS = 60  # rounds of splitting outline edges missing from the Delaunay triangulation
@@ -262,7 +262,7 @@ class PictureMap:
         mesh has no chord), the start where two-step ARAP folds."""
         import scipy.sparse as sp
 
-        from ..sparse import Factor
+        from ...sparse import Factor
 
         nb, n = self.nb, len(self.Q)
         if self._tutte is None:
@@ -311,8 +311,8 @@ class PictureMap:
 
     def _untangle(self, U: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """Inside nodes of folded planar triangles moved by the repair's max-min sweeps
-        (:func:`sketchex.example._repair_kernels.repair_sweeps` on triangles alone), in the targets' polygon."""
-        from ..tolerances import REPAIR_MARGIN, REPAIR_RADIUS, REPAIR_SWEEPS, REPAIR_TARGET
+        (:func:`sketchex.example.improved._repair_kernels.repair_sweeps` on triangles alone), in the targets' polygon."""
+        from ...tolerances import REPAIR_MARGIN, REPAIR_RADIUS, REPAIR_SWEEPS, REPAIR_TARGET
         from ._repair_kernels import repair_sweeps
 
         n = len(self.Q)

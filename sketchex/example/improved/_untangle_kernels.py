@@ -1,4 +1,4 @@
-"""Compiled twin of :mod:`sketchex.example.untangle` (numba): the regularised untangling
+"""Compiled twin of :mod:`sketchex.example.improved.untangle` (numba): the regularised untangling
 energy of tets and triangles and one L-BFGS round over it.
 
 ``untangle_energy_3d`` / ``untangle_energy_2d`` are tested against ``untangle._energy``;

@@ -4,7 +4,7 @@
 ``E = sum_e (|x_i - x_j| - l_e)^2``; local step projects each spring to its rest length,
 global step solves the edge-graph Laplacian (Liu et al. 2013's fast mass-spring scheme),
 factored once and reused for every stroke. (The improved method carries interior vertices
-with the picture-plane map instead, see :mod:`sketchex.example.planar`.)
+with the picture-plane map instead, see :mod:`sketchex.example.improved.planar`.)
 
 Convergence: the largest vertex move of one iteration, relative to the mesh diagonal, is
 the residual; iterations stop when it falls below ``tol``.
@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from ..mesh import signed_volumes, tet_orientation
-from ..sparse import Factor
+from ...mesh import signed_volumes, tet_orientation
+from ...sparse import Factor
 
 
 @dataclass(frozen=True)

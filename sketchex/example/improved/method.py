@@ -16,13 +16,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..tolerances import NUDGE_REACH_REL, NUDGE_STEP, REFIT_HAUSDORFF_REL, REFIT_IOU, SNAP_REL
+from ...polygon import polygon_area, roll1, self_crossings
+from ...tolerances import NUDGE_REACH_REL, NUDGE_STEP, REFIT_HAUSDORFF_REL, REFIT_IOU, SNAP_REL
+from ..prep import MeshPrep, StrokeJob, ViewPrep
+from ..results import Example, ExampleStats, RepairStats, RoundStats, Stage
+from ..shared.metrics import example_figures
 from .fitting import fit_contour_along_stroke, flatten_turned_ears
-from .metrics import example_figures
 from .outline import Outline, visible_outline
 from .planar import PictureMap, PlanarResult
-from .results import Example, ExampleStats, RepairStats, RoundStats, Stage
-from .stroke import polygon_area, roll1, self_crossings
+from .repair import Repair
 
 BRIDGE_ARC_WEIGHT = 0.02  # a bridge between pieces counts this much of its length along the stroke
 
@@ -48,7 +50,7 @@ def fit_outline(picture: PictureMap, outline: Outline, F: np.ndarray, S: np.ndar
     points (vertices, T-junctions: not nodes inserted on its straight edges, which the mesh
     could not follow into a corner); three outline vertices of one triangle ``F`` turned
     over by a concave stretch are put edge-on. ``snap``: see
-    :func:`~sketchex.example.fitting.fit_contour_along_stroke` (refit rounds snap)."""
+    :func:`~sketchex.example.improved.fitting.fit_contour_along_stroke` (refit rounds snap)."""
     nb = picture.nb
     weights = np.where(outline.bridge[picture.outline_edge], BRIDGE_ARC_WEIGHT, 1.0)  # a bridge takes little of the stroke
     fit = fit_contour_along_stroke(picture.Q[:nb], S, corner_deg, snap=snap, pinnable=picture.source >= 0, weights=weights)
@@ -76,7 +78,7 @@ def carry(mesh, vp, picture: PictureMap, planar: PlanarResult, U0: np.ndarray, d
 
 
 def repair(mesh, vp, picture: PictureMap, U: np.ndarray, X: np.ndarray, S: np.ndarray, outline_reach: float, untangle: bool = True) -> tuple[np.ndarray, np.ndarray, RepairStats]:
-    """The elements ``(U, X)`` turns over, mended (:class:`~sketchex.example.repair.Repair`);
+    """The elements ``(U, X)`` turns over, mended (:class:`~sketchex.example.improved.repair.Repair`);
     the outline stays on the stroke or within ``outline_reach`` (of its diagonal) inside.
     ``untangle``: whether what the sweeps leave goes to the (slower) untangling."""
     reach = outline_reach * float(np.linalg.norm(S.max(0) - S.min(0)))
@@ -173,13 +175,14 @@ def _needs_refit(r: Round) -> bool:
     return not (f["iou"] >= REFIT_IOU and f["hausdorff_rel"] <= REFIT_HAUSDORFF_REL)
 
 
-def make_improved_example(mp, vp, S, stroke_name, options, sec, tick, evaluate) -> Example:
+def make_improved_example(mp: MeshPrep, vp: ViewPrep, job: StrokeJob) -> Example:
     """One stroke ``S`` (validated, closed) of view ``vp`` by the improved method. With
     ``evaluate``, while the silhouette misses the stroke (:data:`REFIT_IOU`,
     :data:`REFIT_HAUSDORFF_REL`) more rounds run, at most ``options.max_rounds`` in all: first
     a nudge of the last round's map (:func:`nudge`; cheap: no new outline, no new factorization,
     no untangling), then, if still needed, the example's own outline traced and fitted again,
     and so on. A round is kept only if it is better; a re-trace that is not ends the rounds."""
+    S, stroke_name, options, sec, tick, evaluate = job.S, job.name, job.options, job.sec, job.tick, job.evaluate
     mesh = mp.mesh
     best = _round(mesh, vp, "fit", vp.outline, vp.picture, vp.P, vp.depth, S, options, tick, evaluate)
     rounds, kept = [best.summary], 1
@@ -225,3 +228,33 @@ def make_improved_example(mp, vp, S, stroke_name, options, sec, tick, evaluate) 
                    line_hits=np.zeros((0, 2)), line_hit=np.zeros(0, bool), handles=np.flatnonzero(pic.pinned), fitted=best.fit.targets, U2d=best.U,
                    U2d_step1=best.U_carried, X_surface=best.X_carried, X_interior_init=best.X_carried, X=best.X, stats=stats, seconds=sec,
                    outline=pic.Q[: pic.nb], planar_T=pic.T, planar_rest=pic.Q, planar=best.planar.U)
+
+
+class ImprovedMethod:
+    """The default (:mod:`sketchex.example.methods`): per view, the visible outline, its
+    region meshed and factored, the repair's element lists; per stroke,
+    :func:`make_improved_example`."""
+
+    name = "improved"
+
+    def prepare_mesh(self, mesh, active):
+        return None
+
+    def prepare_view(self, vp: ViewPrep, mesh, active, options, tick) -> ViewPrep:
+        try:
+            vp.outline = visible_outline(vp.P, vp.F)
+        except ValueError as exc:
+            raise ValueError(f"view {vp.name!r}: {exc}") from None
+        tick("outline")
+        vp.picture = PictureMap(vp.outline.points, vp.P, active, nodes=planar_nodes(vp.outline, options))
+        tick("planar_factor")
+        vp.repair = Repair(mesh, vp.camera, vp.P, vp.depth)
+        tick("repair_setup")
+        if len(vp.front.loops) > 1:
+            vp.notes.append(f"{len(vp.front.loops)} contour loops on the front side; the visible outline ({len(vp.outline.points)} points, {vp.outline.junctions} at T-junctions) is fitted")
+        if vp.outline.pieces > 1:
+            vp.notes.append(f"the projected surface is {vp.outline.pieces} pieces that do not touch on screen; they are bridged into one outline")
+        return vp
+
+    def make_example(self, mp, vp, job):
+        return make_improved_example(mp, vp, job)

@@ -1,4 +1,4 @@
-"""Compiled twin of :mod:`sketchex.example.repair` (numba): the per-vertex max-min step and the sweeps.
+"""Compiled twin of :mod:`sketchex.example.improved.repair` (numba): the per-vertex max-min step and the sweeps.
 
 ``vertex_rows`` builds the linear program of one vertex (the same rows as
 ``repair.vertex_rows_reference``), ``interior_point_lp`` solves it (``repair.solve_lp_reference``
@@ -14,11 +14,11 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ..tolerances import REPAIR_CLUSTER_ROUNDS as CLUSTER_ROUNDS
-from ..tolerances import REPAIR_PATIENCE as PATIENCE
-from ..tolerances import REPAIR_STALL_SWEEPS as STALL_SWEEPS
-from ..tolerances import REPAIR_STROKE_GAP_KEPT as STROKE_GAP_KEPT
-from ..tolerances import REPAIR_STROKE_ROWS as STROKE_ROWS
+from ...tolerances import REPAIR_CLUSTER_ROUNDS as CLUSTER_ROUNDS
+from ...tolerances import REPAIR_PATIENCE as PATIENCE
+from ...tolerances import REPAIR_STALL_SWEEPS as STALL_SWEEPS
+from ...tolerances import REPAIR_STROKE_GAP_KEPT as STROKE_GAP_KEPT
+from ...tolerances import REPAIR_STROKE_ROWS as STROKE_ROWS
 
 MAX_ROWS = 512  # rows of one vertex's program (its tets, triangles, stroke and box rows)
 

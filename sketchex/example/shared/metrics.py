@@ -13,7 +13,7 @@ import numpy as np
 from scipy.ndimage import binary_fill_holes
 from scipy.spatial import cKDTree
 
-from .stroke import roll1
+from ...polygon import roll1
 
 
 @dataclass(frozen=True)
@@ -173,8 +173,8 @@ def example_figures(mesh, vp, U: np.ndarray, X: np.ndarray, S: np.ndarray | None
 
     ``U (n, 2)``: its 2D positions (surface rows), ``X (n, 3)``: the example.
     """
-    from ..mesh import tet_orientation
-    from ..tolerances import EDGE_ON_REL_AREA
+    from ...mesh import tet_orientation
+    from ...tolerances import EDGE_ON_REL_AREA
     from .contour import count_folds, signed_areas_2d
 
     sv = vp.P[mesh.surface_vertices]

@@ -1,4 +1,4 @@
-"""Compiled twin of :mod:`sketchex.example.arap2d` (numba): the local step, the flip-safe
+"""Compiled twin of :mod:`sketchex.example.shared.arap2d` (numba): the local step, the flip-safe
 step length and the whole flip-safe refine loop. ``arap2d_edge_targets`` is tested against
 ``Arap2D._fit_triangles``, ``flip_safe_step`` against ``arap2d.triangle_flip_steps`` and
 ``arap2d_refine`` step for step against the numpy loop of ``Arap2D.refine``.
@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .._sparse_kernels import lu_solve
+from ..._sparse_kernels import lu_solve
 
 
 @njit(cache=True)

@@ -1,4 +1,4 @@
-"""Compiled twin of the rasteriser in :mod:`sketchex.example.metrics` (numba).
+"""Compiled twin of the rasteriser in :mod:`sketchex.example.shared.metrics` (numba).
 
 ``nonzero_winding`` accumulates the same signed row crossings as
 ``metrics.nonzero_winding_reference`` (one loop over the edges instead of arrays of every

@@ -39,8 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..mesh import TetMesh, tet_orientation
-from .metrics import example_figures
+from ...mesh import TetMesh, tet_orientation
+from ..shared.metrics import example_figures
 
 OUTLINE_WEIGHTS = (10.0, 3.0, 1.0, 0.0)  # W tried in turn: the first that inverts no tet is kept
 OUTLINE_SIGMA = 0.03  # of the stroke's diagonal: how far from a view's outline its weight reaches
@@ -199,7 +199,7 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
     example from the last combination, so each view keeps the depth the others gave, and
     combine again; the best round is kept (``options``: the pipeline's, for those examples).
     """
-    from . import pipeline
+    from .. import pipeline
 
     t0 = time.perf_counter()
     if active is None:
@@ -212,7 +212,7 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
 
     def untangler():  # built once, on first need
         if not cache:
-            from .untangle import Untangler
+            from ..improved.untangle import Untangler
 
             cache.append(Untangler(mesh.T, mesh.V))
         return cache[0]

@@ -4,18 +4,23 @@ for comparison; :mod:`.improved_method` is the default."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
-from .contour import loop_areas
+from ...polygon import self_crossings
+from ..prep import MeshPrep, StrokeJob, ViewPrep
+from ..results import Example, ExampleStats, Stage
+from ..shared.arap2d import Arap2D
+from ..shared.contour import loop_areas
+from ..shared.metrics import example_figures
 from .fitting import normal_line_hits
-from .interior import InteriorResult
-from .metrics import example_figures
-from .results import Example, ExampleStats, Stage
-from .stroke import self_crossings
+from .interior import InteriorResult, MassSpring
 
 
-def make_paper_example(mp, vp, S, stroke_name, options, sec, tick, evaluate) -> Example:
-    """One stroke ``S`` (validated, closed) of view ``vp`` by the paper's method."""
+def make_paper_example(mp: MeshPrep, vp: ViewPrep, job: StrokeJob) -> Example:
+    """One stroke ``job.S`` (validated, closed) of view ``vp`` by the paper's method."""
+    S, stroke_name, options, sec, tick, evaluate = job.S, job.name, job.options, job.sec, job.tick, job.evaluate
     mesh, P = mp.mesh, vp.P
     # fit (paper 2.4): each contour point of each side moves along its normal line
     cv = np.concatenate([vp.front.loops.vertices, vp.back.loops.vertices])
@@ -62,3 +67,28 @@ def make_paper_example(mp, vp, S, stroke_name, options, sec, tick, evaluate) -> 
     return Example(stroke_name=stroke_name, view=vp.name, method="paper", stroke=S, contour_vertices=cv, contour_points=P[cv], contour_normals=cn,
                    line_hits=lh.hits, line_hit=lh.hit, handles=handles, fitted=Q[handles], U2d=U, U2d_step1=U1, X_surface=Xs, X_interior_init=ir.X_init,
                    X=ir.X, stats=stats, seconds=sec)
+
+
+class PaperMethod:
+    """The literal baseline (:mod:`sketchex.example.methods`): per mesh, the interior's
+    mass-springs factored; per view, each side's ARAP factored; per stroke,
+    :func:`make_paper_example`."""
+
+    name = "paper"
+
+    def prepare_mesh(self, mesh, active) -> MassSpring | None:
+        if not len(mesh.interior_vertices):
+            return None
+        fixed = np.union1d(mesh.surface_vertices, np.flatnonzero(~active))  # unused vertices stay put
+        return MassSpring(mesh.V, mesh.T, mesh.edges, fixed)
+
+    def prepare_view(self, vp: ViewPrep, mesh, active, options, tick) -> ViewPrep:
+        for name in ("front", "back"):
+            side = getattr(vp, name)
+            if len(side.F):
+                setattr(vp, name, dataclasses.replace(side, arap=Arap2D(vp.P, side.F, np.unique(side.loops.vertices))))
+        tick("arap_factor")
+        return vp
+
+    def make_example(self, mp, vp, job):
+        return make_paper_example(mp, vp, job)

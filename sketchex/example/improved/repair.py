@@ -16,7 +16,7 @@ Outline vertices do not move. A move is kept only if it leaves fewer bad element
 the vertex, so repairs never spread.
 
 ``repair_sweeps_reference`` (numpy, SciPy's HiGHS for each program) is the reference of the
-compiled sweeps in :mod:`sketchex.example._repair_kernels`.
+compiled sweeps in :mod:`sketchex.example.improved._repair_kernels`.
 
 About 400 lines: the set-up object and the Python twin of every compiled routine (the
 programs' rows, the LP, the sweeps, the cluster step), kept together so a change to a rule
@@ -30,9 +30,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from ..camera import Camera
-from ..mesh import TetMesh, signed_volumes
-from ..tolerances import (
+from ...camera import Camera
+from ...mesh import TetMesh, signed_volumes
+from ...polygon import polygon_area
+from ...tolerances import (
     EDGE_ON_REL_AREA,
     REPAIR_CLUSTER_ROUNDS,
     REPAIR_MARGIN,
@@ -44,8 +45,7 @@ from ..tolerances import (
     REPAIR_SWEEPS,
     REPAIR_TARGET,
 )
-from .contour import signed_areas_2d
-from .stroke import polygon_area
+from ..shared.contour import signed_areas_2d
 
 UNTANGLE_RINGS = (1, 2, 4)  # tet rings around what is left, untangled in turn (the wider while some is turned over)
 
