@@ -156,12 +156,14 @@ def _report_examples(examples: dict, multiview: dict, cached=frozenset()) -> Non
 @app.command()
 def validate(experiment: Path = typer.Argument(..., help="experiment TOML to check")):
     """Check an experiment file (schema, views, strokes, mesh) without running it."""
-    from .experiment.runner import mesh_notes, preflight
+    from .experiment.load import rest_mesh
+    from .experiment.runner import preflight
 
     try:
         exp = _load(experiment)
-        mesh = exp.load_mesh(say=lambda line: typer.echo(line, err=True))
-        warnings = mesh_notes(exp) + preflight(exp, mesh)
+        rest = rest_mesh(exp, say=lambda line: typer.echo(line, err=True))
+        mesh = rest.mesh
+        warnings = rest.notes + preflight(exp, mesh)
     except _user_errors() as exc:
         _fail(str(exc))
     for w in warnings:
@@ -203,13 +205,12 @@ def draw(
     """Draw strokes over the experiment's views in a browser page (127.0.0.1 only): each
     stroke's example at once, saved into the experiment file (the previous versions kept as
     <file>.<time>.bak, the newest ten). Ctrl-C stops."""
+    import threading
     import time
     import webbrowser
 
     from .draw.server import DrawServer
     from .draw.session import DrawSession
-
-    import threading
 
     say = lambda line: typer.echo(line, err=True)  # noqa: E731
     try:
@@ -263,6 +264,7 @@ def snapshot(
 
     from .draw.picture import render_png, render_svg
     from .example import pipeline
+    from .experiment.load import load_mesh
     from .settings import plain_mode
 
     if out.suffix.lower() not in (".png", ".svg"):
@@ -279,7 +281,7 @@ def snapshot(
         names = [v.name for v in exp.views]
         if view_name not in names:
             _fail(f"{experiment}: no view named {view_name!r} (views: {names})")
-        mesh = exp.load_mesh()
+        mesh = load_mesh(exp)
         vp = pipeline.prepare_view(mesh, exp.view(view_name).camera(), view_name, exp.pipeline.options())
     except _user_errors() as exc:
         _fail(str(exc))

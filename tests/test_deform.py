@@ -6,6 +6,7 @@ import pytest
 
 from sketchex import mesh
 from sketchex.deform import bend, deform, scale, shear, taper, twist
+from sketchex.experiment.load import load_mesh
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +80,7 @@ def test_the_shipped_koyama_experiment_is_the_benchmarks():
     from sketchex.tools.bench_sim import KOYAMA_DROP, koyama_analytic
 
     exp = load_experiment(Path(__file__).resolve().parents[1] / "experiments" / "koyama_box.toml")
-    m = exp.load_mesh()
+    m = load_mesh(exp)
     box, shapes = koyama_analytic()
     np.testing.assert_array_equal(m.V, box.V)
     np.testing.assert_array_equal(m.T, box.T)

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from sketchex.draw.server import KEYS, MAX_BODY, DrawServer
 from sketchex.draw.session import MAX_POINTS, DrawSession
 from sketchex.experiment.edit import backups
+from sketchex.experiment.load import load_mesh
 from sketchex.experiment.runner import compute
 from sketchex.experiment.schema import ConfigError, load_experiment
 
@@ -550,7 +551,7 @@ def test_the_svg_writes_names_as_text(tmp_path):
     from sketchex.example import pipeline
 
     exp = load_experiment(PAPER)
-    mesh = exp.load_mesh()
+    mesh = load_mesh(exp)
     hostile = '</title><script>alert(1)</script><title a="'
     vp = pipeline.prepare_view(mesh, exp.view("front").camera(), hostile, exp.pipeline.options())
     root = ET.fromstring(render_svg(mesh, vp, {'x"><script>alert(2)</script>': TRIANGLE}))

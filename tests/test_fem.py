@@ -300,7 +300,7 @@ def test_bad_starts_stay_finite(start, dt):
 def test_an_obstacle_inside_the_body_is_refused():
     """A sphere inside the body that holds no vertex of it is still refused, naming its key."""
     from sketchex.experiment.runner import RunError, check_start
-    from sketchex.experiment.schema import experiment_from_dict, PAPER_EXPERIMENT
+    from sketchex.experiment.schema import PAPER_EXPERIMENT, experiment_from_dict
 
     m = mesh_mod.box(cells=(2, 2, 2))
     exp = experiment_from_dict({**PAPER_EXPERIMENT, "simulation": {"colliders": [{"shape": "sphere", "centre": [0.25, 0.25, 0.25], "radius": 0.1}]}})

@@ -3,9 +3,8 @@ import pytest
 
 from sketchex.example.improved.fitting import fit_contour_along_stroke
 from sketchex.example.paper.fitting import normal_line_hits
-from sketchex.polygon import nearest_on_polygon
 from sketchex.example.shared.stroke import close_stroke
-from sketchex.polygon import self_crossings
+from sketchex.polygon import nearest_on_polygon, self_crossings
 
 
 def circle(r, k, c=(0.0, 0.0)):

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 
 from sketchex import mesh
-from sketchex.example.shared.contour import signed_areas_2d
-from sketchex.example.paper.interior import MassSpring
 from sketchex.example.improved.untangle import untangle
+from sketchex.example.paper.interior import MassSpring
+from sketchex.example.shared.contour import signed_areas_2d
 from sketchex.sim.rotations import polar_rotations
 
 

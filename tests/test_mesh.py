@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from sketchex import mesh
-from sketchex.mesh import MeshError
+from sketchex.mesh import MeshError, primitives
 
 
 def one_tet():
@@ -131,7 +131,7 @@ def test_creature_is_a_valid_creature():
     assert mesh.non_manifold(m.T) == (0, 0, 0)
     assert len(m.interior_vertices) > 100 and m.reoriented == 0
     # its surface lies on the fused ellipsoids (to the lattice's resolution)
-    f, _ = mesh._creature_field(m.V[m.surface_vertices])
+    f, _ = primitives._creature_field(m.V[m.surface_vertices])
     h = 2.3 / 24  # the lattice spacing
     assert np.quantile(np.abs(f), 0.9) < 0.05 * h and np.abs(f).max() < 1.5 * h
     # parts stick out: legs below the body, a head in front of it, ears above the head

@@ -65,8 +65,9 @@ def test_compiled_rasteriser_matches_its_reference():
 
 
 def test_silhouette_fidelity_compiled_and_reference_agree():
-    from sketchex import mesh
     from conftest import FRONT
+
+    from sketchex import mesh
 
     m = mesh.sphere(3)
     P, _ = FRONT.project(m.V)

@@ -10,7 +10,6 @@ from sketchex.example.post.multiview import combine_views, nearest_to_rays, view
 from sketchex.experiment.schema import ConfigError, Source, experiment_from_dict
 from sketchex.tools.bench_future import STROKE_SETS, VIEW_SETS, looking_at_origin
 
-
 cam = looking_at_origin
 # the benchmark's views (two from different directions, an oblique pair, three) and strokes:
 # each view's outline scaled (horizontally, vertically) about its centroid
@@ -161,6 +160,7 @@ def test_the_shipped_two_view_experiment(tmp_path):
     simulation deforming toward it, every view's residual reported."""
     import json
 
+    from sketchex.experiment.load import load_mesh as experiment_mesh
     from sketchex.experiment.runner import run
     from sketchex.experiment.schema import load_experiment
     from sketchex.mesh import load_mesh
@@ -185,7 +185,7 @@ def test_the_shipped_two_view_experiment(tmp_path):
         R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
         return np.linalg.norm(A @ R - B) / np.sqrt(len(A))
 
-    assert shape_gap(sim.positions[-1], X) < 0.25 * shape_gap(sim.positions[-1], exp.load_mesh().V)
+    assert shape_gap(sim.positions[-1], X) < 0.25 * shape_gap(sim.positions[-1], experiment_mesh(exp).V)
 
 
 def test_a_failing_multiview_example_is_one_line_and_exit_1(tmp_path):
@@ -268,8 +268,8 @@ def test_unused_vertices_are_carried_and_a_bad_untangling_is_not_kept(monkeypatc
     one that makes things worse) is thrown away, so the combination is never worse for it."""
     from meshes import with_unused_vertex
 
-    from sketchex.example.post import multiview as mvm
     from sketchex.example.improved.untangle import Untangler, UntangleResult
+    from sketchex.example.post import multiview as mvm
 
     m, k = with_unused_vertex(mesh.sphere(2))
     parts = _parts(m, VIEW_SETS["front perspective + side orthographic"], SQUASH_STRETCH)

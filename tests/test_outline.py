@@ -8,8 +8,8 @@ from scipy.spatial import ConvexHull
 
 from sketchex import mesh
 from sketchex.camera import Camera
-from sketchex.example.shared.contour import front_facing
 from sketchex.example.improved.outline import visible_outline
+from sketchex.example.shared.contour import front_facing
 from sketchex.polygon import polygon_area, self_crossings
 
 
@@ -93,9 +93,9 @@ def filled_union(P, F):
 
 
 def self_occluding_views():
-    from sketchex.tools.bench import REAL_MESHES, REAL_VIEWS
-
     from conftest import SHARED
+
+    from sketchex.tools.bench import REAL_MESHES, REAL_VIEWS
 
     meshes = [("creature", lambda: mesh.creature(16))]
     meshes += [(name, lambda rel=rel: mesh.load_mesh(SHARED / rel)) for name, rel in REAL_MESHES.items() if (SHARED / rel).exists()]

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from sketchex.example.improved.planar import PictureMap, triangulate_polygon
 from sketchex.example.shared.arap2d import count_folds
 from sketchex.example.shared.contour import signed_areas_2d
-from sketchex.example.improved.planar import PictureMap, triangulate_polygon
 from sketchex.polygon import arc_lengths, point_at, polygon_area
 
 L_SHAPE = np.array([[0, 0], [10, 0], [10, 4], [4, 4], [4, 10], [0, 10]], float)

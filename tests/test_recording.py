@@ -12,6 +12,8 @@ from test_cli import sx
 rerun = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
+from sketchex.experiment.load import load_mesh
+
 RERUN = str(Path(sys.executable).parent / "rerun")
 EXPERIMENTS = sorted(p.stem for p in (ROOT / "experiments").glob("*.toml"))
 
@@ -83,7 +85,7 @@ def test_recording_holds_every_stage(runs, name):
         assert sorted(frames) == list(range(len(sim["times"])))
         from sketchex import mesh as mesh_mod
 
-        m = mesh_mod.load_mesh(ROOT / "experiments" / exp.mesh.path) if exp.mesh.path else exp.load_mesh()
+        m = mesh_mod.load_mesh(ROOT / "experiments" / exp.mesh.path) if exp.mesh.path else load_mesh(exp)
         used = np.unique(m.F)
         for f in (0, len(frames) // 2, len(frames) - 1):
             np.testing.assert_allclose(frames[f], sim["positions"][f][used], rtol=1e-6, atol=1e-6)  # stored as float32

@@ -7,6 +7,7 @@ import pytest
 
 from sketchex import mesh
 from sketchex.deform import deform
+from sketchex.experiment.load import load_mesh
 from sketchex.sim import shape_matching as sm
 from sketchex.sim.scene import handle_offsets, make_scene, select
 from sketchex.sim.simulator import Simulator
@@ -118,17 +119,17 @@ def test_a_handle_drags_the_body_along_its_keyframes(bar):
 
 
 def test_an_initial_spin_turns_the_body_and_keeps_its_shape():
+    import copy
+
     from sketchex.experiment.runner import _simulate
     from sketchex.experiment.schema import PAPER_EXPERIMENT, experiment_from_dict
-
-    import copy
 
     d = copy.deepcopy(PAPER_EXPERIMENT)
     d["strokes"] = []
     d["mesh"] = {"primitive": "box", "size": [1.0, 0.4, 0.4], "cells": [5, 2, 2]}
     d["simulation"] = {"steps": 300, "gravity": 0.0, "linear_damping": 0.0, "initial_angular_velocity": [0.0, 3.0, 0.0]}
     exp = experiment_from_dict(d)
-    m = exp.load_mesh()
+    m = load_mesh(exp)
     r, _ = _simulate(exp, m, {}, lambda *a: None)
     X = r.positions[-1]
     long_axis = X[m.V[:, 0] > 0.45].mean(0) - X[m.V[:, 0] < -0.45].mean(0)
@@ -147,7 +148,7 @@ def test_scene_mistakes_are_one_line():
     d["simulation"]["pins"] = [{"box": [[5, 5, 5], [6, 6, 6]]}]
     exp = experiment_from_dict(d)
     with pytest.raises(RunError, match=r"simulation.pins\[0\]: selects no vertex"):
-        scene_of(exp.simulation, exp.load_mesh())
+        scene_of(exp.simulation, load_mesh(exp))
     for bad, words in (({"planes": [{"point": [0, 0, 0], "normal": [0, 0, 0]}]}, "normal must not be zero"), ({"pins": [{}]}, "give box, plane or vertices"),
                        ({"pins": [{"plane": {"point": [0, 0, 0], "normal": [0, 0, 0]}}]}, "normal must not be zero"),
                        ({"handles": [{"vertices": [0], "keyframes": []}]}, "keyframes"),
@@ -171,7 +172,7 @@ def test_a_run_waits_for_its_handles_and_refuses_a_start_behind_a_plane():
     d["strokes"] = []
     d["simulation"] = {"steps": 900, "gravity": 0.0, "stop_at_rest": 0.01, "handles": [{"vertices": [0], "keyframes": [[0, [0, 0, 0]], [1.0, [0, 0, 0]], [2.0, [0.5, 0, 0]]]}]}
     exp = experiment_from_dict(d)
-    m = exp.load_mesh()
+    m = load_mesh(exp)
     r, _ = _simulate(exp, m, {}, lambda *a: None)
     assert r.stats.steps == 900 or r.times[-1] > 2.0  # at rest at first, but the drag is still to come
     assert r.positions[-1][0][0] == pytest.approx(m.V[0][0] + 0.5)

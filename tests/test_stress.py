@@ -9,9 +9,8 @@ from test_cli import sx
 
 from sketchex.camera import Camera, CameraError
 from sketchex.example import pipeline
-from sketchex.polygon import nearest_on_polygon
 from sketchex.example.shared.stroke import StrokeError, close_stroke
-from sketchex.polygon import polygon_area, self_crossings
+from sketchex.polygon import nearest_on_polygon, polygon_area, self_crossings
 from sketchex.sim import shape_matching as sm
 from sketchex.sim.simulator import Simulator
 

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from test_cli import one_line_error, sx, write
 
-from sketchex import mesh, tetra
-from sketchex.tetra import clean_tets, read_surface
+from sketchex import mesh
+from sketchex.mesh import tetra
+from sketchex.mesh.tetra import clean_tets, read_surface
 
 pytest.importorskip("pytetwild")
 
@@ -83,7 +84,7 @@ def sphere_surface(centre=(0.0, 0.0, 0.0), radius=1.0, resolution=2):
 
 
 def _run_surface(tmp_path, V, F, name="s.obj"):
-    from sketchex import tetra
+    from sketchex.mesh import tetra
 
     write_obj(tmp_path / name, V, F)
     return tetra.tetrahedralize(tmp_path / name, 0.1, cache=tmp_path / "cache")
@@ -121,7 +122,7 @@ def test_what_encloses_no_volume_is_refused(tmp_path):
 def test_a_file_meshio_cannot_read_is_read_with_trimesh(tmp_path):
     """An OBJ whose normals are listed in another count than its vertices (meshio refuses it)."""
     pytest.importorskip("trimesh")
-    from sketchex import tetra
+    from sketchex.mesh import tetra
 
     V, F = sphere_surface()
     p = tmp_path / "normals.obj"
@@ -165,7 +166,7 @@ def test_pinched_tets_are_removed_to_a_manifold_solid():
 def test_without_fTetWild_the_error_names_the_extra(tmp_path, monkeypatch):
     import sys
 
-    from sketchex import tetra
+    from sketchex.mesh import tetra
 
     obj, _ = creature_surface(tmp_path)
     monkeypatch.setitem(sys.modules, "pytetwild", None)  # as if not installed
@@ -176,7 +177,7 @@ def test_without_fTetWild_the_error_names_the_extra(tmp_path, monkeypatch):
 def test_fTetWild_reports_its_stages_and_passes_as_it_goes(tmp_path):
     """The real log, read from fTetWild's process: every stage in order, the optimisation's
     line with its largest tet energy, and the mesh."""
-    from sketchex import tetra
+    from sketchex.mesh import tetra
 
     V, F = sphere_surface()
     write_obj(tmp_path / "ball.obj", V, F)
@@ -192,7 +193,7 @@ def test_the_log_reader_follows_fTetWild_s_format():
     """Stages from their marks, a pass's line when the next begins (with the pass's last
     energy), the optimisation's when the mesh is done, and lines it does not know change
     nothing."""
-    from sketchex.tetra import STOP_ENERGY, _TetwildLog
+    from sketchex.mesh.tetra import STOP_ENERGY, _TetwildLog
 
     said, progress = [], []
     clock = iter(range(0, 100, 5)).__next__

@@ -14,9 +14,10 @@ import numpy as np
 
 from ..example import pipeline
 from ..experiment.edit import NoSuchBackup, NoSuchStroke, add_handle, delete_stroke, restore_backup, save_simulation, save_stroke
-from ..experiment.runner import check_stroke, mesh_notes
+from ..experiment.load import rest_mesh
+from ..experiment.runner import check_stroke
 from ..experiment.schema import ConfigError, StrokeSpec, load_experiment
-from ..tetra import is_surface
+from ..mesh.tetra import is_surface
 
 MAX_POINTS = 2000  # a stroke with more points than this is refused (the page sends one every 4 px: a few hundred)
 
@@ -78,8 +79,9 @@ class DrawSession:
     def _load_mesh(self) -> None:
         """The experiment's mesh (a surface file tetrahedralized, with its notes said), and its
         surface as the page's 3D view has it."""
-        self.mesh = self.exp.load_mesh(self._say)
-        for note in mesh_notes(self.exp) if self._say is not None else ():  # what meshing a surface file did
+        rest = rest_mesh(self.exp, self._say)
+        self.mesh = rest.mesh
+        for note in rest.notes if self._say is not None else ():  # what meshing a surface file did
             self._say(f"warning: {note}")
         used = np.unique(self.mesh.F)
         self._surface = used

@@ -23,8 +23,9 @@ from ..example import pipeline
 from ..example.results import Example, Stage
 from ..example.shared.stroke import StrokeError, close_stroke
 from ..mesh import TetMesh, save_mesh
-from .cache import ExampleCache, example_key, mesh_digest
 from ..settings import plain_mode
+from .cache import ExampleCache, example_key, mesh_digest
+from .load import rest_mesh
 from .schema import Experiment
 
 log = logging.getLogger(__name__)
@@ -108,7 +109,8 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
     opts = exp.pipeline.options()
     t0 = time.perf_counter()
     progress("mesh", 0, 1)  # a surface file is tetrahedralized here (seconds, then cached)
-    mesh = exp.load_mesh(say, progress)
+    rest = rest_mesh(exp, say, progress)
+    mesh = rest.mesh
     progress("mesh", 1, 1)
     t_load = time.perf_counter() - t0
     examples: dict[str, Example] = {}
@@ -124,7 +126,7 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
             if hit is not None:
                 examples[s.name] = hit
     todo = [s for s in exp.strokes if s.name not in examples]
-    warnings = mesh_notes(exp) + preflight(exp, mesh, todo)  # a bad stroke or view is an error before any compiling or solving
+    warnings = rest.notes + preflight(exp, mesh, todo)  # a bad stroke or view is an error before any compiling or solving
     compile_seconds = None
     if todo or exp.simulation is not None:
         from ..warmup import warm_up
@@ -169,7 +171,7 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
         "method": opts.method,
         "kernel_load_seconds": compile_seconds,
         "mesh": {"source": mesh.source, "vertices": mesh.n, "tets": mesh.m, "surface_vertices": int(len(mesh.surface_vertices)), "interior_vertices": int(len(mesh.interior_vertices)), "surface_triangles": int(len(mesh.F)), "reoriented_tets": mesh.reoriented, "load_seconds": t_load, "prepare_seconds": mp.seconds if mp else None, "prepared": mp is not None,
-                 "tetrahedralized": exp.tetrahedralized.as_dict() if exp.tetrahedralized is not None else None},
+                 "tetrahedralized": rest.tetrahedralized.as_dict() if rest.tetrahedralized is not None else None},
         "views": {v.name: _view_metrics(v.name, views.get(v.name), exp, todo) for v in exp.views},
         "strokes": {},
         "examples": {n: ex.as_dict() for n, ex in multiview.items()},
@@ -208,13 +210,6 @@ def _multiview(exp: Experiment, mesh: TetMesh, examples: dict[str, Example], vie
         except ValueError as exc:
             raise RunError(f"{exp.source}: examples[{exp.examples.index(spec)}] ({spec.name!r}): {exc}") from None
     return out
-
-
-def mesh_notes(exp: Experiment) -> list[str]:
-    """What turning the experiment's surface file into tets noted (holes filled, pieces
-    dropped), one line each naming the file; none for a tet mesh or a primitive."""
-    info = exp.tetrahedralized
-    return [] if info is None else [f"{exp.mesh.path}: {note}" for note in info.notes]
 
 
 def preflight(exp: Experiment, mesh: TetMesh, strokes=None) -> list[str]:

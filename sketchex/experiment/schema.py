@@ -16,9 +16,19 @@ import typing
 from pathlib import Path
 from typing import Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Tag, ValidationError, create_model, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    PrivateAttr,
+    Tag,
+    ValidationError,
+    create_model,
+    field_validator,
+    model_validator,
+)
 
-from .. import mesh as mesh_mod
 from ..camera import Camera, CameraError
 from ..example.options import Options
 from ..sim.params import SOLVER_ONLY, Params
@@ -411,7 +421,6 @@ class Experiment(_Model):
     simulation: Optional[SimulationSpec] = None
     _base_dir: str = PrivateAttr(".")  # folder relative paths are resolved against
     _source: str = PrivateAttr("experiment")  # the file it came from, for messages
-    _tetra: object = PrivateAttr(None)  # set by load_mesh for a surface file
 
     @field_validator("name")
     @classmethod
@@ -484,29 +493,6 @@ class Experiment(_Model):
     def resolve(self, rel: str) -> Path:
         p = Path(rel)
         return p if p.is_absolute() else Path(self._base_dir) / p
-
-    def load_mesh(self, say=None, progress=None) -> mesh_mod.TetMesh:
-        """The rest mesh: a primitive, a tet mesh file, or a surface file tetrahedralized (cached;
-        what that did is in :attr:`tetrahedralized`; ``say`` is told of the meshing, ``progress``
-        (task, done, total) of its stages)."""
-        if self.mesh.path is not None:
-            from .. import tetra
-
-            path = self.resolve(self.mesh.path)
-            raw = None if tetra.is_surface(path) else mesh_mod.read_mesh_file(path)  # the file is read once
-            if tetra.is_surface(path, raw):
-                m, info = tetra.tetrahedralize(path, self.mesh.edge_length, raw=raw, say=say, progress=progress)
-                self._tetra = info
-                return m
-            if self.mesh.edge_length is not None:
-                raise mesh_mod.MeshError(f"{path}: mesh.edge_length is for surface files (this is a tet mesh)")
-            return mesh_mod.tet_mesh_from(raw, path)
-        return mesh_mod.PRIMITIVES[self.mesh.primitive](**self.mesh.primitive_kwargs())
-
-    @property
-    def tetrahedralized(self):
-        """What turning the surface file into tets did (``tetra.Tetrahedralized``), or None."""
-        return self._tetra
 
     def view(self, name: str) -> ViewSpec:
         return next(v for v in self.views if v.name == name)

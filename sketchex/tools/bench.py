@@ -26,6 +26,7 @@ from .. import mesh as mesh_mod
 from ..camera import Camera
 from ..example import pipeline
 from ..example.shared.stroke import outline_strokes
+from ..experiment.load import load_mesh
 from .bench_future import bench_multiview, bench_volume
 from .bench_material import bench_material
 from .bench_sim import bench_simulation
@@ -113,7 +114,7 @@ def bench_methods(log: Callable) -> list[Row]:
     for f in ("paper_sphere_triangle", "sphere_many_strokes", "sphere_two_views"):
         if (root / f"{f}.toml").exists():
             exp = load_experiment(root / f"{f}.toml")
-            m = exp.load_mesh()
+            m = load_mesh(exp)
             for st in exp.strokes:
                 cases.append((f"{f}: {st.name}", m, exp.view(st.view).camera(), st.points))
     ring = lambda rx, ry: [[300 + rx * np.cos(a), 300 + ry * np.sin(a)] for a in 2 * np.pi * np.arange(40) / 40]  # noqa: E731

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..experiment.load import load_mesh
+
 ROOT = Path(__file__).resolve().parents[2]
 
 CREATURE_TOML = """# The creature at resolution 30 (10,902 tets), seen from the front: the drawing benchmark's 10k-tet mesh.
@@ -51,11 +53,11 @@ def _cases(folder: Path) -> list[tuple[str, Path, dict]]:
     creature = folder / "creature_10k.toml"
     creature.write_text(CREATURE_TOML)
     exp = load_experiment(creature)
-    m = exp.load_mesh()
+    m = load_mesh(exp)
     vp = pipeline.prepare_view(m, exp.views[0].camera(), "front")
     own = outline_strokes(vp.outline.points, points=120)
     creature_strokes = {k: own[k].tolist() for k in ("outline", "inflated", "squashed", "ellipse")}
-    return [(f"paper sphere ({load_experiment(paper).load_mesh().m:,} tets)", paper, sphere_strokes), (f"creature ({m.m:,} tets)", creature, creature_strokes)]
+    return [(f"paper sphere ({load_mesh(load_experiment(paper)).m:,} tets)", paper, sphere_strokes), (f"creature ({m.m:,} tets)", creature, creature_strokes)]
 
 
 def measure(out: Path, repeats: int = 3) -> list[dict]:

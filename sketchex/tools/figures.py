@@ -13,6 +13,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..camera import Camera
+from ..experiment.load import load_mesh
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -87,7 +88,7 @@ def volume_figure(out: Path) -> Path:
     from ..experiment.schema import load_experiment
 
     exp = load_experiment(ROOT / "experiments" / "squash_volume.toml")
-    mesh = exp.load_mesh()
+    mesh = load_mesh(exp)
     s = exp.strokes[0]
     cam = exp.view(s.view).camera()
     side = Camera(eye=(5.0, 0.0, 0.0), target=(0.0, 0.0, 0.0), projection="orthographic", ortho_height=4.2)  # room for the depth preserve gives back

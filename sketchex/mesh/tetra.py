@@ -35,8 +35,12 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
-from .mesh import MeshError, TetMesh, crossing_triangles, load_mesh, make_mesh, read_mesh_file, save_mesh
+from ..settings import cache_root
+from .core import TET_FACES, MeshError, TetMesh, _non_manifold, crossing_triangles, make_mesh
+from .io import load_mesh, read_mesh_file, save_mesh
 
 SURFACE_SUFFIXES = (".obj", ".stl", ".off", ".ply", ".glb", ".gltf")
 DEFAULT_EDGE_LENGTH = 0.05  # fTetWild's default: the ideal edge length over the bounding-box diagonal
@@ -61,7 +65,6 @@ class Tetrahedralized:
 
 
 def cache_dir() -> Path:
-    from .settings import cache_root
 
     return cache_root() / "tetra"
 
@@ -143,8 +146,6 @@ def read_surface(path, raw=None) -> tuple[np.ndarray, np.ndarray, list[str]]:
 def _components(a: np.ndarray, b: np.ndarray, n: int) -> tuple[int, np.ndarray]:
     """Connected components of the graph on ``n`` nodes with edges ``a[k]-b[k]``: how many,
     and each node's."""
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
 
     count, comp = connected_components(sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)), directed=False)
     return int(count), comp
@@ -157,7 +158,6 @@ def _pieces(F: np.ndarray, n: int) -> int:
 
 def _largest_face_connected(T: np.ndarray) -> np.ndarray:
     """The tets of ``T`` in its largest component, tets joined through shared faces."""
-    from .mesh import TET_FACES
 
     key = np.sort(T[:, TET_FACES].reshape(-1, 3), axis=1)
     _, inv = np.unique(key, axis=0, return_inverse=True)
@@ -174,7 +174,6 @@ def clean_tets(T: np.ndarray, rounds: int = 10) -> tuple[np.ndarray, int]:
     """``T`` made a manifold solid: the largest face-connected piece, without the few tets at
     pinches (where two parts of the surface touch at an edge or a point, as fTetWild's output
     can at thin parts). Returns the tets and how many were removed."""
-    from .mesh import _non_manifold
 
     n0 = len(T)
     T = _largest_face_connected(T)
@@ -270,7 +269,7 @@ def _run_tetwild(path: Path, V: np.ndarray, F: np.ndarray, edge: float, say, pro
     with tempfile.TemporaryDirectory() as work:
         np.savez(Path(work) / "surface.npz", V=V.astype(np.float64), F=F.astype(np.int32))
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[1])] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
-        cmd = [sys.executable, "-m", "sketchex.tetra", work, repr(edge), repr(ENVELOPE), repr(STOP_ENERGY), str(THREADS)]
+        cmd = [sys.executable, "-m", "sketchex.mesh.tetra", work, repr(edge), repr(ENVELOPE), repr(STOP_ENERGY), str(THREADS)]
         with subprocess.Popen(cmd, cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, errors="replace") as proc:
             try:
                 for line in proc.stdout:
