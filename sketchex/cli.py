@@ -31,10 +31,10 @@ def _user_errors():
 
 
 def _load(path: Optional[Path]):
-    from .experiment.schema import PAPER_EXPERIMENT, experiment_from_dict, load_experiment
+    from .experiment.schema import PAPER_EXPERIMENT_FILE, load_experiment
 
     if path is None:
-        return experiment_from_dict(PAPER_EXPERIMENT, "built-in paper experiment")
+        return load_experiment(PAPER_EXPERIMENT_FILE)
     return load_experiment(path)
 
 

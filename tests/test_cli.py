@@ -88,11 +88,10 @@ def test_shipped_experiments_validate():
         assert r.exit_code == 0 and ": ok (" in r.output, (p, r.output)
 
 
-def test_paper_file_equals_built_in_default():
-    from sketchex.experiment.schema import PAPER_EXPERIMENT, experiment_from_dict, load_experiment
+def test_the_built_in_experiment_is_the_shipped_paper_file():
+    from sketchex.experiment.schema import PAPER_EXPERIMENT_FILE
 
-    a = load_experiment(ROOT / "experiments" / "paper_sphere_triangle.toml")
-    assert a.model_dump() == experiment_from_dict(PAPER_EXPERIMENT).model_dump()
+    assert PAPER_EXPERIMENT_FILE.read_bytes() == (ROOT / "experiments" / "paper_sphere_triangle.toml").read_bytes()
 
 
 def write(tmp_path, text, name="e.toml"):

@@ -609,3 +609,17 @@ def test_fuzzing_every_endpoint_finds_no_500_and_no_change_to_the_file(fuzzed, d
     if status == 200 and path in ("/api/save", "/api/delete", "/api/restore", "/api/sim/save-params", "/api/sim/save-gesture"):
         exp.write_bytes(before)  # a valid edit: put the file back for the next request
     assert exp.read_bytes() == before
+
+
+def test_the_page_takes_its_stroke_settings_and_corner_angle_from_the_server(tmp_path):
+    """The page turns pointer samples into a stroke with the server's settings, and finds
+    corners at the experiment's own ``pipeline.corner_deg`` (one value for the page and the
+    fitting): an experiment that changes it is what the page is told."""
+    from sketchex.draw.session import PAGE_STROKE
+    from sketchex.example.options import Options
+
+    exp = tmp_path / "exp.toml"
+    exp.write_text(PAPER.read_text() + "\n[pipeline]\ncorner_deg = 50.0\n")
+    for path, corner in ((PAPER, Options().corner_deg), (exp, 50.0)):
+        stroke = DrawSession(path, prepare=False).describe()["stroke"]
+        assert stroke == dict(PAGE_STROKE, corner_deg=corner)

@@ -300,10 +300,10 @@ def test_bad_starts_stay_finite(start, dt):
 def test_an_obstacle_inside_the_body_is_refused():
     """A sphere inside the body that holds no vertex of it is still refused, naming its key."""
     from sketchex.experiment.runner import RunError, check_start
-    from sketchex.experiment.schema import PAPER_EXPERIMENT, experiment_from_dict
+    from sketchex.experiment.schema import experiment_from_dict, paper_experiment_data
 
     m = mesh_mod.box(cells=(2, 2, 2))
-    exp = experiment_from_dict({**PAPER_EXPERIMENT, "simulation": {"colliders": [{"shape": "sphere", "centre": [0.25, 0.25, 0.25], "radius": 0.1}]}})
+    exp = experiment_from_dict({**paper_experiment_data(), "simulation": {"colliders": [{"shape": "sphere", "centre": [0.25, 0.25, 0.25], "radius": 0.1}]}})
     scene = make_scene(m.n, obstacles=[c.row() for c in exp.simulation.colliders])
     with pytest.raises(RunError, match=r"simulation.colliders\[0\]: the sphere starts inside the body"):
         check_start(m.V, m, scene, exp.simulation, "e.toml")

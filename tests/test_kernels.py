@@ -8,7 +8,7 @@ SCRIPT = """
 import importlib
 from numba.core.registry import CPUDispatcher
 from sketchex.warmup import KERNEL_MODULES, warm_up
-from sketchex.experiment.schema import PAPER_EXPERIMENT, experiment_from_dict
+from sketchex.experiment.schema import paper_experiment_data, experiment_from_dict
 from sketchex.experiment.runner import compute
 
 warm_up()
@@ -16,7 +16,7 @@ modules = [importlib.import_module(m) for m in KERNEL_MODULES]
 def signatures():
     return {mod.__name__ + "." + name: len(f.signatures) for mod in modules for name, f in vars(mod).items() if isinstance(f, CPUDispatcher)}
 before = signatures()
-exp = dict(PAPER_EXPERIMENT)
+exp = paper_experiment_data()
 exp["strokes"] = exp["strokes"] + [{"name": "star", "view": "front", "points": [[300, 100], [340, 250], [480, 260], [360, 330], [420, 480], [300, 380], [180, 480], [240, 330], [120, 260], [260, 250]]}]
 compute(experiment_from_dict(exp))
 after = signatures()

@@ -119,12 +119,11 @@ def test_a_handle_drags_the_body_along_its_keyframes(bar):
 
 
 def test_an_initial_spin_turns_the_body_and_keeps_its_shape():
-    import copy
 
     from sketchex.experiment.runner import _simulate
-    from sketchex.experiment.schema import PAPER_EXPERIMENT, experiment_from_dict
+    from sketchex.experiment.schema import experiment_from_dict, paper_experiment_data
 
-    d = copy.deepcopy(PAPER_EXPERIMENT)
+    d = paper_experiment_data()
     d["strokes"] = []
     d["mesh"] = {"primitive": "box", "size": [1.0, 0.4, 0.4], "cells": [5, 2, 2]}
     d["simulation"] = {"steps": 300, "gravity": 0.0, "linear_damping": 0.0, "initial_angular_velocity": [0.0, 3.0, 0.0]}
@@ -139,12 +138,11 @@ def test_an_initial_spin_turns_the_body_and_keeps_its_shape():
 
 
 def test_scene_mistakes_are_one_line():
-    import copy
 
     from sketchex.experiment.runner import RunError, scene_of
-    from sketchex.experiment.schema import PAPER_EXPERIMENT, ConfigError, experiment_from_dict
+    from sketchex.experiment.schema import ConfigError, experiment_from_dict, paper_experiment_data
 
-    d = copy.deepcopy(PAPER_EXPERIMENT)
+    d = paper_experiment_data()
     d["simulation"]["pins"] = [{"box": [[5, 5, 5], [6, 6, 6]]}]
     exp = experiment_from_dict(d)
     with pytest.raises(RunError, match=r"simulation.pins\[0\]: selects no vertex"):
@@ -155,7 +153,7 @@ def test_scene_mistakes_are_one_line():
                        ({"handles": [{"vertices": [0], "keyframes": [[0.5, [0, 0, 0]], [1.0, [1, 0, 0]]]}]}, "first keyframe must be"),
                        ({"handles": [{"vertices": [0], "keyframes": [[0.0, [0, 0, 0]], [1.0, [1, 0, 0]], [1.0, [2, 0, 0]]]}]}, "times must increase"),
                        ({"gravity": float("nan")}, "finite"), ({"planes": [{"point": [0, float("inf"), 0], "normal": [0, 1, 0]}]}, "finite")):
-        d = copy.deepcopy(PAPER_EXPERIMENT)
+        d = paper_experiment_data()
         d["simulation"].update(bad)
         with pytest.raises(ConfigError, match=words) as e:
             experiment_from_dict(d)
@@ -163,12 +161,11 @@ def test_scene_mistakes_are_one_line():
 
 
 def test_a_run_waits_for_its_handles_and_refuses_a_start_behind_a_plane():
-    import copy
 
     from sketchex.experiment.runner import RunError, _simulate
-    from sketchex.experiment.schema import PAPER_EXPERIMENT, experiment_from_dict
+    from sketchex.experiment.schema import experiment_from_dict, paper_experiment_data
 
-    d = copy.deepcopy(PAPER_EXPERIMENT)
+    d = paper_experiment_data()
     d["strokes"] = []
     d["simulation"] = {"steps": 900, "gravity": 0.0, "stop_at_rest": 0.01, "handles": [{"vertices": [0], "keyframes": [[0, [0, 0, 0]], [1.0, [0, 0, 0]], [2.0, [0.5, 0, 0]]]}]}
     exp = experiment_from_dict(d)

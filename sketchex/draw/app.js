@@ -1,8 +1,6 @@
 // sketchex draw: draw a closed stroke over a view, see its example at once, save it.
 "use strict";
 
-const SPACING = 4.0;      // px between the points a stroke is resampled to
-const SMOOTHING = 2;      // passes of neighbour averaging over the raw pointer samples
 const $ = (id) => document.getElementById(id);
 
 // history, future: per stroke (view and name), its earlier drawings and those Undo went back
@@ -38,8 +36,10 @@ function message(text, ok = false) {
 
 // ------------------------------------------------------------------ the stroke
 
-const CORNER_DEG = 35;    // a turn sharper than this over CORNER_REACH px is a corner: kept, not smoothed or resampled away
-const CORNER_REACH = 8;
+// how pointer samples become a stroke: the server's settings (/api/experiment "stroke": the
+// resampling spacing, smoothing passes, and the corner angle, which is the pipeline's corner_deg:
+// a turn sharper than it over corner_reach_px is a corner, kept, not smoothed or resampled away)
+const strokeSettings = () => state.exp.stroke;
 
 function dedupe(P) {
   const out = [P[0]];
@@ -50,12 +50,12 @@ function dedupe(P) {
 }
 
 function corners(P) {
-  // indices where the stroke turns by more than CORNER_DEG between the points CORNER_REACH px
+  // indices where the stroke turns by more than corner_deg between the points corner_reach_px
   // before and after (so pointer jitter is no corner); the sharpest point of each turn
   const n = P.length, turn = new Array(n).fill(0);
   const step = (i, dir) => {
     let j = i, d = 0;
-    for (let k = 0; k < n - 1 && d < CORNER_REACH; k++) { const q = (j + dir + n) % n; d += Math.hypot(P[q][0] - P[j][0], P[q][1] - P[j][1]); j = q; }
+    for (let k = 0; k < n - 1 && d < strokeSettings().corner_reach_px; k++) { const q = (j + dir + n) % n; d += Math.hypot(P[q][0] - P[j][0], P[q][1] - P[j][1]); j = q; }
     return j;
   };
   for (let i = 0; i < n; i++) {
@@ -65,7 +65,7 @@ function corners(P) {
   }
   const out = [];
   for (let i = 0; i < n; i++) {
-    if (turn[i] < CORNER_DEG) continue;
+    if (turn[i] < strokeSettings().corner_deg) continue;
     let peak = true;
     for (let k = 1; k <= 3 && peak; k++) peak = turn[i] >= turn[(i + k) % n] && turn[i] > turn[(i - k + n) % n];
     if (peak) out.push(i);
@@ -102,18 +102,18 @@ function resampleSpan(P, spacing, out) {
 }
 
 function strokeFrom(raw) {
-  // the pointer samples as a closed stroke: jitter smoothed, corners kept, points every SPACING px
+  // the pointer samples as a closed stroke: jitter smoothed, corners kept, points every spacing_px
   const P = dedupe(raw);
   if (P.length < 3) return [];
   const cs = corners(P);
-  const Q = smooth(P, SMOOTHING, cs);
+  const Q = smooth(P, strokeSettings().smoothing, cs);
   const starts = cs.length ? cs : [0];
   const out = [];
   for (let c = 0; c < starts.length; c++) {
     const a = starts[c], b = starts[(c + 1) % starts.length];
     const span = [];
     for (let i = a; ; i = (i + 1) % Q.length) { span.push(Q[i]); if (i === b && span.length > 1) break; if (span.length > Q.length + 1) break; }
-    resampleSpan(span, SPACING, out);
+    resampleSpan(span, strokeSettings().spacing_px, out);
   }
   return out.map((p) => [Math.round(p[0] * 100) / 100, Math.round(p[1] * 100) / 100]);
 }

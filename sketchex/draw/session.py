@@ -20,6 +20,10 @@ from ..experiment.schema import ConfigError, StrokeSpec, load_experiment
 from ..mesh.tetra import is_surface
 
 MAX_POINTS = 2000  # a stroke with more points than this is refused (the page sends one every 4 px: a few hundred)
+# how the page turns its pointer samples into a stroke (app.js strokeFrom): points every spacing_px,
+# smoothing passes of neighbour averaging, corners (a turn sharper than the pipeline's corner_deg over
+# corner_reach_px) kept; sent with the experiment, so that the page and the pipeline agree on corners
+PAGE_STROKE = {"spacing_px": 4.0, "smoothing": 2, "corner_reach_px": 8.0}
 
 
 PREPARING = "compiling the kernels (the first run on a machine takes minutes, then seconds) and preparing the mesh"
@@ -163,7 +167,7 @@ class DrawSession:
         return {"file": self.path.name, "name": exp.name, "ready": self.ready.is_set() and not self.failed, "preparing": self.failed or self.preparing,
                 "views": [{"name": v.name, "width": v.width, "height": v.height} for v in exp.views],
                 "strokes": [{"name": s.name, "view": s.view, "svg": s.svg, "points": [[float(x), float(y)] for x, y in s.points]} for s in exp.strokes],
-                "max_points": MAX_POINTS}
+                "max_points": MAX_POINTS, "stroke": dict(PAGE_STROKE, corner_deg=exp.pipeline.options().corner_deg)}
 
     # ------------------------------------------------------------------ strokes
 

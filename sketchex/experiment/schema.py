@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import inspect
 import logging
 import re
 import tomllib
@@ -31,7 +32,9 @@ from pydantic import (
 
 from ..camera import Camera, CameraError
 from ..example.options import Options
+from ..mesh.primitives import PRIMITIVES
 from ..sim.params import SOLVER_ONLY, Params
+from .svg_stroke import SVG_SPACING_PX
 
 log = logging.getLogger(__name__)
 
@@ -46,13 +49,8 @@ class _Model(BaseModel):
 
 Vec3 = tuple[float, float, float]
 
-PRIMITIVE_KEYS = {
-    "sphere": {"resolution", "radius"},
-    "peanut": {"resolution", "waist"},
-    "box": {"size", "cells"},
-    "torus": {"major", "minor", "segments", "cross"},
-    "creature": {"resolution"},
-}
+PRIMITIVE_KEYS = {name: set(inspect.signature(make).parameters) for name, make in PRIMITIVES.items()}  # each primitive's parameters, from its signature
+CAMERA_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Camera) if f.default is not dataclasses.MISSING}
 
 
 class MeshSpec(_Model):
@@ -60,7 +58,7 @@ class MeshSpec(_Model):
 
     path: Optional[str] = Field(None, description="tetrahedral mesh file, or a closed triangle surface (.obj .stl .off .ply) to tetrahedralize; relative to the experiment file")
     edge_length: Optional[float] = Field(None, gt=0, le=0.5, description="surface files: the tets' ideal edge length over the bounding-box diagonal (fTetWild; default 0.05)")
-    primitive: Optional[Literal["sphere", "box", "torus", "peanut", "creature"]] = Field(None, description="built-in mesh")
+    primitive: Optional[Literal[tuple(PRIMITIVES)]] = Field(None, description="built-in mesh")
     resolution: Optional[int] = Field(None, ge=1, le=40, description="sphere/peanut: number of point shells (1 = the paper's ~220-tet sphere); creature: lattice cubes across (>= 8)")
     radius: Optional[float] = Field(None, gt=0)
     waist: Optional[float] = Field(None, ge=0, lt=1)
@@ -93,12 +91,12 @@ class ViewSpec(_Model):
     name: str
     eye: Vec3
     target: Vec3 = (0.0, 0.0, 0.0)
-    up: Vec3 = (0.0, 1.0, 0.0)
-    projection: Literal["perspective", "orthographic"] = "perspective"
+    up: Vec3 = CAMERA_DEFAULTS["up"]
+    projection: Literal["perspective", "orthographic"] = CAMERA_DEFAULTS["projection"]
     fov_y_deg: Optional[float] = Field(None, description="perspective only")
     ortho_height: Optional[float] = Field(None, description="orthographic only: world units spanned by the image height")
-    width: int = 600
-    height: int = 600
+    width: int = CAMERA_DEFAULTS["width"]
+    height: int = CAMERA_DEFAULTS["height"]
 
     @field_validator("name")
     @classmethod
@@ -136,7 +134,7 @@ class StrokeSpec(_Model):
     points: list[tuple[float, float]] = Field(description="pixels, origin top-left, y down (filled from svg when that is given)")
     svg: Optional[str] = Field(None, description="an SVG file (relative to the experiment) holding the stroke as a path or polygon")
     element: Optional[str] = Field(None, description="svg: the id of the path or polygon (omit when the file has only one)")
-    spacing_px: float = Field(2.0, gt=0, description="svg: curves are sampled every this many pixels")
+    spacing_px: float = Field(SVG_SPACING_PX, gt=0, description="svg: curves are sampled every this many pixels")
 
     @model_validator(mode="after")
     def _svg_keys(self):
@@ -272,8 +270,8 @@ class PlaneSpec(_Model):
 
     point: Vec3
     normal: Vec3
-    friction: float = Field(0.5, ge=0, le=1, description="fraction of tangential velocity lost on contact")
-    restitution: float = Field(0.2, ge=0, le=1, description="bounce: fraction of normal velocity kept")
+    friction: float = Field(Params.friction, ge=0, le=1, description="fraction of tangential velocity lost on contact")
+    restitution: float = Field(Params.restitution, ge=0, le=1, description="bounce: fraction of normal velocity kept")
 
     @field_validator("normal")
     @classmethod
@@ -292,8 +290,8 @@ class ColliderSpec(_Model):
     centre: Optional[Vec3] = Field(None, description="sphere, box: the centre")
     radius: Optional[float] = Field(None, gt=0, description="sphere: the radius")
     size: Optional[Vec3] = Field(None, description="box: the edge lengths along x, y, z (axis-aligned)")
-    friction: float = Field(0.5, ge=0, le=1, description="fem: the Coulomb coefficient")
-    restitution: float = Field(0.2, ge=0, le=1, description="bounce: fraction of normal velocity kept at an impact")
+    friction: float = Field(Params.friction, ge=0, le=1, description="fem: the Coulomb coefficient")
+    restitution: float = Field(Params.restitution, ge=0, le=1, description="bounce: fraction of normal velocity kept at an impact")
 
     @model_validator(mode="after")
     def _params(self):
@@ -498,13 +496,12 @@ class Experiment(_Model):
         return next(v for v in self.views if v.name == name)
 
 
-PAPER_EXPERIMENT = {
-    "name": "paper-sphere-triangle",
-    "mesh": {"primitive": "sphere", "resolution": 1},
-    "views": [{"name": "front", "eye": [0.0, 0.0, 5.0], "target": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "projection": "perspective", "fov_y_deg": 40.0, "width": 600, "height": 600}],
-    "strokes": [{"name": "triangle", "view": "front", "points": [[300.0, 120.0], [470.0, 420.0], [130.0, 420.0]]}],
-    "simulation": {"steps": 1500, "floor_height": -1.5, "offset": [0.0, 0.8, 0.0], "initial_velocity": [0.0, 0.0, 0.0]},
-}
+PAPER_EXPERIMENT_FILE = Path(__file__).with_name("paper_sphere_triangle.toml")  # experiments/paper_sphere_triangle.toml, shipped in the package
+
+
+def paper_experiment_data() -> dict:
+    """The paper's experiment (``sketchex run`` with no file), as the data of its TOML file."""
+    return read_toml(PAPER_EXPERIMENT_FILE)
 
 
 WORDS = {2: "two", 3: "three", 4: "four"}
@@ -580,11 +577,11 @@ def _strokes_from_svg(data: dict, where: str, base_dir) -> dict:
             label = f"{where}: strokes[{i}]" + (f" ({s['name']!r})" if "name" in s else "")
             if "points" in s:
                 raise ConfigError(f"{label}: give points or svg, not both")
-            if not isinstance(s["svg"], str) or not isinstance(s.get("element", ""), str) or not isinstance(s.get("spacing_px", 2.0), (int, float)) or not s.get("spacing_px", 2.0) > 0:
+            if not isinstance(s["svg"], str) or not isinstance(s.get("element", ""), str) or not isinstance(s.get("spacing_px", SVG_SPACING_PX), (int, float)) or not s.get("spacing_px", SVG_SPACING_PX) > 0:
                 raise ConfigError(f"{label}: svg and element must be strings, spacing_px a positive number")
             p = Path(s["svg"])
             try:
-                pts = svg_stroke(p if p.is_absolute() else Path(base_dir) / p, s.get("element"), float(s.get("spacing_px", 2.0)))
+                pts = svg_stroke(p if p.is_absolute() else Path(base_dir) / p, s.get("element"), float(s.get("spacing_px", SVG_SPACING_PX)))
             except SvgStrokeError as exc:
                 raise ConfigError(f"{label}: {exc}") from None
             s = {**s, "points": pts.tolist()}

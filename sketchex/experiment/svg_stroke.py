@@ -12,6 +12,9 @@ from pathlib import Path
 import numpy as np
 
 
+SVG_SPACING_PX = 2.0  # curves of an SVG stroke are sampled every this many pixels (the view's)
+
+
 class SvgStrokeError(ValueError):
     """A stroke's SVG source cannot give a closed outline (one-line message)."""
 
@@ -22,7 +25,7 @@ def _shapes(svg):
     return [e for e in svg.elements() if isinstance(e, se.Shape) and not isinstance(e, se.SVG)]
 
 
-def svg_stroke(path, element: str | None = None, spacing: float = 2.0) -> np.ndarray:
+def svg_stroke(path, element: str | None = None, spacing: float = SVG_SPACING_PX) -> np.ndarray:
     """``(s, 2)`` points of the closed outline ``element`` (an id; None: the file's only path
     or polygon) of the SVG file ``path``."""
     import svgelements as se

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .colliders import Colliders, make_colliders
+from .params import Params
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ class Scene:
         return len(self.key_ptr) - 1
 
 
-def make_scene(n: int, gravity=(0.0, -9.8, 0.0), planes=(), handles=(), obstacles=()) -> Scene:
+def make_scene(n: int, gravity=Params().gravity_vector, planes=(), handles=(), obstacles=()) -> Scene:
     """``planes``: ``(point, normal, friction, restitution)``; ``handles``: ``(vertices,
     [(t, offset), ...])`` (a pin: ``[(0, (0, 0, 0))]``); ``obstacles``: rows of
     :func:`sim.colliders.make_colliders` (spheres, boxes), after the planes in the collider

@@ -187,10 +187,10 @@ def bench_cache(log: Callable) -> list[Row]:
 
     from ..experiment.cache import ExampleCache
     from ..experiment.runner import compute
-    from ..experiment.schema import PAPER_EXPERIMENT, experiment_from_dict
+    from ..experiment.schema import experiment_from_dict, paper_experiment_data
 
     strokes = [{"name": f"s{i}", "view": "front", "points": (np.asarray(TRIANGLE) * (1 + 0.03 * i) - 9 * i).tolist()} for i in range(5)]
-    base = {**PAPER_EXPERIMENT, "mesh": {"primitive": "sphere", "resolution": 5}}
+    base = {**paper_experiment_data(), "mesh": {"primitive": "sphere", "resolution": 5}}
     base.pop("simulation")
     together = experiment_from_dict({**base, "strokes": strokes})
     t_together, _ = best_of(lambda: compute(together), 1)

@@ -53,7 +53,7 @@ def drop(m: mesh_mod.TetMesh, params: Params, seconds: float, examples=(), recor
     err = np.array([shape_error(X, m.V) for X in r.positions])
     rest = signed_volumes(m.V, m.T)
     inv = np.array([int((signed_volumes(X, m.T) <= 0).sum()) for X in r.positions])
-    impact = float(np.sqrt(2 * 9.8 * DROP))
+    impact = float(np.sqrt(2 * Params().gravity * DROP))
     return {"max_error": float(err.max()), "end_error": float(err[-1]), "inverted_max": int(inv.max()), "inverted_end": int(inv[-1]),
             "volume_end": float(signed_volumes(r.positions[-1], m.T).sum() / rest.sum()), "speed_ratio": r.stats.max_speed / impact, "stats": r.stats,
             "times": r.times, "errors": err, "tets": len(m.T), "last": r.positions[-1]}
