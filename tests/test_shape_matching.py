@@ -298,6 +298,7 @@ def test_the_run_picks_the_faster_build_as_it_goes(monkeypatch):
     serial, an idle one brings the threads back; and the builds give the same numbers, so the
     switching changes nothing in the result."""
     from sketchex.sim import _step_kernels as kernels
+    from sketchex.sim import build
     from sketchex.sim import simulator as simmod
     from sketchex.tools.bench_sim import koyama_lattice
 
@@ -327,16 +328,16 @@ def test_the_run_picks_the_faster_build_as_it_goes(monkeypatch):
 
     import types
 
-    monkeypatch.setattr(simmod, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))  # the simulator's clock only
+    monkeypatch.setattr(build, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))  # the build picker's clock only
     monkeypatch.setattr(kernels, "sm_step", timed(True))
     monkeypatch.setattr(kernels, "sm_step_serial", timed(False))
     s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.8))
     assert s.threaded  # starts threaded (468 vertices >= PARALLEL_FROM)
-    for _ in range(2 * simmod.PACE_WARMUP + 2):  # each build's first calls (thread start-up, cold caches) are not timed; then one timed call each
+    for _ in range(2 * build.PACE_WARMUP + 2):  # each build's first calls (thread start-up, cold caches) are not timed; then one timed call each
         s.advance(5)
     assert not s.threaded  # the other core is busy: serial
     cost[True], cost[False] = 0.5, 1.0  # the core is free again
-    for _ in range(2 * simmod.PROBE_EVERY // 5 + 2):  # the next try comes after twice PROBE_EVERY
+    for _ in range(2 * build.PROBE_EVERY // 5 + 2):  # the next try comes after twice PROBE_EVERY
         s.advance(5)
     assert s.threaded
     small, small_shapes = koyama_lattice((4, 8, 4), None)[:2]  # Koyama's box, 225 vertices: below PARALLEL_FROM, always serial, never timed
@@ -497,6 +498,7 @@ def test_a_fine_box_dropped_on_a_floor_gains_no_energy():
 def test_goals_cluster_by_cluster_equal_the_point_major_goals(monkeypatch):
     """Small meshes sum the goals cluster by cluster (``Model.scatter``), larger ones point by
     point over blocks: the same sums in the same order, so the same numbers, bit for bit."""
+    from sketchex.sim import build
     from sketchex.sim import simulator as simmod
     from sketchex.tools.bench_sim import koyama_analytic
 
@@ -555,6 +557,7 @@ def test_a_run_that_picks_its_build_tries_the_other_in_short_calls(monkeypatch):
     of the other build make PROBE_STEPS steps (a stalled build costs little), the others
     about PACE_CALL seconds; every call whole frames, and all the steps made."""
     from sketchex.sim import _step_kernels as kernels
+    from sketchex.sim import build
     from sketchex.sim import simulator as simmod
     from sketchex.tools.bench_sim import koyama_lattice
 
@@ -576,16 +579,16 @@ def test_a_run_that_picks_its_build_tries_the_other_in_short_calls(monkeypatch):
     monkeypatch.setattr(kernels, "sm_step_serial", logged(False))
     import types
 
-    monkeypatch.setattr(simmod, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))  # the simulator's clock only
+    monkeypatch.setattr(build, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))  # the build picker's clock only
     s = Simulator(m.V, m.T, shapes, sm.Params(floor_height=-0.8))
     r = s.run(1200, record_every=5)
     assert r.stats.steps == 1200 and len(r.positions) == 241
     assert all(n % 5 == 0 for _, n in calls) and sum(n for _, n in calls) == 1200
     builds = [on for on, _ in calls]
     assert set(builds) == {True, False}  # both tried
-    first = calls[: 2 * simmod.PACE_WARMUP]
-    assert all(n <= simmod.PROBE_STEPS for _, n in first)
+    first = calls[: 2 * build.PACE_WARMUP]
+    assert all(n <= build.PROBE_STEPS for _, n in first)
     # a try: a call of the build the run is not on, between calls of the one it is on
     tries = [calls[i][1] for i in range(1, len(calls) - 1) if builds[i - 1] == builds[i + 1] != builds[i]]
-    assert tries and all(n <= simmod.PROBE_STEPS for n in tries)
-    assert max(n for _, n in calls) > simmod.PROBE_STEPS  # the others longer
+    assert tries and all(n <= build.PROBE_STEPS for n in tries)
+    assert max(n for _, n in calls) > build.PROBE_STEPS  # the others longer

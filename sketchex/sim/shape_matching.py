@@ -29,6 +29,7 @@ from ..mesh import TET_EDGES, signed_volumes
 from ..tolerances import CLUSTER_MAX_CONDITION
 from .params import Params  # noqa: F401  (the step's parameters, one source)
 from .rotations import limit_turns, polar_rotations
+from .scene import Scene
 
 MAX_CLAMP_ROUNDS = 8  # negative-weight clamping: a hard bound (each round zeroes >= 1 weight)
 

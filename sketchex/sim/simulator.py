@@ -9,7 +9,6 @@ reference (``shape_matching.step_reference``); the two agree to round-off (teste
 from __future__ import annotations
 
 import dataclasses
-import collections
 import time
 from dataclasses import dataclass
 from enum import Enum
@@ -19,6 +18,7 @@ import numpy as np
 from ..mesh import signed_volumes
 from . import _step_kernels as kernels
 from . import shape_matching as sm
+from .build import BuildPicker
 from .colliders import Colliders, min_distance
 from .scene import Scene, scene_for, with_live_handle
 
@@ -28,13 +28,6 @@ INDEX = np.uint32  # the compiled step's index arrays: unsigned, so no index is 
 PARALLEL_FROM = 320  # vertices; below this the serial build wins (measured on 2 cores: 7% on Koyama's 225-vertex box, threads 11-17% ahead at 468, 28-47% at 833)
 SCATTER_BELOW = PARALLEL_FROM  # vertices; below this the goals go cluster by cluster, serially (Model.scatter: 10-15% faster on Koyama's box, the same numbers)
 CALL_STEPS = 100  # steps a run's compiled call makes at most, its frames recorded inside it (a call costs about 13 us: 2.6 us a step at 5 steps a call on Koyama's box)
-PROBE_EVERY = 300  # steps: how soon a run that picks its build tries the other one again (one call) ...
-PROBE_MAX = 32000  # ... doubled after each try, up to this
-PACE_WINDOW = 32  # a build's pace: the mean of its last this many calls but the slowest (the threads' stalls when the other core is taken count in full, one stray call does not)
-PACE_WARMUP = 3  # a build's first calls start its threads and warm its caches: not its pace
-PACE_MARGIN = 1.1  # the other build must be this much faster to switch
-PROBE_STEPS = 10  # steps of a try of the other build, and of the first calls (whole frames: at least one)
-PACE_CALL = 0.01  # seconds: a call's length, when the run picks its build (CALL_STEPS at most)
 
 
 class Stage(str, Enum):
@@ -102,12 +95,6 @@ class SimResult:
     elastic: np.ndarray  # (F,) elastic energy: shape matching's 1/2 alpha/h^2 sum m |g - x|^2, fem's sum V Psi
     stats: SimStats
     colliders: Colliders | None = None  # the scene's (sim.colliders), for the recording
-
-
-def _pace_of(secs) -> float:
-    """Seconds per step of a build from its recent calls: their mean without the slowest
-    (plain Python: numpy's call overhead on 32 numbers is a few per cent of a small step)."""
-    return (sum(secs) - max(secs)) / (len(secs) - 1) if len(secs) > 1 else secs[0]
 
 
 class Simulator:
@@ -182,13 +169,7 @@ class Simulator:
             gravity=sc.gravity, pn=sc.normal, pc=sc.offset, pf=sc.friction, pr=sc.restitution, handle=sc.handle, key_ptr=sc.key_ptr, key_t=sc.key_t,
             key_off=sc.key_offset, resting=sm.resting_speed(sc.gravity, params.dt), vcap=self.speed_cap,
             max_iter=ROTATION_MAX_ITER, tol=ROTATION_TOL)
-        self._auto = len(self.V) >= PARALLEL_FROM  # from this size the build is chosen as the run goes (Pace)
-        self._pace = {True: None, False: None}  # recent seconds per step of the threaded and the serial build
-        self._since_probe = 0
-        self._probe_every = PROBE_EVERY
-        self._calls = {True: 0, False: 0}
-        self._threads = self._auto
-        self._step_kernel = kernels.sm_step if self._threads else kernels.sm_step_serial
+        self._build = BuildPicker(kernels, "sm_step", "sm_step_serial", auto=len(self.V) >= PARALLEL_FROM)  # from this size the build is picked as the run goes
         self._no_frames = self._recording(0, 0)  # advance(): no frames, no stop
         self.setup_seconds = time.perf_counter() - t0
         self.reset(self.V.copy())
@@ -220,51 +201,14 @@ class Simulator:
 
     def use_threads(self, on: bool) -> None:
         """Always the threaded build of the compiled step (both cores), or always the serial one.
-        By default the serial one below ``PARALLEL_FROM`` vertices (starting threads costs more
-        there), and from there on whichever is faster as the run goes: each build's seconds per
-        step are kept (the mean of its last ``PACE_WINDOW`` calls but the slowest), the other build is tried for one call
-        after ``PROBE_EVERY`` steps (then twice as long after each try, at most ``PROBE_MAX``),
-        and the run switches when the other is ``PACE_MARGIN`` faster: a busy core
-        (threads wait for it) makes the run go serial, an idle one brings the threads back.
-        Both builds give the same numbers."""
-        self._auto = False
-        self._threads = bool(on)
-        self._step_kernel = kernels.sm_step if on else kernels.sm_step_serial
+        By default the serial one below ``PARALLEL_FROM`` vertices and from there on whichever
+        is faster as the run goes (:mod:`sim.build`). Both builds give the same numbers."""
+        self._build.use(on)
 
     @property
     def threaded(self) -> bool:
         """Whether the next call runs the threaded build."""
-        return self._threads
-
-    def _paced(self, n_steps: int, rec) -> tuple:
-        """One call of the build the pace picks, timed."""
-        pace = self._pace
-        probe = self._since_probe >= self._probe_every or pace[not self._threads] is None and pace[self._threads] is not None
-        on = (not self._threads) if probe else self._threads
-        # a try, a warm-up call, or before both builds have a pace: short; then calls of about
-        # PACE_CALL seconds (a stalled build stalls for no longer), whole frames, at most what was asked
-        timed = not probe and self._calls[on] >= PACE_WARMUP and pace[on] is not None and pace[not on] is not None
-        frame = rec.every or 1
-        n_steps = min(n_steps, max(frame, int(PACE_CALL / _pace_of(pace[on]) if timed else PROBE_STEPS) // frame * frame))
-        t = time.perf_counter()
-        out = (kernels.sm_step if on else kernels.sm_step_serial)(n_steps, self.model, self.kstate, rec)
-        sec = (time.perf_counter() - t) / out[0]
-        self._calls[on] += 1
-        if self._calls[on] <= PACE_WARMUP:
-            return out
-        if probe or pace[on] is None:  # a probe's figure is fresh, the build's older ones stale
-            pace[on] = collections.deque(maxlen=PACE_WINDOW)
-        pace[on].append(sec)
-        if probe:
-            self._since_probe = 0
-        self._since_probe += out[0]
-        if pace[True] is not None and pace[False] is not None:
-            now = self._threads
-            if _pace_of(pace[now]) > PACE_MARGIN * _pace_of(pace[not now]):
-                self._threads = not now
-            if probe:  # tries get rarer: a try of the slow build costs, and so does a switch that does not last
-                self._probe_every = min(2 * self._probe_every, PROBE_MAX)
-        return out
+        return self._build.threads
 
     # ------------------------------------------------------------------ the mouse's handle
     _held = None  # the vertices a live handle holds (None: none)
@@ -332,7 +276,7 @@ class Simulator:
                 Vel = self.state.Vel
                 self.vmax = max(self.vmax, float(np.sqrt((Vel**2).sum(1)).max()))
             return n_steps, False
-        done, rested, clamped, contacts, capped, limited, vmax = self._paced(n_steps, rec) if self._auto else self._step_kernel(n_steps, self.model, self.kstate, rec)
+        done, rested, clamped, contacts, capped, limited, vmax = self._build.call(n_steps, self.model, self.kstate, rec)
         self.capped += capped
         self.turns_limited += limited
         self.clamped_total += clamped
