@@ -14,6 +14,9 @@ The run folder is written as without ``--live``: the stream is a view of the run
 
 from __future__ import annotations
 
+import socket
+import subprocess
+import time
 import uuid
 
 import numpy as np
@@ -21,6 +24,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from .recording import _log_colliders, _normals
+from .viewer import ViewerError, _env, _free_port, _rerun
 
 TARGETS = ("viewer", "web")
 WEB_PORT = 9090  # the web viewer's page (its gRPC server takes a free port)
@@ -37,11 +41,6 @@ def check_target(to: str) -> str:
 def _spawn_viewer(wait: float = 20.0) -> str:
     """A native Rerun viewer started (the venv's binary, as ``sketchex view`` starts it), and
     the URL it listens on; a RuntimeError with the reason when it cannot start here."""
-    import socket
-    import subprocess
-    import time
-
-    from .viewer import ViewerError, _env, _free_port, _rerun
 
     try:
         exe = _rerun()
@@ -117,8 +116,6 @@ class LiveStream:
         if wait and self.to == "web":
             self.say(f"live: the run is done; the viewer stays at {self.url} until Ctrl-C")
             try:
-                import time
-
                 while True:
                     time.sleep(3600)
             except KeyboardInterrupt:

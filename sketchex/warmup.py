@@ -11,11 +11,23 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+
+from .camera import Camera
+from .example.improved.repair import Repair
+from .example.improved.untangle import Untangler
+from .example.shared.arap2d import Arap2D
+from .example.shared.metrics import silhouette_fidelity
+from .mesh import make_mesh
+from .sim.fem_simulator import FemSimulator
+from .sim.shape_matching import Params
+from .sim.simulator import Simulator
 
 KERNEL_MODULES = ("sketchex.example.improved._untangle_kernels", "sketchex.example.shared._arap2d_kernels", "sketchex.example.improved._repair_kernels", "sketchex.example.shared._metrics_kernels",
                   "sketchex.sim._step_kernels", "sketchex.sim._fem_kernels", "sketchex._sparse_kernels")
@@ -65,8 +77,6 @@ def _compile_apart(names: list[str]) -> None:
     """Compile the parts ``names`` in processes of their own, at once (numba compiles on one
     core; each process writes its kernels' disk cache, which this one then loads; what one of
     them failed to compile, this process compiles itself)."""
-    import subprocess
-    import sys
 
     procs = [subprocess.Popen([sys.executable, "-c", f"from sketchex.warmup import PARTS; PARTS[{n!r}]()"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
              for n in names]
@@ -75,13 +85,6 @@ def _compile_apart(names: list[str]) -> None:
 
 
 def _example_part() -> None:
-    from .camera import Camera
-    from .example.shared.arap2d import Arap2D
-    from .example.shared.metrics import silhouette_fidelity
-    from .example.improved.repair import Repair
-    from .example.improved.untangle import Untangler
-    from .mesh import make_mesh
-
     # 2D ARAP's flip-safe refine and the L-BFGS untangling rounds (2D, 3D, with the screen term)
     P = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], float)
     F = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
@@ -106,9 +109,6 @@ def _example_part() -> None:
 
 
 def _shape_matching_part() -> None:
-    from .sim.shape_matching import Params
-    from .sim.simulator import Simulator
-
     V, T = _TETS
     for parallel in (True, False):  # both builds of the shape-matching step
         s = Simulator(V, T, [V * 1.1], Params(floor_height=-1.0))
@@ -117,9 +117,6 @@ def _shape_matching_part() -> None:
 
 
 def _fem_part() -> None:
-    from .sim.fem_simulator import FemSimulator
-    from .sim.shape_matching import Params
-
     V, T = _TETS
     FemSimulator(V, T, [V * 1.1], Params(floor_height=-1.0)).advance(2)  # both builds of its passes: one call
 

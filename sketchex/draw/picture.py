@@ -36,7 +36,7 @@ def render_png(mesh, vp, strokes: dict | None = None) -> bytes:
     """The view ``vp`` of ``mesh`` as a PNG of exactly the camera's ``width x height`` pixels:
     the shaded surface, its contour lines (thin) and its visible outline (thick); ``strokes``
     ``{name: (s, 2) points}`` drawn over it in red."""
-    import matplotlib
+    import matplotlib  # here: 0.1-0.25 s to import, and only the picture needs it (the page answers before)
 
     matplotlib.use("Agg")
     from matplotlib.collections import LineCollection, PolyCollection

@@ -18,12 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import __version__
+from ..settings import cache_root
+
 CACHE_VERSION = "7"  # bump when the pipeline's results change
 
 
 def default_dir() -> Path:
-    from ..settings import cache_root
-
     return cache_root() / "examples"
 
 
@@ -35,8 +36,6 @@ def mesh_digest(V: np.ndarray, T: np.ndarray) -> str:
 
 
 def example_key(mesh_hash: str, view: dict, points, pipeline: dict) -> str:
-    from .. import __version__
-
     payload = json.dumps({"v": CACHE_VERSION, "pkg": __version__, "mesh": mesh_hash, "view": view, "points": np.asarray(points, float).tolist(), "pipeline": pipeline}, sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()
 

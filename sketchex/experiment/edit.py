@@ -18,12 +18,13 @@ import tempfile
 from datetime import datetime, timedelta
 from pathlib import Path
 
+import tomlkit
+from tomlkit.items import Comment, Whitespace
+
 from .schema import ConfigError, experiment_from_dict
 
 
 def _points_array(points):
-    import tomlkit
-
     arr = tomlkit.array()
     for x, y in points:
         arr.append([float(x), float(y)])
@@ -33,7 +34,6 @@ def _points_array(points):
 
 def _trailing_trivia(table) -> list:
     """Pop the comments and blank lines that end ``table`` (they introduce what follows it)."""
-    from tomlkit.items import Comment, Whitespace
 
     body = table.value.body
     out = []
@@ -77,7 +77,6 @@ def _new_backup(target: Path, data: bytes) -> Path:
 def _replace(path: Path, text: str) -> Path:
     """Validate ``text`` as the experiment ``path``, back the old file up, write the file
     ``path`` names (a symlink's target) atomically; the backup's path."""
-    import tomlkit
 
     try:
         data = tomlkit.parse(text).unwrap()
@@ -107,7 +106,6 @@ def _replace(path: Path, text: str) -> Path:
 def _write(path: Path, doc, tidy_end: bool = False) -> Path:
     """``doc`` into the file (:func:`_replace`). ``tidy_end``: the text ends in one newline
     (what a removed last table left is dropped)."""
-    import tomlkit
 
     text = tomlkit.dumps(doc)
     if tidy_end:
@@ -131,8 +129,6 @@ def restore_backup(path, name: str) -> Path:
 
 
 def _load(path: Path):
-    import tomlkit
-
     if not path.is_file():
         raise ConfigError(f"{path}: experiment file not found")
     try:
@@ -165,7 +161,6 @@ def save_stroke(path, name: str, view: str, points) -> Path:
     """Put stroke ``name`` (drawn in ``view``, ``points`` in pixels) into the experiment file
     ``path``: its table replaced if it has one (an svg source becomes these points), appended
     otherwise. Returns the backup's path."""
-    import tomlkit
 
     path = Path(path)
     doc = _load(path)
@@ -197,7 +192,6 @@ def save_stroke(path, name: str, view: str, points) -> Path:
 def save_simulation(path, values: dict) -> Path:
     """Set the keys ``values`` of the file's ``[simulation]`` table (made if it has none),
     everything else of it as it was. Returns the backup's path."""
-    import tomlkit
 
     path = Path(path)
     doc = _load(path)
@@ -209,7 +203,6 @@ def add_handle(path, handle: dict, defaults: dict | None = None) -> Path:
     """Append ``handle`` (a ``[[simulation.handles]]`` table: a selection and its keyframes)
     to the file's ``[simulation]`` table (made, with ``defaults``, if it has none). Returns
     the backup's path."""
-    import tomlkit
 
     path = Path(path)
     doc = _load(path)
@@ -229,7 +222,6 @@ class NoSuchBackup(ConfigError):
 def delete_stroke(path, name: str) -> Path:
     """Remove stroke ``name`` from the experiment file ``path``; the backup's path. A stroke the
     simulation names (``examples``, ``start``) is not removed: the name would be read as a file."""
-    from tomlkit.items import Comment
 
     path = Path(path)
     doc = _load(path)

@@ -31,10 +31,12 @@ from pydantic import (
 )
 
 from ..camera import Camera, CameraError
+from ..deform import deform
 from ..example.options import Options
 from ..mesh.primitives import PRIMITIVES
 from ..sim.params import SOLVER_ONLY, Params
-from .svg_stroke import SVG_SPACING_PX
+from ..sim.scene import select
+from .svg_stroke import SVG_SPACING_PX, SvgStrokeError, svg_stroke
 
 log = logging.getLogger(__name__)
 
@@ -235,7 +237,6 @@ class DeformationSpec(_Model):
 
     def shape(self, V):
         """The deformed rest positions."""
-        from ..deform import deform
 
         kw = {"bend": dict(axis=self.axis, direction=self.direction, angle_deg=self.angle_deg), "twist": dict(axis=self.axis, angle_deg=self.angle_deg),
               "shear": dict(axis=self.axis, direction=self.direction, strain=self.strain), "taper": dict(axis=self.axis, taper=self.taper),
@@ -339,8 +340,6 @@ class SelectionSpec(_Model):
         return self
 
     def select(self, V):
-        from ..sim.scene import select
-
         return select(V, self.box, None if self.plane is None else (self.plane.point, self.plane.normal), self.vertices)
 
 
@@ -569,7 +568,6 @@ def _strokes_from_svg(data: dict, where: str, base_dir) -> dict:
     strokes = data.get("strokes")
     if not isinstance(strokes, list) or not any(isinstance(s, dict) and "svg" in s for s in strokes):
         return data
-    from .svg_stroke import SvgStrokeError, svg_stroke
 
     out = []
     for i, s in enumerate(strokes):

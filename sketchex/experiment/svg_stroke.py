@@ -10,7 +10,7 @@ import math
 from pathlib import Path
 
 import numpy as np
-
+import svgelements as se
 
 SVG_SPACING_PX = 2.0  # curves of an SVG stroke are sampled every this many pixels (the view's)
 
@@ -20,15 +20,12 @@ class SvgStrokeError(ValueError):
 
 
 def _shapes(svg):
-    import svgelements as se
-
     return [e for e in svg.elements() if isinstance(e, se.Shape) and not isinstance(e, se.SVG)]
 
 
 def svg_stroke(path, element: str | None = None, spacing: float = SVG_SPACING_PX) -> np.ndarray:
     """``(s, 2)`` points of the closed outline ``element`` (an id; None: the file's only path
     or polygon) of the SVG file ``path``."""
-    import svgelements as se
 
     path = Path(path)
     if not path.is_file():

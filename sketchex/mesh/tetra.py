@@ -31,9 +31,11 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Callable
 
+import meshio
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
@@ -85,14 +87,13 @@ def _read_any(path: Path):
         return read_mesh_file(path)
     except MeshError as first:
         try:
-            import trimesh
+            import trimesh  # here: the 'surface' extra, optional
         except ImportError:
             raise first from None
         try:
             t = trimesh.load(path, force="mesh", process=False)
         except Exception as exc:  # trimesh raises many types on a bad file
             raise MeshError(f"{path}: cannot read the surface (meshio: {str(first).split(': ', 1)[-1]}; trimesh: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
-        import meshio
 
         if not len(getattr(t, "faces", ())):
             raise MeshError(f"{path}: no triangles to tetrahedralize")
@@ -193,7 +194,7 @@ def clean_tets(T: np.ndarray, rounds: int = 10) -> tuple[np.ndarray, int]:
 
 def _tetwild():
     try:
-        from pytetwild import pytetwild
+        from pytetwild import pytetwild  # here: the 'surface' extra, optional
     except ImportError:
         raise MeshError(f'surface meshes need fTetWild: pip install "sketchex[surface]" (installs {TETWILD_PIN})') from None
     return pytetwild
@@ -287,7 +288,7 @@ def _worker(work: str, edge: str, envelope: str, stop: str, threads: str) -> Non
     """The fTetWild process (:func:`_run_tetwild`): the surface from ``work``, its tets into it;
     the C library's output line-buffered so that the log arrives as it is written."""
     try:
-        import ctypes
+        import ctypes  # here: only where a thread count must be set
 
         libc = ctypes.CDLL(None)
         libc.setvbuf(ctypes.c_void_p.in_dll(libc, "stdout"), None, 1, 0)  # _IOLBF (glibc); elsewhere the log arrives in blocks
@@ -311,7 +312,6 @@ def tetrahedralize(path, edge_length: float | None = None, cache: Path | None = 
     if not path.is_file():
         raise MeshError(f"{path}: mesh file not found")
     edge = DEFAULT_EDGE_LENGTH if edge_length is None else float(edge_length)
-    from importlib.metadata import PackageNotFoundError, version
 
     try:
         tw_version = version("pytetwild")

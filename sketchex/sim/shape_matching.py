@@ -29,7 +29,7 @@ from ..mesh import TET_EDGES, signed_volumes
 from ..tolerances import CLUSTER_MAX_CONDITION
 from .params import Params  # noqa: F401  (the step's parameters, one source)
 from .rotations import limit_turns, polar_rotations
-from .scene import Scene
+from .scene import Scene, handle_offsets, scene_for
 
 MAX_CLAMP_ROUNDS = 8  # negative-weight clamping: a hard bound (each round zeroes >= 1 weight)
 
@@ -308,7 +308,6 @@ def step_reference(state: State, V0: np.ndarray, mass: np.ndarray, cl: Clusters,
     """One time step at time ``t``, plain numpy (the readable reference for the compiled
     step). ``scene`` (:mod:`sim.scene`): gravity, planes and handles (None: gravity along -y
     and the floor of ``p``); ``base``: the start positions the handles' offsets are from."""
-    from .scene import scene_for
 
     if scene is None:
         scene = scene_for(len(V0), p)
@@ -381,7 +380,6 @@ def collide_planes(X: np.ndarray, Vel: np.ndarray, vel0: np.ndarray, scene, rest
 def move_handles(Xn: np.ndarray, Vel: np.ndarray, X: np.ndarray, scene, base: np.ndarray, t_next: float, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Handled points where their handles put them at ``t_next``, with the velocity that takes
     them there from ``X`` in one step."""
-    from .scene import handle_offsets
 
     Xn, Vel = Xn.copy(), Vel.copy()
     held = scene.handle >= 0

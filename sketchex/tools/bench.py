@@ -16,6 +16,10 @@ default solver's material across resolutions and on real meshes, its speed:
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Callable
@@ -26,7 +30,11 @@ from .. import mesh as mesh_mod
 from ..camera import Camera
 from ..example import pipeline
 from ..example.shared.stroke import outline_strokes
+from ..experiment.cache import ExampleCache
 from ..experiment.load import load_mesh
+from ..experiment.runner import compute
+from ..experiment.schema import experiment_from_dict, load_experiment, paper_experiment_data
+from ..warmup import warm_up
 from .bench_future import bench_multiview, bench_volume
 from .bench_material import bench_material
 from .bench_sim import bench_simulation
@@ -107,7 +115,6 @@ def bench_examples(quick: bool, log: Callable) -> list[Row]:
 def bench_methods(log: Callable) -> list[Row]:
     """The literal and the improved method on the shipped experiments' strokes and on
     non-convex meshes and strokes."""
-    from ..experiment.schema import load_experiment
 
     root = Path(__file__).resolve().parents[2] / "experiments"
     cases = []
@@ -183,11 +190,6 @@ def bench_real(quick: bool, log: Callable, data_dir: Path | None) -> list[Row]:
 
 def bench_cache(log: Callable) -> list[Row]:
     """Five strokes on one view against five separate runs; a re-run that only changes the simulation."""
-    import tempfile
-
-    from ..experiment.cache import ExampleCache
-    from ..experiment.runner import compute
-    from ..experiment.schema import experiment_from_dict, paper_experiment_data
 
     strokes = [{"name": f"s{i}", "view": "front", "points": (np.asarray(TRIANGLE) * (1 + 0.03 * i) - 9 * i).tolist()} for i in range(5)]
     base = {**paper_experiment_data(), "mesh": {"primitive": "sphere", "resolution": 5}}
@@ -215,10 +217,6 @@ def bench_cache(log: Callable) -> list[Row]:
 
 def _cold_compile_seconds() -> float:
     """Seconds ``warmup.warm_up`` takes in a fresh process with an empty numba cache."""
-    import os
-    import subprocess
-    import sys
-    import tempfile
 
     with tempfile.TemporaryDirectory() as d:
         r = subprocess.run([sys.executable, "-c", "from sketchex.warmup import warm_up; print(warm_up())"], env={**os.environ, "NUMBA_CACHE_DIR": d},
@@ -231,7 +229,6 @@ SECTIONS = ("examples", "methods", "real", "volume", "multiview", "simulation", 
 
 def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None = None, data_dir: Path | None = None, sections=SECTIONS) -> list[Row]:
     """The rows of ``sections``, in order (``quick``: smaller meshes, fewer settings, no cold compile)."""
-    from ..warmup import warm_up
 
     t = time.perf_counter()
     load = warm_up()

@@ -18,7 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..draw.server import DrawServer
+from ..draw.session import DrawSession
+from ..example import pipeline
+from ..example.shared.stroke import outline_strokes
 from ..experiment.load import load_mesh
+from ..experiment.schema import load_experiment
+from .browser import draw_stroke, launch, open_drawing_page, polyline
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -40,11 +46,6 @@ height = 600
 
 
 def _cases(folder: Path) -> list[tuple[str, Path, dict]]:
-    from ..example import pipeline
-    from ..example.shared.stroke import outline_strokes
-    from ..experiment.schema import load_experiment
-    from .browser import polyline
-
     paper = folder / "paper_sphere_triangle.toml"
     shutil.copy(ROOT / "experiments" / "paper_sphere_triangle.toml", paper) if (ROOT / "experiments").exists() else None
     t = 2 * np.pi * np.arange(48) / 48
@@ -61,11 +62,7 @@ def _cases(folder: Path) -> list[tuple[str, Path, dict]]:
 
 
 def measure(out: Path, repeats: int = 3) -> list[dict]:
-    from playwright.sync_api import sync_playwright
-
-    from ..draw.server import DrawServer
-    from ..draw.session import DrawSession
-    from .browser import draw_stroke, launch, open_drawing_page
+    from playwright.sync_api import sync_playwright  # here: the 'test' extra, optional
 
     out.mkdir(parents=True, exist_ok=True)
     rows = []

@@ -21,15 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
+from ..draw.server import DrawServer
+from ..draw.session import DrawSession
+from .browser import launch, open_drawing_page, shown
+
 ROOT = Path(__file__).resolve().parents[2]
 CASES = ("creature_eight_strokes.toml", "paper_sphere_triangle.toml")
 
 
 def measure_one(browser, path: Path, seconds: float) -> dict:
-    from ..draw.server import DrawServer
-    from ..draw.session import DrawSession
-    from .browser import open_drawing_page, shown
-
     session = DrawSession(path)
     with DrawServer(session, port=0) as server:
         page = open_drawing_page(browser, server.url)
@@ -69,9 +69,7 @@ def measure_one(browser, path: Path, seconds: float) -> dict:
 
 
 def measure(out: Path, seconds: float = 5.0) -> list[dict]:
-    from playwright.sync_api import sync_playwright
-
-    from .browser import launch
+    from playwright.sync_api import sync_playwright  # here: the 'test' extra, optional
 
     out.mkdir(parents=True, exist_ok=True)
     rows = []

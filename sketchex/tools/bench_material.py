@@ -26,6 +26,7 @@ from .. import mesh as mesh_mod
 from ..mesh import signed_volumes
 from ..sim.fem_simulator import make_simulator
 from ..sim.params import Params
+from .bench_sim import LATTICES, koyama_files, koyama_lattice
 from .rows import Row
 
 DT = 1 / 30  # the largest time step measured to keep the drop's figures (the bench's 1/100 gives the same agreement, a firmer impact)
@@ -124,8 +125,6 @@ def _seconds_per_step(box, shapes, p: Params, seconds: float):
 
 
 def _speed(quick: bool, log: Callable, box_dir: Path | None) -> list[Row]:
-    from .bench_sim import LATTICES, koyama_files, koyama_lattice
-
     files = koyama_files(box_dir)
     rows = []
     for cells in LATTICES[:1] if quick else (LATTICES[0], LATTICES[2]):

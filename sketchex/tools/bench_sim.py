@@ -10,7 +10,10 @@ from typing import Callable
 import numpy as np
 
 from .. import mesh as mesh_mod
+from ..deform import deform
 from ..sim import shape_matching as sm
+from ..sim.rotations import polar_rotations
+from ..sim.scene import make_scene
 from ..sim.simulator import CALL_STEPS, PARALLEL_FROM, Simulator
 from .rows import Row, best_of
 
@@ -28,13 +31,12 @@ def koyama_lattice(cells: tuple, files) -> tuple[mesh_mod.TetMesh, list[np.ndarr
     """The project's box over Koyama's box's extent with ``cells`` cells, and his four examples
     on it: interpolated (trilinear, his box is a 5 x 9 x 5 lattice) from his files when
     ``files`` (``koyama_files``) has them, else the analytic ones; and which it was."""
-    from ..deform import deform
 
     b = mesh_mod.box(size=(0.5, 1.4, 0.5), cells=cells)
     box = mesh_mod.TetMesh(b.V + np.asarray(HIS_CENTRE), b.T, 0, f"box {cells} over Koyama's extent")
     if files is None:
         return box, [deform(b.V, kind, **kw) + np.asarray(HIS_CENTRE) for _, kind, kw in KOYAMA_ANALYTIC], "analytic examples"
-    from scipy.interpolate import RegularGridInterpolator
+    from scipy.interpolate import RegularGridInterpolator  # here: 0.45 s to import, for one benchmark's field
 
     his, shapes = files
     axes = [np.unique(np.round(his.V[:, a], 9)) for a in range(3)]
@@ -102,7 +104,6 @@ KOYAMA_DROP = dict(steps=1500, floor_height=-0.5, velocity=(0.6, 0.0, 0.0))  # h
 
 def koyama_analytic() -> tuple[mesh_mod.TetMesh, list[np.ndarray]]:
     """The project's 225-vertex box (0.5 x 1.4 x 0.5, 4 x 8 x 4 cells) and its four analytic examples."""
-    from ..deform import deform
 
     box = mesh_mod.box(size=(0.5, 1.4, 0.5), cells=(4, 8, 4))
     return box, [deform(box.V, kind, **kw) for _, kind, kw in KOYAMA_ANALYTIC]
@@ -195,7 +196,6 @@ def bench_simulation(quick: bool, log: Callable, box_dir: Path | None) -> list[R
 def _part_costs(box, shapes, log) -> list[Row]:
     """Cost of each part of the step, for the numpy reference and for the compiled step (run
     serially, part by part)."""
-    from ..sim.rotations import polar_rotations
 
     mass = sm.vertex_masses(box.V, box.T)
     cl = sm.build_clusters(box.V, box.T, mass)
@@ -205,7 +205,6 @@ def _part_costs(box, shapes, log) -> list[Row]:
     R = polar_rotations(F)
     U = np.swapaxes(R, 1, 2) @ F
     w, _ = sm.estimate_weights(U, ex)
-    from ..sim.scene import make_scene
 
     floor = make_scene(len(X), planes=[((0.0, -0.3, 0.0), (0.0, 1.0, 0.0), 0.5, 0.2)])
     free = np.ones(len(X), bool)

@@ -6,6 +6,7 @@ from the side)."""
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 from types import SimpleNamespace
@@ -13,16 +14,19 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..camera import Camera
+from ..draw.picture import _shades
+from ..example import pipeline
+from ..example.shared.metrics import silhouette_fidelity
 from ..experiment.load import load_mesh
+from ..experiment.runner import compute
+from ..experiment.schema import load_experiment
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _draw(ax, mesh, X, cam, title, stroke=None, rest=True, colour=(0.95, 0.72, 0.25)):
     """The surface of ``X`` as ``cam`` sees it, shaded, over the rest shape's silhouette."""
-    from matplotlib.collections import PolyCollection
-
-    from ..draw.picture import _shades
+    from matplotlib.collections import PolyCollection  # here: 0.1-0.25 s to import, and only the figures need it
 
     def layer(Y, tint, alpha):
         P, d = cam.project(Y, check=False)
@@ -44,14 +48,10 @@ def _draw(ax, mesh, X, cam, title, stroke=None, rest=True, colour=(0.95, 0.72, 0
 
 
 def multiview_figure(out: Path) -> Path:
-    import matplotlib
+    import matplotlib  # here: 0.1-0.25 s to import, and only the figures need it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from ..example.shared.metrics import silhouette_fidelity
-    from ..experiment.runner import compute
-    from ..experiment.schema import load_experiment
 
     exp = load_experiment(ROOT / "experiments" / "two_view_example.toml")
     exp = exp.model_copy(update={"simulation": None})
@@ -77,15 +77,10 @@ def multiview_figure(out: Path) -> Path:
 
 
 def volume_figure(out: Path) -> Path:
-    import dataclasses
-
-    import matplotlib
+    import matplotlib  # here: 0.1-0.25 s to import, and only the figures need it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from ..example import pipeline
-    from ..experiment.schema import load_experiment
 
     exp = load_experiment(ROOT / "experiments" / "squash_volume.toml")
     mesh = load_mesh(exp)

@@ -5,9 +5,15 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import platform
+import shutil
+from datetime import date
 from pathlib import Path
 
 import numpy as np
+
+from .bench_future import MULTIVIEW_MIN_IOU
 
 
 def pareto(points: list[tuple[float, float]]) -> list[int]:
@@ -82,7 +88,6 @@ def _volume(rows) -> list[str]:
 def _checks(r) -> str:
     if not r.failed:
         return "pass"
-    from .bench_future import MULTIVIEW_MIN_IOU
 
     low = [v for v, i in r.series["iou"].items() if i < MULTIVIEW_MIN_IOU]
     return f"fails: IoU below {MULTIVIEW_MIN_IOU:g} in {', '.join(low)}" if low and r.inverted_tets == 0 else f"fails: {r.failed}"
@@ -242,10 +247,6 @@ def write_docs(rows, plots: list[Path], docs: Path) -> list[Path]:
     """The benchmark as a documentation page: ``docs`` (markdown: every table, then the
     plots, copied beside it), saying when and where it was measured. A section of the page
     headed ``KEPT`` (figures measured by hand, not by the bench) is kept, at the end."""
-    import os
-    import platform
-    import shutil
-    from datetime import date
 
     docs = Path(docs)
     docs.parent.mkdir(parents=True, exist_ok=True)
@@ -265,7 +266,7 @@ def write_docs(rows, plots: list[Path], docs: Path) -> list[Path]:
 
 
 def _plots(rows, out: Path) -> list[Path]:
-    import matplotlib
+    import matplotlib  # here: 0.1-0.25 s to import, and only the plots need it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -7,6 +7,7 @@ invariant broken: reported with which) or ``crash`` (anything else: must be zero
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import traceback
@@ -17,6 +18,7 @@ import numpy as np
 from .. import mesh as mesh_mod
 from ..camera import Camera, CameraError
 from ..example import pipeline
+from ..example.post.multiview import combine_views
 from ..example.shared.stroke import StrokeError
 from ..mesh import MeshError
 from ..sim import shape_matching as sm
@@ -132,7 +134,6 @@ def check_example(ex, m, vp) -> list[str]:
     err = float(np.max(np.abs(d[sv] - vp.depth[sv]) / np.abs(vp.depth[sv])))
     if err > 1e-9:
         broken.append(f"surface depth changed by {err:.1e}")
-    import dataclasses
 
     if not np.isfinite([v for v in dataclasses.asdict(ex.stats).values() if isinstance(v, float)]).all():
         broken.append("non-finite figure in the stats")
@@ -192,7 +193,6 @@ def stress_multiview(rng: np.random.Generator, cases: int, quick: bool, log) -> 
     (contradicting, tiny, far apart), the combination is finite, the input's shape, within
     twice the reach of the views' own examples, its figures finite; a failed check is a
     result, not a crash."""
-    from ..example.post.multiview import combine_views
 
     tally = Tally()
     meshes = stress_meshes(rng, quick)

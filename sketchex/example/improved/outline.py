@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from scipy.spatial import cKDTree
 
 from ...polygon import polygon_area, roll1
@@ -59,7 +60,6 @@ class Outline:
 
 def _bridge(a, b, width: float):
     """A thin rectangle joining polygons ``a`` and ``b`` along their shortest gap."""
-    import shapely
 
     line = shapely.shortest_line(a, b)
     p, q = np.asarray(line.coords)
@@ -100,7 +100,6 @@ def visible_outline(P: np.ndarray, F: np.ndarray) -> Outline:
     triangles is united (:func:`rim`; 3-8x fewer triangles); pieces that do not touch are
     bridged (see module docstring).
     """
-    import shapely
 
     P = np.asarray(P, float)
     F = np.asarray(F, np.int64)

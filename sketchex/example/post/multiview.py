@@ -38,9 +38,13 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 
 from ...mesh import TetMesh, tet_orientation
+from .. import pipeline
+from ..improved.untangle import Untangler
 from ..shared.metrics import example_figures
+from .volume import volume_figures
 
 OUTLINE_WEIGHTS = (10.0, 3.0, 1.0, 0.0)  # W tried in turn: the first that inverts no tet is kept
 OUTLINE_SIGMA = 0.03  # of the stroke's diagonal: how far from a view's outline its weight reaches
@@ -114,7 +118,6 @@ def view_rays(camera, X: np.ndarray) -> np.ndarray:
 def outline_distance(U: np.ndarray, S: np.ndarray) -> np.ndarray:
     """``(n,)``: each point of ``U (n, 2)``'s distance to the stroke polygon ``S``'s boundary
     over the stroke's diagonal."""
-    import shapely
 
     return shapely.distance(shapely.LinearRing(S), shapely.points(U)) / float(np.linalg.norm(S.max(0) - S.min(0)))
 
@@ -199,7 +202,6 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
     example from the last combination, so each view keeps the depth the others gave, and
     combine again; the best round is kept (``options``: the pipeline's, for those examples).
     """
-    from .. import pipeline
 
     t0 = time.perf_counter()
     if active is None:
@@ -212,8 +214,6 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
 
     def untangler():  # built once, on first need
         if not cache:
-            from ..improved.untangle import Untangler
-
             cache.append(Untangler(mesh.T, mesh.V))
         return cache[0]
 
@@ -259,7 +259,6 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
             failed.append(f"view {fit.view!r}: IoU {fit.iou:.3f} below pipeline.min_iou = {min_iou:g} (its own example's {fit.single_view_iou:.3f}: the views' strokes disagree)")
     if inv and len(parts) > 1:  # (one view: its own example's failures say it)
         failed.insert(0, f"{inv} inverted tets")
-    from .volume import volume_figures
 
     volume = volume_figures(X, mesh)
     if options is not None and options.volume == "preserve" and len(parts) > 1:

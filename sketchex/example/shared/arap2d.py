@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from ...sparse import Factor
 from ...tolerances import EDGE_ON_REL_AREA
@@ -76,7 +77,6 @@ class Arap2D:
         fixed = np.zeros(n, bool)
         fixed[np.asarray(handles, np.int64)] = True
         # vertices of pieces that contain no handle keep their rest position
-        from scipy.sparse.csgraph import connected_components
 
         adj = sp.coo_matrix((np.ones(3 * len(F)), (F.ravel(), F[:, [1, 2, 0]].ravel())), shape=(n, n))
         ncomp, comp = connected_components(adj, directed=False)

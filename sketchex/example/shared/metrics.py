@@ -10,10 +10,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 from scipy.ndimage import binary_fill_holes
 from scipy.spatial import cKDTree
 
+from ...mesh import tet_orientation
 from ...polygon import roll1
+from ...tolerances import EDGE_ON_REL_AREA
+from . import _metrics_kernels
+from .contour import count_folds, signed_areas_2d
 
 
 @dataclass(frozen=True)
@@ -41,8 +46,6 @@ def nonzero_winding(A: np.ndarray, B: np.ndarray, weight: np.ndarray, g: Grid, c
     """Grid samples (centres at ``x0 + (c + 1/2) h``) where the directed edges ``A -> B``, each
     counted ``weight`` times, wind non-zero; ``(ny, nx) bool``."""
     if compiled:
-        from . import _metrics_kernels
-
         return _metrics_kernels.nonzero_winding((A[:, 0] - g.x0) / g.h - 0.5, (A[:, 1] - g.y0) / g.h - 0.5, (B[:, 0] - g.x0) / g.h - 0.5,
                                         (B[:, 1] - g.y0) / g.h - 0.5, np.asarray(weight, float), g.nx, g.ny)
     return nonzero_winding_reference(A, B, weight, g)
@@ -90,8 +93,6 @@ def triangles_mask(P: np.ndarray, F: np.ndarray, g: Grid, compiled: bool = True)
 def fill_holes(M: np.ndarray, compiled: bool = True) -> np.ndarray:
     """``M`` with its holes (False regions not 4-connected to the border) filled."""
     if compiled:
-        from . import _metrics_kernels
-
         return _metrics_kernels.fill_holes(M)
     return binary_fill_holes(M)
 
@@ -173,9 +174,6 @@ def example_figures(mesh, vp, U: np.ndarray, X: np.ndarray, S: np.ndarray | None
 
     ``U (n, 2)``: its 2D positions (surface rows), ``X (n, 3)``: the example.
     """
-    from ...mesh import tet_orientation
-    from ...tolerances import EDGE_ON_REL_AREA
-    from .contour import count_folds, signed_areas_2d
 
     sv = vp.P[mesh.surface_vertices]
     eps = EDGE_ON_REL_AREA * float(np.linalg.norm(sv.max(0) - sv.min(0))) ** 2
@@ -200,7 +198,6 @@ def example_figures(mesh, vp, U: np.ndarray, X: np.ndarray, S: np.ndarray | None
 
 def outside_polygon(Q: np.ndarray, S: np.ndarray) -> float:
     """How far (pixels) the farthest of the points ``Q (k, 2)`` lies outside the polygon ``S``."""
-    import shapely
 
     poly = shapely.Polygon(S)
     out = ~shapely.contains_xy(poly, Q[:, 0], Q[:, 1])
