@@ -79,15 +79,26 @@ def test_random_strokes_give_valid_examples(prepared, S):
 
 
 @SETTINGS
-@given(st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).filter(lambda v: np.linalg.norm(v) > 0.1), st.floats(1.2, 40), st.floats(1, 170))
+@given(st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).filter(lambda v: np.linalg.norm(v) > 0.1), st.floats(0.05, 40), st.floats(1, 170))
 def test_random_cameras_prepare_or_refuse(paper_sphere, direction, distance, fov):
+    """A camera outside the unit sphere, looking at it from any side, any distance and any
+    field of view, prepares a view; one inside it is refused with a CameraError saying that
+    vertices are behind its eye, and nothing else is ever refused."""
     d = np.asarray(direction) / np.linalg.norm(direction)
     up = (0.0, 1.0, 0.0) if abs(d[1]) < 0.99 else (1.0, 0.0, 0.0)
-    try:
-        cam = Camera(eye=tuple(distance * d), target=(0.0, 0.0, 0.0), up=up, fov_y_deg=fov)
-        vp = pipeline.prepare_view(paper_sphere, cam, "v")
-    except (CameraError, ValueError):
+    cam = Camera(eye=tuple(distance * d), target=(0.0, 0.0, 0.0), up=up, fov_y_deg=fov)
+    reach = np.linalg.norm(paper_sphere.V[paper_sphere.surface_vertices], axis=1)
+    if distance < reach.min():  # the eye inside the body: some of it is behind the eye
+        with pytest.raises(CameraError, match="at or behind the perspective camera's eye"):
+            pipeline.prepare_view(paper_sphere, cam, "v")
         return
+    if distance <= 1.05 * reach.max():  # inside or touching the body: refused or prepared, never a crash
+        try:
+            pipeline.prepare_view(paper_sphere, cam, "v")
+        except CameraError as exc:
+            assert "behind the perspective camera's eye" in str(exc)
+        return
+    vp = pipeline.prepare_view(paper_sphere, cam, "v")
     assert len(vp.handles) >= 3 and np.isfinite(vp.P).all()
 
 

@@ -24,9 +24,9 @@ from .scene import Scene, scene_for, with_live_handle
 
 ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
 ROTATION_TOL = 1e-14
-INDEX = np.uint32  # the compiled step's index arrays: unsigned, so no index is checked for wrapping round (maps 20-45% faster, goals 10%)
-PARALLEL_FROM = 320  # vertices; below this the serial build wins (measured on 2 cores: 7% on Koyama's 225-vertex box, threads 11-17% ahead at 468, 28-47% at 833)
-SCATTER_BELOW = PARALLEL_FROM  # vertices; below this the goals go cluster by cluster, serially (Model.scatter: 10-15% faster on Koyama's box, the same numbers)
+INDEX = np.uint32  # the compiled step's index arrays: unsigned, so that no index is checked for wrapping round in the maps' and goals' loops
+PARALLEL_FROM = 320  # vertices; below this the serial build wins: starting the threads costs more than they save (docs/simulation.md has the figures)
+SCATTER_BELOW = PARALLEL_FROM  # vertices; below this the goals go cluster by cluster, serially (Model.scatter: fewer passes over memory on a small mesh, the same numbers)
 CALL_STEPS = 100  # steps a run's compiled call makes at most, its frames recorded inside it (a call costs about 13 us: 2.6 us a step at 5 steps a call on Koyama's box)
 
 
