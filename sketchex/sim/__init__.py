@@ -10,7 +10,8 @@
     shape_matching.py  clusters, examples, weights, goals and the numpy reference step
     _step_kernels.py   the fused compiled step (one bundle of arrays and parameters) and
                        the clusters' rotations (vector Newton, robust fallbacks)
-    simulator.py       set up once, step many times, record
+    simulator.py       set up once, step many times, record (shape matching; the run loop both share)
+    build.py           which build of a compiled step runs: threaded, serial, or the faster as it goes
 
 Nothing is imported here, so that ``sketchex.sim.params`` costs no numba import.
 """
