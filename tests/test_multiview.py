@@ -240,9 +240,9 @@ def test_rounds_remake_each_view_from_the_combination():
     once = combine_views("e", m, parts, min_iou=0.97, max_rounds=1)
     mv = combine_views("e", m, parts, min_iou=0.97)
     assert len(once.rounds) == 1 and once.min_iou < 0.97
-    assert len(mv.rounds) >= 2 and mv.rounds[0]["min_iou"] == pytest.approx(once.min_iou)
+    assert len(mv.rounds) >= 2 and mv.rounds[0].min_iou == pytest.approx(once.min_iou)
     assert mv.min_iou >= 0.97 and mv.inverted_tets == 0 and mv.failures == []
-    assert mv.min_iou == pytest.approx(max(r["min_iou"] for r in mv.rounds if r["inverted_tets"] == 0))  # the best round is kept
+    assert mv.min_iou == pytest.approx(max(r.min_iou for r in mv.rounds if r.inverted_tets == 0))  # the best round is kept
 
 
 @pytest.mark.parametrize("projection", ["orthographic", "perspective"])

@@ -66,6 +66,23 @@ class ViewFit:
 
 
 @dataclass(frozen=True)
+class CombineRound:
+    """One combination of the views' examples: its smallest IoU, inverted tets and outline
+    weight; a remake that could not be made has none of them and says why it ``stopped``."""
+
+    min_iou: float | None
+    inverted_tets: int | None
+    outline_weight: float | None
+    stopped: str | None = None
+
+    def as_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        if self.stopped is None:
+            del d["stopped"]
+        return d
+
+
+@dataclass(frozen=True)
 class MultiViewExample:
     """An example made from strokes in several views."""
 
@@ -81,7 +98,7 @@ class MultiViewExample:
     notes: tuple[str, ...]
     seconds: dict
     volume: dict  # volume.volume_figures
-    rounds: tuple = ()  # per combination: its smallest IoU, inverted tets, outline weight
+    rounds: tuple[CombineRound, ...] = ()  # per combination
 
     @property
     def failures(self) -> list[str]:
@@ -90,7 +107,7 @@ class MultiViewExample:
     @property
     def combinations(self) -> int:
         """How many combinations ran (a remake that could not be made is in ``rounds``, not counted)."""
-        return sum(r.get("min_iou") is not None for r in self.rounds)
+        return sum(r.min_iou is not None for r in self.rounds)
 
     @property
     def min_iou(self) -> float:
@@ -98,7 +115,7 @@ class MultiViewExample:
 
     def as_dict(self) -> dict:
         return {"strokes": list(self.strokes), "views": list(self.views), "outline_weight": self.outline_weight, "inverted_tets": self.inverted_tets,
-                "untangled": self.untangled, "failed": list(self.failed), "notes": list(self.notes), "seconds": self.seconds, "rounds": list(self.rounds),
+                "untangled": self.untangled, "failed": list(self.failed), "notes": list(self.notes), "seconds": self.seconds, "rounds": [r.as_dict() for r in self.rounds],
                 "fits": {f.view: dataclasses.asdict(f) for f in self.fits}, **self.volume}
 
 
@@ -223,7 +240,7 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
         X, W, inv, untangled = _combine(mesh, [(vp.camera, ex.X, ex.stroke) for vp, ex in parts], active, untangler)
     fits = _fits(mesh, X, parts)
     best = (X, W, inv, untangled, fits)
-    rounds = [{"min_iou": min(f.iou for f in fits), "inverted_tets": inv, "outline_weight": W}]
+    rounds = [CombineRound(min(f.iou for f in fits), inv, W)]
     opts = dataclasses.replace(options or pipeline.Options(), volume="keep_depth")
 
     def more(b) -> bool:  # near but not there: strokes that disagree more are not mended by remaking
@@ -238,11 +255,11 @@ def combine_views(name: str, mesh: TetMesh, parts: list, min_iou: float, active:
                 again = pipeline.make_example(mp, pipeline.prepare_view(start, vp.camera, vp.name, opts), ex.stroke, ex.stroke_name, opts, evaluate=False)
                 targets.append((vp.camera, again.X, ex.stroke))
         except ValueError as exc:  # the combination's own outline cannot be meshed: keep the best so far
-            rounds.append({"min_iou": None, "inverted_tets": None, "outline_weight": None, "stopped": f"view {vp.name!r}: {exc}"})
+            rounds.append(CombineRound(None, None, None, stopped=f"view {vp.name!r}: {exc}"))
             break
         Xr, Wr, invr, untr = _combine(mesh, targets, active, untangler)
         fr = _fits(mesh, Xr, parts)
-        rounds.append({"min_iou": min(f.iou for f in fr), "inverted_tets": invr, "outline_weight": Wr})
+        rounds.append(CombineRound(min(f.iou for f in fr), invr, Wr))
         if _score(invr, fr) <= _score(best[2], best[4]):
             break  # no better: the rounds have done what they can
         best = (Xr, Wr, invr, untr, fr)
