@@ -140,7 +140,7 @@ def _log_simulation(rec, res) -> None:
     )
     if sim.colliders is not None:
         _log_colliders(rec, sim.colliders, sim.positions[0].mean(0), 3 * res.mesh.diagonal)
-    names = ["rest"] + res.extras.get("example_names", [])
+    names = ["rest", *res.simulation_examples]
     idx = [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("sim_time", duration=sim.times)]
     for k, n in enumerate(names):
         rec.log(f"metrics/weights/{n}", rr.SeriesLines(names=n), static=True)
@@ -160,7 +160,7 @@ def _log_simulation(rec, res) -> None:
 
 def _summary(res) -> str:
     m = res.metrics
-    lines = [f"# {res.experiment.name}", "", f"method: **{m['method']}**, mesh: {res.mesh.n:,} vertices, {res.mesh.m:,} tets, {len(res.experiment.views)} views, "
+    lines = [f"# {res.experiment.name}", "", f"method: **{m.method}**, mesh: {res.mesh.n:,} vertices, {res.mesh.m:,} tets, {len(res.experiment.views)} views, "
              f"{len(res.examples)} strokes (one tab each)", ""]
     if res.examples:
         # no timings: equal runs give equal recordings (they are in metrics.json)
@@ -174,12 +174,12 @@ def _summary(res) -> str:
         lines += ["", "| example | views | IoU per view | inverted tets | volume / rest | checks |", "|---|---|---|---|---|---|"]
         for n, mv in res.multiview.items():
             lines.append(f"| {n} | {', '.join(mv.views)} | {', '.join(f'{f.iou:.4f}' for f in mv.fits)} | {mv.inverted_tets} | {mv.volume['volume_ratio']:.3f} | {'; '.join(mv.failures) or 'pass'} |")
-    if m.get("warnings"):
-        lines += ["", "**Warnings**", ""] + [f"- {w}" for w in m["warnings"]]
+    if m.warnings:
+        lines += ["", "**Warnings**", ""] + [f"- {w}" for w in m.warnings]
     if res.simulation is not None:
         st = res.simulation.stats
         lines += ["", f"simulation: {st.steps:,} steps, max speed {st.max_speed:.3f} m/s, min tet volume ratio {st.min_tet_volume_ratio:.3f}, "
-                  f"examples: {', '.join(res.extras.get('example_names', [])) or 'none'}"]
+                  f"examples: {', '.join(res.simulation_examples) or 'none'}"]
     return "\n".join(lines)
 
 

@@ -13,6 +13,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from sketchex.experiment.run_folder import recording_path
+
 LAVAPIPE = Path("/usr/share/vulkan/icd.d/lvp_icd.x86_64.json")
 
 
@@ -53,7 +55,7 @@ def resolve(target) -> Path:
     """A run folder or an .rrd file -> the recording's path."""
     p = Path(target)
     if p.is_dir():
-        p = p / "recording.rrd"
+        p = recording_path(p)
     if not p.is_file():
         raise ViewerError(f"{p}: no recording found (run `sketchex run` first, with recording on)")
     return p

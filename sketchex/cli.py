@@ -23,11 +23,12 @@ def _fail(msg: str, code: int = 1):
 def _user_errors():
     from .camera import CameraError
     from .example.shared.stroke import StrokeError
+    from .experiment.run_folder import RunFolderError
     from .experiment.runner import RunError
     from .experiment.schema import ConfigError
     from .mesh import MeshError
 
-    return (ConfigError, MeshError, CameraError, StrokeError, RunError)
+    return (ConfigError, MeshError, CameraError, StrokeError, RunError, RunFolderError)
 
 
 def _load(path: Optional[Path]):
@@ -124,12 +125,12 @@ def run(
         if stream is not None:
             stream.close(wait=False)
         _fail(str(exc))
-    for w in res.metrics.get("warnings", []):
+    for w in res.metrics.warnings:
         typer.echo(f"warning: {w}", err=True)
     _report_examples(res.examples, res.multiview, res.cached)
     if res.simulation is not None:
         s = res.simulation.stats
-        typer.echo(f"simulation: {s.steps} steps ({s.frames} frames) at {s.steps_per_second:.0f} steps/s with {_count(len(res.extras['example_names']), 'example')}, "
+        typer.echo(f"simulation: {s.steps} steps ({s.frames} frames) at {s.steps_per_second:.0f} steps/s with {_count(len(res.simulation_examples), 'example')}, "
                    f"max speed {s.max_speed:.2f} m/s, min tet volume ratio {s.min_tet_volume_ratio:.2f}, {s.weights_clamped} weights clamped")
     typer.echo(f"wrote {out}")
     if stream is not None:
@@ -325,7 +326,7 @@ def sweep(
     record: bool = typer.Option(False, "--record/--no-record", help="write a recording per point"),
 ):
     """Run a base experiment over a grid or list of parameter values; write summary.csv/json/png."""
-    from .experiment.sweep import load_sweep, run_sweep
+    from .experiment.sweep import load_sweep, run_sweep, summary_csv
 
     try:
         sw = load_sweep(sweep_file)
@@ -336,11 +337,11 @@ def sweep(
         _fail(str(exc))
     except ImportError as exc:
         _fail(f"--scheduler needs dask.distributed (pip install -e '.[dask]'): {exc}")
-    ok = sum(r["status"] == "ok" for r in table)
-    typer.echo(f"{ok} of {len(table)} points ok, {sum(bool(r.get('resumed')) for r in table)} resumed; wrote {out}/summary.csv")
+    ok = sum(r.status == "ok" for r in table)
+    typer.echo(f"{ok} of {len(table)} points ok, {sum(bool(r.resumed) for r in table)} resumed; wrote {summary_csv(out)}")
     for r in table:
-        if r["status"] != "ok":
-            typer.echo(f"  {r['id']}: {r['error']}")
+        if r.status != "ok":
+            typer.echo(f"  {r.id}: {r.error}")
 
 
 @app.command()

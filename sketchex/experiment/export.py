@@ -24,7 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..mesh import TetMesh
 from ..settings import plain_mode
+from .run_folder import EXPORT, SIMULATION, RunFolderError, SimulationFrames, read_run
 
 FORMATS = ("pvd", "gltf", "vtu", "msh", "node")
 MESH_FORMATS = {"vtu": ("vtu", "vtu"), "msh": ("msh", "gmsh22"), "node": ("node", "tetgen")}
@@ -35,48 +37,32 @@ class ExportError(ValueError):
     """A run folder that cannot be exported as asked (one-line message)."""
 
 
-def _read_run(run: Path):
-    from ..mesh import MeshError, load_mesh
-
-    run = Path(run)
-    if not (run / "metrics.json").is_file():
-        raise ExportError(f"{run}: not a run folder (no metrics.json); give the folder `sketchex run` wrote")
+def _read_run(run: Path) -> tuple[TetMesh, dict[str, TetMesh], SimulationFrames | None]:
+    """The rest mesh, the examples' meshes and the simulation's frames of the run folder ``run``."""
     try:
-        rest = load_mesh(run / "mesh.vtu") if (run / "mesh.vtu").is_file() else None
-    except MeshError as exc:
+        folder = read_run(run)
+        return folder.mesh, folder.examples, folder.simulation
+    except RunFolderError as exc:
         raise ExportError(str(exc)) from None
-    examples = {}
-    for f in sorted((run / "examples").glob("*.vtu")) if (run / "examples").is_dir() else []:
-        try:
-            examples[f.stem] = load_mesh(f)
-        except MeshError as exc:
-            raise ExportError(str(exc)) from None
-    if rest is None:
-        raise ExportError(f"{run}: no mesh.vtu (runs before sketchex 0.1 wrote it only for surface files); run the experiment again")
-    sim = None
-    if (run / "simulation.npz").is_file():
-        with np.load(run / "simulation.npz") as z:
-            sim = {k: z[k] for k in z.files}
-    return rest, examples, sim
 
 
-def _frames_pvd(folder: Path, rest, sim) -> None:
+def _frames_pvd(folder: Path, rest: TetMesh, sim: SimulationFrames) -> None:
     import meshio
 
     (folder / "frames").mkdir()
-    names = [str(n) for n in sim["examples"]]
+    names = sim.examples
     entries = []
-    for k, (t, X) in enumerate(zip(sim["times"], sim["positions"])):
+    for k, (t, X) in enumerate(zip(sim.times, sim.positions)):
         f = f"frames/frame_{k:05d}.vtu"
         # each example's weight at this frame, on every tet (VTU keeps no field data through meshio): ParaView colours by it
-        weights = {f"weight_{n}": [np.full(len(rest.T), float(w))] for n, w in zip(names, sim["weights"][k])} if sim["weights"].shape[1] == len(names) else {}
+        weights = {f"weight_{n}": [np.full(len(rest.T), float(w))] for n, w in zip(names, sim.weights[k])} if sim.weights.shape[1] == len(names) else {}
         meshio.write(folder / f, meshio.Mesh(np.asarray(X, np.float64), [("tetra", rest.T)], cell_data=weights))
         entries.append(f'    <DataSet timestep="{float(t):.9g}" group="" part="0" file="{f}"/>')
     (folder / "simulation.pvd").write_text('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n  <Collection>\n'
                                            + "\n".join(entries) + "\n  </Collection>\n</VTKFile>\n")
 
 
-def _gltf(folder: Path, rest, sim) -> None:
+def _gltf(folder: Path, rest: TetMesh, sim: SimulationFrames) -> None:
     import pygltflib as g
 
     used = np.unique(rest.F)
@@ -84,10 +70,10 @@ def _gltf(folder: Path, rest, sim) -> None:
     local[used] = np.arange(len(used))
     faces = local[rest.F].astype(np.uint32)
     base = rest.V[used].astype(np.float32)
-    keep = np.unique(np.linspace(0, len(sim["times"]) - 1, min(len(sim["times"]), GLTF_MAX_FRAMES)).round().astype(int))
-    times = sim["times"][keep].astype(np.float32)
+    keep = np.unique(np.linspace(0, len(sim.times) - 1, min(len(sim.times), GLTF_MAX_FRAMES)).round().astype(int))
+    times = sim.times[keep].astype(np.float32)
     times = times - times[0]
-    deltas = [(sim["positions"][k][used] - rest.V[used]).astype(np.float32) for k in keep]
+    deltas = [(sim.positions[k][used] - rest.V[used]).astype(np.float32) for k in keep]
     F = len(keep)
     weights = np.eye(F, dtype=np.float32)  # at frame k, target k alone
 
@@ -147,8 +133,8 @@ def export(run, fmt: str, out=None, force: bool = False) -> Path:
     run = Path(run)
     rest, examples, sim = _read_run(run)
     if fmt in ("pvd", "gltf") and sim is None:
-        raise ExportError(f"{run}: no simulation.npz (the experiment has no [simulation]); export its examples as vtu, msh or node")
-    out = Path(out) if out is not None else run / "export" / fmt
+        raise ExportError(f"{run}: no {SIMULATION} (the experiment has no [simulation]); export its examples as vtu, msh or node")
+    out = Path(out) if out is not None else run / EXPORT / fmt
     o, r = out.resolve(), run.resolve()
     if o == r or o in r.parents:
         raise ExportError(f"{out}: --out would replace the run folder itself; name a folder of its own")
@@ -176,7 +162,7 @@ def export(run, fmt: str, out=None, force: bool = False) -> Path:
         else:
             _meshes(tmp, rest, examples, fmt)
         (tmp / "export.json").write_text(json.dumps({"run": str(run.resolve()), "format": fmt, "examples": list(examples),
-                                                     "frames": None if sim is None else int(len(sim["times"]))}, indent=2))
+                                                     "frames": None if sim is None else int(len(sim.times))}, indent=2))
         if out.exists():
             shutil.rmtree(out)
         tmp.rename(out)

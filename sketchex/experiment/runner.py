@@ -1,19 +1,12 @@
-"""Runs an experiment: examples from strokes (and the simulation), then writes the outputs.
-
-Outputs go to a temporary folder beside ``out`` that is renamed into place at the end, so a
-failed run leaves nothing half-written and an existing run is only replaced with ``force``.
+"""Runs an experiment: examples from strokes (and the simulation), then writes the run
+folder through :mod:`.run_folder` (whole or not at all; an existing run only with ``force``).
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
-from enum import Enum
 from pathlib import Path
 from typing import Callable
 
@@ -22,10 +15,11 @@ import numpy as np
 from ..example import pipeline
 from ..example.results import Example, Stage
 from ..example.shared.stroke import StrokeError, close_stroke
-from ..mesh import TetMesh, save_mesh
-from ..settings import plain_mode
+from ..mesh import TetMesh
+from . import run_folder
 from .cache import ExampleCache, example_key, mesh_digest
 from .load import rest_mesh
+from .run_folder import MeshFigures, MultiViewFigures, RunMetrics, SimulationFigures, SimulationFrames, StrokeFigures, ViewFigures
 from .schema import Experiment
 
 log = logging.getLogger(__name__)
@@ -67,9 +61,9 @@ class RunResult:
     mesh_prep: pipeline.MeshPrep
     views: dict[str, pipeline.ViewPrep]
     examples: dict[str, Example]
-    metrics: dict
-    simulation: object | None = None
-    extras: dict = field(default_factory=dict)
+    metrics: RunMetrics
+    simulation: object | None = None  # sim.simulator.SimResult
+    simulation_examples: tuple[str, ...] = ()  # the examples the simulation ran with (its weights after the rest shape's)
     cached: frozenset = frozenset()  # strokes whose examples came from the cache
     multiview: dict = field(default_factory=dict)  # name -> example.post.multiview.MultiViewExample
 
@@ -77,22 +71,6 @@ class RunResult:
     def failures(self) -> dict[str, list[str]]:
         """Strokes and multi-view examples whose examples fail their own checks, with what failed."""
         return {n: ex.failures for n, ex in (self.examples | self.multiview).items() if ex.failures}
-
-
-def _jsonable(x):
-    if isinstance(x, Enum):
-        return x.value
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return float(x) if np.isfinite(x) else None
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
 
 
 def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCache | None = None, need_views: bool = False, keep_failed: bool = False,
@@ -163,31 +141,20 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
     sim_names: list[str] = []
     if exp.simulation is not None:
         simulation, sim_names = _simulate(exp, mesh, examples | multiview, progress, live)
-    metrics = {
-        "experiment": exp.name,
-        "status": "failed" if failed else "ok",
-        "warnings": warnings,
-        "failed": failed,
-        "method": opts.method,
-        "kernel_load_seconds": compile_seconds,
-        "mesh": {"source": mesh.source, "vertices": mesh.n, "tets": mesh.m, "surface_vertices": int(len(mesh.surface_vertices)), "interior_vertices": int(len(mesh.interior_vertices)), "surface_triangles": int(len(mesh.F)), "reoriented_tets": mesh.reoriented, "load_seconds": t_load, "prepare_seconds": mp.seconds if mp else None, "prepared": mp is not None,
-                 "tetrahedralized": rest.tetrahedralized.as_dict() if rest.tetrahedralized is not None else None},
-        "views": {v.name: _view_metrics(v.name, views.get(v.name), exp, todo) for v in exp.views},
-        "strokes": {},
-        "examples": {n: ex.as_dict() for n, ex in multiview.items()},
-    }
     generated = {s.name for s in todo}
+    strokes = {}
     for name, ex in examples.items():
         cached = name not in generated
         state = "hit" if cached else ("miss" if cache is not None else "off")
-        metrics["strokes"][name] = {"view": ex.view, "cache": state, "stages": _stages(ex, cached, todo, mp), "seconds": ex.seconds, **ex.stats.as_dict()}
-    if simulation is not None:
-        metrics["simulation"] = {"examples": sim_names, **simulation.stats.as_dict()}
-    else:
-        metrics["simulation"] = None
-    res = RunResult(exp, mesh, mp, views, examples, metrics, simulation, cached=frozenset(examples) - generated, multiview=multiview)
-    res.extras["example_names"] = sim_names
-    return res
+        strokes[name] = StrokeFigures(ex.view, state, _stages(ex, cached, todo, mp), ex.seconds, ex.stats)
+    mesh_figures = MeshFigures(mesh.source, mesh.n, mesh.m, int(len(mesh.surface_vertices)), int(len(mesh.interior_vertices)), int(len(mesh.F)), mesh.reoriented,
+                               load_seconds=t_load, prepare_seconds=mp.seconds if mp else None, prepared=mp is not None, tetrahedralized=rest.tetrahedralized)
+    metrics = RunMetrics(experiment=exp.name, status="failed" if failed else "ok", warnings=tuple(warnings), failed={n: tuple(w) for n, w in failed.items()},
+                         method=opts.method, kernel_load_seconds=compile_seconds, mesh=mesh_figures,
+                         views={v.name: _view_figures(v.name, views.get(v.name), exp, todo) for v in exp.views}, strokes=strokes,
+                         examples={n: run_folder.typed(MultiViewFigures, ex.as_dict()) for n, ex in multiview.items()},  # its own figures, typed
+                         simulation=SimulationFigures(tuple(sim_names), simulation.stats) if simulation is not None else None)
+    return RunResult(exp, mesh, mp, views, examples, metrics, simulation, tuple(sim_names), cached=frozenset(examples) - generated, multiview=multiview)
 
 
 def _multiview(exp: Experiment, mesh: TetMesh, examples: dict[str, Example], views: dict, opts) -> dict:
@@ -277,15 +244,15 @@ def check_stroke(points, cam, view: str) -> tuple[np.ndarray, list[str]]:
     return S, notes + ([f"{int((~inside).sum())} of its {len(S)} points are outside the image of view {view!r}"] if not inside.all() else [])
 
 
-def _view_metrics(name: str, vp, exp: Experiment, todo: list) -> dict:
-    ran = [s.name for s in todo if s.view == name]
-    m = {"prepared": vp is not None, "strokes": [s.name for s in exp.strokes if s.view == name], "strokes_generated": ran}
+def _view_figures(name: str, vp, exp: Experiment, todo: list) -> ViewFigures:
+    ran = tuple(s.name for s in todo if s.view == name)
+    m = {}
     if vp is not None:
-        m.update(seconds=vp.seconds, notes=vp.notes, contour_loops=len(vp.front.loops), handles=int(len(vp.handles)))
+        m.update(seconds=vp.seconds, notes=tuple(vp.notes), contour_loops=len(vp.front.loops), handles=int(len(vp.handles)))
         if vp.outline is not None:
             m.update(outline_points=int(len(vp.outline.points)), outline_junctions=vp.outline.junctions, outline_pieces=vp.outline.pieces,
                      planar_nodes=int(len(vp.picture.Q)), planar_triangles=int(len(vp.picture.T)))
-    return m
+    return ViewFigures(vp is not None, tuple(s.name for s in exp.strokes if s.view == name), ran, **m)
 
 
 def _stages(ex, cached: bool, todo: list, mp) -> dict[str, Stage]:
@@ -416,71 +383,40 @@ def scene_of(spec, mesh: TetMesh, where: str = "experiment"):
         raise RunError(f"{where}: simulation.colliders: {exc}") from None
 
 
-def _prepare_out(out: Path, force: bool) -> Path:
-    out = Path(out)
-    if out.exists() and not force:
-        raise RunError(f"{out}: output folder exists (use --force to replace it)")
-    if out.exists() and not out.is_dir():
-        raise RunError(f"{out}: exists and is not a folder")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    plain_mode(tmp, folder=True)  # renamed into the run folder: a folder's usual permissions, not mkdtemp's private ones
-    return tmp
-
-
-def _commit(tmp: Path, out: Path) -> None:
-    if out.exists():
-        trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-        os.replace(out, trash / "run")
-        os.replace(tmp, out)
-        shutil.rmtree(trash, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
-
-
-def write_outputs(res: RunResult, folder: Path) -> None:
-    exp = res.experiment
-    (folder / "examples").mkdir()
+def write_outputs(res: RunResult, folder: run_folder.RunWriter) -> None:
+    """The run's files but the recording and FAILED, through ``folder``."""
     for name, ex in (res.examples | res.multiview).items():
-        save_mesh(folder / "examples" / f"{name}.vtu", ex.X, res.mesh.T)
-    (folder / "config.json").write_text(json.dumps(exp.model_dump(mode="json"), indent=2))
-    save_mesh(folder / "mesh.vtu", res.mesh.V, res.mesh.T)  # the rest mesh: the examples' and frames' tets (made from a surface file, or as read)
+        folder.example(name, ex.X, res.mesh.T)
+    folder.config(res.experiment)
+    folder.mesh(res.mesh.V, res.mesh.T)  # the rest mesh: the examples' and frames' tets (made from a surface file, or as read)
     if res.simulation is not None:
-        sim = res.simulation
-        np.savez_compressed(folder / "simulation.npz", times=sim.times, positions=sim.positions, weights=sim.weights, kinetic=sim.kinetic, potential=sim.potential, elastic=sim.elastic, examples=np.array(["rest"] + res.extras["example_names"]))
-    (folder / "metrics.json").write_text(json.dumps(_jsonable(res.metrics), indent=2))
+        folder.simulation(SimulationFrames.of(res.simulation, res.simulation_examples))
+    folder.metrics(res.metrics)
 
 
 def run(exp: Experiment, out, force: bool = False, progress: Progress | None = None, record: bool = True, cache: ExampleCache | None = None,
         keep_failed: bool = False, say: Callable[[str], None] | None = None, live=None) -> RunResult:
-    """Compute the experiment and write ``out/`` atomically.
+    """Compute the experiment and write the run folder ``out`` (:mod:`.run_folder`).
 
     Examples that fail their checks stop the run with a :class:`CheckError` (nothing is
     written), unless ``keep_failed``: then everything is written, ``metrics.json`` says
     ``"status": "failed"`` with what failed, a ``FAILED`` file lists it, and the
     :class:`CheckError` is raised after writing (``kept`` names the folder).
     """
-    out = Path(out)
-    if out.exists() and not force:
-        raise RunError(f"{out}: output folder exists (use --force to replace it)")
+    out = run_folder.check_target(out, force)  # before any work
     res = compute(exp, progress, cache=cache, need_views=record, keep_failed=keep_failed, say=say, live=live)
-    tmp = _prepare_out(out, force)
-    try:
-        write_outputs(res, tmp)
+    lines = failure_lines(exp, res.failures)
+    with run_folder.write_run(out, force) as folder:
+        write_outputs(res, folder)
         if record:
             try:
                 from logging_ import record_run
             except ImportError:  # recording needs rerun-sdk
                 log.warning("rerun-sdk not installed: no recording written")
             else:
-                record_run(res, tmp / "recording.rrd")
-        lines = failure_lines(exp, res.failures)
+                record_run(res, folder.recording)
         if lines:
-            (tmp / "FAILED").write_text("these examples fail their own checks; written for inspection\n" + "\n".join(lines) + "\n")
-        _commit(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+            folder.failed(lines)
     if lines:
         raise CheckError(lines, kept=out, examples=res.examples, multiview=res.multiview)
     return res

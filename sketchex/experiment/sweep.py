@@ -14,25 +14,68 @@ A sweep file (TOML)::
 Each point runs into ``OUT/points/<id>`` (the id names the values). A finished point (its
 folder exists: runs are written atomically) is not run again, so an interrupted sweep
 resumes. A point that fails is reported in the table with its error; the others go on.
-``OUT/summary.csv`` and ``summary.json`` hold one row per point, ``summary.png`` a plot.
+``OUT/summary.csv`` and ``summary.json`` hold one row per point (:class:`SweepRow`),
+``summary.png`` a plot.
 """
 
 from __future__ import annotations
 
 import copy
 import csv
+import dataclasses
 import hashlib
 import itertools
 import json
 import multiprocessing
 import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from .run_folder import RunFolderError, RunMetrics, is_run, read_metrics
 from .schema import ConfigError, experiment_from_dict, read_toml
 
-FIGURES = ("iou_min", "hausdorff_rel_max", "inverted_tets", "folds", "example_seconds", "steps_per_second", "max_speed", "min_tet_volume_ratio", "weights_clamped")
+POINTS = "points"  # OUT/points/<id>: each point's run folder
+SUMMARY = "summary"  # OUT/summary.csv, .json, .png
+
+
+@dataclass(frozen=True)
+class Figures:
+    """The summary figures of one run (None: the run has no such thing, as a simulation)."""
+
+    iou_min: float | None = None
+    hausdorff_rel_max: float | None = None
+    inverted_tets: int | None = None
+    folds: int | None = None
+    example_seconds: float | None = None
+    steps_per_second: float | None = None
+    max_speed: float | None = None
+    min_tet_volume_ratio: float | None = None
+    weights_clamped: int | None = None
+
+
+FIGURES = tuple(f.name for f in dataclasses.fields(Figures))
+
+
+@dataclass(frozen=True)
+class SweepRow:
+    """One point of a sweep: its id, its values of the swept keys, how it went, its figures."""
+
+    id: str
+    values: dict[str, Any]
+    status: str = "ok"  # or "failed"
+    error: str = ""
+    resumed: bool | None = None  # True: finished by an earlier sweep, not run again
+    figures: Figures = field(default_factory=Figures)
+
+    def as_dict(self) -> dict:
+        """The row of summary.csv and summary.json."""
+        return {"id": self.id, **self.values, "status": self.status, "error": self.error, "resumed": self.resumed, **dataclasses.asdict(self.figures)}
+
+
+def summary_csv(out) -> Path:
+    return Path(out) / f"{SUMMARY}.csv"
 
 
 def load_sweep(path) -> dict:
@@ -85,36 +128,45 @@ def point_id(i: int, point: dict) -> str:
     return f"{i:03d}-" + hashlib.sha1(text.encode()).hexdigest()[:8]
 
 
-def run_point(base: str, point: dict, out: str, record: bool) -> dict:
-    """Run one point (in a worker process); returns its summary row (never raises)."""
+def _error(exc: Exception) -> str:
+    return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+
+
+def run_point(base: str, point: dict, out: str, record: bool) -> SweepRow:
+    """Run one point (in a worker process) into the folder ``out``; its row (never raises)."""
     from .runner import run
 
-    row: dict = {"status": "ok", "error": ""}
+    row = SweepRow(Path(out).name, point)
     try:
         data = tomllib.loads(Path(base).read_text())
         exp = experiment_from_dict(apply(data, point), f"{Path(base).name} + {point}", Path(base).parent)
         res = run(exp, out, force=False, record=record)
-        row.update(figures(res.metrics))
+        return dataclasses.replace(row, figures=figures(res.metrics))
     except Exception as exc:  # a failing point is a row of the table, not the end of the sweep
-        row.update(status="failed", error=f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
-    return row
+        return dataclasses.replace(row, status="failed", error=_error(exc))
 
 
-def figures(metrics: dict) -> dict:
+def figures(metrics: RunMetrics) -> Figures:
     """The summary figures of one run's metrics."""
-    st = list(metrics.get("strokes", {}).values())
-    sim = metrics.get("simulation") or {}
-    return {
-        "iou_min": min((s["iou"] for s in st), default=None),
-        "hausdorff_rel_max": max((s["hausdorff_rel"] for s in st), default=None),
-        "inverted_tets": sum(s["inverted_tets"] for s in st) if st else None,
-        "folds": sum(s["folds"] for s in st) if st else None,
-        "example_seconds": sum(s["seconds"]["total"] for s in st) if st else None,
-        "steps_per_second": sim.get("steps_per_second"),
-        "max_speed": sim.get("max_speed"),
-        "min_tet_volume_ratio": sim.get("min_tet_volume_ratio"),
-        "weights_clamped": sim.get("weights_clamped"),
-    }
+    st = [s.stats for s in metrics.strokes.values()]
+    secs = [s.seconds["total"] for s in metrics.strokes.values()]
+    sim = metrics.simulation.stats if metrics.simulation is not None else None
+    return Figures(
+        iou_min=min((s.iou for s in st), default=None),
+        hausdorff_rel_max=max((s.hausdorff_rel for s in st), default=None),
+        inverted_tets=sum(s.inverted_tets for s in st) if st else None,
+        folds=sum(s.folds for s in st) if st else None,
+        example_seconds=sum(secs) if st else None,
+        **({k: getattr(sim, k) for k in ("steps_per_second", "max_speed", "min_tet_volume_ratio", "weights_clamped")} if sim is not None else {}),
+    )
+
+
+def _resumed(pid: str, point: dict, folder: Path) -> SweepRow:
+    """The row of a point an earlier sweep finished, from its metrics."""
+    try:
+        return SweepRow(pid, point, resumed=True, figures=figures(read_metrics(folder)))
+    except RunFolderError as exc:
+        return SweepRow(pid, point, status="failed", error=_error(exc), resumed=True)
 
 
 def _reachable(scheduler: str, timeout: float = 3.0) -> None:
@@ -130,24 +182,24 @@ def _reachable(scheduler: str, timeout: float = 3.0) -> None:
             pass
 
 
-def run_sweep(sweep: dict, out, jobs: int = 1, scheduler: str | None = None, record: bool = False, progress: Callable | None = None) -> list[dict]:
-    """Run every point not already finished; write the summary table and plot; return rows."""
+def run_sweep(sweep: dict, out, jobs: int = 1, scheduler: str | None = None, record: bool = False, progress: Callable | None = None) -> list[SweepRow]:
+    """Run every point not already finished; write the summary table and plot; return its rows."""
     out = Path(out)
-    (out / "points").mkdir(parents=True, exist_ok=True)
+    (out / POINTS).mkdir(parents=True, exist_ok=True)
     points = sweep["points"]
     ids = [point_id(i, p) for i, p in enumerate(points)]
-    rows: dict[int, dict] = {}
+    rows: dict[int, SweepRow] = {}
     todo = []
     for i, (pid, p) in enumerate(zip(ids, points)):
-        folder = out / "points" / pid
-        if (folder / "metrics.json").exists():
-            rows[i] = {"status": "ok", "error": "", "resumed": True, **figures(json.loads((folder / "metrics.json").read_text()))}
+        folder = out / POINTS / pid
+        if is_run(folder):
+            rows[i] = _resumed(pid, p, folder)
         else:
             todo.append(i)
     done = len(rows)
     progress = progress or (lambda *a: None)
     progress("sweep points", done, len(points))
-    args = [(str(sweep["base"]), points[i], str(out / "points" / ids[i]), record) for i in todo]
+    args = [(str(sweep["base"]), points[i], str(out / POINTS / ids[i]), record) for i in todo]
     if scheduler:
         from dask.distributed import Client
         from dask.distributed import as_completed as dask_completed
@@ -178,24 +230,23 @@ def run_sweep(sweep: dict, out, jobs: int = 1, scheduler: str | None = None, rec
             rows[i] = run_point(*a)
             done += 1
             progress("sweep points", done, len(points))
-    table = []
     keys = sorted({k for p in points for k in p})
-    for i, (pid, p) in enumerate(zip(ids, points)):
-        table.append({"id": pid, **{k: p.get(k) for k in keys}, **{k: rows[i].get(k) for k in ("status", "error", "resumed", *FIGURES)}})
+    table = [dataclasses.replace(rows[i], values={k: p.get(k) for k in keys}) for i, p in enumerate(points)]
     write_summary(table, keys, out)
     return table
 
 
-def write_summary(table: list[dict], keys: list[str], out: Path) -> None:
+def write_summary(rows: list[SweepRow], keys: list[str], out: Path) -> None:
     out = Path(out)
-    (out / "summary.json").write_text(json.dumps(table, indent=2))
+    table = [r.as_dict() for r in rows]
+    (out / f"{SUMMARY}.json").write_text(json.dumps(table, indent=2))
     cols = list(table[0]) if table else []
-    with open(out / "summary.csv", "w", newline="") as f:
+    with open(summary_csv(out), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols)
         w.writeheader()
         w.writerows(table)
     try:
-        _plot(table, keys, out / "summary.png")
+        _plot(table, keys, out / f"{SUMMARY}.png")
     except ImportError:  # matplotlib is optional for sweeps
         pass
 

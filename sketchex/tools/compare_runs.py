@@ -1,13 +1,14 @@
 """Are two run folders the same run? For checking that a change of the code's house leaves
 behaviour alone: run the shipped experiments before and after, then
 
-    python -m sketchex.tools.compare_runs BEFORE AFTER
+    python -m sketchex.tools.compare_runs BEFORE AFTER [--ignore KEY ...]
 
 with BEFORE and AFTER either two run folders or two folders of run folders (compared by
 name). Equal means: the same files; ``config.json`` equal; ``metrics.json`` equal but for
-the wall-clock figures (keys naming seconds or a pace); every array of ``simulation.npz``
-and every mesh file bit for bit; ``recording.rrd`` the same rows of every entity. Prints a
-line per run and exits 1 if any differs.
+the wall-clock figures (keys naming seconds or a pace) and the keys given to ``--ignore``
+(new on purpose: ``schema_version``, or a path as ``simulation/solver``); every array of
+``simulation.npz`` and every mesh file bit for bit; ``recording.rrd`` the same rows of every
+entity. Prints a line per run and exits 1 if any differs.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ import numpy as np
 import pyarrow as pa
 from rerun.chunk import RrdReader
 
+from ..experiment.run_folder import METRICS, is_run
+
 CLOCK = re.compile(r"seconds|per_second")  # keys of wall-clock figures, which differ run to run
 
 
@@ -32,6 +35,19 @@ def _without_clock(x):
     if isinstance(x, list):
         return [_without_clock(v) for v in x]
     return x
+
+
+def _without(x, keys: tuple[str, ...]):
+    """The metrics ``x`` without the keys ``keys`` (each a path of keys, ``a/b``, from the top)."""
+    if not isinstance(x, dict):
+        return x
+    here = {k for k in keys if "/" not in k}
+    deeper = {}
+    for k in keys:
+        if "/" in k:
+            head, rest = k.split("/", 1)
+            deeper.setdefault(head, []).append(rest)
+    return {k: _without(v, tuple(deeper.get(k, ()))) for k, v in x.items() if k not in here}
 
 
 def _json_diff(a, b, where: str = "") -> list[str]:
@@ -99,15 +115,17 @@ def _rrd_diff(a: Path, b: Path) -> list[str]:
     return out
 
 
-def compare_runs(a: Path, b: Path) -> list[str]:
-    """What differs between run folders ``a`` and ``b`` (empty: the same run)."""
+def compare_runs(a: Path, b: Path, ignore: tuple[str, ...] = ()) -> list[str]:
+    """What differs between run folders ``a`` and ``b`` (empty: the same run); ``ignore``:
+    metrics keys left out (paths ``a/b`` from the top of ``metrics.json``)."""
     fa = {p.relative_to(a) for p in a.rglob("*") if p.is_file()}
     fb = {p.relative_to(b) for p in b.rglob("*") if p.is_file()}
     out = [f"{p}: only in {a if p in fa else b}" for p in sorted(fa ^ fb)]
     for p in sorted(fa & fb):
         x, y = a / p, b / p
-        if p.name == "metrics.json":
-            out += [f"metrics.json{d}" for d in _json_diff(_without_clock(json.loads(x.read_text())), _without_clock(json.loads(y.read_text())))]
+        if p.name == METRICS:
+            ma, mb = (_without_clock(_without(json.loads(f.read_text()), ignore)) for f in (x, y))
+            out += [f"{METRICS}{d}" for d in _json_diff(ma, mb)]
         elif p.suffix == ".json":
             out += [f"{p}{d}" for d in _json_diff(json.loads(x.read_text()), json.loads(y.read_text()))]
         elif p.suffix == ".npz":
@@ -125,17 +143,18 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("before", type=Path)
     ap.add_argument("after", type=Path)
+    ap.add_argument("--ignore", action="append", default=[], metavar="KEY", help="a metrics.json key new on purpose (a/b for a nested one); repeatable")
     args = ap.parse_args(argv)
     for p in (args.before, args.after):
         if not p.is_dir():
             print(f"{p}: not a folder", file=sys.stderr)
             return 2
-    single = (args.before / "metrics.json").exists()
+    single = is_run(args.before)
     names = [""] if single else sorted({p.name for p in args.before.iterdir() if p.is_dir()} | {p.name for p in args.after.iterdir() if p.is_dir()})
     differ = 0
     for name in names:
         a, b = args.before / name, args.after / name
-        diffs = compare_runs(a, b) if a.is_dir() and b.is_dir() else [f"only in {a if a.is_dir() else b}"]
+        diffs = compare_runs(a, b, tuple(args.ignore)) if a.is_dir() and b.is_dir() else [f"only in {a if a.is_dir() else b}"]
         differ += bool(diffs)
         print(f"{name or a}: " + ("equal" if not diffs else f"{len(diffs)} differences"))
         for d in diffs[:20]:
