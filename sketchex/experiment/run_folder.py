@@ -109,6 +109,9 @@ def typed(tp, x):
         unknown = sorted(set(x) - names)
         if unknown:
             raise TypeError(f"{tp.__name__}: unknown key {unknown[0]!r}")
+        missing = _missing(tp, x)
+        if missing:
+            raise TypeError(f"{tp.__name__}: no {missing[0]!r}")
         return tp(**{k: typed(hints[k], v) for k, v in x.items()})
     if isinstance(tp, type) and issubclass(tp, Enum):
         return tp(x)
@@ -119,6 +122,11 @@ def typed(tp, x):
     if origin is dict:
         return {k: typed(args[1], v) for k, v in x.items()}
     return x
+
+
+def _missing(cls, d: dict) -> list[str]:
+    """The fields of the dataclass ``cls`` without a default that ``d`` does not give."""
+    return [f.name for f in dataclasses.fields(cls) if f.init and f.name not in d and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
 
 
 # ----------------------------------------------------------------------------- metrics.json
@@ -252,6 +260,9 @@ class RunMetrics:
         if version != SCHEMA_VERSION:
             raise ValueError(f"schema_version {version!r}, this sketchex reads {SCHEMA_VERSION}" if version is not None else
                              "no schema_version (written by an older sketchex); run the experiment again")
+        missing = _missing(cls, d)
+        if missing:
+            raise KeyError(missing[0])
         d = dict(d)
         d.pop("schema_version")
         strokes = {n: StrokeFigures.from_dict(s) for n, s in d.pop("strokes").items()}
