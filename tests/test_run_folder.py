@@ -122,7 +122,7 @@ def test_broken_metrics_is_one_line_naming_the_file(tmp_path, text, words):
     out = write(tmp_path / "run")
     (out / rf.METRICS).write_text(text)
     with pytest.raises(RunFolderError) as exc:
-        read_run(out).metrics
+        _ = read_run(out).metrics
     one_line(exc, str(out / rf.METRICS), words)
 
 
@@ -141,11 +141,11 @@ def test_broken_simulation_is_one_line_naming_the_file(tmp_path):
     data = f.read_bytes()
     f.write_bytes(data[: len(data) // 2])
     with pytest.raises(RunFolderError) as exc:
-        read_run(out).simulation
+        _ = read_run(out).simulation
     one_line(exc, str(f), "cannot be read")
     np.savez(f, times=np.zeros(2))
     with pytest.raises(RunFolderError) as exc:
-        read_run(out).simulation
+        _ = read_run(out).simulation
     one_line(exc, str(f), "no array 'positions'")
 
 
