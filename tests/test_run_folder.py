@@ -8,15 +8,24 @@ import pytest
 from typer.testing import CliRunner
 
 from sketchex.cli import app
-from sketchex.example.post.multiview import CombineRound, ViewFit
-from sketchex.example.results import ExampleStats, RepairStats, RoundStats, Stage
+from sketchex.example.results import CombineRound, ExampleStats, RepairStats, RoundStats, Stage, ViewFit
 from sketchex.experiment import run_folder as rf
-from sketchex.experiment.run_folder import (MeshFigures, MultiViewFigures, RunFolderError, RunMetrics, SimulationFigures, SimulationFrames, StrokeFigures,
-                                            ViewFigures, read_run, write_run)
+from sketchex.experiment.run_folder import (
+    MeshFigures,
+    MultiViewFigures,
+    RunFolderError,
+    RunMetrics,
+    SimulationFigures,
+    SimulationFrames,
+    StrokeFigures,
+    ViewFigures,
+    read_run,
+    write_run,
+)
 from sketchex.mesh import box
 from sketchex.mesh.tetra import Tetrahedralized
-from sketchex.sim.simulator import EarlyStop, SimStages, SimStats
-from sketchex.sim.simulator import Stage as SimStage
+from sketchex.sim.results import EarlyStop, SimStages, SimStats
+from sketchex.sim.results import Stage as SimStage
 
 MESH = box(cells=(1, 1, 1))  # 8 vertices, 6 tets
 

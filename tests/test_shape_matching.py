@@ -498,7 +498,6 @@ def test_a_fine_box_dropped_on_a_floor_gains_no_energy():
 def test_goals_cluster_by_cluster_equal_the_point_major_goals(monkeypatch):
     """Small meshes sum the goals cluster by cluster (``Model.scatter``), larger ones point by
     point over blocks: the same sums in the same order, so the same numbers, bit for bit."""
-    from sketchex.sim import build
     from sketchex.sim import simulator as simmod
     from sketchex.tools.bench_sim import koyama_analytic
 
@@ -558,7 +557,6 @@ def test_a_run_that_picks_its_build_tries_the_other_in_short_calls(monkeypatch):
     about PACE_CALL seconds; every call whole frames, and all the steps made."""
     from sketchex.sim import _step_kernels as kernels
     from sketchex.sim import build
-    from sketchex.sim import simulator as simmod
     from sketchex.tools.bench_sim import koyama_lattice
 
     m, shapes, _ = koyama_lattice((5, 12, 5), None)

@@ -152,3 +152,74 @@ class Example:
     def failures(self) -> list[str]:
         """What the example's own checks found wrong (empty: it passed)."""
         return list(self.stats.failed)
+
+
+# ----------------------------------------------------------------------------- one example from several views (post/multiview.py)
+
+
+@dataclass(frozen=True)
+class ViewFit:
+    """How the example looks in one of its views, against that view's stroke."""
+
+    view: str
+    stroke: str
+    iou: float
+    hausdorff_rel: float
+    hausdorff_px: float
+    outside_stroke_rel: float
+    folds: int  # surface triangles turned over in this view's picture (reported, not a failure: depth changes turn some)
+    single_view_iou: float  # the view's own example, before combining
+
+
+@dataclass(frozen=True)
+class CombineRound:
+    """One combination of the views' examples: its smallest IoU, inverted tets and outline
+    weight; a remake that could not be made has none of them and says why it ``stopped``."""
+
+    min_iou: float | None
+    inverted_tets: int | None
+    outline_weight: float | None
+    stopped: str | None = None
+
+    def as_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        if self.stopped is None:
+            del d["stopped"]
+        return d
+
+
+@dataclass(frozen=True)
+class MultiViewExample:
+    """An example made from strokes in several views."""
+
+    name: str
+    strokes: tuple[str, ...]
+    views: tuple[str, ...]
+    X: np.ndarray  # (n, 3)
+    fits: tuple[ViewFit, ...]
+    outline_weight: float  # the W used
+    inverted_tets: int
+    untangled: int  # tets untangled after combining (0 when a weight kept every tet)
+    failed: tuple[str, ...]
+    notes: tuple[str, ...]
+    seconds: dict
+    volume: dict  # volume.volume_figures
+    rounds: tuple[CombineRound, ...] = ()  # per combination
+
+    @property
+    def failures(self) -> list[str]:
+        return list(self.failed)
+
+    @property
+    def combinations(self) -> int:
+        """How many combinations ran (a remake that could not be made is in ``rounds``, not counted)."""
+        return sum(r.min_iou is not None for r in self.rounds)
+
+    @property
+    def min_iou(self) -> float:
+        return min(f.iou for f in self.fits)
+
+    def as_dict(self) -> dict:
+        return {"strokes": list(self.strokes), "views": list(self.views), "outline_weight": self.outline_weight, "inverted_tets": self.inverted_tets,
+                "untangled": self.untangled, "failed": list(self.failed), "notes": list(self.notes), "seconds": self.seconds, "rounds": [r.as_dict() for r in self.rounds],
+                "fits": {f.view: dataclasses.asdict(f) for f in self.fits}, **self.volume}

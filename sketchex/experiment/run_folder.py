@@ -38,12 +38,11 @@ from typing import Iterator
 
 import numpy as np
 
-from ..example.post.multiview import CombineRound, ViewFit
-from ..example.results import ExampleStats, Stage
+from ..example.results import CombineRound, ExampleStats, Stage, ViewFit
 from ..mesh import MeshError, TetMesh, load_mesh, save_mesh
 from ..mesh.tetra import Tetrahedralized
 from ..settings import plain_mode
-from ..sim.simulator import SimStats
+from ..sim.results import SimStats
 from .schema import Experiment
 
 SCHEMA_VERSION = 1  # of metrics.json: raised when a key changes meaning or goes away
@@ -292,7 +291,7 @@ class SimulationFrames:
 
     @classmethod
     def of(cls, sim, names) -> SimulationFrames:
-        """The frames of a ``sim.simulator.SimResult`` run with the examples ``names``."""
+        """The frames of a ``sim.results.SimResult`` run with the examples ``names``."""
         return cls(*(getattr(sim, k) for k in FRAME_ARRAYS), ("rest", *names))
 
 

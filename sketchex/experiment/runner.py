@@ -62,10 +62,10 @@ class RunResult:
     views: dict[str, pipeline.ViewPrep]
     examples: dict[str, Example]
     metrics: RunMetrics
-    simulation: object | None = None  # sim.simulator.SimResult
+    simulation: object | None = None  # sim.results.SimResult
     simulation_examples: tuple[str, ...] = ()  # the examples the simulation ran with (its weights after the rest shape's)
     cached: frozenset = frozenset()  # strokes whose examples came from the cache
-    multiview: dict = field(default_factory=dict)  # name -> example.post.multiview.MultiViewExample
+    multiview: dict = field(default_factory=dict)  # name -> example.results.MultiViewExample
 
     @property
     def failures(self) -> dict[str, list[str]]:

@@ -8,10 +8,7 @@ reference (``shape_matching.step_reference``); the two agree to round-off (teste
 
 from __future__ import annotations
 
-import dataclasses
 import time
-from dataclasses import dataclass
-from enum import Enum
 
 import numpy as np
 
@@ -19,7 +16,8 @@ from ..mesh import signed_volumes
 from . import _step_kernels as kernels
 from . import shape_matching as sm
 from .build import BuildPicker
-from .colliders import Colliders, min_distance
+from .colliders import min_distance
+from .results import EarlyStop, SimResult, SimStages, SimStats, Stage
 from .scene import Scene, scene_for, with_live_handle
 
 ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
@@ -28,73 +26,6 @@ INDEX = np.uint32  # the compiled step's index arrays: unsigned, so that no inde
 PARALLEL_FROM = 320  # vertices; below this the serial build wins: starting the threads costs more than they save (docs/simulation.md has the figures)
 SCATTER_BELOW = PARALLEL_FROM  # vertices; below this the goals go cluster by cluster, serially (Model.scatter: fewer passes over memory on a small mesh, the same numbers)
 CALL_STEPS = 100  # steps a run's compiled call makes at most, its frames recorded inside it (a call costs about 13 us: 2.6 us a step at 5 steps a call on Koyama's box)
-
-
-class Stage(str, Enum):
-    """What a part of the simulation did."""
-
-    RAN = "ran"
-    SKIPPED = "skipped"  # nothing for it to do (no examples, no floor)
-
-
-class EarlyStop(str, Enum):
-    OFF = "off"
-    RAN_TO_END = "ran to the end"
-    STOPPED = "stopped at rest"
-
-
-@dataclass(frozen=True)
-class SimStages:
-    weights: Stage  # skipped without examples
-    collisions: Stage  # skipped without a floor
-    early_stop: EarlyStop
-
-
-@dataclass(frozen=True)
-class SimStats:
-    """The figures of one simulation run."""
-
-    steps: int
-    stopped_at_rest: bool
-    frames: int
-    seconds: float
-    stepping_seconds: float
-    steps_per_second: float | None  # stepping only; recording frames is apart
-    setup_seconds: float
-    max_speed: float
-    min_tet_volume_ratio: float
-    floor_penetration: float | None
-    floor_contacts: int
-    weights_clamped: int
-    speed_capped: int
-    turns_limited: int  # rotation updates of inverted clusters held to max_turn (Params)
-    step: str  # "compiled" or "numpy reference"
-    solver: str  # "fem" or "shape_matching" (sim.params.Params.solver)
-    iterations: float | None  # fem: quasi-Newton iterations per step, the mean
-    iterations_max: int | None  # ... and the most in one step
-    clusters: int  # shape_matching's (0 for fem)
-    example_count: int
-    stages: SimStages
-
-    def as_dict(self) -> dict:
-        """Plain values (enums as their values), for ``metrics.json``."""
-        d = dataclasses.asdict(self)
-        d["stages"] = {k: v.value for k, v in d["stages"].items()}
-        return d
-
-
-@dataclass
-class SimResult:
-    """Recorded frames and figures of one run."""
-
-    times: np.ndarray  # (F,)
-    positions: np.ndarray  # (F, n, 3)
-    weights: np.ndarray  # (F, K)
-    kinetic: np.ndarray  # (F,)
-    potential: np.ndarray  # (F,) gravity
-    elastic: np.ndarray  # (F,) elastic energy: shape matching's 1/2 alpha/h^2 sum m |g - x|^2, fem's sum V Psi
-    stats: SimStats
-    colliders: Colliders | None = None  # the scene's (sim.colliders), for the recording
 
 
 class Simulator:

@@ -5,7 +5,6 @@ example from strokes in several views against the single-view examples it is mad
 from __future__ import annotations
 
 import dataclasses
-import time
 from typing import Callable
 
 import numpy as np

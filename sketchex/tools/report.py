@@ -251,7 +251,7 @@ def write_docs(rows, plots: list[Path], docs: Path) -> list[Path]:
     docs = Path(docs)
     docs.parent.mkdir(parents=True, exist_ok=True)
     total = next((r.seconds for r in rows if r.knob == "total"), None)
-    head = [f"# Benchmarks: run time against error", "",
+    head = ["# Benchmarks: run time against error", "",
             f"Written by `sketchex bench --docs {docs}` on {date.today().isoformat()}, {platform.machine()}, {os.cpu_count()} cores"
             + (f", {total / 60:.0f} min" if total else "") + "; run it again to refresh every figure here.", ""]
     pics = []

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -43,6 +42,7 @@ import shapely
 from ...mesh import TetMesh, tet_orientation
 from .. import pipeline
 from ..improved.untangle import Untangler
+from ..results import CombineRound, MultiViewExample, ViewFit
 from ..shared.metrics import example_figures
 from .volume import volume_figures
 
@@ -53,74 +53,6 @@ WEAK = 1 - np.cos(np.radians(WEAK_ANGLE_DEG))  # ... an eigenvalue of the rays' 
 ACCEPT_IOU = 0.98  # below this in some view, another round (as the single-view refit rounds) ...
 ROUNDS_FROM = 0.9  # ... if it is at least this and no tet is inverted (further off, the strokes disagree)
 MAX_ROUNDS = 3  # combinations at most: the first, from the views' own examples, and remakes
-
-
-@dataclass(frozen=True)
-class ViewFit:
-    """How the example looks in one of its views, against that view's stroke."""
-
-    view: str
-    stroke: str
-    iou: float
-    hausdorff_rel: float
-    hausdorff_px: float
-    outside_stroke_rel: float
-    folds: int  # surface triangles turned over in this view's picture (reported, not a failure: depth changes turn some)
-    single_view_iou: float  # the view's own example, before combining
-
-
-@dataclass(frozen=True)
-class CombineRound:
-    """One combination of the views' examples: its smallest IoU, inverted tets and outline
-    weight; a remake that could not be made has none of them and says why it ``stopped``."""
-
-    min_iou: float | None
-    inverted_tets: int | None
-    outline_weight: float | None
-    stopped: str | None = None
-
-    def as_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        if self.stopped is None:
-            del d["stopped"]
-        return d
-
-
-@dataclass(frozen=True)
-class MultiViewExample:
-    """An example made from strokes in several views."""
-
-    name: str
-    strokes: tuple[str, ...]
-    views: tuple[str, ...]
-    X: np.ndarray  # (n, 3)
-    fits: tuple[ViewFit, ...]
-    outline_weight: float  # the W used
-    inverted_tets: int
-    untangled: int  # tets untangled after combining (0 when a weight kept every tet)
-    failed: tuple[str, ...]
-    notes: tuple[str, ...]
-    seconds: dict
-    volume: dict  # volume.volume_figures
-    rounds: tuple[CombineRound, ...] = ()  # per combination
-
-    @property
-    def failures(self) -> list[str]:
-        return list(self.failed)
-
-    @property
-    def combinations(self) -> int:
-        """How many combinations ran (a remake that could not be made is in ``rounds``, not counted)."""
-        return sum(r.min_iou is not None for r in self.rounds)
-
-    @property
-    def min_iou(self) -> float:
-        return min(f.iou for f in self.fits)
-
-    def as_dict(self) -> dict:
-        return {"strokes": list(self.strokes), "views": list(self.views), "outline_weight": self.outline_weight, "inverted_tets": self.inverted_tets,
-                "untangled": self.untangled, "failed": list(self.failed), "notes": list(self.notes), "seconds": self.seconds, "rounds": [r.as_dict() for r in self.rounds],
-                "fits": {f.view: dataclasses.asdict(f) for f in self.fits}, **self.volume}
 
 
 def view_rays(camera, X: np.ndarray) -> np.ndarray:
