@@ -136,6 +136,18 @@ def test_no_page_no_stepping_and_the_thread_ends(served):
     s.close()
 
 
+def test_play_pressed_before_the_page_watches_plays_once_it_does(served):
+    # the page presses play as its stream opens: the play may come first, long after the session
+    # was made (longer than idle_stop); the thread it starts must not end at once and forget it
+    server, session, _ = served
+    time.sleep(session.live.idle_stop + 0.3)
+    assert post(server, "/api/sim/control", {"action": "play"})[0] == 200
+    time.sleep(0.3)
+    s = Stream(server)
+    s.wait(lambda f: f["t"] > 0.1, timeout=20)
+    s.close()
+
+
 def test_two_pages_watch_one_simulation_and_the_server_stop_ends_it(served):
     server, session, _ = served
     a, b = Stream(server), Stream(server)

@@ -78,6 +78,7 @@ class LiveSimulation:
         self.watchers = 0
         self._idle_since = time.monotonic()
         self.thread: threading.Thread | None = None
+        self._ending = False  # the thread has decided to end (idle): it steps no more
         self._closed = threading.Event()
         self._grab = None  # (vertices, their positions at the grab, the grabbed point there)
         self._gesture = None  # the drag under way, as keyframes (``gesture_table``)
@@ -146,7 +147,10 @@ class LiveSimulation:
     def _ensure_thread(self) -> None:
         if self._closed.is_set():
             raise LiveError(503, "the server is stopping")
-        if self.thread is None or not self.thread.is_alive():
+        if self.thread is None or not self.thread.is_alive() or self._ending:
+            # idle from now (not from the session's start or the last page's going: a thread just
+            # started for a button pressed before the page's stream opens must wait for it)
+            self._idle_since, self._ending = time.monotonic(), False
             self.thread = threading.Thread(target=self._loop, name="sketchex-live-sim", daemon=True)
             self.thread.start()
 
@@ -157,7 +161,7 @@ class LiveSimulation:
             with self._cond:
                 while not self._closed.is_set() and (self.watchers == 0 or not (self.playing or self._pending or self._dirty or (self.sim is None and not self._broken))):
                     if self.watchers == 0 and time.monotonic() - self._idle_since > self.idle_stop:
-                        self.playing = False
+                        self.playing, self._ending = False, True  # a page arriving now starts another thread
                         return
                     self._cond.wait(0.1)
                 if self._closed.is_set():
