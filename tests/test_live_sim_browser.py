@@ -9,7 +9,7 @@ import tomllib
 
 import numpy as np
 from conftest import ROOT
-from test_draw_browser import ANSWER, browser, open_page  # noqa: F401 (browser: the fixture)
+from test_draw_browser import ANSWER, TRIANGLE, browser, draw, open_page  # noqa: F401 (browser: the fixture)
 
 from sketchex.tools.browser import shown
 
@@ -88,6 +88,30 @@ def test_play_see_frames_drag_a_leg_and_let_go(browser, tmp_path):  # noqa: F811
         page.wait_for_function("() => document.getElementById('message').textContent.startsWith('saved a handle')")
         handle = tomllib.loads(exp.read_text())["simulation"]["handles"][-1]
         assert sorted(handle["vertices"]) == sorted(verts.tolist()) and len(handle["keyframes"]) > 3
+    finally:
+        page.close()
+        server.stop()
+    assert errors == []
+
+
+def test_a_new_stroke_while_it_plays_shows_its_example_then_the_simulation_with_it(browser, tmp_path):  # noqa: F811
+    exp = tmp_path / "paper.toml"
+    shutil.copy(PAPER, exp)
+    page, session, server, errors = opened(browser, exp)
+    try:
+        page.click("#sim-play")
+        page.wait_for_function("() => Number(document.getElementById('view3d').dataset.t || 0) > 0.2", timeout=60_000)
+        assert page.get_attribute("#view3d", "data-showing") == "simulation"
+        page.fill("#name", "fresh")
+        assert draw(page, [(x + 10, y) for x, y in TRIANGLE]) == "done"
+        assert page.get_attribute("#view3d", "data-showing") == "example"
+        assert "fresh" in page.text_content("#sim-status")
+        shot = canvas_png(page)
+        wait_frames(page, 5)
+        assert page.get_attribute("#view3d", "data-showing") == "example" and canvas_png(page) == shot  # the example stays while frames come
+        page.wait_for_function("() => document.getElementById('sim-legend').textContent.endsWith('fresh')")  # it joins the running simulation
+        page.wait_for_function("() => document.getElementById('view3d').dataset.showing === 'simulation'", timeout=10_000)
+        assert canvas_png(page) != shot  # the simulation in the view again
     finally:
         page.close()
         server.stop()

@@ -206,6 +206,7 @@ async function tryStroke(t0) {
   if (r) {
     message("");
     renderResult(r);
+    showExample();
   } else {
     showNote("No example: see the message below.");
     message(error.message);
@@ -395,9 +396,22 @@ const PARAM_LABELS = { youngs_modulus: "Young's modulus (Pa)", alpha: "alpha", b
 // scene: the surface and planes (GET /api/sim/scene); frame: the newest frame; X: its positions
 // as [x, y, z] rows; frame box: the 3D view's fixed centre and scale; grab: the drag under way
 const live = { source: null, scene: null, frame: null, X: null, box: null, weights: [], shown: [], grab: null, moving: false, pendingMove: null,
-               sentAt: {}, latencies: [], applied: [], renderMs: [], drawn: 0, paramsShown: false };
+               sentAt: {}, drawnLog: [], latencies: [], applied: [], renderMs: [], drawn: 0, paramsShown: false };
 
-function showingSim() { return $("sim-show").checked && live.scene !== null && live.X !== null; }
+const EXAMPLE_SHOW_MS = 3000;  // a new example is shown this long in the 3D view over the simulation, then the simulation again
+
+function showingSim() { return $("sim-show").checked && live.scene !== null && live.X !== null && !(live.exampleUntil > performance.now() && state.result); }
+
+function showExample() {
+  // a stroke's new example while the simulation is in the 3D view: the example for a while (it joins the simulation meanwhile)
+  if (!$("sim-show").checked || live.X === null || !state.result) return;
+  live.exampleUntil = performance.now() + EXAMPLE_SHOW_MS;
+  $("view3d").dataset.showing = "example";
+  clearTimeout(live.exampleTimer);
+  live.exampleTimer = setTimeout(() => { live.exampleUntil = 0; $("view3d").dataset.showing = "simulation"; state.orbit = null; render3d(); }, EXAMPLE_SHOW_MS);
+  state.orbit = null;
+  $("sim-status").textContent = `the example of ${state.result.name}; the simulation again in ${EXAMPLE_SHOW_MS / 1000} s`;
+}
 
 async function openStream() {
   // the page watches the simulation from its first press of a button (the server steps only while a page watches)
@@ -431,25 +445,26 @@ function onFrame(fr) {
 
 function drawFrame() {
   live.drawPending = false;
-  const fr = live.frame, now = performance.now();
-  if (showingSim()) render3d();
+  const fr = live.frame, now = performance.now(), v = $("view3d");
+  if (showingSim()) { render3d(); v.dataset.showing = "simulation"; }
   renderWeights();
   live.renderMs.push(performance.now() - now);
   live.drawn += 1;
   live.shown.push(now);
   while (live.shown.length && live.shown[0] < now - 1000) live.shown.shift();
-  const v = $("view3d");
   v.dataset.frames = live.drawn;
   v.dataset.seq = fr.seq;
   v.dataset.t = fr.t;
   v.dataset.fps = live.shown.length;
+  live.drawnLog.push([now, fr.drag_seq]);  // a frame may be drawn before the answer of the move it includes
+  if (live.drawnLog.length > 120) live.drawnLog.shift();
   for (const k of Object.keys(live.sentAt)) {  // pointer move to the body moved, as shown
     if (+k <= fr.drag_seq) { live.latencies.push(now - live.sentAt[k]); delete live.sentAt[k]; }
   }
   if (live.latencies.length) v.dataset.latencyMs = live.latencies[live.latencies.length - 1].toFixed(1);
   $("weights").dataset.w = JSON.stringify(fr.w);
-  $("sim-status").textContent = fr.error ? fr.error : `t = ${fr.t.toFixed(2)} s, ${fr.playing ? "playing" : "paused"}, ${live.shown.length} frames/s${fr.held ? `, ${fr.held} vertices held` : ""}`;
   if (fr.error) message(fr.error);
+  if (!(live.exampleUntil > now)) $("sim-status").textContent = fr.error ? fr.error : `t = ${fr.t.toFixed(2)} s, ${fr.playing ? "playing" : "paused"}, ${live.shown.length} frames/s${fr.held ? `, ${fr.held} vertices held` : ""}`;
 }
 
 function renderSim(c, ctx) {
@@ -582,7 +597,9 @@ async function sendMove() {
   live.moving = true;
   try {
     const r = await api("/api/sim/move", { point });
-    live.sentAt[r.drag_seq] = t;
+    const drawn = live.drawnLog.find(([at, seq]) => seq >= r.drag_seq && at >= t);
+    if (drawn) live.latencies.push(drawn[0] - t);  // drawn already, before this answer came
+    else live.sentAt[r.drag_seq] = t;
     live.applied.push(performance.now() - t);  // pointer move to the server's handle moved (the bench's breakdown)
   } catch (e) { message(e.message); }
   live.moving = false;
