@@ -16,9 +16,11 @@ file as a keyframed handle (``gesture_table``).
 from __future__ import annotations
 
 import base64
+import collections
 import json
 import logging
 import math
+import statistics
 import threading
 import time
 
@@ -30,8 +32,14 @@ from .session import RequestError as LiveError
 
 log = logging.getLogger(__name__)
 
-FPS = 30.0  # frames a second the thread makes and a stream sends at most (the latest; stale ones dropped)
-SEND_GAP = 0.5 / FPS  # seconds a stream leaves between two frames at least (the thread makes FPS a second: a frame is not held back for a period)
+FPS = 30.0  # frames a second the thread makes while it plays (more while the mouse drags: a frame after each move's step)
+SEND_GAP = 0.5 / FPS  # seconds a stream leaves between two frames at least, but for one with a new drag move (sent at once)
+BATCH = 0.5  # of a period: a frame's steps stop after this much wall time (the frame goes out, the rest waits)
+MAX_BEHIND = 2.0  # frames: the simulation's time lags the clock by no more (a step slower than real time slows it down)
+PACE_WINDOW = 12  # calls: a build's pace is the mean seconds per energy evaluation of its last calls
+PACE_PROBE = 2.0  # seconds of stepping before the other build is tried again (doubled after each try it loses, at most PACE_PROBE_MAX)
+PACE_PROBE_MAX = 32.0
+PACE_MARGIN = 1.1  # the other build must be this much faster to switch
 GRAB_RADIUS = 0.08  # body diagonals: the vertices the mouse's handle holds, around the one grabbed
 IDLE_STOP = 10.0  # seconds without a watching page after which the thread ends
 KEEPALIVE = 1.0  # seconds: a stream with no new frame says so this often (a closed page is found out)
@@ -55,6 +63,47 @@ def _pydantic_line(exc) -> str:
         where = ".".join(str(x) for x in e.get("loc", ()))
         return (f"{where}: " if where else "") + str(e["msg"]).removeprefix("Value error, ")
     return str(exc)
+
+
+class Pace:
+    """Which build of fem's compiled step the live simulation runs: the threaded one (both
+    cores) is the faster on an idle machine, the serial one when other work holds a core (the
+    page drawing the frames, other processes: the threads wait for each other at every pass).
+    Each build's pace is its mean seconds per energy evaluation over its last
+    ``PACE_WINDOW`` calls (the mean: a stalled call counts, it holds the page's frame up); the other build is tried for ``PACE_WINDOW // 2`` calls after
+    ``PACE_PROBE`` seconds of stepping, and taken when it is ``PACE_MARGIN`` faster. Both
+    builds give the same numbers."""
+
+    def __init__(self):
+        self.now: bool | None = None  # the build it runs (True: threaded); None: not chosen yet
+        self.secs = {True: collections.deque(maxlen=PACE_WINDOW), False: collections.deque(maxlen=PACE_WINDOW)}
+        self.trying = 0  # calls of a try of the other build left
+        self.probe_every = PACE_PROBE
+        self.since = 0.0  # seconds of stepping since the last try
+
+    def build(self, threaded: bool) -> bool:
+        """The build of the next call (``threaded``: the simulator's own, the first time)."""
+        if self.now is None:
+            self.now = threaded
+        if self.trying:
+            return not self.now
+        if self.since >= self.probe_every or not self.secs[not self.now] and len(self.secs[self.now]) >= PACE_WINDOW // 2:
+            self.trying, self.since = PACE_WINDOW // 2, 0.0
+            self.secs[not self.now].clear()  # a try's figures are fresh, the older ones stale
+            return not self.now
+        return self.now
+
+    def record(self, on: bool, seconds: float, evaluations: int) -> None:
+        """A call of build ``on``: its seconds and the energy evaluations it made."""
+        self.secs[on].append(seconds / max(1, evaluations))
+        self.since += seconds
+        if on != self.now:
+            self.trying -= 1
+            if self.trying == 0 and self.secs[self.now]:
+                if statistics.fmean(self.secs[on]) * PACE_MARGIN < statistics.fmean(self.secs[self.now]):
+                    self.now, self.probe_every = on, PACE_PROBE
+                else:
+                    self.probe_every = min(2 * self.probe_every, PACE_PROBE_MAX)
 
 
 class LiveSimulation:
@@ -87,7 +136,9 @@ class LiveSimulation:
         self._drag = threading.Lock()  # the drag's wishes, apart from the simulator's lock (a step under way does not hold them up)
         self._want = None  # the newest: ("hold", vertices, targets, drag_seq) or ("release", ...)
         self._applied_seq = 0  # the last drag move handed to the simulator (frames say which they include)
-        self._wake = threading.Event()  # a drag move: the next frame half a period after the last
+        self._wake = threading.Event()  # a drag move: stepped and sent at once
+        self._pace = Pace()
+        self._frame_drag = 0  # the drag move the frame sent includes
         self.error: str | None = None
         self.frames_made = 0
 
@@ -156,10 +207,13 @@ class LiveSimulation:
 
     def _loop(self) -> None:
         period = 1.0 / FPS
-        next_at = time.perf_counter()
+        clock = None  # the wall-clock time the simulation's time has caught up with (None: not playing)
+        last_pub = 0.0
         while True:
+            self._wake.clear()  # a drag move from here on wakes the wait below
             with self._cond:
                 while not self._closed.is_set() and (self.watchers == 0 or not (self.playing or self._pending or self._dirty or (self.sim is None and not self._broken))):
+                    clock = None
                     if self.watchers == 0 and time.monotonic() - self._idle_since > self.idle_stop:
                         self.playing, self._ending = False, True  # a page arriving now starts another thread
                         return
@@ -167,34 +221,75 @@ class LiveSimulation:
                 if self._closed.is_set():
                     return
                 try:
-                    if self.sim is None or self._dirty:
+                    built = self.sim is None or self._dirty
+                    if built:
                         self._build()
-                    self._apply_drag()
-                    if self.playing:  # the simulation's time keeps up with the clock's (when the step is fast enough)
-                        self._owed += period / self.sim.p.dt
-                        n = max(1, int(self._owed))
-                        self._owed -= n
-                        self.sim.advance(n)
-                        self.frames_made += 1
-                    elif self._pending:
-                        self.sim.advance(max(1, round(period / self.sim.p.dt)))
-                        self._pending -= 1
-                        self.frames_made += 1
-                    self.error = None
-                    self._publish()
+                    moved = self._apply_drag()
+                    sim, now, n, frame = self.sim, time.perf_counter(), 0, self._pending and not self.playing
+                    if self.playing:
+                        dt = sim.p.dt
+                        self._owed = 1.0 if clock is None else min(self._owed + (now - clock) / dt, MAX_BEHIND * period / dt)
+                        clock = now
+                        # a frame's steps when they are due; a drag move at once (one step ahead of the clock at most)
+                        n = int(self._owed) if self._owed >= 1 else (1 if moved and self._owed > -1 else 0)
+                    elif frame:  # "step": one frame's steps
+                        n, self._pending, clock = max(1, round(period / sim.p.dt)), self._pending - 1, None
                 except (RunError, LiveError, FloatingPointError, ValueError) as exc:
-                    self.error, self.playing, self._pending = str(exc).split("\n")[0], False, 0
-                    self._broken, self._dirty = self.sim is None, False  # not tried again until something changes
-                    self._publish()
-                    self._cond.wait(0.5)
-            # the next frame a period on, or half of one when the mouse moved the body meanwhile
-            next_at = max(next_at + period, time.perf_counter())
-            early = time.perf_counter() + period / 2
-            moved = self._wake.wait(timeout=max(0.0, next_at - time.perf_counter()))
-            self._wake.clear()
-            if moved:
-                time.sleep(max(0.0, early - time.perf_counter()))
-                next_at = time.perf_counter()
+                    self._failed(exc)
+                    continue
+            try:  # the steps without the lock: the page's requests and the streams go on meanwhile
+                stepped = self._steps(sim, n, playing=not frame)
+            except (FloatingPointError, ValueError) as exc:
+                with self._cond:
+                    self._failed(exc)
+                continue
+            with self._cond:
+                if self.sim is sim:  # not reset meanwhile
+                    if self.playing:
+                        self._owed -= stepped
+                    self.frames_made += stepped > 0
+                    if stepped or built or not self.playing:
+                        self.error = None
+                        self._publish()
+                        last_pub = now
+                # the next frame a period after the last, and not before a step is owed; a drag move at once
+                owed_in = (1.0 - self._owed) * sim.p.dt if self.playing else 0.0
+                wait = max(last_pub + period - time.perf_counter(), owed_in)
+            if self._want is None:
+                self._wake.wait(timeout=max(0.0, wait))
+
+    def _failed(self, exc) -> None:
+        """The simulator could not be built or stepped: paused, the error shown (the lock held)."""
+        self.error, self.playing, self._pending = str(exc).split("\n")[0], False, 0
+        self._broken, self._dirty = self.sim is None, False  # not tried again until something changes
+        self._publish()
+        self._cond.wait(0.5)
+
+    def _steps(self, sim, n: int, playing: bool = True) -> int:
+        """Up to ``n`` steps of ``sim``, one call at a time; ``playing``: stops early after
+        the step in which a new drag move arrived (the frame goes out now, the move is applied
+        at once) or after ``BATCH`` of a period (slow steps: a frame a step, the simulation
+        slower than the clock)."""
+        done, t0 = 0, time.perf_counter()
+        while done < n:
+            self._advance(sim, 1)
+            done += 1
+            if playing and (self._want is not None or time.perf_counter() - t0 > BATCH / FPS):
+                break
+        return done
+
+    def _advance(self, sim, n: int) -> None:
+        """``n`` steps of ``sim``: fem's compiled step in the build that is faster now
+        (``Pace``) when it is large enough for threads; shape matching paces itself."""
+        if not (getattr(sim, "solver", None) == "fem" and sim.fast and (sim.threaded or self._pace.now is not None)):
+            sim.advance(n)
+            return
+        on = self._pace.build(sim.threaded)
+        if sim.threaded != on:
+            sim.use_threads(on)
+        e0, t = sim.evaluations, time.perf_counter()
+        sim.advance(n)
+        self._pace.record(on, time.perf_counter() - t, sim.evaluations - e0)
 
     def _publish(self) -> None:
         """The frame pages are sent: the surface's positions (float32, base64) and the weights."""
@@ -206,6 +301,7 @@ class LiveSimulation:
         w = sim.state.w if sim is not None else np.ones(1)
         w = w if w.ndim == 1 else w.mean(0)
         self.seq += 1
+        self._frame_drag = self._applied_seq
         self._frame = json.dumps({
             "seq": self.seq, "t": sim.time if sim is not None else 0.0, "playing": self.playing, "names": ["rest"] + self.names,
             "w": [float(x) for x in w] if np.isfinite(w).all() else [], "X": base64.b64encode(X.tobytes()).decode() if ok else None,
@@ -229,20 +325,21 @@ class LiveSimulation:
             self.watchers += 1
             self._cond.notify_all()
         try:
-            last, sent_at = -1, 0.0
+            last, last_drag, sent_at = -1, 0, 0.0
             while not self._closed.is_set():
                 with self._cond:
                     self._cond.wait_for(lambda: self.seq != last or self._closed.is_set(), timeout=KEEPALIVE)
                     if self._closed.is_set():
                         break
+                    moved = self._frame_drag != last_drag
                 wait = sent_at + SEND_GAP - time.perf_counter()
-                if wait > 0:
+                if wait > 0 and not moved:
                     time.sleep(wait)
                 with self._cond:
-                    frame, seq = self._frame, self.seq
+                    frame, seq, drag = self._frame, self.seq, self._frame_drag
                 if frame is not None and seq != last:
                     write(f"event: frame\ndata: {frame}\n\n".encode())
-                    last, sent_at = seq, time.perf_counter()
+                    last, last_drag, sent_at = seq, drag, time.perf_counter()
                 else:
                     write(b": still here\n\n")
         finally:
@@ -331,18 +428,19 @@ class LiveSimulation:
                 return {"released": True}
             raise LiveError(400, f"action must be grab, move or release, got {action!r}")
 
-    def _apply_drag(self) -> None:
-        """The page's newest drag wish to the simulator (the thread's, between steps)."""
+    def _apply_drag(self) -> bool:
+        """The page's newest drag wish to the simulator (the thread's, between steps); whether there was one."""
         with self._drag:
             want, self._want = self._want, None
         if want is None or self.sim is None:
-            return
+            return False
         kind, verts, targets, seq = want
         if kind == "hold":
             self.sim.hold(verts, targets)
         else:
             self.sim.release()
         self._applied_seq = seq
+        return True
 
     def _record_key(self, t: float, offset) -> None:
         """A keyframe of the drag under way: the grabbed point's offset at the time the step
