@@ -313,15 +313,26 @@ function resetOrbit(turned = true) {
   state.orbit = { f: norm(f), r: norm(r), u: norm(u) };
 }
 
-function drawBody(ctx, proj, X, triangles, f) {
-  // X's surface as shaded triangles, far first (the painter's algorithm)
-  const PX = X.map(proj);
-  const tris = triangles.map((t) => [t, (PX[t[0]][2] + PX[t[1]][2] + PX[t[2]][2]) / 3]).sort((a, b) => b[1] - a[1]);
-  for (const [[a, b, d]] of tris) {
-    const e1 = [0, 1, 2].map((i) => X[b][i] - X[a][i]), e2 = [0, 1, 2].map((i) => X[d][i] - X[a][i]);
-    const n = norm(cross(e1, e2));
-    const light = 0.3 + 0.7 * Math.abs(dot(n, f));
-    ctx.fillStyle = `rgb(${Math.round(235 * light)},${Math.round(180 * light)},${Math.round(60 * light)})`;
+const SHADES = Array.from({ length: 65 }, (_, k) => { const l = 0.3 + (0.7 * k) / 64; return `rgb(${Math.round(235 * l)},${Math.round(180 * l)},${Math.round(60 * l)})`; });
+
+function drawBody(ctx, proj, X, triangles, f, cull = false) {
+  // X's surface as shaded triangles, far first (the painter's algorithm); cull: not those
+  // facing away (the simulation's closed, outward-oriented surface: the near side hides them)
+  const PX = X.map(proj), m = triangles.length;
+  const depth = new Float64Array(m), shade = new Uint8Array(m), order = [];
+  for (let k = 0; k < m; k++) {
+    const [a, b, d] = triangles[k], A = X[a], B = X[b], D = X[d];
+    const e1 = [B[0] - A[0], B[1] - A[1], B[2] - A[2]], e2 = [D[0] - A[0], D[1] - A[1], D[2] - A[2]];
+    const n = cross(e1, e2), facing = dot(n, f) / (Math.hypot(n[0], n[1], n[2]) || 1);
+    if (cull && facing > 0) continue;
+    depth[k] = PX[a][2] + PX[b][2] + PX[d][2];
+    shade[k] = Math.round(64 * Math.abs(facing));
+    order.push(k);
+  }
+  order.sort((i, j) => depth[j] - depth[i]);
+  for (const k of order) {
+    const [a, b, d] = triangles[k];
+    ctx.fillStyle = SHADES[shade[k]];
     ctx.beginPath();
     ctx.moveTo(PX[a][0], PX[a][1]); ctx.lineTo(PX[b][0], PX[b][1]); ctx.lineTo(PX[d][0], PX[d][1]); ctx.closePath();
     ctx.fill();
@@ -431,8 +442,8 @@ function decode(b64) {
 }
 
 function onFrame(fr) {
-  live.frame = fr;
-  if (fr.X) live.X = decode(fr.X);
+  live.frame = fr;  // its positions decoded when it is drawn (frames that come faster than the page draws are not)
+  if (fr.X && !live.X) live.X = decode(fr.X);
   if (!live.box && live.X) {  // the view's box: the rest shape and the start, with room to move
     const b = bounds(live.scene.rest.concat(live.X));
     live.box = { ctr: b.ctr, rad: 1.6 * b.rad };
@@ -446,6 +457,7 @@ function onFrame(fr) {
 function drawFrame() {
   live.drawPending = false;
   const fr = live.frame, now = performance.now(), v = $("view3d");
+  if (fr.X && live.decoded !== fr) { live.X = decode(fr.X); live.decoded = fr; }
   if (showingSim()) { render3d(); v.dataset.showing = "simulation"; }
   renderWeights();
   live.renderMs.push(performance.now() - now);
@@ -489,7 +501,7 @@ function renderSim(c, ctx) {
     }
     ctx.stroke();
   }
-  live.PX = drawBody(ctx, proj, live.X, live.scene.triangles, state.orbit.f);
+  live.PX = drawBody(ctx, proj, live.X, live.scene.triangles, state.orbit.f, true);
   if (live.grab && live.grab.at) {
     ctx.fillStyle = "#d62728";
     ctx.beginPath(); ctx.arc(live.grab.at[0], live.grab.at[1], 4, 0, 2 * Math.PI); ctx.fill();
