@@ -97,7 +97,7 @@ def test_play_see_frames_drag_a_leg_and_let_go(browser, tmp_path):  # noqa: F811
 def test_a_new_stroke_while_it_plays_shows_its_example_then_the_simulation_with_it(browser, tmp_path):  # noqa: F811
     exp = tmp_path / "paper.toml"
     shutil.copy(PAPER, exp)
-    page, session, server, errors = opened(browser, exp)
+    page, _, server, errors = opened(browser, exp)
     try:
         page.click("#sim-play")
         page.wait_for_function("() => Number(document.getElementById('view3d').dataset.t || 0) > 0.2", timeout=60_000)

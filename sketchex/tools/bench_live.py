@@ -2,9 +2,11 @@
 frames per second the page shows while the simulation plays, and the time from a pointer move
 (a drag of the body in the 3D view) to the frame that includes it drawn (the page's own
 clock), on the creature with its eight examples (``experiments/creature_eight_strokes.toml``,
-the default solver) and on the paper's ball.
+the default solver), on the paper's ball, and on the cow (``../shared/data/real/cow.vtu``,
+17,256 tets, four named deformations as its examples, dropped 0.3 m onto a floor; skipped,
+with a line saying so, when the shared data is not beside the checkout).
 
-    python -m sketchex.tools.bench_live [--out DIR] [--seconds S]
+    python -m sketchex.tools.bench_live [--out DIR] [--seconds S] [--only NAME ...]
 
 prints a table and writes ``bench_live.json`` into DIR.
 """
@@ -22,7 +24,32 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
-CASES = ("creature_eight_strokes.toml", "paper_sphere_triangle.toml")
+CASES = ("creature_eight_strokes.toml", "paper_sphere_triangle.toml", "cow")
+COW = ROOT.parent / "shared" / "data" / "real" / "cow.vtu"
+# the cow (centred, 2 m long, 0.61 m from its centre to its hooves), stiff enough to stand on its
+# legs as the creature's file makes the creature, its examples named deformations of the rest shape
+COW_TOML = """name = "cow-live"
+
+[mesh]
+path = "{path}"
+
+[[views]]
+name = "front"
+eye = [0.0, 0.0, 5.0]
+target = [0.0, 0.0, 0.0]
+fov_y_deg = 40.0
+
+[simulation]
+youngs_modulus = 3e6
+floor_height = -0.92
+dt = 0.02
+examples = [
+  {{ name = "bend", deformation = "bend", axis = "x", direction = "y", angle_deg = 40.0 }},
+  {{ name = "twist", deformation = "twist", axis = "x", angle_deg = 45.0 }},
+  {{ name = "taper", deformation = "taper", axis = "x", taper = 0.3 }},
+  {{ name = "fat", deformation = "scale", factor = [1.0, 1.2, 1.3] }},
+]
+"""
 
 
 def measure_one(browser, path: Path, seconds: float) -> dict:
@@ -68,7 +95,7 @@ def measure_one(browser, path: Path, seconds: float) -> dict:
             "move_applied_ms_median": statistics.median(applied) if applied else None, "render_ms_median": statistics.median(render) if render else None}
 
 
-def measure(out: Path, seconds: float = 5.0) -> list[dict]:
+def measure(out: Path, seconds: float = 5.0, only: list[str] | None = None) -> list[dict]:
     from playwright.sync_api import sync_playwright
 
     from .browser import launch
@@ -77,9 +104,16 @@ def measure(out: Path, seconds: float = 5.0) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
         browser = launch(p)
-        for name in CASES:
-            path = Path(tmp) / name
-            shutil.copy(ROOT / "experiments" / name, path)
+        for name in only or CASES:
+            if name == "cow":
+                if not COW.exists():
+                    print(f"cow skipped: {COW} is not there (the shared data beside the checkout)")
+                    continue
+                path = Path(tmp) / "cow_live.toml"
+                path.write_text(COW_TOML.format(path=COW.as_posix()))
+            else:
+                path = Path(tmp) / name
+                shutil.copy(ROOT / "experiments" / name, path)
             rows.append(measure_one(browser, path, seconds))
         browser.close()
     (out / "bench_live.json").write_text(json.dumps(rows, indent=2))
@@ -90,8 +124,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("runs/bench_live"))
     ap.add_argument("--seconds", type=float, default=5.0, help="seconds of playing, then of dragging, measured")
+    ap.add_argument("--only", nargs="+", choices=CASES, help="these cases only")
     a = ap.parse_args(argv)
-    rows = measure(a.out, a.seconds)
+    rows = measure(a.out, a.seconds, a.only)
     print("| experiment | tets (surface vertices) | examples | frames/s shown: median (mean) | simulated s per s | pointer move to moved body drawn, ms: median (p90, max) | of which: move applied on the server, a frame drawn (medians, ms) |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
