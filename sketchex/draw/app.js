@@ -206,6 +206,7 @@ async function tryStroke(t0) {
   if (r) {
     message("");
     renderResult(r);
+    showExample();
   } else {
     showNote("No example: see the message below.");
     message(error.message);
@@ -312,15 +313,26 @@ function resetOrbit(turned = true) {
   state.orbit = { f: norm(f), r: norm(r), u: norm(u) };
 }
 
-function drawBody(ctx, proj, X, triangles, f) {
-  // X's surface as shaded triangles, far first (the painter's algorithm)
-  const PX = X.map(proj);
-  const tris = triangles.map((t) => [t, (PX[t[0]][2] + PX[t[1]][2] + PX[t[2]][2]) / 3]).sort((a, b) => b[1] - a[1]);
-  for (const [[a, b, d]] of tris) {
-    const e1 = [0, 1, 2].map((i) => X[b][i] - X[a][i]), e2 = [0, 1, 2].map((i) => X[d][i] - X[a][i]);
-    const n = norm(cross(e1, e2));
-    const light = 0.3 + 0.7 * Math.abs(dot(n, f));
-    ctx.fillStyle = `rgb(${Math.round(235 * light)},${Math.round(180 * light)},${Math.round(60 * light)})`;
+const SHADES = Array.from({ length: 65 }, (_, k) => { const l = 0.3 + (0.7 * k) / 64; return `rgb(${Math.round(235 * l)},${Math.round(180 * l)},${Math.round(60 * l)})`; });
+
+function drawBody(ctx, proj, X, triangles, f, cull = false) {
+  // X's surface as shaded triangles, far first (the painter's algorithm); cull: not those
+  // facing away (the simulation's closed, outward-oriented surface: the near side hides them)
+  const PX = X.map(proj), m = triangles.length;
+  const depth = new Float64Array(m), shade = new Uint8Array(m), order = [];
+  for (let k = 0; k < m; k++) {
+    const [a, b, d] = triangles[k], A = X[a], B = X[b], D = X[d];
+    const e1 = [B[0] - A[0], B[1] - A[1], B[2] - A[2]], e2 = [D[0] - A[0], D[1] - A[1], D[2] - A[2]];
+    const n = cross(e1, e2), facing = dot(n, f) / (Math.hypot(n[0], n[1], n[2]) || 1);
+    if (cull && facing > 0) continue;
+    depth[k] = PX[a][2] + PX[b][2] + PX[d][2];
+    shade[k] = Math.round(64 * Math.abs(facing));
+    order.push(k);
+  }
+  order.sort((i, j) => depth[j] - depth[i]);
+  for (const k of order) {
+    const [a, b, d] = triangles[k];
+    ctx.fillStyle = SHADES[shade[k]];
     ctx.beginPath();
     ctx.moveTo(PX[a][0], PX[a][1]); ctx.lineTo(PX[b][0], PX[b][1]); ctx.lineTo(PX[d][0], PX[d][1]); ctx.closePath();
     ctx.fill();
@@ -395,9 +407,22 @@ const PARAM_LABELS = { youngs_modulus: "Young's modulus (Pa)", alpha: "alpha", b
 // scene: the surface and planes (GET /api/sim/scene); frame: the newest frame; X: its positions
 // as [x, y, z] rows; frame box: the 3D view's fixed centre and scale; grab: the drag under way
 const live = { source: null, scene: null, frame: null, X: null, box: null, weights: [], shown: [], grab: null, moving: false, pendingMove: null,
-               sentAt: {}, latencies: [], applied: [], renderMs: [], drawn: 0, paramsShown: false };
+               sentAt: {}, drawnLog: [], latencies: [], applied: [], renderMs: [], drawn: 0, paramsShown: false };
 
-function showingSim() { return $("sim-show").checked && live.scene !== null && live.X !== null; }
+const EXAMPLE_SHOW_MS = 3000;  // a new example is shown this long in the 3D view over the simulation, then the simulation again
+
+function showingSim() { return $("sim-show").checked && live.scene !== null && live.X !== null && !(live.exampleUntil > performance.now() && state.result); }
+
+function showExample() {
+  // a stroke's new example while the simulation is in the 3D view: the example for a while (it joins the simulation meanwhile)
+  if (!$("sim-show").checked || live.X === null || !state.result) return;
+  live.exampleUntil = performance.now() + EXAMPLE_SHOW_MS;
+  $("view3d").dataset.showing = "example";
+  clearTimeout(live.exampleTimer);
+  live.exampleTimer = setTimeout(() => { live.exampleUntil = 0; $("view3d").dataset.showing = "simulation"; state.orbit = null; render3d(); }, EXAMPLE_SHOW_MS);
+  state.orbit = null;
+  $("sim-status").textContent = `the example of ${state.result.name}; the simulation again in ${EXAMPLE_SHOW_MS / 1000} s`;
+}
 
 async function openStream() {
   // the page watches the simulation from its first press of a button (the server steps only while a page watches)
@@ -417,8 +442,8 @@ function decode(b64) {
 }
 
 function onFrame(fr) {
-  live.frame = fr;
-  if (fr.X) live.X = decode(fr.X);
+  live.frame = fr;  // its positions decoded when it is drawn (frames that come faster than the page draws are not)
+  if (fr.X && !live.X) live.X = decode(fr.X);
   if (!live.box && live.X) {  // the view's box: the rest shape and the start, with room to move
     const b = bounds(live.scene.rest.concat(live.X));
     live.box = { ctr: b.ctr, rad: 1.6 * b.rad };
@@ -431,25 +456,27 @@ function onFrame(fr) {
 
 function drawFrame() {
   live.drawPending = false;
-  const fr = live.frame, now = performance.now();
-  if (showingSim()) render3d();
+  const fr = live.frame, now = performance.now(), v = $("view3d");
+  if (fr.X && live.decoded !== fr) { live.X = decode(fr.X); live.decoded = fr; }
+  if (showingSim()) { render3d(); v.dataset.showing = "simulation"; }
   renderWeights();
   live.renderMs.push(performance.now() - now);
   live.drawn += 1;
   live.shown.push(now);
   while (live.shown.length && live.shown[0] < now - 1000) live.shown.shift();
-  const v = $("view3d");
   v.dataset.frames = live.drawn;
   v.dataset.seq = fr.seq;
   v.dataset.t = fr.t;
   v.dataset.fps = live.shown.length;
+  live.drawnLog.push([now, fr.drag_seq]);  // a frame may be drawn before the answer of the move it includes
+  if (live.drawnLog.length > 120) live.drawnLog.shift();
   for (const k of Object.keys(live.sentAt)) {  // pointer move to the body moved, as shown
     if (+k <= fr.drag_seq) { live.latencies.push(now - live.sentAt[k]); delete live.sentAt[k]; }
   }
   if (live.latencies.length) v.dataset.latencyMs = live.latencies[live.latencies.length - 1].toFixed(1);
   $("weights").dataset.w = JSON.stringify(fr.w);
-  $("sim-status").textContent = fr.error ? fr.error : `t = ${fr.t.toFixed(2)} s, ${fr.playing ? "playing" : "paused"}, ${live.shown.length} frames/s${fr.held ? `, ${fr.held} vertices held` : ""}`;
   if (fr.error) message(fr.error);
+  if (!(live.exampleUntil > now)) $("sim-status").textContent = fr.error ? fr.error : `t = ${fr.t.toFixed(2)} s, ${fr.playing ? "playing" : "paused"}, ${live.shown.length} frames/s${fr.held ? `, ${fr.held} vertices held` : ""}`;
 }
 
 function renderSim(c, ctx) {
@@ -474,7 +501,7 @@ function renderSim(c, ctx) {
     }
     ctx.stroke();
   }
-  live.PX = drawBody(ctx, proj, live.X, live.scene.triangles, state.orbit.f);
+  live.PX = drawBody(ctx, proj, live.X, live.scene.triangles, state.orbit.f, true);
   if (live.grab && live.grab.at) {
     ctx.fillStyle = "#d62728";
     ctx.beginPath(); ctx.arc(live.grab.at[0], live.grab.at[1], 4, 0, 2 * Math.PI); ctx.fill();
@@ -582,7 +609,9 @@ async function sendMove() {
   live.moving = true;
   try {
     const r = await api("/api/sim/move", { point });
-    live.sentAt[r.drag_seq] = t;
+    const drawn = live.drawnLog.find(([at, seq]) => seq >= r.drag_seq && at >= t);
+    if (drawn) live.latencies.push(drawn[0] - t);  // drawn already, before this answer came
+    else live.sentAt[r.drag_seq] = t;
     live.applied.push(performance.now() - t);  // pointer move to the server's handle moved (the bench's breakdown)
   } catch (e) { message(e.message); }
   live.moving = false;
