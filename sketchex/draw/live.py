@@ -16,11 +16,9 @@ file as a keyframed handle (``gesture_table``).
 from __future__ import annotations
 
 import base64
-import collections
 import json
 import logging
 import math
-import statistics
 import threading
 import time
 
@@ -28,6 +26,7 @@ import numpy as np
 
 from ..experiment.runner import RunError, start_simulation
 from ..experiment.schema import DeformationSpec, SimulationSpec, Source
+from ..sim.build import EvaluationPace
 from .session import RequestError as LiveError
 
 log = logging.getLogger(__name__)
@@ -36,10 +35,6 @@ FPS = 30.0  # frames a second the thread makes while it plays (more while the mo
 SEND_GAP = 0.5 / FPS  # seconds a stream leaves between two frames at least, but for one with a new drag move (sent at once)
 BATCH = 0.5  # of a period: a frame's steps stop after this much wall time (the frame goes out, the rest waits)
 MAX_BEHIND = 2.0  # frames: the simulation's time lags the clock by no more (a step slower than real time slows it down)
-PACE_WINDOW = 12  # calls: a build's pace is the mean seconds per energy evaluation of its last calls
-PACE_PROBE = 2.0  # seconds of stepping before the other build is tried again (doubled after each try it loses, at most PACE_PROBE_MAX)
-PACE_PROBE_MAX = 32.0
-PACE_MARGIN = 1.1  # the other build must be this much faster to switch
 GRAB_RADIUS = 0.08  # body diagonals: the vertices the mouse's handle holds, around the one grabbed
 IDLE_STOP = 10.0  # seconds without a watching page after which the thread ends
 KEEPALIVE = 1.0  # seconds: a stream with no new frame says so this often (a closed page is found out)
@@ -63,47 +58,6 @@ def _pydantic_line(exc) -> str:
         where = ".".join(str(x) for x in e.get("loc", ()))
         return (f"{where}: " if where else "") + str(e["msg"]).removeprefix("Value error, ")
     return str(exc)
-
-
-class Pace:
-    """Which build of fem's compiled step the live simulation runs: the threaded one (both
-    cores) is the faster on an idle machine, the serial one when other work holds a core (the
-    page drawing the frames, other processes: the threads wait for each other at every pass).
-    Each build's pace is its mean seconds per energy evaluation over its last
-    ``PACE_WINDOW`` calls (the mean: a stalled call counts, it holds the page's frame up); the other build is tried for ``PACE_WINDOW // 2`` calls after
-    ``PACE_PROBE`` seconds of stepping, and taken when it is ``PACE_MARGIN`` faster. Both
-    builds give the same numbers."""
-
-    def __init__(self):
-        self.now: bool | None = None  # the build it runs (True: threaded); None: not chosen yet
-        self.secs = {True: collections.deque(maxlen=PACE_WINDOW), False: collections.deque(maxlen=PACE_WINDOW)}
-        self.trying = 0  # calls of a try of the other build left
-        self.probe_every = PACE_PROBE
-        self.since = 0.0  # seconds of stepping since the last try
-
-    def build(self, threaded: bool) -> bool:
-        """The build of the next call (``threaded``: the simulator's own, the first time)."""
-        if self.now is None:
-            self.now = threaded
-        if self.trying:
-            return not self.now
-        if self.since >= self.probe_every or not self.secs[not self.now] and len(self.secs[self.now]) >= PACE_WINDOW // 2:
-            self.trying, self.since = PACE_WINDOW // 2, 0.0
-            self.secs[not self.now].clear()  # a try's figures are fresh, the older ones stale
-            return not self.now
-        return self.now
-
-    def record(self, on: bool, seconds: float, evaluations: int) -> None:
-        """A call of build ``on``: its seconds and the energy evaluations it made."""
-        self.secs[on].append(seconds / max(1, evaluations))
-        self.since += seconds
-        if on != self.now:
-            self.trying -= 1
-            if self.trying == 0 and self.secs[self.now]:
-                if statistics.fmean(self.secs[on]) * PACE_MARGIN < statistics.fmean(self.secs[self.now]):
-                    self.now, self.probe_every = on, PACE_PROBE
-                else:
-                    self.probe_every = min(2 * self.probe_every, PACE_PROBE_MAX)
 
 
 class LiveSimulation:
@@ -137,7 +91,7 @@ class LiveSimulation:
         self._want = None  # the newest: ("hold", vertices, targets, drag_seq) or ("release", ...)
         self._applied_seq = 0  # the last drag move handed to the simulator (frames say which they include)
         self._wake = threading.Event()  # a drag move: stepped and sent at once
-        self._pace = Pace()
+        self._pace = EvaluationPace()
         self._frame_drag = 0  # the drag move the frame sent includes
         self.error: str | None = None
         self.frames_made = 0
@@ -280,7 +234,7 @@ class LiveSimulation:
 
     def _advance(self, sim, n: int) -> None:
         """``n`` steps of ``sim``: fem's compiled step in the build that is faster now
-        (``Pace``) when it is large enough for threads; shape matching paces itself."""
+        (``sim.build.EvaluationPace``) when it is large enough for threads; shape matching paces itself."""
         if not (getattr(sim, "solver", None) == "fem" and sim.fast and (sim.threaded or self._pace.now is not None)):
             sim.advance(n)
             return

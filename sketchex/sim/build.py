@@ -1,4 +1,5 @@
-"""Which build of a compiled step a run calls: the threaded one (both cores) or the serial one.
+"""Which build of a compiled step a run calls: the threaded one (both cores) or the serial one
+(:class:`BuildPicker` for a run, :class:`EvaluationPace` for the drawing page's live simulation).
 
 Both builds give the same numbers. Below a size the serial one always runs (starting threads
 costs more than the work there). From that size on the run picks as it goes
@@ -12,6 +13,7 @@ run go serial, an idle one brings the threads back.
 from __future__ import annotations
 
 import collections
+import statistics
 import time
 
 PROBE_EVERY = 300  # steps: how soon a run that picks its build tries the other one again (one call) ...
@@ -21,6 +23,9 @@ PACE_WARMUP = 3  # a build's first calls start its threads and warm its caches: 
 PACE_MARGIN = 1.1  # the other build must be this much faster to switch
 PROBE_STEPS = 10  # steps of a try of the other build, and of the first calls (whole frames: at least one)
 PACE_CALL = 0.01  # seconds: a call's length, when the run picks its build
+LIVE_PACE_WINDOW = 12  # calls: a build's pace is the mean seconds per energy evaluation of its last calls
+LIVE_PACE_PROBE = 2.0  # seconds of stepping before the other build is tried again (doubled after each try it loses, at most LIVE_PACE_PROBE_MAX)
+LIVE_PACE_PROBE_MAX = 32.0
 
 
 def _pace_of(secs) -> float:
@@ -80,3 +85,45 @@ class BuildPicker:
             if probe:  # tries get rarer: a try of the slow build costs, and so does a switch that does not last
                 self._probe_every = min(2 * self._probe_every, PROBE_MAX)
         return out
+
+
+class EvaluationPace:
+    """Which build of fem's compiled step a live simulation runs (``draw/live.py``: its calls are
+    as long as the page's frame asks, so it records calls rather than making them): the threaded one (both
+    cores) is the faster on an idle machine, the serial one when other work holds a core (the
+    page drawing the frames, other processes: the threads wait for each other at every pass).
+    Each build's pace is its mean seconds per energy evaluation over its last
+    ``LIVE_PACE_WINDOW`` calls (the mean: a stalled call counts, it holds the page's frame up); the other build is tried for ``LIVE_PACE_WINDOW // 2`` calls after
+    ``LIVE_PACE_PROBE`` seconds of stepping, and taken when it is ``PACE_MARGIN`` faster. Both
+    builds give the same numbers."""
+
+    def __init__(self):
+        self.now: bool | None = None  # the build it runs (True: threaded); None: not chosen yet
+        self.secs = {True: collections.deque(maxlen=LIVE_PACE_WINDOW), False: collections.deque(maxlen=LIVE_PACE_WINDOW)}
+        self.trying = 0  # calls of a try of the other build left
+        self.probe_every = LIVE_PACE_PROBE
+        self.since = 0.0  # seconds of stepping since the last try
+
+    def build(self, threaded: bool) -> bool:
+        """The build of the next call (``threaded``: the simulator's own, the first time)."""
+        if self.now is None:
+            self.now = threaded
+        if self.trying:
+            return not self.now
+        if self.since >= self.probe_every or not self.secs[not self.now] and len(self.secs[self.now]) >= LIVE_PACE_WINDOW // 2:
+            self.trying, self.since = LIVE_PACE_WINDOW // 2, 0.0
+            self.secs[not self.now].clear()  # a try's figures are fresh, the older ones stale
+            return not self.now
+        return self.now
+
+    def record(self, on: bool, seconds: float, evaluations: int) -> None:
+        """A call of build ``on``: its seconds and the energy evaluations it made."""
+        self.secs[on].append(seconds / max(1, evaluations))
+        self.since += seconds
+        if on != self.now:
+            self.trying -= 1
+            if self.trying == 0 and self.secs[self.now]:
+                if statistics.fmean(self.secs[on]) * PACE_MARGIN < statistics.fmean(self.secs[self.now]):
+                    self.now, self.probe_every = on, LIVE_PACE_PROBE
+                else:
+                    self.probe_every = min(2 * self.probe_every, LIVE_PACE_PROBE_MAX)
