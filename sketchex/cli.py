@@ -10,6 +10,8 @@ from typing import Optional
 
 import typer
 
+from .experiment.export import formats_help  # the formats' table alone: its writers import what they need when they run
+
 app = typer.Typer(add_completion=False, no_args_is_help=False, help="Sketch a 2D outline over a tet mesh, get a 3D example shape, simulate with it.", pretty_exceptions_enable=False)
 
 DEFAULT_OUT = Path("runs")
@@ -302,7 +304,7 @@ def snapshot(
 @app.command()
 def export(
     run_dir: Path = typer.Argument(..., help="a run folder (sketchex run's output)"),
-    fmt: str = typer.Option("pvd", "--format", "-f", help="pvd (ParaView time series), gltf (Blender: morph-target animation, .glb), vtu, msh or node (the rest mesh and the examples)"),
+    fmt: str = typer.Option("pvd", "--format", "-f", help=formats_help()),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="folder to write (default: RUN/export/FORMAT)"),
     force: bool = typer.Option(False, "--force", help="replace an existing export"),
 ):

@@ -12,7 +12,10 @@
   ``.node``/``.ele``), same point order and tets.
 
 Everything is written into a temporary folder and renamed into place: an existing export is
-only replaced with ``force``.
+only replaced with ``force``. A format is one entry of :data:`EXPORTERS` (its writer, whether it
+needs the simulation, its help); ``sketchex export --format`` and its help are read from there.
+The writers import numpy, meshio, pygltflib and the run folder's reader when they run: the
+command line reads this table at its start, and those imports cost it 0.6 s.
 """
 
 from __future__ import annotations
@@ -20,16 +23,17 @@ from __future__ import annotations
 import json
 import shutil
 import tempfile
+from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING, Callable
 
-import numpy as np
-
-from ..mesh import TetMesh
 from ..settings import plain_mode
-from .run_folder import EXPORT, SIMULATION, RunFolderError, SimulationFrames, read_run
 
-FORMATS = ("pvd", "gltf", "vtu", "msh", "node")
-MESH_FORMATS = {"vtu": ("vtu", "vtu"), "msh": ("msh", "gmsh22"), "node": ("node", "tetgen")}
+if TYPE_CHECKING:
+    from ..mesh import TetMesh
+    from .run_folder import SimulationFrames
+
 GLTF_MAX_FRAMES = 400  # more recorded frames are evenly thinned (each is a morph target of every surface point)
 
 
@@ -39,6 +43,8 @@ class ExportError(ValueError):
 
 def _read_run(run: Path) -> tuple[TetMesh, dict[str, TetMesh], SimulationFrames | None]:
     """The rest mesh, the examples' meshes and the simulation's frames of the run folder ``run``."""
+    from .run_folder import RunFolderError, read_run
+
     try:
         folder = read_run(run)
         return folder.mesh, folder.examples, folder.simulation
@@ -46,8 +52,10 @@ def _read_run(run: Path) -> tuple[TetMesh, dict[str, TetMesh], SimulationFrames 
         raise ExportError(str(exc)) from None
 
 
-def _frames_pvd(folder: Path, rest: TetMesh, sim: SimulationFrames) -> None:
+def _pvd(folder: Path, rest: TetMesh, examples: dict, sim: SimulationFrames) -> None:
+    """The simulation as a VTK time series, the rest mesh and the examples as VTU beside it."""
     import meshio
+    import numpy as np
 
     (folder / "frames").mkdir()
     names = sim.examples
@@ -60,9 +68,12 @@ def _frames_pvd(folder: Path, rest: TetMesh, sim: SimulationFrames) -> None:
         entries.append(f'    <DataSet timestep="{float(t):.9g}" group="" part="0" file="{f}"/>')
     (folder / "simulation.pvd").write_text('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n  <Collection>\n'
                                            + "\n".join(entries) + "\n  </Collection>\n</VTKFile>\n")
+    _meshes(folder, rest, examples, None, ext="vtu", file_format="vtu")
 
 
-def _gltf(folder: Path, rest: TetMesh, sim: SimulationFrames) -> None:
+def _gltf(folder: Path, rest: TetMesh, examples: dict, sim: SimulationFrames) -> None:
+    """The simulation as a glTF binary: the rest surface, a morph target per frame, their animation."""
+    import numpy as np
     import pygltflib as g
 
     used = np.unique(rest.F)
@@ -110,30 +121,59 @@ def _gltf(folder: Path, rest: TetMesh, sim: SimulationFrames) -> None:
     doc.save_binary(str(folder / "simulation.glb"))
 
 
-def _meshes(folder: Path, rest, examples, fmt: str) -> None:
+def _meshes(folder: Path, rest: TetMesh, examples: dict, sim, ext: str, file_format: str) -> None:
+    """The rest mesh and every example as a tet mesh file (meshio's ``file_format``)."""
     import meshio
+    import numpy as np
 
-    ext, name = MESH_FORMATS[fmt]
     (folder / "examples").mkdir()
 
     def mesh(m):
-        tags = {"gmsh:physical": [np.zeros(len(m.T), int)], "gmsh:geometrical": [np.zeros(len(m.T), int)]} if fmt == "msh" else None
+        tags = {"gmsh:physical": [np.zeros(len(m.T), int)], "gmsh:geometrical": [np.zeros(len(m.T), int)]} if file_format.startswith("gmsh") else None
         return meshio.Mesh(m.V, [("tetra", m.T)], cell_data=tags)
 
-    meshio.write(folder / f"rest.{ext}", mesh(rest), file_format=name)
+    meshio.write(folder / f"rest.{ext}", mesh(rest), file_format=file_format)
     for n, m in examples.items():
-        meshio.write(folder / "examples" / f"{n}.{ext}", mesh(m), file_format=name)
+        meshio.write(folder / "examples" / f"{n}.{ext}", mesh(m), file_format=file_format)
+
+
+@dataclass(frozen=True)
+class Exporter:
+    """One format: ``write(folder, rest, examples, simulation)`` fills ``folder``."""
+
+    help: str
+    write: Callable[..., None]
+    simulation: bool = False  # it needs the run's simulation
+
+
+EXPORTERS: dict[str, Exporter] = {
+    "pvd": Exporter("ParaView time series", _pvd, simulation=True),
+    "gltf": Exporter("Blender: morph-target animation, .glb", _gltf, simulation=True),
+    "vtu": Exporter("VTK: the rest mesh and the examples", partial(_meshes, ext="vtu", file_format="vtu")),
+    "msh": Exporter("Gmsh 2.2: the rest mesh and the examples", partial(_meshes, ext="msh", file_format="gmsh22")),
+    "node": Exporter("TetGen .node/.ele: the rest mesh and the examples", partial(_meshes, ext="node", file_format="tetgen")),
+}
+FORMATS = tuple(EXPORTERS)
+
+
+def formats_help() -> str:
+    """The formats, one phrase each (``sketchex export --help``)."""
+    return "; ".join(f"{name} ({e.help})" for name, e in EXPORTERS.items())
 
 
 def export(run, fmt: str, out=None, force: bool = False) -> Path:
-    """Export the run folder ``run`` as ``fmt`` (:data:`FORMATS`) into ``out`` (default
+    """Export the run folder ``run`` as ``fmt`` (:data:`EXPORTERS`) into ``out`` (default
     ``RUN/export/FMT``); the folder written."""
-    if fmt not in FORMATS:
+    from .run_folder import EXPORT, SIMULATION
+
+    if fmt not in EXPORTERS:
         raise ExportError(f"unknown format {fmt!r} (one of {', '.join(FORMATS)})")
+    exporter = EXPORTERS[fmt]
     run = Path(run)
     rest, examples, sim = _read_run(run)
-    if fmt in ("pvd", "gltf") and sim is None:
-        raise ExportError(f"{run}: no {SIMULATION} (the experiment has no [simulation]); export its examples as vtu, msh or node")
+    if exporter.simulation and sim is None:
+        others = ", ".join(n for n, e in EXPORTERS.items() if not e.simulation)
+        raise ExportError(f"{run}: no {SIMULATION} (the experiment has no [simulation]); export its examples as {others}")
     out = Path(out) if out is not None else run / EXPORT / fmt
     o, r = out.resolve(), run.resolve()
     if o == r or o in r.parents:
@@ -154,13 +194,7 @@ def export(run, fmt: str, out=None, force: bool = False) -> Path:
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
     plain_mode(tmp, folder=True)
     try:
-        if fmt == "pvd":
-            _frames_pvd(tmp, rest, sim)
-            _meshes(tmp, rest, examples, "vtu")
-        elif fmt == "gltf":
-            _gltf(tmp, rest, sim)
-        else:
-            _meshes(tmp, rest, examples, fmt)
+        exporter.write(tmp, rest, examples, sim)
         (tmp / "export.json").write_text(json.dumps({"run": str(run.resolve()), "format": fmt, "examples": list(examples),
                                                      "frames": None if sim is None else int(len(sim.times))}, indent=2))
         if out.exists():
