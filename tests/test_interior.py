@@ -102,11 +102,10 @@ def test_untangle_compiled_and_reference_minimisers_agree(compiled):
     def energy(z):
         Yz = X.copy()
         Yz[rows, cols] = z
-        return _energy(Yz, ut.S, ut.Rinv, ut.vol, 1e-2, 1 / 128, g), g[rows, cols]
+        return _energy(Yz, ut.elements, 1e-2, 1 / 128, g), g[rows, cols]
 
-    no_screen = (np.zeros((0, 3), np.int64), np.zeros((0, 2, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))
     ref = minimize(energy, X[rows, cols], jac=True, method="L-BFGS-B", options={"maxiter": 2000, "gtol": 1e-10})
-    E, its = kernels.untangle_lbfgs(Y, ut.S, ut.Rinv, ut.vol, rows, cols, 1e-2, 1 / 128, 2000, 1e-15, 1e-10, *no_screen)
+    E, its = kernels.untangle_lbfgs(Y, ut.elements, kernels.no_screen(), rows, cols, 1e-2, 1 / 128, kernels.Stop(2000, 1e-15, 1e-10))
     assert its > 5
     np.testing.assert_allclose(E, ref.fun, rtol=1e-6)
     np.testing.assert_array_equal(Y[~dof], X[~dof])
@@ -119,14 +118,14 @@ def test_untangle_compiled_and_reference_minimisers_agree(compiled):
     def energy_screen(z):
         Yz = X.copy()
         Yz[rows, cols] = z
-        E = _energy(Yz, ut.S, ut.Rinv, ut.vol, 1e-2, 1 / 128, g) + _energy(offset + scale * Yz[:, :2], tris.S, tris.Rinv, tris.vol, 1e-2, 1 / 128, g2)
+        E = _energy(Yz, ut.elements, 1e-2, 1 / 128, g) + _energy(offset + scale * Yz[:, :2], tris.elements, 1e-2, 1 / 128, g2)
         G = g.copy()
         G[:, :2] += scale * g2
         return E, G[rows, cols]
 
     ref = minimize(energy_screen, X[rows, cols], jac=True, method="L-BFGS-B", options={"maxiter": 2000, "gtol": 1e-10})
     Y = X.copy()
-    E, its = kernels.untangle_lbfgs(Y, ut.S, ut.Rinv, ut.vol, rows, cols, 1e-2, 1 / 128, 2000, 1e-15, 1e-10, tris.S, tris.Rinv, tris.vol, scale, offset)
+    E, its = kernels.untangle_lbfgs(Y, ut.elements, kernels.Screen(tris.elements, scale, offset), rows, cols, 1e-2, 1 / 128, kernels.Stop(2000, 1e-15, 1e-10))
     assert its > 5
     np.testing.assert_allclose(E, ref.fun, rtol=1e-6)
 
@@ -157,12 +156,11 @@ def test_untangle_lbfgs_is_scale_free():
         def energy(z):
             Yz = X.copy()
             Yz[rows, cols] = z
-            return _energy(Yz, ut.S, ut.Rinv, ut.vol, 1e-2, 1 / 128, g), g[rows, cols]
+            return _energy(Yz, ut.elements, 1e-2, 1 / 128, g), g[rows, cols]
 
         ref = minimize(energy, X[rows, cols], jac=True, method="L-BFGS-B", options={"maxiter": 2000, "gtol": 1e-30, "ftol": 1e-15})
-        no_screen = (np.zeros((0, 3), np.int64), np.zeros((0, 2, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))
         Y = X.copy()
-        E, its[unit] = kernels.untangle_lbfgs(Y, ut.S, ut.Rinv, ut.vol, rows, cols, 1e-2, 1 / 128, 300, 1e-15, 0.0, *no_screen)
+        E, its[unit] = kernels.untangle_lbfgs(Y, ut.elements, kernels.no_screen(), rows, cols, 1e-2, 1 / 128, kernels.Stop(300, 1e-15, 0.0))
         np.testing.assert_allclose(E, ref.fun, rtol=1e-6)
     assert its[1e-6] <= its[1.0] + 5  # the old test: 68 iterations against 51 here, steepest descent throughout
 
@@ -181,19 +179,19 @@ def test_untangle_kernel_matches_numpy_reference(d):
     for eps in (1e-1, 1e-3):
         g1, g2 = np.zeros_like(Y), np.zeros_like(Y)
         k = kernels.untangle_energy_3d if d == 3 else kernels.untangle_energy_2d
-        E1 = k(Y, S, Rinv, vol, eps, 1 / 128, g1)
-        E2 = _energy(Y, S, Rinv, vol, eps, 1 / 128, g2)
+        E1 = k(Y, kernels.Elements(S, Rinv, vol), eps, 1 / 128, g1)
+        E2 = _energy(Y, kernels.Elements(S, Rinv, vol), eps, 1 / 128, g2)
         np.testing.assert_allclose(E1, E2, rtol=1e-10)
         np.testing.assert_allclose(g1, g2, rtol=1e-8, atol=1e-8 * np.abs(g2).max())
     # the gradient is the gradient: central differences
     g = np.zeros_like(Y)
-    E0 = _energy(Y, S, Rinv, vol, 1e-1, 1 / 128, g)
+    E0 = _energy(Y, kernels.Elements(S, Rinv, vol), 1e-1, 1 / 128, g)
     h = 1e-6
     for i, j in [(0, 0), (5, 1), (17, d - 1)]:
         Yp, Ym = Y.copy(), Y.copy()
         Yp[i, j] += h
         Ym[i, j] -= h
-        num = (_energy(Yp, S, Rinv, vol, 1e-1, 1 / 128, np.zeros_like(Y)) - _energy(Ym, S, Rinv, vol, 1e-1, 1 / 128, np.zeros_like(Y))) / (2 * h)
+        num = (_energy(Yp, kernels.Elements(S, Rinv, vol), 1e-1, 1 / 128, np.zeros_like(Y)) - _energy(Ym, kernels.Elements(S, Rinv, vol), 1e-1, 1 / 128, np.zeros_like(Y))) / (2 * h)
         assert num == pytest.approx(g[i, j], rel=1e-4, abs=1e-6 * abs(E0))
 
 

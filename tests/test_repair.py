@@ -5,8 +5,9 @@ import pytest
 from conftest import FRONT
 
 from sketchex import mesh
-from sketchex.example._repair_kernels import MAX_ROWS, interior_point_lp, vertex_rows
+from sketchex.example._repair_kernels import MAX_ROWS, Problem, interior_point_lp, vertex_rows
 from sketchex.example.repair import Repair, solve_lp_reference, vertex_rows_reference
+from sketchex.tolerances import REPAIR_MARGIN, REPAIR_SWEEPS, REPAIR_TARGET
 
 STROKE = np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float)
 
@@ -34,7 +35,7 @@ def tangled(m, P, d, seed=0):
 
 def args(rp, Xv, U, kind):
     home = np.where((kind == 2)[:, None], Xv, np.column_stack([U, np.zeros(len(U))]))
-    return (Xv, U, kind, rp.offset, rp.scale, rp.T, rp.wt, *rp.vt, rp.F, rp.wf, *rp.vf, home, rp.radius, STROKE)
+    return Xv, U, Problem(kind, rp.offset, rp.scale, rp.T, rp.wt, *rp.vt, rp.F, rp.wf, *rp.vf, home, rp.radius, STROKE, REPAIR_SWEEPS, REPAIR_MARGIN, REPAIR_TARGET)
 
 
 def test_vertex_programs_match_their_reference(setup):

@@ -11,6 +11,8 @@ About 600 lines: one solver. numba compiles a kernel together with the helpers i
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba as nb
 import numpy as np
 
@@ -22,6 +24,41 @@ from ..tolerances import REPAIR_STROKE_ROWS as STROKE_ROWS
 
 MAX_ROWS = 512  # rows of one vertex's program (its tets, triangles, stroke and box rows)
 
+
+class Problem(NamedTuple):
+    """What the sweeps read and never write: the elements, the moves' bounds, the rules
+    (built by ``repair.Repair.run`` and ``planar.PictureMap``; the numpy twins take it too)."""
+
+    kind: np.ndarray  # (n,) int64: 0 fixed, 1 slides at its depth, 2 moves in 3D, 3 on the outline
+    off: np.ndarray  # (n, 2) screen position at view x, y = 0 (depth fixed) ...
+    scale: np.ndarray  # (n, 2) ... and per unit of view x, y
+    T: np.ndarray  # (m, 4) int64 tets
+    wt: np.ndarray  # (m,) rest volumes
+    vt_ptr: np.ndarray  # (n + 1,) int64: tets of vertex v are vt_idx[vt_ptr[v]:vt_ptr[v + 1]]
+    vt_idx: np.ndarray
+    F: np.ndarray  # (f, 3) int64 surface triangles
+    wf: np.ndarray  # (f,) rest screen areas (0: edge-on, no orientation to keep)
+    vf_ptr: np.ndarray  # (n + 1,) int64: triangles of vertex v
+    vf_idx: np.ndarray
+    home: np.ndarray  # (n, 3) where the map put each vertex (screen for kinds 1, 3; view for 2)
+    radius: np.ndarray  # (n,) a move's box half-width
+    S: np.ndarray  # (s, 2) the stroke, positive shoelace area (surface vertices stay inside)
+    max_sweeps: int
+    margin: float  # an element at or below this relative measure is bad
+    target: float  # what a move aims its elements at
+
+
+class Scratch(NamedTuple):
+    """Work arrays of one run of the sweeps (rows of a program, an element set, queue marks)."""
+
+    A: np.ndarray  # (MAX_ROWS, 13)
+    b: np.ndarray  # (MAX_ROWS,)
+    soft: np.ndarray  # (MAX_ROWS,) bool: element rows (carry the bound t)
+    et: np.ndarray  # (MAX_ROWS,) int64: a cluster's tets ...
+    ef: np.ndarray  # ... and triangles
+    mark_t: np.ndarray  # (m,) bool
+    mark_f: np.ndarray  # (f,) bool
+    inq: np.ndarray  # (n,) bool: in the queue
 
 
 @nb.njit(cache=True, inline="always")
@@ -271,7 +308,7 @@ def stroke_rows(x0, kv, h, S, A, b, soft, m, col, width):
 
 
 @nb.njit(cache=True)
-def vertex_rows(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, A, b, soft):
+def vertex_rows(v, Xv, U, p, A, b, soft):
     """The rows of vertex ``v``'s program ``A [d, t] <= b`` over its move ``d`` and the
     quality bound ``t``; returns (rows, unknowns in d, worst element measure).
 
@@ -280,8 +317,10 @@ def vertex_rows(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr
     oriented surface triangle (signed screen area over rest area); both are affine in ``d``.
     Hard rows: at most ``radius`` per coordinate from where it is and ``4 radius`` from
     ``home`` (outline vertices, kind 3: ``radius`` from ``home``, their place on the stroke);
-    surface and outline vertices stay inside the stroke (:func:`stroke_rows`).
+    surface and outline vertices stay inside the stroke (:func:`stroke_rows`). ``p``: the
+    :class:`Problem`; the rows are written into ``A``, ``b``, ``soft``.
     """
+    kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S = p.kind, p.off, p.scale, p.T, p.wt, p.vt_ptr, p.vt_idx, p.F, p.wf, p.vf_ptr, p.vf_idx, p.home, p.radius, p.S
     kv = kind[v]
     k = 3 if kv == 2 else 2
     screen = kv != 2
@@ -294,8 +333,8 @@ def vertex_rows(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr
     _position(v, kv, U, Xv, d, x0)
     keep = np.empty(5)  # the vertex's own values, restored exactly after each probe
     keep[0], keep[1], keep[2], keep[3], keep[4] = Xv[v, 0], Xv[v, 1], Xv[v, 2], U[v, 0], U[v, 1]
-    for p in range(vt_ptr[v], vt_ptr[v + 1]):
-        e = vt_idx[p]
+    for ip in range(vt_ptr[v], vt_ptr[v + 1]):
+        e = vt_idx[ip]
         q0 = tet_volume(Xv, T, e)
         for j in range(k):
             d[j] = h
@@ -312,8 +351,8 @@ def vertex_rows(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr
         if m >= A.shape[0] - 2 * k - STROKE_ROWS:
             break
     if screen:
-        for p in range(vf_ptr[v], vf_ptr[v + 1]):
-            e = vf_idx[p]
+        for ip in range(vf_ptr[v], vf_ptr[v + 1]):
+            e = vf_idx[ip]
             if wf[e] == 0.0:  # edge-on at rest: no orientation to keep
                 continue
             q0 = tri_area(U, F, e)
@@ -351,17 +390,19 @@ def vertex_rows(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr
 
 
 @nb.njit(cache=True)
-def _queue_star(v, kind, T, vt_ptr, vt_idx, F, vf_ptr, vf_idx, inq, nq):
-    for p in range(vt_ptr[v], vt_ptr[v + 1]):
-        e = vt_idx[p]
+def _queue_star(v, p, inq, nq):
+    """The movable vertices of ``v``'s elements not queued yet, onto ``nq``."""
+    kind, T, vt_ptr, vt_idx, F, vf_ptr, vf_idx = p.kind, p.T, p.vt_ptr, p.vt_idx, p.F, p.vf_ptr, p.vf_idx
+    for ip in range(vt_ptr[v], vt_ptr[v + 1]):
+        e = vt_idx[ip]
         for c in range(4):
             u = T[e, c]
             if kind[u] != 0 and not inq[u]:
                 inq[u] = True
                 nq.append(u)
     if kind[v] != 2:
-        for p in range(vf_ptr[v], vf_ptr[v + 1]):
-            e = vf_idx[p]
+        for ip in range(vf_ptr[v], vf_ptr[v + 1]):
+            e = vf_idx[ip]
             for c in range(3):
                 u = F[e, c]
                 if kind[u] != 0 and not inq[u]:
@@ -370,8 +411,9 @@ def _queue_star(v, kind, T, vt_ptr, vt_idx, F, vf_ptr, vf_idx, inq, nq):
 
 
 @nb.njit(cache=True)
-def count_bad(Xv, U, T, wt, F, wf, margin):
-    """Tets and oriented triangles whose relative measure is at most ``margin``, and the smallest measure."""
+def count_bad(Xv, U, p):
+    """Tets and oriented triangles whose relative measure is at most ``p.margin``, and the smallest measure."""
+    T, wt, F, wf, margin = p.T, p.wt, p.F, p.wf, p.margin
     c, low = 0, 1e300
     for e in range(T.shape[0]):
         r = tet_volume(Xv, T, e) / wt[e]
@@ -386,11 +428,13 @@ def count_bad(Xv, U, T, wt, F, wf, margin):
 
 
 @nb.njit(cache=True)
-def _sweeps(q, inq, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, max_sweeps, margin, target, A, b, soft):
+def _sweeps(q, Xv, U, p, w):
     """Sweeps of single-vertex max-min moves from the queue ``q``, until it is empty, or the
     number of bad elements has not fallen for ``STALL_SWEEPS`` sweeps; returns (sweeps, moves)."""
+    kind, off, scale, max_sweeps, margin, target = p.kind, p.off, p.scale, p.max_sweeps, p.margin, p.target
+    A, b, soft, inq = w.A, w.b, w.soft, w.inq
     sweeps, moves = 0, 0
-    best, _ = count_bad(Xv, U, T, wt, F, wf, margin)
+    best, _ = count_bad(Xv, U, p)
     stale = 0
     while len(q) > 0 and sweeps < max_sweeps and stale < STALL_SWEEPS:
         sweeps += 1
@@ -398,7 +442,7 @@ def _sweeps(q, inq, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_pt
         for v in q:
             inq[v] = False
         for v in q:
-            m, k, worst = vertex_rows(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, A, b, soft)
+            m, k, worst = vertex_rows(v, Xv, U, p, A, b, soft)
             if worst > margin:
                 continue
             y0 = np.zeros(k + 1)
@@ -429,9 +473,9 @@ def _sweeps(q, inq, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_pt
                 _place(Xv, U, off, scale, v, kind[v], x)
                 moves += 1
             if tstar <= margin:
-                _queue_star(v, kind, T, vt_ptr, vt_idx, F, vf_ptr, vf_idx, inq, nq)
+                _queue_star(v, p, inq, nq)
         q = nq
-        c, _ = count_bad(Xv, U, T, wt, F, wf, margin)
+        c, _ = count_bad(Xv, U, p)
         if c < best:
             best, stale = c, 0
         else:
@@ -442,7 +486,7 @@ def _sweeps(q, inq, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_pt
 
 
 @nb.njit(cache=True)
-def cluster_step(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, margin, frac, A, b, soft, et, ef, mark_t, mark_f):
+def cluster_step(cl, Xv, U, p, frac, w):
     """One joint move of the vertices ``cl`` (those of an element no single vertex mends).
 
     The measures of every element around them, linearised in the moves (exact in each
@@ -450,6 +494,9 @@ def cluster_step(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_p
     of ``frac`` times each vertex's radius; the move is kept if the exact measures show a
     better minimum and no more bad elements. Returns True when kept.
     """
+    kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, margin = (p.kind, p.off, p.scale, p.T, p.wt, p.vt_ptr, p.vt_idx, p.F, p.wf, p.vf_ptr, p.vf_idx,
+                                                                                          p.home, p.radius, p.S, p.margin)
+    A, b, soft, et, ef, mark_t, mark_f = w.A, w.b, w.soft, w.et, w.ef, w.mark_t, w.mark_f
     c = len(cl)
     col = np.zeros(c + 1, np.int64)
     for a in range(c):
@@ -459,15 +506,15 @@ def cluster_step(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_p
     nt, nf = 0, 0
     for a in range(c):
         v = cl[a]
-        for p in range(vt_ptr[v], vt_ptr[v + 1]):
-            e = vt_idx[p]
+        for ip in range(vt_ptr[v], vt_ptr[v + 1]):
+            e = vt_idx[ip]
             if not mark_t[e] and nt < et.shape[0]:
                 mark_t[e] = True
                 et[nt] = e
                 nt += 1
         if kind[v] != 2:
-            for p in range(vf_ptr[v], vf_ptr[v + 1]):
-                e = vf_idx[p]
+            for ip in range(vf_ptr[v], vf_ptr[v + 1]):
+                e = vf_idx[ip]
                 if wf[e] != 0.0 and not mark_f[e] and nf < ef.shape[0]:
                     mark_f[e] = True
                     ef[nf] = e
@@ -574,7 +621,7 @@ def cluster_step(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_p
 
 
 @nb.njit(cache=True)
-def repair_sweeps(Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, queue, max_sweeps, margin, target):
+def repair_sweeps(Xv, U, p, queue):
     """Single-vertex max-min sweeps, then joint moves of the vertices of what is left.
 
     Single-vertex moves (see ``_sweeps``): a vertex whose incident elements are all above
@@ -585,27 +632,23 @@ def repair_sweeps(Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr,
     smallest measure over the mesh never decreases. A vertex that cannot lift its minimum
     above ``margin`` queues its neighbours. Elements still bad after that get joint moves of
     their vertices (``cluster_step``), each followed by sweeps again. The state with the
-    fewest bad elements is returned in ``Xv``, ``U``; returns (sweeps, moves).
+    fewest bad elements is returned in ``Xv``, ``U``; returns (sweeps, moves). ``p``: the
+    :class:`Problem` (``p.max_sweeps``, ``p.margin``, ``p.target``).
     """
-    n = Xv.shape[0]
-    A = np.zeros((MAX_ROWS, 13))
-    b = np.zeros(MAX_ROWS)
-    soft = np.zeros(MAX_ROWS, np.bool_)
-    et = np.zeros(MAX_ROWS, np.int64)
-    ef = np.zeros(MAX_ROWS, np.int64)
-    mark_t = np.zeros(T.shape[0], np.bool_)
-    mark_f = np.zeros(F.shape[0], np.bool_)
-    inq = np.zeros(n, np.bool_)
+    kind, T, wt, F, wf, margin = p.kind, p.T, p.wt, p.F, p.wf, p.margin
+    w = Scratch(np.zeros((MAX_ROWS, 13)), np.zeros(MAX_ROWS), np.zeros(MAX_ROWS, np.bool_), np.zeros(MAX_ROWS, np.int64), np.zeros(MAX_ROWS, np.int64),
+                np.zeros(T.shape[0], np.bool_), np.zeros(F.shape[0], np.bool_), np.zeros(Xv.shape[0], np.bool_))
+    inq = w.inq
     q = nb.typed.List.empty_list(nb.int64)
     for v in queue:
         if not inq[v] and kind[v] != 0:
             inq[v] = True
             q.append(v)
-    best, _ = count_bad(Xv, U, T, wt, F, wf, margin)
+    best, _ = count_bad(Xv, U, p)
     bestX, bestU = Xv.copy(), U.copy()
-    sweeps, moves = _sweeps(q, inq, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, max_sweeps, margin, target, A, b, soft)
+    sweeps, moves = _sweeps(q, Xv, U, p, w)
     for _ in range(CLUSTER_ROUNDS):
-        c, _ = count_bad(Xv, U, T, wt, F, wf, margin)
+        c, _ = count_bad(Xv, U, p)
         if c < best:
             best = c
             bestX[:, :] = Xv
@@ -635,7 +678,7 @@ def repair_sweeps(Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr,
                 for a in range(len(cl)):
                     cla[a] = cl[a]
                 for frac in (1.0, 0.3, 0.1):
-                    if cluster_step(cla, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, margin, frac, A, b, soft, et, ef, mark_t, mark_f):
+                    if cluster_step(cla, Xv, U, p, frac, w):
                         joint += 1
                         for v in cla:
                             if not inq[v]:
@@ -645,10 +688,10 @@ def repair_sweeps(Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr,
         if joint == 0:
             break
         moves += joint
-        s2, m2 = _sweeps(q, inq, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, max_sweeps, margin, target, A, b, soft)
+        s2, m2 = _sweeps(q, Xv, U, p, w)
         sweeps += s2
         moves += m2
-    c, _ = count_bad(Xv, U, T, wt, F, wf, margin)
+    c, _ = count_bad(Xv, U, p)
     if c > best:
         Xv[:, :] = bestX
         U[:, :] = bestU

@@ -7,8 +7,40 @@ energy of tets and triangles and one L-BFGS round over it.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
+
+
+class Elements(NamedTuple):
+    """Tets or triangles as the energy reads them (``untangle.Untangler`` builds them)."""
+
+    S: np.ndarray  # (m, d + 1) int64 vertices
+    Rinv: np.ndarray  # (m, d, d) inverse rest edge matrices
+    vol: np.ndarray  # (m,) weights (rest measure over the mean)
+
+
+class Screen(NamedTuple):
+    """Surface triangles measured on the screen, ``P = offset + scale * Y[:, :2]`` (each
+    vertex's projection at its fixed depth): the second term of ``untangle_with_screen``."""
+
+    tris: Elements
+    scale: np.ndarray  # (n, 2)
+    offset: np.ndarray  # (n, 2)
+
+
+def no_screen() -> Screen:
+    """A :class:`Screen` of no triangles: the elements' energy alone."""
+    return Screen(Elements(np.zeros((0, 3), np.int64), np.zeros((0, 2, 2)), np.zeros(0)), np.zeros((0, 2)), np.zeros((0, 2)))
+
+
+class Stop(NamedTuple):
+    """When one L-BFGS round stops (as SciPy's L-BFGS-B: ``maxiter``, ``ftol``, ``gtol``)."""
+
+    max_iter: int
+    ftol: float  # relative decrease
+    gtol: float  # largest gradient entry
 
 
 @njit(cache=True, fastmath=False)
@@ -22,12 +54,13 @@ def _chi(D, eps):
 
 
 @njit(cache=True)
-def untangle_energy_3d(Y, S, Rinv, vol, eps, theta, grad):
+def untangle_energy_3d(Y, el, eps, theta, grad):
     """Garanzha's regularised energy and its gradient for tets (reference: ``untangle._energy``).
 
-    Y (n, 3) positions; S (m, 4) tets; Rinv (m, 3, 3) inverse rest edge matrices; vol (m,)
-    weights; grad (n, 3) is overwritten with dE/dY.
+    Y (n, 3) positions; el: :class:`Elements` of tets (S (m, 4), Rinv (m, 3, 3), vol (m,));
+    grad (n, 3) is overwritten with dE/dY.
     """
+    S, Rinv, vol = el.S, el.Rinv, el.vol
     grad[:] = 0.0
     E = 0.0
     J = np.empty((3, 3))
@@ -77,8 +110,9 @@ def untangle_energy_3d(Y, S, Rinv, vol, eps, theta, grad):
 
 
 @njit(cache=True)
-def untangle_energy_2d(Y, S, Rinv, vol, eps, theta, grad):
+def untangle_energy_2d(Y, el, eps, theta, grad):
     """Triangle version of :func:`untangle_energy_3d`."""
+    S, Rinv, vol = el.S, el.Rinv, el.vol
     grad[:] = 0.0
     E = 0.0
     J = np.empty((2, 2))
@@ -113,18 +147,19 @@ def untangle_energy_2d(Y, S, Rinv, vol, eps, theta, grad):
 
 
 @njit(cache=True)
-def _untangle_energy(Y, S, Rinv, vol, eps, theta, grad, Sf, Rf, vf, scale, offset, P, g2):
-    """The elements' energy over ``Y`` plus, when ``Sf`` has rows, the screen triangles'
-    over ``P = offset + scale * Y[:, :2]`` (reference: ``untangle_with_screen``)."""
+def _untangle_energy(Y, el, screen, eps, theta, grad, P, g2):
+    """The elements' energy over ``Y`` plus, when ``screen`` has triangles, theirs over
+    ``P = offset + scale * Y[:, :2]`` (reference: ``untangle_with_screen``)."""
     if Y.shape[1] == 3:
-        E = untangle_energy_3d(Y, S, Rinv, vol, eps, theta, grad)
+        E = untangle_energy_3d(Y, el, eps, theta, grad)
     else:
-        E = untangle_energy_2d(Y, S, Rinv, vol, eps, theta, grad)
-    if Sf.shape[0] > 0:
+        E = untangle_energy_2d(Y, el, eps, theta, grad)
+    if screen.tris.S.shape[0] > 0:
+        scale, offset = screen.scale, screen.offset
         for i in range(Y.shape[0]):
             P[i, 0] = offset[i, 0] + scale[i, 0] * Y[i, 0]
             P[i, 1] = offset[i, 1] + scale[i, 1] * Y[i, 1]
-        E += untangle_energy_2d(P, Sf, Rf, vf, eps, theta, g2)
+        E += untangle_energy_2d(P, screen.tris, eps, theta, g2)
         for i in range(Y.shape[0]):
             grad[i, 0] += scale[i, 0] * g2[i, 0]
             grad[i, 1] += scale[i, 1] * g2[i, 1]
@@ -132,21 +167,23 @@ def _untangle_energy(Y, S, Rinv, vol, eps, theta, grad, Sf, Rf, vf, scale, offse
 
 
 @njit(cache=True)
-def untangle_lbfgs(Y, S, Rinv, vol, rows, cols, eps, theta, max_iter, ftol, gtol, Sf, Rf, vf, scale, offset):
-    """Minimise the untangling energy (with the screen term of ``_untangle_energy`` when
-    ``Sf`` has rows) over the coordinates ``Y[rows[j], cols[j]]`` (in place) by L-BFGS (8
-    pairs) with a backtracking Armijo line search; a compiled stand-in for SciPy's L-BFGS-B
-    on the small problems untangling poses, whose set-up costs more than the solve. Stops
-    like L-BFGS-B: relative decrease below ``ftol``, largest gradient entry below ``gtol``,
-    or ``max_iter`` iterations. Returns (energy, iterations)."""
+def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, stop):
+    """Minimise the untangling energy of the :class:`Elements` ``el`` (with the
+    :class:`Screen` term of ``_untangle_energy`` when ``screen`` has triangles) over the
+    coordinates ``Y[rows[j], cols[j]]`` (in place) by L-BFGS (8 pairs) with a backtracking
+    Armijo line search; a compiled stand-in for SciPy's L-BFGS-B on the small problems
+    untangling poses, whose set-up costs more than the solve. Stops (:class:`Stop`) like
+    L-BFGS-B: relative decrease below ``ftol``, largest gradient entry below ``gtol``, or
+    ``max_iter`` iterations. Returns (energy, iterations)."""
+    max_iter, ftol, gtol = stop.max_iter, stop.ftol, stop.gtol
     k = rows.shape[0]
     m = 8
     grad = np.zeros_like(Y)
     P = np.zeros((Y.shape[0], 2))
     g2 = np.zeros((Y.shape[0], 2))
     if k == 0:
-        return _untangle_energy(Y, S, Rinv, vol, eps, theta, grad, Sf, Rf, vf, scale, offset, P, g2), 0
-    f = _untangle_energy(Y, S, Rinv, vol, eps, theta, grad, Sf, Rf, vf, scale, offset, P, g2)
+        return _untangle_energy(Y, el, screen, eps, theta, grad, P, g2), 0
+    f = _untangle_energy(Y, el, screen, eps, theta, grad, P, g2)
     g = np.empty(k)
     for j in range(k):
         g[j] = grad[rows[j], cols[j]]
@@ -192,7 +229,7 @@ def untangle_lbfgs(Y, S, Rinv, vol, rows, cols, eps, theta, max_iter, ftol, gtol
             zn[:] = z + t * d
             for j in range(k):
                 Y[rows[j], cols[j]] = zn[j]
-            fn = _untangle_energy(Y, S, Rinv, vol, eps, theta, grad, Sf, Rf, vf, scale, offset, P, g2)
+            fn = _untangle_energy(Y, el, screen, eps, theta, grad, P, g2)
             if np.isfinite(fn) and fn <= f + 1e-4 * t * gd:
                 ok = True
                 break

@@ -197,7 +197,7 @@ class PictureMap:
         self.Q, self.T, self.nb, self.source = triangulate_polygon(outline, h)
         self.arap = Arap2D(self.Q, self.T, np.arange(self.nb))
         self._tutte = None
-        self._sweep_data = None  # incidence and radii for the max-min untangling, on first need
+        self._sweep_data = None  # radii for the max-min untangling, on first need
         self._untangler = None
         self.active = np.asarray(active, bool)
         self.tri, self.bary = self._locate(points)
@@ -312,20 +312,17 @@ class PictureMap:
     def _untangle(self, U: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """Inside nodes of folded planar triangles moved by the repair's max-min sweeps
         (:func:`sketchex.example._repair_kernels.repair_sweeps` on triangles alone), in the targets' polygon."""
-        from ..tolerances import REPAIR_MARGIN, REPAIR_RADIUS, REPAIR_SWEEPS, REPAIR_TARGET
+        from ..tolerances import REPAIR_MARGIN, REPAIR_RADIUS
         from ._repair_kernels import repair_sweeps
+        from .repair import triangles_problem
 
         n = len(self.Q)
         if self._sweep_data is None:
-            import scipy.sparse as sp
-
-            A = sp.csr_matrix((np.ones(self.T.size), (self.T.ravel(), np.repeat(np.arange(len(self.T)), 3))), shape=(n, len(self.T)))
-            A.sort_indices()
             E = np.concatenate([self.T[:, [0, 1]], self.T[:, [1, 2]], self.T[:, [2, 0]]])
             L = np.linalg.norm(self.Q[E[:, 0]] - self.Q[E[:, 1]], axis=1)
             count = np.maximum(np.bincount(E.ravel(), minlength=n), 1)
-            self._sweep_data = (A.indptr.astype(np.int64), A.indices.astype(np.int64), REPAIR_RADIUS * np.bincount(E.ravel(), np.repeat(L, 2), minlength=n) / count)
-        ptr, idx, radius = self._sweep_data
+            self._sweep_data = REPAIR_RADIUS * np.bincount(E.ravel(), np.repeat(L, 2), minlength=n) / count
+        radius = self._sweep_data
         kind = np.ones(n, np.int64)
         kind[: self.nb] = 0  # the outline stays where the fit put it
         U = np.ascontiguousarray(U, float).copy()
@@ -337,9 +334,7 @@ class PictureMap:
         queue = np.unique(self.T[(wf != 0) & (rel <= REPAIR_MARGIN)])
         queue = queue[kind[queue] != 0].astype(np.int64)
         home = np.column_stack([U, np.zeros(n)])
-        none = np.zeros((0, 4), np.int64)
-        repair_sweeps(Xv, U, kind, np.zeros((n, 2)), np.ones((n, 2)), none, np.zeros(0), np.zeros(n + 1, np.int64), np.zeros(0, np.int64),
-                      self.T, wf, ptr, idx, home, np.maximum(radius, 1e-12), S, queue, REPAIR_SWEEPS, REPAIR_MARGIN, REPAIR_TARGET)
+        repair_sweeps(Xv, U, triangles_problem(kind, self.T, wf, home, np.maximum(radius, 1e-12), S), queue)
         return U
 
     def carry(self, U: np.ndarray, rest: np.ndarray) -> np.ndarray:

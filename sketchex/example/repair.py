@@ -44,6 +44,7 @@ from ..tolerances import (
     REPAIR_SWEEPS,
     REPAIR_TARGET,
 )
+from ._repair_kernels import Problem
 from .contour import signed_areas_2d
 from .stroke import polygon_area
 
@@ -80,10 +81,10 @@ class RepairResult:
     moves: int
 
 
-def _compiled_sweeps(*args):
+def _compiled_sweeps(Xv, U, p, queue):
     from ._repair_kernels import repair_sweeps
 
-    return repair_sweeps(*args)
+    return repair_sweeps(Xv, U, p, queue)
 
 
 def _incidence(S: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -91,6 +92,16 @@ def _incidence(S: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     A = sp.csr_matrix((np.ones(S.size), (S.ravel(), np.repeat(np.arange(m), k))), shape=(n, m))
     A.sort_indices()
     return A.indptr.astype(np.int64), A.indices.astype(np.int64)
+
+
+def triangles_problem(kind, F, wf, home, radius, S, max_sweeps: int = REPAIR_SWEEPS, margin: float = REPAIR_MARGIN, target: float = REPAIR_TARGET) -> Problem:
+    """The sweeps' :class:`~sketchex.example._repair_kernels.Problem` over screen triangles
+    ``F (f, 3)`` alone (no tets; every vertex moves in the screen: ``off = 0``, ``scale = 1``),
+    as the planar map's folds are mended."""
+    n = len(kind)
+    F = np.ascontiguousarray(F, np.int64)
+    return Problem(np.asarray(kind, np.int64), np.zeros((n, 2)), np.ones((n, 2)), np.zeros((0, 4), np.int64), np.zeros(0), np.zeros(n + 1, np.int64), np.zeros(0, np.int64),
+                   F, np.asarray(wf, float), *_incidence(F, n), np.asarray(home, float), np.asarray(radius, float), np.ascontiguousarray(S, float), int(max_sweeps), float(margin), float(target))
 
 
 class Repair:
@@ -163,9 +174,9 @@ class Repair:
         queue = np.unique(np.concatenate([self.T[bt].ravel(), self.F[bf].ravel()])).astype(np.int64)
         queue = queue[kind[queue] != 0]
         home = np.where((kind == 2)[:, None], Xv, np.column_stack([U, np.zeros(len(U))]))
-        args = (Xv, U, kind, self.offset, self.scale, self.T, self.wt, *self.vt, self.F, self.wf, *self.vf, home, radius, S, queue, max_sweeps, margin, REPAIR_TARGET)
+        p = Problem(kind, self.offset, self.scale, self.T, self.wt, *self.vt, self.F, self.wf, *self.vf, home, radius, S, int(max_sweeps), float(margin), float(REPAIR_TARGET))
         sweep = _compiled_sweeps if compiled else repair_sweeps_reference
-        sweeps, moves = sweep(*args)
+        sweeps, moves = sweep(Xv, U, p, queue)
         at, af = self.bad(Xv, U, margin)
         for rings in UNTANGLE_RINGS:
             if not (compiled and untangle) or not (at.any() or af.any()) or (rings > UNTANGLE_RINGS[0] and not self.inverted(Xv, U)):
@@ -178,7 +189,7 @@ class Repair:
             Xn, Un = self._untangle(Xv, U, kind, at, af, rings)
             queue = np.unique(np.concatenate([self.T[at].ravel(), self.F[af].ravel()])).astype(np.int64)
             queue = queue[kind[queue] != 0]
-            s2, m2 = sweep(Xn, Un, *args[2:16], queue, *args[17:])
+            s2, m2 = sweep(Xn, Un, p, queue)
             sweeps, moves = sweeps + s2, moves + m2
             bn, fn = self.bad(Xn, Un, margin)
             if self._defects(Xn, Un, bn, fn) < self._defects(Xv, U, at, af):
@@ -273,8 +284,9 @@ def stroke_rows_reference(x0: np.ndarray, kv: int, h: float, S: np.ndarray) -> l
     return out
 
 
-def vertex_rows_reference(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S):
+def vertex_rows_reference(v, Xv, U, p: Problem):
     """The program of vertex ``v`` (see ``_repair_kernels.vertex_rows``): ``A, b, soft, k, worst``."""
+    kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S = p[:14]
     kv = int(kind[v])
     k = 3 if kv == 2 else 2
     h = radius[v]
@@ -323,28 +335,31 @@ def solve_lp_reference(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return res.x
 
 
-def _count_bad(Xv, U, T, wt, F, wf, margin) -> int:
+def _count_bad(Xv, U, p: Problem) -> int:
+    T, wt, F, wf, margin = p.T, p.wt, p.F, p.wf, p.margin
     o = wf != 0
     return int(np.sum(signed_volumes(Xv, T) / wt <= margin) + np.sum(signed_areas_2d(U[:, :2], F)[o] / wf[o] <= margin))
 
 
-def _star(v, kind, T, vt_ptr, vt_idx, F, vf_ptr, vf_idx) -> list[int]:
+def _star(v, p: Problem) -> list[int]:
     """Movable vertices of ``v``'s elements, in the kernel's order (tets, then triangles)."""
+    kind, T, vt_ptr, vt_idx, F, vf_ptr, vf_idx = p.kind, p.T, p.vt_ptr, p.vt_idx, p.F, p.vf_ptr, p.vf_idx
     out = T[vt_idx[vt_ptr[v] : vt_ptr[v + 1]]].ravel().tolist()
     if kind[v] != 2:
         out += F[vf_idx[vf_ptr[v] : vf_ptr[v + 1]]].ravel().tolist()
     return [u for u in out if kind[u] != 0]
 
 
-def _sweeps_reference(q, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, max_sweeps, margin, target):
+def _sweeps_reference(q, Xv, U, p: Problem):
     """Python twin of ``_repair_kernels._sweeps``."""
+    kind, off, scale, max_sweeps, margin, target = p.kind, p.off, p.scale, p.max_sweeps, p.margin, p.target
     sweeps = moves = stale = 0
-    best = _count_bad(Xv, U, T, wt, F, wf, margin)
+    best = _count_bad(Xv, U, p)
     while q and sweeps < max_sweeps and stale < REPAIR_STALL_SWEEPS:
         sweeps += 1
         nq: list[int] = []
         for v in q:
-            A, b, soft, k, worst = vertex_rows_reference(v, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S)
+            A, b, soft, k, worst = vertex_rows_reference(v, Xv, U, p)
             if worst > margin:
                 continue
             y = solve_lp_reference(A, b)
@@ -357,16 +372,17 @@ def _sweeps_reference(q, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, 
                 U[:], Xv[:] = _placed(v, kind[v], U, Xv, off, scale, _moved(v, kind[v], U, Xv, lam * y[:k]))
                 moves += 1
             if tstar <= margin:
-                nq += [u for u in _star(v, kind, T, vt_ptr, vt_idx, F, vf_ptr, vf_idx) if u not in nq]
+                nq += [u for u in _star(v, p) if u not in nq]
         q = nq
-        c = _count_bad(Xv, U, T, wt, F, wf, margin)
+        c = _count_bad(Xv, U, p)
         best, stale = (c, 0) if c < best else (best, stale + 1)
     return sweeps, moves
 
 
-def cluster_rows_reference(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, frac):
+def cluster_rows_reference(cl, Xv, U, p: Problem, frac):
     """The joint program of the vertices ``cl`` (see ``_repair_kernels.cluster_step``):
     ``A, b, soft, columns, elements`` (elements: ``(tets, triangles)`` index lists)."""
+    kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S = p[:14]
     cols = np.cumsum([0] + [3 if kind[v] == 2 else 2 for v in cl])
     nv = int(cols[-1])
     tets = list(dict.fromkeys(e for v in cl for e in vt_idx[vt_ptr[v] : vt_ptr[v + 1]].tolist()))
@@ -415,9 +431,10 @@ def cluster_rows_reference(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F
     return np.array(rows), np.array(rhs), np.array(soft), cols, (tets, tris)
 
 
-def _cluster_step_reference(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, margin, frac) -> bool:
+def _cluster_step_reference(cl, Xv, U, p: Problem, frac) -> bool:
     """Python twin of ``_repair_kernels.cluster_step``."""
-    A, b, soft, cols, (tets, tris) = cluster_rows_reference(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, frac)
+    kind, off, scale, T, wt, F, wf, margin = p.kind, p.off, p.scale, p.T, p.wt, p.F, p.wf, p.margin
+    A, b, soft, cols, (tets, tris) = cluster_rows_reference(cl, Xv, U, p, frac)
     worst = b[soft].min()
     if worst > margin:
         return False
@@ -434,16 +451,16 @@ def _cluster_step_reference(cl, Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, 
     return False
 
 
-def repair_sweeps_reference(Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S, queue, max_sweeps, margin, target):
+def repair_sweeps_reference(Xv, U, p: Problem, queue):
     """Python twin of ``_repair_kernels.repair_sweeps`` (same rules, SciPy's LP): sweeps,
     then rounds of joint moves each followed by sweeps; the state with fewest bad elements."""
-    common = (kind, off, scale, T, wt, vt_ptr, vt_idx, F, wf, vf_ptr, vf_idx, home, radius, S)
+    kind, T, wt, F, wf = p.kind, p.T, p.wt, p.F, p.wf
     q = [int(v) for v in dict.fromkeys(queue.tolist()) if kind[v] != 0]
-    best = _count_bad(Xv, U, T, wt, F, wf, margin)
+    best = _count_bad(Xv, U, p)
     bestX, bestU = Xv.copy(), U.copy()
-    sweeps, moves = _sweeps_reference(q, Xv, U, *common, max_sweeps, margin, target)
+    sweeps, moves = _sweeps_reference(q, Xv, U, p)
     for _ in range(REPAIR_CLUSTER_ROUNDS):
-        c = _count_bad(Xv, U, T, wt, F, wf, margin)
+        c = _count_bad(Xv, U, p)
         if c < best:
             best, bestX, bestU = c, Xv.copy(), U.copy()
         if c == 0:
@@ -457,20 +474,20 @@ def repair_sweeps_reference(Xv, U, kind, off, scale, T, wt, vt_ptr, vt_idx, F, w
                     continue
                 else:
                     r = signed_areas_2d(U[F[e]], np.array([[0, 1, 2]]))[0] / wf[e]
-                if r > margin:
+                if r > p.margin:
                     continue
                 cl = [int(v) for v in (T[e] if tet else F[e]) if kind[v] != 0]
                 if not cl:
                     continue
                 for frac in (1.0, 0.3, 0.1):
-                    if _cluster_step_reference(cl, Xv, U, *common, margin, frac):
+                    if _cluster_step_reference(cl, Xv, U, p, frac):
                         joint += 1
                         q += [v for v in cl if v not in q]
                         break
         if joint == 0:
             break
-        s2, m2 = _sweeps_reference(q, Xv, U, *common, max_sweeps, margin, target)
+        s2, m2 = _sweeps_reference(q, Xv, U, p)
         sweeps, moves = sweeps + s2, moves + joint + m2
-    if _count_bad(Xv, U, T, wt, F, wf, margin) > best:
+    if _count_bad(Xv, U, p) > best:
         Xv[:], U[:] = bestX, bestU
     return sweeps, moves

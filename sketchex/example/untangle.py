@@ -19,6 +19,7 @@ import scipy.sparse as sp
 from scipy.optimize import minimize
 
 from ..mesh import triple_products
+from ._untangle_kernels import Elements, Screen, Stop, no_screen
 
 LBFGS_MAX_ITER = 300  # per round
 LBFGS_GTOL = 1e-10  # largest gradient entry
@@ -59,8 +60,9 @@ def inverted(X: np.ndarray, S: np.ndarray, rest_sign: np.ndarray) -> np.ndarray:
     return _det(_edges(X, S)) * rest_sign <= 0
 
 
-def _energy(Y, S, Rinv, vol, eps, theta, grad):
+def _energy(Y, el: Elements, eps, theta, grad):
     """Numpy reference of ``_untangle_kernels.untangle_energy_{2d,3d}``: energy, gradient into ``grad``."""
+    S, Rinv, vol = el
     d = Y.shape[1]
     J = _edges(Y, S) @ Rinv
     D = _det(J)
@@ -101,16 +103,17 @@ def _scipy_round(energy):
     return solve
 
 
-def _compiled_round(place, rows: np.ndarray, cols: np.ndarray, S, Rinv, vol, theta: float, screen: tuple | None = None):
+def _compiled_round(place, rows: np.ndarray, cols: np.ndarray, el: Elements, theta: float, screen: Screen | None = None):
     """One round as one compiled L-BFGS call over the coordinates ``(rows, cols)`` of the
-    placed positions; ``screen = (Sf, Rf, vf, scale, offset)`` adds the screen triangles."""
+    placed positions; ``screen`` adds the screen triangles."""
     from . import _untangle_kernels as kernels
 
-    Sf, Rf, vf, scale, offset = screen if screen is not None else (np.zeros((0, 3), np.int64), np.zeros((0, 2, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))
+    screen = no_screen() if screen is None else screen
+    stop = Stop(LBFGS_MAX_ITER, LBFGS_FTOL, LBFGS_GTOL)
 
     def solve(z, eps):
         Y = place(z)
-        kernels.untangle_lbfgs(Y, S, Rinv, vol, rows, cols, eps, theta, LBFGS_MAX_ITER, LBFGS_FTOL, LBFGS_GTOL, Sf, Rf, vf, scale, offset)
+        kernels.untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, stop)
         return Y[rows, cols]
 
     return solve
@@ -166,6 +169,11 @@ class Untangler:
         self.inc = sp.csr_matrix((np.ones(self.S.size), (np.repeat(np.arange(m), d + 1), self.S.ravel())), shape=(m, self.n))
         self.incT = self.inc.T.tocsr()
 
+    @property
+    def elements(self) -> Elements:
+        """The elements as the energy reads them."""
+        return Elements(self.S, self.Rinv, self.vol)
+
     def inverted(self, X: np.ndarray) -> np.ndarray:
         return inverted(X, self.S, self.rest_sign)
 
@@ -219,12 +227,12 @@ class Untangler:
 
         if compiled:  # the whole round in one compiled call
             i, cols = np.nonzero(sub)  # free coordinates, in z's order
-            solve = _compiled_round(place, lf[i], cols, Sa, Ria, va, theta)
+            solve = _compiled_round(place, lf[i], cols, Elements(Sa, Ria, va), theta)
         else:
             grad = np.zeros_like(Y0)
 
             def energy(z, eps):
-                E = _energy(place(z), Sa, Ria, va, eps, theta, grad)
+                E = _energy(place(z), Elements(Sa, Ria, va), eps, theta, grad)
                 return E, grad[lf][sub]
 
             solve = _scipy_round(energy)
@@ -280,10 +288,12 @@ def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: 
 
     place = _placer(Y0, lf, sub)
 
+    el, screen = Elements(St, Rt, vt), Screen(Elements(Sf, Rf, vf), np.ascontiguousarray(scale), np.ascontiguousarray(offset))
+
     def energy(z, eps):
         Y = place(z)
         P = offset + scale * Y[:, :2]
-        E = kernels.untangle_energy_3d(Y, St, Rt, vt, eps, theta, g3) + kernels.untangle_energy_2d(P, Sf, Rf, vf, eps, theta, g2)
+        E = kernels.untangle_energy_3d(Y, el, eps, theta, g3) + kernels.untangle_energy_2d(P, screen.tris, eps, theta, g2)
         g = g3.copy()
         g[:, :2] += scale * g2
         return E, g[lf][sub]
@@ -297,7 +307,7 @@ def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: 
 
     if compiled:
         i, cols = np.nonzero(sub)
-        solve = _compiled_round(place, lf[i], cols, St, Rt, vt, theta, (Sf, Rf, vf, np.ascontiguousarray(scale), np.ascontiguousarray(offset)))
+        solve = _compiled_round(place, lf[i], cols, el, theta, screen)
     else:
         solve = _scipy_round(energy)
     z, rounds = _minimise(solve, min_det, X[fidx][sub], max_rounds, 2)
