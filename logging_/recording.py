@@ -9,6 +9,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from sketchex.mesh import signed_volumes
+
 REST = [160, 160, 170]
 FRONT = [70, 130, 220]
 BACK = [220, 130, 70]
@@ -150,7 +152,6 @@ def _log_simulation(rec, res) -> None:
         rec.send_columns(f"metrics/energy/{n}", indexes=idx, columns=rr.Scalars.columns(scalars=vals))
     # the body's volume over rest, frame by frame (pipeline.volume: a squashed example that
     # loses volume makes the motion lose it too)
-    from sketchex.mesh import signed_volumes
 
     rest = float(mesh.volumes.sum())
     volume = np.array([signed_volumes(X, mesh.T).sum() / rest for X in sim.positions])

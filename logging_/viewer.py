@@ -99,7 +99,7 @@ ICD_DIRS = (Path("/usr/share/vulkan/icd.d"), Path("/etc/vulkan/icd.d"))
 def vulkan_available() -> bool:
     """Whether the headless viewer can render here: the Vulkan loader (libvulkan) and a driver
     (an ICD file, e.g. Mesa's lavapipe from mesa-vulkan-drivers, or ``VK_ICD_FILENAMES``)."""
-    import ctypes.util
+    import ctypes.util  # here: only where the viewer's libraries are looked for
 
     if ctypes.util.find_library("vulkan") is None:
         return False
@@ -132,7 +132,7 @@ def screenshot(path: Path, out: Path, size: str = "1920x1080", frame: int | None
     port = _free_port()
     proc = subprocess.Popen([_rerun(), "--headless", "--window-size", f"{w}x{h}", "--port", str(port), "--hide-welcome-screen"], env=env, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    from rerun.experimental import ViewerClient
+    from rerun.experimental import ViewerClient  # here: rerun's SDK takes about a second to import; the viewer itself is a program
 
     try:
         v = None
@@ -168,7 +168,7 @@ def screenshot(path: Path, out: Path, size: str = "1920x1080", frame: int | None
             pass
     if not out.exists():
         raise ViewerError("the viewer wrote no screenshot")
-    from PIL import Image
+    from PIL import Image  # here: the 'test' extra, optional
 
     with Image.open(out) as im:
         if im.size != (w, h):
@@ -177,7 +177,7 @@ def screenshot(path: Path, out: Path, size: str = "1920x1080", frame: int | None
 
 
 def _last_frame(path: Path) -> int | None:
-    from rerun.chunk import RrdReader
+    from rerun.chunk import RrdReader  # here: rerun's SDK takes about a second to import; the viewer itself is a program
 
     last = None
     for ch in RrdReader(str(path)).stream().to_chunks():

@@ -202,7 +202,7 @@ def test_saving_keeps_line_endings_and_permissions_and_refuses_what_breaks_the_f
 def test_the_page_keeps_a_multiview_example_whole(tmp_path):
     """A stroke a multi-view example uses cannot be deleted, nor redrawn in the view of its
     partner (two strokes of one example in one view): 409 with the reason, the file unchanged."""
-    from sketchex.draw.session import RequestError
+    from sketchex.draw.errors import RequestError
 
     exp = tmp_path / "e.toml"
     shutil.copy(ROOT / "experiments" / "two_view_example.toml", exp)
@@ -485,7 +485,7 @@ def test_several_backups_are_kept_and_a_restore_undoes_a_save(tmp_path):
     redo = session.restore(undo["backup"])  # and its Redo
     assert exp.read_bytes() == last and redo["restored"] == undo["backup"]
     assert len(backups(exp)) == BACKUPS
-    from sketchex.draw.session import RequestError
+    from sketchex.draw.errors import RequestError
 
     with pytest.raises(RequestError) as e:
         session.restore("exp.toml")

@@ -24,10 +24,12 @@ import time
 
 import numpy as np
 
-from ..experiment.runner import RunError, start_simulation
+from ..experiment.runner import RunError, scene_of, start_simulation
 from ..experiment.schema import DeformationSpec, SimulationSpec, Source
+from ..mesh import load_points
 from ..sim.build import EvaluationPace
-from .session import RequestError as LiveError
+from ..sim.scene import scene_for
+from .errors import RequestError as LiveError
 
 log = logging.getLogger(__name__)
 
@@ -131,8 +133,6 @@ class LiveSimulation:
 
     def scene(self) -> list[dict]:
         """The collision planes of the simulation (built or not yet): a point and a normal each."""
-        from ..experiment.runner import scene_of
-        from ..sim.scene import scene_for
 
         with self._cond:
             sc = self.sim.scene if self.sim is not None else None
@@ -454,7 +454,6 @@ def example_shapes(session, exp) -> tuple[list[np.ndarray], list[str]]:
     """The live simulation's examples: the file's simulation examples (the session's example of
     a stroke where it made one, else made now; multi-view ones skipped), then every other
     stroke the session has made."""
-    from ..mesh import load_points
 
     shapes, names = [], []
     sources = exp.example_sources() if exp.simulation is not None else [(s.name, Source.STROKE) for s in exp.strokes]

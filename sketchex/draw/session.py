@@ -18,6 +18,10 @@ from ..experiment.load import rest_mesh
 from ..experiment.runner import check_stroke
 from ..experiment.schema import ConfigError, StrokeSpec, load_experiment
 from ..mesh.tetra import is_surface
+from ..warmup import warm_up
+from .errors import RequestError
+from .live import GRAB_RADIUS, LiveSimulation, example_shapes
+from .picture import render_png
 
 MAX_POINTS = 2000  # a stroke with more points than this is refused (the page sends one every 4 px: a few hundred)
 # how the page turns its pointer samples into a stroke (app.js strokeFrom): points every spacing_px,
@@ -27,14 +31,6 @@ PAGE_STROKE = {"spacing_px": 4.0, "smoothing": 2, "corner_reach_px": 8.0}
 
 
 PREPARING = "compiling the kernels (the first run on a machine takes minutes, then seconds) and preparing the mesh"
-
-
-class RequestError(ValueError):
-    """A request the session refuses: ``status`` (4xx) and a one-line reason."""
-
-    def __init__(self, status: int, reason: str):
-        super().__init__(reason)
-        self.status = status
 
 
 def _rounded(a, digits: int = 4) -> list:
@@ -74,7 +70,6 @@ class DrawSession:
         self._views: dict[str, pipeline.ViewPrep] = {}
         self._pictures: dict[str, bytes] = {}
         self.examples: dict[str, object] = {}  # the last example made for each stroke name
-        from .live import LiveSimulation
 
         self.live = LiveSimulation(self)
         if prepare:
@@ -96,7 +91,6 @@ class DrawSession:
     def prepare(self) -> None:
         """Mesh a surface file not meshed yet, compile or load the kernels and prepare the mesh;
         then the session is ready (or, if that fails, says why on every request)."""
-        from ..warmup import warm_up
 
         try:
             if self.mesh is None:
@@ -152,7 +146,6 @@ class DrawSession:
 
     def picture(self, view: str) -> bytes:
         """The PNG to draw over (preparing the view, so the first stroke in it is warm)."""
-        from .picture import render_png
 
         self._wait_ready()
         self._spec(view)
@@ -303,7 +296,6 @@ class DrawSession:
     def sim_scene(self) -> dict:
         """What the page draws the live simulation with: the surface's triangles and rest
         positions, the collision planes (a point and a normal each), the grab radius."""
-        from .live import GRAB_RADIUS
 
         self._wait_ready()
         sc = self.live.scene()
@@ -312,7 +304,6 @@ class DrawSession:
 
     def live_examples(self) -> tuple[list, list[str]]:
         """``(shapes, names)`` the live simulation runs with (``live.example_shapes``)."""
-        from .live import example_shapes
 
         self._wait_ready()
         return example_shapes(self, self.current_experiment())

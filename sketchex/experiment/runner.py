@@ -11,16 +11,23 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import shapely
 
 from ..example import pipeline
+from ..example.post.multiview import combine_views
 from ..example.results import Example, Stage
 from ..example.shared.stroke import StrokeError, close_stroke
-from ..mesh import TetMesh
+from ..mesh import TetMesh, load_points
+from ..sim.colliders import SPHERE, signed_distance
+from ..sim.fem_simulator import make_simulator
+from ..sim.scene import make_scene
+from ..tolerances import STROKE_MAX_PX, STROKE_MIN_PX
+from ..warmup import warm_up
 from . import run_folder
 from .cache import ExampleCache, example_key, mesh_digest
 from .load import rest_mesh
 from .run_folder import MeshFigures, MultiViewFigures, RunMetrics, SimulationFigures, SimulationFrames, StrokeFigures, ViewFigures
-from .schema import Experiment
+from .schema import DeformationSpec, Experiment, Source
 
 log = logging.getLogger(__name__)
 
@@ -107,8 +114,6 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
     warnings = rest.notes + preflight(exp, mesh, todo)  # a bad stroke or view is an error before any compiling or solving
     compile_seconds = None
     if todo or exp.simulation is not None:
-        from ..warmup import warm_up
-
         compile_seconds = warm_up(say)  # compiled once per machine, then loaded from disk
     mp = pipeline.prepare_mesh(mesh, opts) if todo else None
     views: dict[str, pipeline.ViewPrep] = {}
@@ -160,7 +165,6 @@ def compute(exp: Experiment, progress: Progress | None = None, cache: ExampleCac
 def _multiview(exp: Experiment, mesh: TetMesh, examples: dict[str, Example], views: dict, opts) -> dict:
     """The multi-view examples of ``exp`` from their strokes' single-view examples; a view they
     are judged in is prepared (into ``views``) if its strokes all came from the cache."""
-    from ..example.post.multiview import combine_views
 
     if not exp.examples:
         return {}
@@ -224,7 +228,6 @@ def check_stroke(points, cam, view: str) -> tuple[np.ndarray, list[str]]:
     """A stroke of view ``view`` (camera ``cam``) as a closed polygon, and warnings; a
     ``ValueError`` with the one-line reason for one that cannot make an example (not a simple
     outline, smaller than ``STROKE_MIN_PX`` either way, wholly outside the image)."""
-    from ..tolerances import STROKE_MAX_PX, STROKE_MIN_PX
 
     P = np.asarray(points, dtype=np.float64)
     far = float(np.abs(P).max()) if P.size and np.isfinite(P).all() else 0.0
@@ -237,8 +240,6 @@ def check_stroke(points, cam, view: str) -> tuple[np.ndarray, list[str]]:
         raise StrokeError(f"the stroke spans only {ext[0]:.1f} x {ext[1]:.1f} px (at least {STROKE_MIN_PX:g} px each way)")
     inside = (S[:, 0] >= 0) & (S[:, 0] <= cam.width) & (S[:, 1] >= 0) & (S[:, 1] <= cam.height)
     if not inside.any():
-        import shapely
-
         if not shapely.Polygon(S).intersects(shapely.box(0, 0, cam.width, cam.height)):
             raise StrokeError(f"the stroke lies wholly outside view {view!r}'s {cam.width} x {cam.height} image")
     return S, notes + ([f"{int((~inside).sum())} of its {len(S)} points are outside the image of view {view!r}"] if not inside.all() else [])
@@ -278,8 +279,6 @@ def _stages(ex, cached: bool, todo: list, mp) -> dict[str, Stage]:
 def _simulate(exp: Experiment, mesh: TetMesh, examples: dict, progress: Progress, live=None):
     """The simulation table of ``exp``, with the examples from strokes or files; its frames
     streamed to ``live`` (``logging_.live.LiveStream``) as they are made, if given."""
-    from ..mesh import load_points
-    from .schema import DeformationSpec, Source
 
     spec = exp.simulation
     shapes, names = [], []
@@ -306,7 +305,6 @@ def start_simulation(spec, mesh: TetMesh, shapes: list, names: list[str], where:
     """The simulator of the simulation table ``spec`` on ``mesh`` with the example shapes
     ``shapes`` (named ``names``), reset to its start (``spec.start``, ``offset``, initial
     velocities): ``(sim, X0, Vel)``. A bad table is a RunError naming ``where``."""
-    from ..sim.fem_simulator import make_simulator
 
     try:
         sim = make_simulator(mesh.V, mesh.T, shapes, spec.params(), scene=scene_of(spec, mesh, where))
@@ -334,7 +332,6 @@ def _collider_key(spec, q: int) -> str:
 def check_start(X0: np.ndarray, mesh: TetMesh, scene, spec, where: str) -> None:
     """A body that starts inside a collider, or a collider inside the body, would be slammed
     out: a RunError naming the key."""
-    from ..sim.colliders import SPHERE, signed_distance
 
     free = scene.handle < 0
     col = scene.colliders
@@ -363,7 +360,6 @@ def scene_of(spec, mesh: TetMesh, where: str = "experiment"):
     """The simulation table's scene (gravity, planes, pins, handles: ``sim.scene``); pins and
     handles select vertices of the rest mesh. A selection of no vertex is a RunError naming
     ``where`` (the file) and the key."""
-    from ..sim.scene import make_scene
 
     handles = []
     for kind, items in (("pins", spec.pins), ("handles", spec.handles)):
@@ -410,7 +406,7 @@ def run(exp: Experiment, out, force: bool = False, progress: Progress | None = N
         write_outputs(res, folder)
         if record:
             try:
-                from logging_ import record_run
+                from logging_ import record_run  # here: rerun takes about a second to import, and only a recorded run needs it
             except ImportError:  # recording needs rerun-sdk
                 log.warning("rerun-sdk not installed: no recording written")
             else:

@@ -27,13 +27,16 @@ import hashlib
 import itertools
 import json
 import multiprocessing
+import socket
 import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
+from urllib.parse import urlparse
 
 from .run_folder import RunFolderError, RunMetrics, is_run, read_metrics
+from .runner import RunError, run
 from .schema import ConfigError, experiment_from_dict, read_toml
 
 POINTS = "points"  # OUT/points/<id>: each point's run folder
@@ -134,7 +137,6 @@ def _error(exc: Exception) -> str:
 
 def run_point(base: str, point: dict, out: str, record: bool) -> SweepRow:
     """Run one point (in a worker process) into the folder ``out``; its row (never raises)."""
-    from .runner import run
 
     row = SweepRow(Path(out).name, point)
     try:
@@ -172,12 +174,9 @@ def _resumed(pid: str, point: dict, folder: Path) -> SweepRow:
 def _reachable(scheduler: str, timeout: float = 3.0) -> None:
     """Raise OSError when nothing listens at a ``tcp://host:port`` scheduler address (other
     addresses are left to dask)."""
-    from urllib.parse import urlparse
 
     u = urlparse(scheduler)
     if u.scheme == "tcp" and u.hostname and u.port:
-        import socket
-
         with socket.create_connection((u.hostname, u.port), timeout=timeout):
             pass
 
@@ -201,10 +200,8 @@ def run_sweep(sweep: dict, out, jobs: int = 1, scheduler: str | None = None, rec
     progress("sweep points", done, len(points))
     args = [(str(sweep["base"]), points[i], str(out / POINTS / ids[i]), record) for i in todo]
     if scheduler:
-        from dask.distributed import Client
+        from dask.distributed import Client  # here: the 'dask' extra, optional
         from dask.distributed import as_completed as dask_completed
-
-        from .runner import RunError
 
         try:
             _reachable(scheduler)  # a refused address answers at once (dask's Client retries for its whole timeout)
@@ -252,7 +249,7 @@ def write_summary(rows: list[SweepRow], keys: list[str], out: Path) -> None:
 
 
 def _plot(table: list[dict], keys: list[str], path: Path) -> None:
-    import matplotlib
+    import matplotlib  # here: 0.1-0.25 s to import, and only the sweep's plot needs it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -22,10 +22,10 @@ import numpy as np
 from numba import njit, prange
 
 from . import fem
-from .fem import ARMIJO, BARRIER_FROM, LINE_SEARCH_HALVINGS
 from ._step_kernels import _clone, _handle_offset
 from ._step_kernels import _weights as _weight_solve
-from .colliders import BOX, PLANE, SPHERE
+from .colliders import PLANE, SPHERE
+from .fem import ARMIJO, BARRIER_FROM, LINE_SEARCH_HALVINGS
 
 BLOCK = 256  # tets a block of the weights' sums takes (the threaded build's unit of work)
 JACOBI_SWEEPS = 12  # the stretches' symmetric eigen-decompositions: sweeps at most (each squares the off-diagonal's size)

@@ -10,7 +10,6 @@ from typing import Literal
 
 from ..settings import check_bounds, setting
 
-
 VISCOSITY = 1000.0  # Pa s: see docs/simulation.md, Damping
 
 

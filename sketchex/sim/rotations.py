@@ -42,7 +42,8 @@ def limit_turns(R: np.ndarray, R_prev: np.ndarray, F: np.ndarray, max_turn: floa
     limit = (np.linalg.det(F) <= 0) & (cos < np.cos(max_turn))
     if not limit.any():
         return R, limit
-    from scipy.spatial.transform import Rotation  # here: 0.24 s to import, and only an inverted cluster that turns too far needs it (numpy step)
+    # here: 0.24 s to import, and only an inverted cluster that turns too far needs it (numpy step)
+    from scipy.spatial.transform import Rotation
 
     v = Rotation.from_matrix(rel[limit]).as_rotvec()
     v *= (max_turn / np.linalg.norm(v, axis=1))[:, None]
