@@ -232,3 +232,22 @@ def test_refit_rounds_are_recorded_and_bounded(sphere_1k):
 def test_degenerate_stroke_is_rejected(paper_sphere):
     with pytest.raises(StrokeError):
         example(paper_sphere, FRONT, [[1, 1], [2, 2], [3, 3]])
+
+
+def test_a_stopped_stroke_raises_at_its_next_stage_and_an_unstopped_stop_changes_nothing():
+    """``make_example(stop=...)``: a stop that is set raises ``Stopped`` with its reason;
+    one never set gives the example made without it, to the bit."""
+    from sketchex.example.stop import Stop, Stopped
+
+    m = mesh.sphere(3)
+    mp, vp = pipeline.prepare_mesh(m), pipeline.prepare_view(m, FRONT, "front")
+    stop = Stop()
+    stop.cancel("cancelled by the test")
+    with pytest.raises(Stopped, match="cancelled by the test"):
+        pipeline.make_example(mp, vp, TRIANGLE, "t", stop=stop)
+    with pytest.raises(Stopped, match="over its time limit"):
+        pipeline.make_example(mp, vp, TRIANGLE, "t", stop=Stop(0.0))
+    with Stop(60.0) as never:
+        a = pipeline.make_example(mp, vp, TRIANGLE, "t", stop=never)
+    b = pipeline.make_example(mp, vp, TRIANGLE, "t")
+    np.testing.assert_array_equal(a.X, b.X)

@@ -7,6 +7,7 @@ from conftest import FRONT
 from sketchex import mesh
 from sketchex.example._repair_kernels import MAX_ROWS, Problem, interior_point_lp, vertex_rows
 from sketchex.example.repair import Repair, solve_lp_reference, vertex_rows_reference
+from sketchex.example.stop import NEVER
 from sketchex.tolerances import REPAIR_MARGIN, REPAIR_SWEEPS, REPAIR_TARGET
 
 STROKE = np.array([[0, 0], [600, 0], [600, 600], [0, 600]], float)
@@ -35,7 +36,7 @@ def tangled(m, P, d, seed=0):
 
 def args(rp, Xv, U, kind):
     home = np.where((kind == 2)[:, None], Xv, np.column_stack([U, np.zeros(len(U))]))
-    return Xv, U, Problem(kind, rp.offset, rp.scale, rp.T, rp.wt, *rp.vt, rp.F, rp.wf, *rp.vf, home, rp.radius, STROKE, REPAIR_SWEEPS, REPAIR_MARGIN, REPAIR_TARGET)
+    return Xv, U, Problem(kind, rp.offset, rp.scale, rp.T, rp.wt, *rp.vt, rp.F, rp.wf, *rp.vf, home, rp.radius, STROKE, REPAIR_SWEEPS, REPAIR_MARGIN, REPAIR_TARGET, NEVER)
 
 
 def test_vertex_programs_match_their_reference(setup):
@@ -192,3 +193,24 @@ def test_stroke_rows_keep_every_allowed_move_inside_the_stroke(kind):
         moved = x0 + d[ok]
         assert shapely.covers(poly.buffer(1e-9 * h), shapely.points(moved)).all(), trial
     assert constrained > 100 and rejected > 1000  # the test exercises the rows
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "reference"])
+def test_a_set_stop_ends_the_sweeps_before_any_move(setup, compiled):
+    """The sweeps read their problem's stop flag between sweeps and joint-move rounds: set,
+    they make no sweep and no move (``Repair.run`` then raises ``Stopped``)."""
+    from sketchex.example.repair import _compiled_sweeps, repair_sweeps_reference
+    from sketchex.example.stop import Stop, Stopped
+
+    m, P, d, rp = setup
+    Xv, U = tangled(m, P, d)
+    X0, U0, p = args(rp, Xv.copy(), U.copy(), rp.kind)
+    bad_tets, bad_tris = rp.bad(Xv, U)
+    queue = np.unique(np.concatenate([rp.T[bad_tets].ravel(), rp.F[bad_tris].ravel()])).astype(np.int64)
+    flagged = p._replace(stop=np.ones(1, np.int64))
+    assert (_compiled_sweeps if compiled else repair_sweeps_reference)(X0, U0, flagged, queue) == (0, 0)
+    np.testing.assert_array_equal(X0, Xv)
+    stop = Stop()
+    stop.cancel()
+    with pytest.raises(Stopped):
+        rp.run(Xv, U, STROKE, np.zeros(m.n, bool), compiled=compiled, stop=stop)

@@ -46,6 +46,7 @@ class Problem(NamedTuple):
     max_sweeps: int
     margin: float  # an element at or below this relative measure is bad
     target: float  # what a move aims its elements at
+    stop: np.ndarray  # (1,) int64: nonzero, the sweeps stop (``stop.Stop.flag``, set from another thread)
 
 
 class Scratch(NamedTuple):
@@ -59,6 +60,17 @@ class Scratch(NamedTuple):
     mark_t: np.ndarray  # (m,) bool
     mark_f: np.ndarray  # (f,) bool
     inq: np.ndarray  # (n,) bool: in the queue
+    moved_at: np.ndarray  # (n,) int64: the move count when the vertex last moved
+    moves: np.ndarray  # (1,) int64: moves so far (a clock: a joint move that failed is not tried
+    failed_t: np.ndarray  # (m,) int64  again on a tet or triangle whose neighbourhood has not moved since)
+    failed_f: np.ndarray  # (f,) int64
+
+
+@nb.njit(cache=True)
+def new_scratch(n, mt, mf):
+    """The :class:`Scratch` of a run over ``n`` vertices, ``mt`` tets and ``mf`` triangles."""
+    return Scratch(np.zeros((MAX_ROWS, 13)), np.zeros(MAX_ROWS), np.zeros(MAX_ROWS, np.bool_), np.zeros(MAX_ROWS, np.int64), np.zeros(MAX_ROWS, np.int64),
+                   np.zeros(mt, np.bool_), np.zeros(mf, np.bool_), np.zeros(n, np.bool_), np.zeros(n, np.int64), np.zeros(1, np.int64), np.full(mt, -1, np.int64), np.full(mf, -1, np.int64))
 
 
 @nb.njit(cache=True, inline="always")
@@ -121,14 +133,26 @@ def interior_point_lp(A, b, y0, tol=1e-9, iterations=60):
     solver's) puts a move's other elements and box rows at their bounds, and the repair was
     worse with it (tried). Stops when the mean complementarity and the dual residual are
     below ``tol``: within ``m * tol`` of the optimum in ``y[-1]``.
+
+    Each row is read through its nonzero columns only (a joint move's element row has those
+    of the vertices in it, a box row one): the same sums, term for term, a few times faster
+    on the repair's joint programs.
     """
     m, k = A.shape
     y = y0.copy()
+    nz = np.empty((m, k), np.int64)  # the nonzero columns of each row ...
+    cnt = np.zeros(m, np.int64)  # ... how many
+    for i in range(m):
+        for j in range(k):
+            if A[i, j] != 0.0:
+                nz[i, cnt[i]] = j
+                cnt[i] += 1
     s = np.empty(m)  # slacks b - A y, kept positive
     lam = np.empty(m)  # multipliers, kept positive
     for i in range(m):
         acc = b[i]
-        for j in range(k):
+        for jj in range(cnt[i]):
+            j = nz[i, jj]
             acc -= A[i, j] * y[j]
         s[i] = acc
         lam[i] = 1.0 / acc
@@ -146,7 +170,8 @@ def interior_point_lp(A, b, y0, tol=1e-9, iterations=60):
         rd[:] = 0.0  # dual residual e_k - A^T lam
         rd[k - 1] = 1.0
         for i in range(m):
-            for j in range(k):
+            for jj in range(cnt[i]):
+                j = nz[i, jj]
                 rd[j] -= A[i, j] * lam[i]
         rn = 0.0
         for j in range(k):
@@ -156,9 +181,11 @@ def interior_point_lp(A, b, y0, tol=1e-9, iterations=60):
         M[:, :] = 0.0  # A^T diag(lam / s) A
         for i in range(m):
             di = lam[i] / s[i]
-            for j in range(k):
+            for jj in range(cnt[i]):
+                j = nz[i, jj]
                 aj = A[i, j] * di
-                for l in range(k):
+                for ll in range(cnt[i]):
+                    l = nz[i, ll]
                     M[j, l] += aj * A[i, l]
         for j in range(k):
             M[j, j] += 1e-14 * (1.0 + M[j, j])
@@ -166,7 +193,8 @@ def interior_point_lp(A, b, y0, tol=1e-9, iterations=60):
         for j in range(k):
             r[j] = rd[j]
         for i in range(m):
-            for j in range(k):
+            for jj in range(cnt[i]):
+                j = nz[i, jj]
                 r[j] += A[i, j] * lam[i]
         dy, ok = _solve_dense(M, r, k)
         if not ok:
@@ -174,7 +202,8 @@ def interior_point_lp(A, b, y0, tol=1e-9, iterations=60):
         ap, ad = 1.0, 1.0
         for i in range(m):
             a = 0.0
-            for j in range(k):
+            for jj in range(cnt[i]):
+                j = nz[i, jj]
                 a += A[i, j] * dy[j]
             ds[i] = -a
             dl[i] = -lam[i] - lam[i] * ds[i] / s[i]
@@ -192,7 +221,8 @@ def interior_point_lp(A, b, y0, tol=1e-9, iterations=60):
         for j in range(k):
             r[j] = rd[j]
         for i in range(m):
-            for j in range(k):
+            for jj in range(cnt[i]):
+                j = nz[i, jj]
                 r[j] -= A[i, j] * w[i]
         dy, ok = _solve_dense(M, r, k)
         if not ok:
@@ -200,7 +230,8 @@ def interior_point_lp(A, b, y0, tol=1e-9, iterations=60):
         ap, ad = 1.0, 1.0  # separate primal and dual steps, 0.99 of the way to the boundary
         for i in range(m):
             a = 0.0
-            for j in range(k):
+            for jj in range(cnt[i]):
+                j = nz[i, jj]
                 a += A[i, j] * dy[j]
             ds[i] = -a
             dl[i] = w[i] + lam[i] * a / s[i]
@@ -436,7 +467,7 @@ def _sweeps(q, Xv, U, p, w):
     sweeps, moves = 0, 0
     best, _ = count_bad(Xv, U, p)
     stale = 0
-    while len(q) > 0 and sweeps < max_sweeps and stale < STALL_SWEEPS:
+    while len(q) > 0 and sweeps < max_sweeps and stale < STALL_SWEEPS and p.stop[0] == 0:
         sweeps += 1
         nq = nb.typed.List.empty_list(nb.int64)
         for v in q:
@@ -471,6 +502,7 @@ def _sweeps(q, Xv, U, p, w):
                 x = np.empty(3)
                 _position(v, kind[v], U, Xv, dd, x)
                 _place(Xv, U, off, scale, v, kind[v], x)
+                _moved(w, v)
                 moves += 1
             if tstar <= margin:
                 _queue_star(v, p, inq, nq)
@@ -483,6 +515,30 @@ def _sweeps(q, Xv, U, p, w):
     for v in q:
         inq[v] = False
     return sweeps, moves
+
+
+@nb.njit(cache=True)
+def _moved(w, v):
+    w.moves[0] += 1
+    w.moved_at[v] = w.moves[0]
+
+
+@nb.njit(cache=True)
+def _last_move_around(cl, p, w):
+    """The move count when a vertex of an element around the vertices ``cl`` last moved:
+    a joint move's program reads these positions only."""
+    last = 0
+    for a in range(cl.shape[0]):
+        v = cl[a]
+        for ip in range(p.vt_ptr[v], p.vt_ptr[v + 1]):
+            e = p.vt_idx[ip]
+            for cc in range(4):
+                last = max(last, w.moved_at[p.T[e, cc]])
+        for ip in range(p.vf_ptr[v], p.vf_ptr[v + 1]):
+            e = p.vf_idx[ip]
+            for cc in range(3):
+                last = max(last, w.moved_at[p.F[e, cc]])
+    return last
 
 
 @nb.njit(cache=True)
@@ -536,7 +592,7 @@ def cluster_step(cl, Xv, U, p, frac, w):
         tet = r < nt
         e = et[r] if tet else ef[r - nt]
         q0 = tet_volume(Xv, T, e) if tet else tri_area(U, F, e)
-        w = wt[e] if tet else wf[e]
+        we = wt[e] if tet else wf[e]
         for a in range(c):
             v = cl[a]
             inside = False
@@ -557,11 +613,11 @@ def cluster_step(cl, Xv, U, p, frac, w):
                 _position(v, kind[v], U, Xv, d, x)
                 _place(Xv, U, off, scale, v, kind[v], x)
                 q1 = tet_volume(Xv, T, e) if tet else tri_area(U, F, e)
-                A[r, col[a] + j] = -(q1 - q0) / (h * w)
+                A[r, col[a] + j] = -(q1 - q0) / (h * we)
                 Xv[v, 0], Xv[v, 1], Xv[v, 2], U[v, 0], U[v, 1] = k0, k1, k2, k3, k4
                 d[j] = 0.0
         A[r, nv] = 1.0
-        b[r] = q0 / w
+        b[r] = q0 / we
         soft[r] = True
         worst = min(worst, b[r])
         bad0 += b[r] <= margin
@@ -613,6 +669,8 @@ def cluster_step(cl, Xv, U, p, frac, w):
         low = min(low, q)
         bad1 += q <= margin
     if low > worst and bad1 <= bad0:
+        for a in range(c):
+            _moved(w, cl[a])
         return True
     for a in range(c):  # revert, exactly
         v = cl[a]
@@ -620,7 +678,7 @@ def cluster_step(cl, Xv, U, p, frac, w):
     return False
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def repair_sweeps(Xv, U, p, queue):
     """Single-vertex max-min sweeps, then joint moves of the vertices of what is left.
 
@@ -636,8 +694,7 @@ def repair_sweeps(Xv, U, p, queue):
     :class:`Problem` (``p.max_sweeps``, ``p.margin``, ``p.target``).
     """
     kind, T, wt, F, wf, margin = p.kind, p.T, p.wt, p.F, p.wf, p.margin
-    w = Scratch(np.zeros((MAX_ROWS, 13)), np.zeros(MAX_ROWS), np.zeros(MAX_ROWS, np.bool_), np.zeros(MAX_ROWS, np.int64), np.zeros(MAX_ROWS, np.int64),
-                np.zeros(T.shape[0], np.bool_), np.zeros(F.shape[0], np.bool_), np.zeros(Xv.shape[0], np.bool_))
+    w = new_scratch(Xv.shape[0], T.shape[0], F.shape[0])
     inq = w.inq
     q = nb.typed.List.empty_list(nb.int64)
     for v in queue:
@@ -648,6 +705,8 @@ def repair_sweeps(Xv, U, p, queue):
     bestX, bestU = Xv.copy(), U.copy()
     sweeps, moves = _sweeps(q, Xv, U, p, w)
     for _ in range(CLUSTER_ROUNDS):
+        if p.stop[0] != 0:
+            break
         c, _ = count_bad(Xv, U, p)
         if c < best:
             best = c
@@ -677,14 +736,21 @@ def repair_sweeps(Xv, U, p, queue):
                 cla = np.empty(len(cl), np.int64)
                 for a in range(len(cl)):
                     cla[a] = cl[a]
+                failed = w.failed_t if tet else w.failed_f
+                if failed[e] >= 0 and failed[e] >= _last_move_around(cla, p, w):
+                    continue  # tried on these very positions: the same programs would fail again
+                kept = False
                 for frac in (1.0, 0.3, 0.1):
                     if cluster_step(cla, Xv, U, p, frac, w):
                         joint += 1
+                        kept = True
                         for v in cla:
                             if not inq[v]:
                                 inq[v] = True
                                 q.append(v)
                         break
+                if not kept:
+                    failed[e] = w.moves[0]
         if joint == 0:
             break
         moves += joint

@@ -166,7 +166,7 @@ def _untangle_energy(Y, el, screen, eps, theta, grad, P, g2):
     return E
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, stop):
     """Minimise the untangling energy of the :class:`Elements` ``el`` (with the
     :class:`Screen` term of ``_untangle_energy`` when ``screen`` has triangles) over the
@@ -200,6 +200,8 @@ def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, stop):
     stored = 0
     newest = -1
     it = 0
+    last_t = 1.0  # the last accepted step
+    halved = False  # whether the last iteration halved its first trial
     for it in range(1, max_iter + 1):
         if np.abs(g).max() <= gtol:
             it -= 1
@@ -222,9 +224,16 @@ def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, stop):
             stored = 0
             d[:] = -g
             gd = -np.dot(g, g)
-        t = 1.0 if stored > 0 else min(1.0, 1.0 / np.sqrt(np.dot(d, d)))
+        t_max = 1.0 if stored > 0 else min(1.0, 1.0 / np.sqrt(np.dot(d, d)))
+        # near the barrier (small eps) the unit step overshoots by orders of magnitude, every
+        # iteration alike: after an iteration that had to halve its step, the first trial is
+        # twice the step it took (then halved), and a first trial accepted below t_max is
+        # doubled while that still satisfies Armijo and lowers the energy: about the step
+        # halving from t_max finds, in 2-3 evaluations instead of 20
+        t = min(t_max, 2.0 * last_t) if halved else t_max
         fn = f
         ok = False
+        first = True
         for _ in range(60):
             zn[:] = z + t * d
             for j in range(k):
@@ -234,11 +243,25 @@ def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, stop):
                 ok = True
                 break
             t *= 0.5
+            first = False
+        halved = not first
         if not ok:  # no decrease along d: keep z (Y is restored below)
             it -= 1
             break
         for j in range(k):
             gn[j] = grad[rows[j], cols[j]]
+        while first and t < t_max:
+            t2 = min(t_max, 2.0 * t)
+            for j in range(k):
+                Y[rows[j], cols[j]] = z[j] + t2 * d[j]
+            f2 = _untangle_energy(Y, el, screen, eps, theta, grad, P, g2)
+            if not (np.isfinite(f2) and f2 <= f + 1e-4 * t2 * gd and f2 < fn):
+                break
+            t, fn = t2, f2
+            for j in range(k):
+                gn[j] = grad[rows[j], cols[j]]
+        zn[:] = z + t * d
+        last_t = t
         sy = 0.0
         yy = 0.0
         for j in range(k):

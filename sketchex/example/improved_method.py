@@ -75,12 +75,14 @@ def carry(mesh, vp, picture: PictureMap, planar: PlanarResult, U0: np.ndarray, d
     return U, X
 
 
-def repair(mesh, vp, picture: PictureMap, U: np.ndarray, X: np.ndarray, S: np.ndarray, outline_reach: float, untangle: bool = True) -> tuple[np.ndarray, np.ndarray, RepairStats]:
+def repair(mesh, vp, picture: PictureMap, U: np.ndarray, X: np.ndarray, S: np.ndarray, outline_reach: float, untangle: bool = True,
+           stop=None) -> tuple[np.ndarray, np.ndarray, RepairStats]:
     """The elements ``(U, X)`` turns over, mended (:class:`~sketchex.example.repair.Repair`);
     the outline stays on the stroke or within ``outline_reach`` (of its diagonal) inside.
-    ``untangle``: whether what the sweeps leave goes to the (slower) untangling."""
+    ``untangle``: whether what the sweeps leave goes to the (slower) untangling; ``stop``:
+    the stroke's :class:`~sketchex.example.stop.Stop`, looked at between sweeps."""
     reach = outline_reach * float(np.linalg.norm(S.max(0) - S.min(0)))
-    rr = vp.repair.run(vp.camera.to_view(X), U, S, picture.pinned, reach, untangle=untangle)
+    rr = vp.repair.run(vp.camera.to_view(X), U, S, picture.pinned, reach, untangle=untangle, stop=stop)
     Xr = vp.camera.from_view(rr.Xv)
     Xr[~picture.active] = mesh.V[~picture.active]
     Ur = np.where(picture.active[:, None], rr.U, vp.P)
@@ -133,7 +135,7 @@ def _round(mesh, vp, kind, outline: Outline, picture: PictureMap, U0, depth, S, 
     tick("arap")
     Uc, Xc = carry(mesh, vp, picture, planar, U0, depth)
     tick("unproject")
-    U, X, rep = repair(mesh, vp, picture, Uc, Xc, S, options.outline_reach, untangle=kind != "nudge")  # a nudge is optional: not worth an untangling
+    U, X, rep = repair(mesh, vp, picture, Uc, Xc, S, options.outline_reach, untangle=kind != "nudge", stop=getattr(tick, "stop", None))  # a nudge is optional: not worth an untangling
     tick("repair")
     figures, silhouette = example_figures(mesh, vp, U, X, S if evaluate else None)
     tick("evaluate")

@@ -37,6 +37,7 @@ from .paper_method import make_paper_example
 from .planar import PictureMap
 from .repair import Repair
 from .results import Example
+from .stop import Stop, Stopped  # noqa: F401  (Stopped re-exported: what a stopped stroke raises)
 from .stroke import close_stroke
 
 # ----------------------------------------------------------------------------- per mesh
@@ -149,18 +150,23 @@ def prepare_view(mesh: TetMesh, camera: Camera, name: str = "view", options: Opt
 
 
 class Timer:
-    """Seconds per stage: ``tick(stage)`` adds the time since the last tick to ``sec[stage]``."""
+    """Seconds per stage: ``tick(stage)`` adds the time since the last tick to ``sec[stage]``;
+    with a ``stop`` that is set, a tick raises :class:`~sketchex.example.stop.Stopped` (so
+    a stroke stops between any two stages)."""
 
-    def __init__(self, sec: dict):
-        self.sec, self.t = sec, time.perf_counter()
+    def __init__(self, sec: dict, stop: Stop | None = None):
+        self.sec, self.t, self.stop = sec, time.perf_counter(), stop
 
     def __call__(self, stage: str) -> None:
         now = time.perf_counter()
         self.sec[stage] = self.sec.get(stage, 0.0) + now - self.t
         self.t = now
+        if self.stop is not None:
+            self.stop.check()
 
 
-def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke", options: Options = Options(), evaluate: bool = True, coarser: bool = True) -> Example:
+def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke", options: Options = Options(), evaluate: bool = True, coarser: bool = True,
+                 stop: Stop | None = None) -> Example:
     """Turn one stroke drawn in view ``vp`` into an example shape of ``mp.mesh``.
 
     ``points (s, 2)``: the stroke in the view's pixels (closed automatically). With
@@ -168,10 +174,13 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
     inverted tet, no folded triangle, IoU at least ``options.min_iou``): what fails is in
     ``Example.failures``. ``Example.seconds`` has each stage's time; ``total`` excludes the
     evaluation. An evaluated example of the improved method that turns tets or triangles over
-    is made again on coarser picture meshes (``coarser``; :func:`_coarser`).
+    is made again on coarser picture meshes (``coarser``; :func:`_coarser`). ``stop``: the
+    stroke's :class:`~sketchex.example.stop.Stop` (cancelled from another thread, or over
+    its time limit), looked at between stages and between the repair's sweeps; once set,
+    :class:`~sketchex.example.stop.Stopped` is raised within a stage's step.
     """
     sec: dict = {}
-    tick = Timer(sec)
+    tick = Timer(sec, stop)
     S = close_stroke(points)
     tick("stroke")
     run = make_paper_example if options.method == "paper" else make_improved_example
@@ -187,7 +196,7 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
             # at their new depths, as the improved method mends the map's (screen positions kept)
             from .improved_method import repair
 
-            U, X, _ = repair(mp.mesh, vp, vp.picture, U, X, S, options.outline_reach)
+            U, X, _ = repair(mp.mesh, vp, vp.picture, U, X, S, options.outline_reach, stop=stop)
         tick("volume")
         sec["total"] = sum(v for k, v in sec.items() if k not in ("evaluate", "total"))
         figures, _ = example_figures(mp.mesh, vp, U, X, S if evaluate else None)
@@ -198,14 +207,15 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
         stats = ex.stats.replace(**volume_figures(ex.X, mp.mesh))
         ex = _with_stats(ex, stats.replace(failed=tuple(failures(ex.X, stats, options.min_iou))))
         if coarser and ex.failures and vp.picture is not None and (ex.stats.inverted_tets or ex.stats.folds):
-            ex = _coarser(mp, vp, points, stroke_name, options, ex)
+            ex = _coarser(mp, vp, points, stroke_name, options, ex, stop)
     return ex
 
 
-COARSER = (3, 7.5)  # the picture mesh's node count divided by these, in turn, when an example turns elements over
+COARSER = (7.5, 3)  # the picture mesh's node count divided by these, in turn, when an example turns elements over:
+# the coarsest first, the one most likely to spare the tets (each try is a whole repair, up to seconds)
 
 
-def _coarser(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str, options: Options, ex: Example) -> Example:
+def _coarser(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str, options: Options, ex: Example, stop: Stop | None = None) -> Example:
     """``ex`` made again on coarser picture meshes while it still turns tets or triangles over,
     the best kept. The map is affine on each picture triangle and a tet inside one keeps its
     orientation, so larger triangles can spare the tets a strongly bent map turns over where
@@ -220,7 +230,7 @@ def _coarser(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str, options: Opti
         if nodes not in vp.coarser:
             pic = PictureMap(vp.outline.points, vp.P, vp.picture.active, nodes=planar_nodes(vp.outline, dataclasses.replace(options, planar_nodes=nodes)))
             vp.coarser[nodes] = dataclasses.replace(vp, picture=pic, coarser={})
-        again = make_example(mp, vp.coarser[nodes], points, stroke_name, dataclasses.replace(options, planar_nodes=nodes), coarser=False)
+        again = make_example(mp, vp.coarser[nodes], points, stroke_name, dataclasses.replace(options, planar_nodes=nodes), coarser=False, stop=stop)
         tried.append(f"{len(vp.coarser[nodes].picture.Q)} nodes: {again.stats.inverted_tets} inverted tets, {again.stats.folds} folds")
         if _defects(again) < _defects(ex):
             ex = again

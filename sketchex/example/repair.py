@@ -46,6 +46,7 @@ from ..tolerances import (
 )
 from ._repair_kernels import Problem
 from .contour import signed_areas_2d
+from .stop import NEVER, Stop, flag_of
 from .stroke import polygon_area
 
 UNTANGLE_RINGS = (1, 2, 4)  # tet rings around what is left, untangled in turn (the wider while some is turned over)
@@ -101,7 +102,8 @@ def triangles_problem(kind, F, wf, home, radius, S, max_sweeps: int = REPAIR_SWE
     n = len(kind)
     F = np.ascontiguousarray(F, np.int64)
     return Problem(np.asarray(kind, np.int64), np.zeros((n, 2)), np.ones((n, 2)), np.zeros((0, 4), np.int64), np.zeros(0), np.zeros(n + 1, np.int64), np.zeros(0, np.int64),
-                   F, np.asarray(wf, float), *_incidence(F, n), np.asarray(home, float), np.asarray(radius, float), np.ascontiguousarray(S, float), int(max_sweeps), float(margin), float(target))
+                   F, np.asarray(wf, float), *_incidence(F, n), np.asarray(home, float), np.asarray(radius, float), np.ascontiguousarray(S, float), int(max_sweeps), float(margin), float(target),
+                   NEVER)
 
 
 class Repair:
@@ -153,7 +155,7 @@ class Repair:
         return tets, tris
 
     def run(self, Xv: np.ndarray, U: np.ndarray, stroke: np.ndarray, outline: np.ndarray, outline_reach: float = 0.0,
-            compiled: bool = True, margin: float = REPAIR_MARGIN, max_sweeps: int = REPAIR_SWEEPS, untangle: bool = True) -> RepairResult:
+            compiled: bool = True, margin: float = REPAIR_MARGIN, max_sweeps: int = REPAIR_SWEEPS, untangle: bool = True, stop: Stop | None = None) -> RepairResult:
         """Repair the elements of ``Xv (n, 3)`` (view positions) and ``U (n, 2)`` (screen
         positions of the same shape) below ``margin``; the boxes are around these positions.
 
@@ -161,7 +163,8 @@ class Repair:
         ``outline_reach`` pixels (0: they do not move). No surface vertex inside the stroke
         leaves it by more than ``outline_reach`` (the stroke grown by that much bounds them).
         ``untangle``: what the sweeps leave goes to Garanzha's untangling (False: left, for a
-        caller with a cheaper way out).
+        caller with a cheaper way out). ``stop``: looked at between sweeps and untangling
+        rounds; once set, :class:`~sketchex.example.stop.Stopped` is raised.
         """
         Xv = np.ascontiguousarray(Xv, float).copy()
         U = np.ascontiguousarray(U, float).copy()
@@ -174,11 +177,14 @@ class Repair:
         queue = np.unique(np.concatenate([self.T[bt].ravel(), self.F[bf].ravel()])).astype(np.int64)
         queue = queue[kind[queue] != 0]
         home = np.where((kind == 2)[:, None], Xv, np.column_stack([U, np.zeros(len(U))]))
-        p = Problem(kind, self.offset, self.scale, self.T, self.wt, *self.vt, self.F, self.wf, *self.vf, home, radius, S, int(max_sweeps), float(margin), float(REPAIR_TARGET))
+        p = Problem(kind, self.offset, self.scale, self.T, self.wt, *self.vt, self.F, self.wf, *self.vf, home, radius, S, int(max_sweeps), float(margin), float(REPAIR_TARGET),
+                    flag_of(stop))
         sweep = _compiled_sweeps if compiled else repair_sweeps_reference
         sweeps, moves = sweep(Xv, U, p, queue)
         at, af = self.bad(Xv, U, margin)
         for rings in UNTANGLE_RINGS:
+            if stop is not None:
+                stop.check()
             if not (compiled and untangle) or not (at.any() or af.any()) or (rings > UNTANGLE_RINGS[0] and not self.inverted(Xv, U)):
                 break  # wider neighbourhoods only for what is still turned over
             # what single and joint moves leave: Garanzha's untangling of its neighbourhood
@@ -186,7 +192,7 @@ class Repair:
             # neighbourhood while elements are left. Kept only if it leaves fewer elements
             # turned over (then fewer below the margin): a neighbourhood that cannot be
             # untangled with its outline held can end worse than it began.
-            Xn, Un = self._untangle(Xv, U, kind, at, af, rings)
+            Xn, Un = self._untangle(Xv, U, kind, at, af, rings, flag_of(stop))
             queue = np.unique(np.concatenate([self.T[at].ravel(), self.F[af].ravel()])).astype(np.int64)
             queue = queue[kind[queue] != 0]
             s2, m2 = sweep(Xn, Un, p, queue)
@@ -194,6 +200,8 @@ class Repair:
             bn, fn = self.bad(Xn, Un, margin)
             if self._defects(Xn, Un, bn, fn) < self._defects(Xv, U, at, af):
                 Xv, U, at, af = Xn, Un, bn, fn
+        if stop is not None:
+            stop.check()
         return RepairResult(Xv, U, int(bt.sum()), int(bf.sum()), int(at.sum()), int(af.sum()), int(sweeps), int(moves))
 
     def _defects(self, Xv, U, bad_tets, bad_tris) -> tuple[int, int]:
@@ -206,7 +214,7 @@ class Repair:
         tets, tris = self.bad(Xv, U, 0.0)
         return bool(tets.any() or tris.any())
 
-    def _untangle(self, Xv, U, kind, bad_tets, bad_tris, rings: int = 1):
+    def _untangle(self, Xv, U, kind, bad_tets, bad_tris, rings: int = 1, stop: np.ndarray = NEVER):
         """Garanzha et al.'s untangling of the bad elements' neighbourhood (``rings`` tet rings)."""
         from .untangle import Untangler, untangle_with_screen
 
@@ -224,7 +232,7 @@ class Repair:
         dof[free & (kind == 1), :2] = True
         if not dof.any():
             return Xv, U
-        r = untangle_with_screen(Xv, tets, tris, dof, self.scale, self.offset)
+        r = untangle_with_screen(Xv, tets, tris, dof, self.scale, self.offset, stop=stop)
         Xv = np.ascontiguousarray(r.X)
         U = U.copy()
         screen = kind != 2
@@ -355,7 +363,7 @@ def _sweeps_reference(q, Xv, U, p: Problem):
     kind, off, scale, max_sweeps, margin, target = p.kind, p.off, p.scale, p.max_sweeps, p.margin, p.target
     sweeps = moves = stale = 0
     best = _count_bad(Xv, U, p)
-    while q and sweeps < max_sweeps and stale < REPAIR_STALL_SWEEPS:
+    while q and sweeps < max_sweeps and stale < REPAIR_STALL_SWEEPS and not p.stop[0]:
         sweeps += 1
         nq: list[int] = []
         for v in q:
@@ -460,6 +468,8 @@ def repair_sweeps_reference(Xv, U, p: Problem, queue):
     bestX, bestU = Xv.copy(), U.copy()
     sweeps, moves = _sweeps_reference(q, Xv, U, p)
     for _ in range(REPAIR_CLUSTER_ROUNDS):
+        if p.stop[0]:
+            break
         c = _count_bad(Xv, U, p)
         if c < best:
             best, bestX, bestU = c, Xv.copy(), U.copy()

@@ -24,7 +24,8 @@ from ._untangle_kernels import Elements, Screen, Stop, no_screen
 LBFGS_MAX_ITER = 300  # per round
 LBFGS_GTOL = 1e-10  # largest gradient entry
 LBFGS_FTOL = 1e7 * np.finfo(float).eps  # relative decrease (L-BFGS-B's default factr)
-STALL_ROUNDS = 3  # rounds without progress after which an untangling run is stuck
+STALL_ROUNDS = 3  # rounds without progress (or at the smallest eps) after which an untangling run is stuck
+EPS_FLOOR = 1e-12  # the smallest eps of the schedule
 
 
 @dataclass(frozen=True)
@@ -119,18 +120,22 @@ def _compiled_round(place, rows: np.ndarray, cols: np.ndarray, el: Elements, the
     return solve
 
 
-def _minimise(solve, min_det, z: np.ndarray, max_rounds: int, min_rounds: int) -> tuple[np.ndarray, int]:
+def _minimise(solve, min_det, z: np.ndarray, max_rounds: int, min_rounds: int, stop: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """Rounds of ``solve(z, eps) -> z`` (a minimisation of the energy at ``eps``) with eps
     shrinking after each (Garanzha's schedule) until ``min_det(z) > 0`` (after at least
     ``min_rounds``); at most ``max_rounds``. A run that has never untangled and whose
-    smallest determinant stops rising for ``STALL_ROUNDS`` rounds is stuck (elements held by
-    vertices that may not move): it stops, so the caller can free more."""
+    smallest determinant stops rising for ``STALL_ROUNDS`` rounds, or that has spent
+    ``STALL_ROUNDS`` rounds at the smallest eps (each the same energy again, its minimiser
+    only restarted), is stuck (elements held by vertices that may not move): it stops, so
+    the caller can free more. ``stop (1,)``: nonzero, no more rounds (``stop.Stop.flag``)."""
     Dm = min_det(z)
     best = Dm
-    stalled = 0
+    stalled = floor = 0
     eps = max(1e-3, 2 * abs(min(Dm, 0.0)))
     rounds = 0
     for rounds in range(1, max_rounds + 1):
+        if stop is not None and stop[0]:
+            break
         x = solve(z, eps)
         if np.isfinite(x).all():
             z = x
@@ -140,9 +145,10 @@ def _minimise(solve, min_det, z: np.ndarray, max_rounds: int, min_rounds: int) -
         if best <= 0:
             stalled = 0 if Dm > best + 1e-6 * abs(best) else stalled + 1
             best = max(best, Dm)
-            if stalled >= STALL_ROUNDS:
+            floor = floor + 1 if eps <= EPS_FLOOR and best <= 0 else 0
+            if stalled >= STALL_ROUNDS or floor >= STALL_ROUNDS:
                 break
-        eps = max(1e-12, 0.25 * (Dm + np.sqrt(eps * eps + Dm * Dm))) if Dm < 0 else eps * 0.5
+        eps = max(EPS_FLOOR, 0.25 * (Dm + np.sqrt(eps * eps + Dm * Dm))) if Dm < 0 else eps * 0.5
     return z, rounds
 
 
@@ -252,7 +258,7 @@ def untangle(X: np.ndarray, S: np.ndarray, X_rest: np.ndarray, movable: np.ndarr
 
 
 def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: np.ndarray, screen_scale: np.ndarray, screen_offset: np.ndarray, theta: float = 1 / 128, max_rounds: int = 30,
-                         compiled: bool = True) -> UntangleResult:
+                         compiled: bool = True, stop: np.ndarray | None = None) -> UntangleResult:
     """Untangle tets in view coordinates while keeping the projected surface triangles unfolded.
 
     The energy is the tets' (over view positions ``Xv``) plus the surface triangles' (over
@@ -260,6 +266,7 @@ def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: 
     vertex's fixed depth), so a surface vertex sliding in its depth plane can neither invert
     a tet nor cross the outline. ``dof (n, 3)``: free coordinates. ``compiled``: each round
     one compiled L-BFGS call; False: SciPy's L-BFGS-B on the same energy (the reference).
+    ``stop (1,)``: nonzero, no more rounds.
     """
     from . import _untangle_kernels as kernels
 
@@ -310,6 +317,6 @@ def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: 
         solve = _compiled_round(place, lf[i], cols, el, theta, screen)
     else:
         solve = _scipy_round(energy)
-    z, rounds = _minimise(solve, min_det, X[fidx][sub], max_rounds, 2)
+    z, rounds = _minimise(solve, min_det, X[fidx][sub], max_rounds, 2, stop)
     X[verts] = place(z)
     return UntangleResult(X, int(bad_t.sum()), int(tets.inverted(X).sum()), rounds, len(fidx))
