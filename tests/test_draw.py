@@ -608,3 +608,44 @@ def test_fuzzing_every_endpoint_finds_no_500_and_no_change_to_the_file(fuzzed, d
     if status == 200 and path in ("/api/save", "/api/delete", "/api/restore", "/api/sim/save-params", "/api/sim/save-gesture"):
         exp.write_bytes(before)  # a valid edit: put the file back for the next request
     assert exp.read_bytes() == before
+
+
+def test_a_stroke_over_its_time_limit_is_stopped_and_the_next_is_made(tmp_path):
+    """A stroke not made within the session's limit answers 409 saying so, leaves no example,
+    and the next stroke (within the limit) is made."""
+    from sketchex.draw.session import STROKE_SECONDS
+
+    exp = tmp_path / "e.toml"
+    shutil.copy(PAPER, exp)
+    session = DrawSession(exp, stroke_seconds=0.0)
+    with DrawServer(session, port=0) as server:
+        status, answer = post(server, "/api/try", {"view": "front", "name": "slow", "points": TRIANGLE})
+        assert status == 409 and "over its time limit" in answer["error"] and "no example made" in answer["error"]
+        assert "slow" not in session.examples and session._stops["front"] == set()
+        session.stroke_seconds = STROKE_SECONDS
+        status, answer = post(server, "/api/try", {"view": "front", "name": "next", "points": TRIANGLE})
+        assert status == 200 and answer["failures"] == []
+
+
+def test_cancel_stops_the_strokes_of_its_view_and_the_next_is_made(tmp_path):
+    """Cancel (POST /api/cancel) stops a stroke of its view (here one waiting for the view
+    while another holds it): it answers 409 "cancelled", not made; the next stroke is made."""
+    import threading
+
+    exp = tmp_path / "e.toml"
+    shutil.copy(PAPER, exp)
+    session = DrawSession(exp)
+    with DrawServer(session, port=0) as server:
+        assert post(server, "/api/cancel", {"view": "front"}) == (200, {"view": "front", "cancelled": 0})
+        answers = {}
+        with session._view_locks["front"]:  # the view busy: the stroke waits with its stop
+            t = threading.Thread(target=lambda: answers.update(s=post(server, "/api/try", {"view": "front", "name": "c", "points": TRIANGLE})))
+            t.start()
+            while not session._stops["front"]:
+                t.join(0.01)
+            assert post(server, "/api/cancel", {"view": "front"}) == (200, {"view": "front", "cancelled": 1})
+        t.join(60)
+        status, answer = answers["s"]
+        assert status == 409 and "stopped (cancelled)" in answer["error"] and "c" not in session.examples
+        assert post(server, "/api/try", {"view": "front", "name": "next", "points": TRIANGLE})[0] == 200
+        assert post(server, "/api/cancel", {"view": "nope"})[0] == 404

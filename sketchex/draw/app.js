@@ -221,6 +221,7 @@ async function tryStroke(t0) {
 function cancelStroke() {
   if (!state.inflight) return;
   stopWaiting();
+  api("/api/cancel", { view: state.view }).catch(() => {});  // the server stops making it too (that stroke answers 409, unread)
   state.result = null;
   showNote("Cancelled: no example for this drawing (draw again, or Undo).");
   $("result").dataset.state = "cancelled";

@@ -4,6 +4,7 @@
     GET  /api/experiment        views (pixel sizes) and strokes of the experiment file
     GET  /api/picture?view=V    the view's picture to draw over (PNG, the view's pixel size)
     POST /api/try    {view, name, points}   the stroke's example: figures, fit, 2D mesh, 3D
+    POST /api/cancel {view}                 stop the stroke being made in that view (it answers 409)
     POST /api/save   {view, name, points}   into the experiment file (a backup kept)
     POST /api/delete {name}                 out of it
     POST /api/restore {backup}              the file as one of its backups has it (undo, redo)
@@ -45,7 +46,7 @@ from .session import DrawSession, RequestError
 HERE = Path(__file__).parent
 STATIC = {"/": ("page.html", "text/html; charset=utf-8"), "/app.js": ("app.js", "text/javascript; charset=utf-8"), "/page.css": ("page.css", "text/css; charset=utf-8")}
 MAX_BODY = 1 << 20  # bytes
-KEYS = {"/api/try": {"view", "name", "points"}, "/api/save": {"view", "name", "points"}, "/api/delete": {"name"}, "/api/restore": {"backup"},
+KEYS = {"/api/try": {"view", "name", "points"}, "/api/cancel": {"view"}, "/api/save": {"view", "name", "points"}, "/api/delete": {"name"}, "/api/restore": {"backup"},
         "/api/sim/control": {"action"}, "/api/sim/grab": {"vertex"}, "/api/sim/move": {"point"}, "/api/sim/release": set(), "/api/sim/params": {"values"},
         "/api/sim/save-params": set(), "/api/sim/save-gesture": set()}
 BACKLOG = 64  # connections waiting to be accepted (a browser opens several at once)
@@ -190,6 +191,8 @@ def make_handler(session: DrawSession, timeout: float = TIMEOUT):
             data = _json_body(raw, KEYS[url.path])
             if url.path == "/api/try":
                 return self._json(200, session.try_stroke(data["view"], data["name"], data["points"]))
+            if url.path == "/api/cancel":
+                return self._json(200, session.cancel(data["view"]))
             if url.path == "/api/save":
                 return self._json(200, session.save(data["view"], data["name"], data["points"]))
             if url.path == "/api/restore":

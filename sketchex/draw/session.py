@@ -13,12 +13,14 @@ from pathlib import Path
 import numpy as np
 
 from ..example import pipeline
+from ..example.stop import Stop, Stopped
 from ..experiment.edit import NoSuchBackup, NoSuchStroke, add_handle, delete_stroke, restore_backup, save_simulation, save_stroke
 from ..experiment.runner import check_stroke, mesh_notes
 from ..experiment.schema import ConfigError, StrokeSpec, load_experiment
 from ..tetra import is_surface
 
 MAX_POINTS = 2000  # a stroke with more points than this is refused (the page sends one every 4 px: a few hundred)
+STROKE_SECONDS = 10.0  # a stroke's example not made in this long is stopped (409); real meshes' strokes take well under 1 s
 
 
 PREPARING = "compiling the kernels (the first run on a machine takes minutes, then seconds) and preparing the mesh"
@@ -39,11 +41,12 @@ def _rounded(a, digits: int = 4) -> list:
 class DrawSession:
     """Everything ``sketchex draw`` serves, for the experiment file ``path``."""
 
-    def __init__(self, path, say=None, prepare: bool = True):
+    def __init__(self, path, say=None, prepare: bool = True, stroke_seconds: float = STROKE_SECONDS):
         """``say`` is told of long first steps (tetrahedralizing a surface, compiling the
         kernels on a machine's first run). With ``prepare=False`` the kernels and the mesh's
         factorisations are made later, by :meth:`prepare` (the server answers meanwhile, the
-        page says it is preparing, a stroke gets a 503 until it is ready)."""
+        page says it is preparing, a stroke gets a 503 until it is ready). A stroke whose
+        example takes longer than ``stroke_seconds`` is stopped (409)."""
         self.path = Path(path).resolve()
         self.exp = load_experiment(self.path)  # a bad file: ConfigError, one line
         if not self.exp.views:
@@ -62,6 +65,8 @@ class DrawSession:
         self._file_lock = threading.Lock()
         self._tickets = itertools.count(1)
         self._latest: dict[str, int] = {}  # view -> the ticket of the newest stroke asked for in it
+        self._stops: dict[str, set[Stop]] = {v.name: set() for v in self.exp.views}  # view -> the stops of its strokes waiting or being made
+        self.stroke_seconds = stroke_seconds
         self.ready = threading.Event()
         self.preparing = PREPARING
         self.failed: str | None = None
@@ -199,7 +204,8 @@ class DrawSession:
         the relaxed 2D mesh and the 3D example against the rest shape. A stroke that cannot
         make an example: ``RequestError(422)`` with the reason the CLI gives. A stroke still
         waiting for its view when a newer one is asked for in that view is not made (409): the
-        newer one supersedes it."""
+        newer one supersedes it. One cancelled (:meth:`cancel`) or not made within
+        ``stroke_seconds`` is stopped: 409 with the reason."""
         self._wait_ready()
         name = self._check_name(name)
         points = self._check_points(points)
@@ -209,15 +215,24 @@ class DrawSession:
         except ValueError as exc:
             raise RequestError(422, str(exc)) from None
         ticket = self._latest[view] = next(self._tickets)
-        with self._view_locks[view]:
-            if self._latest[view] != ticket:
-                raise RequestError(409, f"stroke {name!r} was superseded by a newer stroke in view {view!r} before it was made")
-            t0 = time.perf_counter()
-            vp = self.prepared(view)
-            try:
-                ex = pipeline.make_example(self.mp, vp, points, name, self.options)
-            except ValueError as exc:
-                raise RequestError(422, str(exc)) from None
+        stop = Stop()
+        self._stops[view].add(stop)
+        try:
+            with self._view_locks[view]:
+                if self._latest[view] != ticket:
+                    raise RequestError(409, f"stroke {name!r} was superseded by a newer stroke in view {view!r} before it was made")
+                t0 = time.perf_counter()
+                stop.limit(self.stroke_seconds)
+                vp = self.prepared(view)
+                try:
+                    ex = pipeline.make_example(self.mp, vp, points, name, self.options, stop=stop)
+                except ValueError as exc:
+                    raise RequestError(422, str(exc)) from None
+                except Stopped as exc:
+                    raise RequestError(409, f"stroke {name!r} was stopped ({exc}) after {time.perf_counter() - t0:.1f} s: no example made") from None
+        finally:
+            stop.close()
+            self._stops[view].discard(stop)
         seconds = time.perf_counter() - t0
         self.examples[name] = ex
         self.live.changed()  # joins the running simulation
@@ -232,6 +247,15 @@ class DrawSession:
             "mesh3d": {"triangles": self._faces, "rest": _rounded(self.mesh.V[self._surface]), "example": _rounded(ex.X[self._surface]),
                        "eye": list(cam.eye), "target": list(cam.target), "up": list(cam.up)},
         }
+
+    def cancel(self, view: str) -> dict:
+        """Stop the strokes of ``view`` being made or waiting for it: each answers 409 at its
+        next stage or sweep; ``cancelled``: how many there were."""
+        self._spec(view)
+        stops = list(self._stops[view])
+        for stop in stops:
+            stop.cancel("cancelled")
+        return {"view": view, "cancelled": len(stops)}
 
     def save(self, view: str, name, points) -> dict:
         """Stroke ``name`` into the experiment file (replacing one of that name); the file's
