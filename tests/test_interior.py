@@ -105,7 +105,7 @@ def test_untangle_compiled_and_reference_minimisers_agree(compiled):
         return _energy(Yz, ut.elements, 1e-2, 1 / 128, g), g[rows, cols]
 
     ref = minimize(energy, X[rows, cols], jac=True, method="L-BFGS-B", options={"maxiter": 2000, "gtol": 1e-10})
-    E, its = kernels.untangle_lbfgs(Y, ut.elements, kernels.no_screen(), rows, cols, 1e-2, 1 / 128, kernels.Stop(2000, 1e-15, 1e-10))
+    E, its = kernels.untangle_lbfgs(Y, ut.elements, kernels.no_screen(), rows, cols, 1e-2, 1 / 128, kernels.Lbfgs(2000, 1e-15, 1e-10))
     assert its > 5
     np.testing.assert_allclose(E, ref.fun, rtol=1e-6)
     np.testing.assert_array_equal(Y[~dof], X[~dof])
@@ -125,7 +125,7 @@ def test_untangle_compiled_and_reference_minimisers_agree(compiled):
 
     ref = minimize(energy_screen, X[rows, cols], jac=True, method="L-BFGS-B", options={"maxiter": 2000, "gtol": 1e-10})
     Y = X.copy()
-    E, its = kernels.untangle_lbfgs(Y, ut.elements, kernels.Screen(tris.elements, scale, offset), rows, cols, 1e-2, 1 / 128, kernels.Stop(2000, 1e-15, 1e-10))
+    E, its = kernels.untangle_lbfgs(Y, ut.elements, kernels.Screen(tris.elements, scale, offset), rows, cols, 1e-2, 1 / 128, kernels.Lbfgs(2000, 1e-15, 1e-10))
     assert its > 5
     np.testing.assert_allclose(E, ref.fun, rtol=1e-6)
 
@@ -160,7 +160,7 @@ def test_untangle_lbfgs_is_scale_free():
 
         ref = minimize(energy, X[rows, cols], jac=True, method="L-BFGS-B", options={"maxiter": 2000, "gtol": 1e-30, "ftol": 1e-15})
         Y = X.copy()
-        E, its[unit] = kernels.untangle_lbfgs(Y, ut.elements, kernels.no_screen(), rows, cols, 1e-2, 1 / 128, kernels.Stop(300, 1e-15, 0.0))
+        E, its[unit] = kernels.untangle_lbfgs(Y, ut.elements, kernels.no_screen(), rows, cols, 1e-2, 1 / 128, kernels.Lbfgs(300, 1e-15, 0.0))
         np.testing.assert_allclose(E, ref.fun, rtol=1e-6)
     assert its[1e-6] <= its[1.0] + 5  # the old test: 68 iterations against 51 here, steepest descent throughout
 

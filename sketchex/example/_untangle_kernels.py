@@ -35,7 +35,7 @@ def no_screen() -> Screen:
     return Screen(Elements(np.zeros((0, 3), np.int64), np.zeros((0, 2, 2)), np.zeros(0)), np.zeros((0, 2)), np.zeros((0, 2)))
 
 
-class Stop(NamedTuple):
+class Lbfgs(NamedTuple):
     """When one L-BFGS round stops (as SciPy's L-BFGS-B: ``maxiter``, ``ftol``, ``gtol``)."""
 
     max_iter: int
@@ -167,15 +167,15 @@ def _untangle_energy(Y, el, screen, eps, theta, grad, P, g2):
 
 
 @njit(cache=True, nogil=True)
-def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, stop):
+def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, lbfgs):
     """Minimise the untangling energy of the :class:`Elements` ``el`` (with the
     :class:`Screen` term of ``_untangle_energy`` when ``screen`` has triangles) over the
     coordinates ``Y[rows[j], cols[j]]`` (in place) by L-BFGS (8 pairs) with a backtracking
     Armijo line search; a compiled stand-in for SciPy's L-BFGS-B on the small problems
-    untangling poses, whose set-up costs more than the solve. Stops (:class:`Stop`) like
+    untangling poses, whose set-up costs more than the solve. Stops (:class:`Lbfgs`) like
     L-BFGS-B: relative decrease below ``ftol``, largest gradient entry below ``gtol``, or
     ``max_iter`` iterations. Returns (energy, iterations)."""
-    max_iter, ftol, gtol = stop.max_iter, stop.ftol, stop.gtol
+    max_iter, ftol, gtol = lbfgs.max_iter, lbfgs.ftol, lbfgs.gtol
     k = rows.shape[0]
     m = 8
     grad = np.zeros_like(Y)

@@ -19,7 +19,7 @@ import scipy.sparse as sp
 from scipy.optimize import minimize
 
 from ..mesh import triple_products
-from ._untangle_kernels import Elements, Screen, Stop, no_screen
+from ._untangle_kernels import Elements, Lbfgs, Screen, no_screen
 
 LBFGS_MAX_ITER = 300  # per round
 LBFGS_GTOL = 1e-10  # largest gradient entry
@@ -110,11 +110,11 @@ def _compiled_round(place, rows: np.ndarray, cols: np.ndarray, el: Elements, the
     from . import _untangle_kernels as kernels
 
     screen = no_screen() if screen is None else screen
-    stop = Stop(LBFGS_MAX_ITER, LBFGS_FTOL, LBFGS_GTOL)
+    lbfgs = Lbfgs(LBFGS_MAX_ITER, LBFGS_FTOL, LBFGS_GTOL)
 
     def solve(z, eps):
         Y = place(z)
-        kernels.untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, stop)
+        kernels.untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, lbfgs)
         return Y[rows, cols]
 
     return solve
