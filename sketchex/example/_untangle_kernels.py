@@ -201,7 +201,7 @@ def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, lbfgs):
     newest = -1
     it = 0
     last_t = 1.0  # the last accepted step
-    halved = False  # whether the last iteration halved its first trial
+    short = False  # whether the last step was short of its iteration's t_max
     for it in range(1, max_iter + 1):
         if np.abs(g).max() <= gtol:
             it -= 1
@@ -226,11 +226,12 @@ def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, lbfgs):
             gd = -np.dot(g, g)
         t_max = 1.0 if stored > 0 else min(1.0, 1.0 / np.sqrt(np.dot(d, d)))
         # near the barrier (small eps) the unit step overshoots by orders of magnitude, every
-        # iteration alike: after an iteration that had to halve its step, the first trial is
-        # twice the step it took (then halved), and a first trial accepted below t_max is
-        # doubled while that still satisfies Armijo and lowers the energy: about the step
-        # halving from t_max finds, in 2-3 evaluations instead of 20
-        t = min(t_max, 2.0 * last_t) if halved else t_max
+        # iteration alike: after an iteration whose step was short of its t_max, the first
+        # trial is twice that step (then halved), and a first trial accepted below t_max is
+        # doubled while Armijo's condition still holds: the steps stay on the grid t_max 2^-k,
+        # so where that condition holds on an interval of steps this is the step halving
+        # from t_max finds, in 2-3 evaluations instead of about 20
+        t = min(t_max, 2.0 * last_t) if short else t_max
         fn = f
         ok = False
         first = True
@@ -244,7 +245,6 @@ def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, lbfgs):
                 break
             t *= 0.5
             first = False
-        halved = not first
         if not ok:  # no decrease along d: keep z (Y is restored below)
             it -= 1
             break
@@ -255,13 +255,13 @@ def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, lbfgs):
             for j in range(k):
                 Y[rows[j], cols[j]] = z[j] + t2 * d[j]
             f2 = _untangle_energy(Y, el, screen, eps, theta, grad, P, g2)
-            if not (np.isfinite(f2) and f2 <= f + 1e-4 * t2 * gd and f2 < fn):
+            if not (np.isfinite(f2) and f2 <= f + 1e-4 * t2 * gd):
                 break
             t, fn = t2, f2
             for j in range(k):
                 gn[j] = grad[rows[j], cols[j]]
         zn[:] = z + t * d
-        last_t = t
+        last_t, short = t, t < t_max
         sy = 0.0
         yy = 0.0
         for j in range(k):
