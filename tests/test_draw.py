@@ -68,7 +68,10 @@ def test_a_stroke_makes_its_example_with_what_the_page_shows(served):
     assert r["iou"] >= 0.99 and r["folds"] == 0 and r["inverted_tets"] == 0 and r["failures"] == []
     m = session.mesh
     assert len(r["fitted"]) > 3 and len(r["planar"]["triangles"]) > 10
-    assert len(r["mesh3d"]["rest"]) == len(r["mesh3d"]["example"]) == len(np.unique(m.F))
+    status, surface = get(server, "/api/surface")
+    surface = json.loads(surface)
+    assert status == 200 and len(surface["rest"]) == len(r["mesh3d"]["example"]) == len(np.unique(m.F)) and "rest" not in r["mesh3d"]
+    assert np.asarray(surface["triangles"]).max() == len(surface["rest"]) - 1
     # the same example the library makes
     ref = compute(load_experiment(PAPER)).examples["triangle"]
     np.testing.assert_allclose(session.examples["t"].X, ref.X, atol=1e-12)

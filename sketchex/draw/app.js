@@ -8,8 +8,9 @@ const $ = (id) => document.getElementById(id);
 // history, future: per stroke (view and name), its earlier drawings and those Undo went back
 // from; dirty: the drawing is not in the file as shown; inflight: the stroke being made;
 // fileUndo, fileRedo: backups this page's file edits made, and those its undos made
+// surface: the 3D view's triangles and rest positions (GET /api/surface, read with the first stroke)
 const state = { exp: null, view: null, raw: null, points: null, result: null, history: {}, future: {}, dirty: false, drawing: false, orbit: null,
-                inflight: null, fileUndo: [], fileRedo: [] };
+                inflight: null, fileUndo: [], fileRedo: [], surface: null };
 
 async function api(path, body, signal) {
   const opts = body === undefined ? { signal } : { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body), signal };
@@ -197,8 +198,11 @@ async function tryStroke(t0) {
   $("busy").hidden = false;
   let r = null, error = null;
   try {
+    const surface = state.surface ? null : api("/api/surface", undefined, ctl.signal);  // alongside the first stroke
+    if (surface) surface.catch(() => {});  // a refused or cancelled stroke says why; this one is read again with the next
     r = await api("/api/try", { view: state.view, name: $("name").value, points: state.points }, ctl.signal);
-  } catch (e) { error = e; }
+    if (surface) state.surface = await surface;
+  } catch (e) { error = e; r = null; }
   if (ctl.signal.aborted) return;  // cancelled or superseded: not this drawing's answer
   state.inflight = null;
   $("busy").hidden = true;
@@ -347,17 +351,17 @@ function render3d() {
   const r = state.result;
   if (!r) return;
   if (!state.orbit) resetOrbit();
-  const m = r.mesh3d, X = m.example, V = m.rest;
+  const m = r.mesh3d, X = m.example, V = state.surface.rest;
   const { ctr, rad } = bounds(V.concat(X));
   const scale = (0.9 * Math.min(c.width, c.height)) / (2 * rad);
   const proj = projector(c, ctr, scale);
   const PV = V.map(proj);
-  drawBody(ctx, proj, X, m.triangles, state.orbit.f);
+  drawBody(ctx, proj, X, state.surface.triangles, state.orbit.f);
   // the rest shape over it: its edges, faint
   ctx.strokeStyle = "rgba(60,60,80,0.16)";
   ctx.lineWidth = 0.5;
   ctx.beginPath();
-  for (const [a, b, d] of m.triangles) { ctx.moveTo(PV[a][0], PV[a][1]); ctx.lineTo(PV[b][0], PV[b][1]); ctx.lineTo(PV[d][0], PV[d][1]); }
+  for (const [a, b, d] of state.surface.triangles) { ctx.moveTo(PV[a][0], PV[a][1]); ctx.lineTo(PV[b][0], PV[b][1]); ctx.lineTo(PV[d][0], PV[d][1]); }
   ctx.stroke();
 }
 

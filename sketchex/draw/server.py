@@ -3,6 +3,7 @@
     GET  /                      the page (page.html, app.js beside this module)
     GET  /api/experiment        views (pixel sizes) and strokes of the experiment file
     GET  /api/picture?view=V    the view's picture to draw over (PNG, the view's pixel size)
+    GET  /api/surface           the surface the 3D view draws (triangles, rest positions): once, not per stroke
     POST /api/try    {view, name, points}   the stroke's example: figures, fit, 2D mesh, 3D
     POST /api/cancel {view}                 stop the stroke being made in that view (it answers 409)
     POST /api/save   {view, name, points}   into the experiment file (a backup kept)
@@ -160,6 +161,8 @@ def make_handler(session: DrawSession, timeout: float = TIMEOUT):
                 return self._send(204, b"", "image/x-icon")
             if url.path == "/api/experiment":
                 return self._json(200, session.describe())
+            if url.path == "/api/surface":
+                return self._json(200, session.surface_mesh())
             if url.path == "/api/sim/scene":
                 return self._json(200, session.sim_scene())
             if url.path == "/api/sim/stream":

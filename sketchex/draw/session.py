@@ -53,6 +53,7 @@ class DrawSession:
             raise ConfigError(f"{self.path}: no [[views]] table: the drawing page draws over a view (add one, e.g. eye = [0.0, 0.0, 5.0], target = [0.0, 0.0, 0.0])")
         self._say = say
         self.mesh = None
+        self._surface_mesh = None
         # a surface file may take fTetWild a minute: with prepare=False it is meshed by prepare(),
         # behind the page; a tet mesh or a primitive is read here, so a bad one is a line at once
         surface = self.exp.mesh.path is not None and is_surface(self.exp.resolve(self.exp.mesh.path))
@@ -120,6 +121,15 @@ class DrawSession:
     def surface(self) -> np.ndarray:
         """``(s,) int``: the mesh vertices on its surface, in the order the page's 3D view has them."""
         return self._surface
+
+    def surface_mesh(self) -> dict:
+        """The surface as the page's 3D view draws it, the same for every stroke (so sent once,
+        not with each): ``triangles`` (indices into ``rest``) and ``rest`` positions, the rows
+        of :attr:`surface`; each stroke's ``mesh3d.example`` has its positions in that order."""
+        self._wait_ready()
+        if self._surface_mesh is None:
+            self._surface_mesh = {"triangles": self._faces, "rest": _rounded(self.mesh.V[self._surface])}
+        return self._surface_mesh
 
     def current_experiment(self):
         """The experiment file as saved now (a file broken meanwhile: 409)."""
@@ -201,7 +211,8 @@ class DrawSession:
 
     def try_stroke(self, view: str, name, points) -> dict:
         """The example of stroke ``points`` drawn in ``view``: its figures, the fitted outline,
-        the relaxed 2D mesh and the 3D example against the rest shape. A stroke that cannot
+        the relaxed 2D mesh and the 3D example's surface positions (its triangles and rest
+        positions: :meth:`surface_mesh`, read once). A stroke that cannot
         make an example: ``RequestError(422)`` with the reason the CLI gives. A stroke still
         waiting for its view when a newer one is asked for in that view is not made (409): the
         newer one supersedes it. One cancelled (:meth:`cancel`) or not made within
@@ -244,8 +255,7 @@ class DrawSession:
             "failures": list(ex.failures), "warnings": warnings, "rounds": len(st.rounds),
             "stroke": _rounded(ex.stroke, 3), "fitted": _rounded(ex.fitted, 3),
             "planar": {"points": _rounded(ex.planar, 2), "triangles": np.asarray(ex.planar_T).tolist()},
-            "mesh3d": {"triangles": self._faces, "rest": _rounded(self.mesh.V[self._surface]), "example": _rounded(ex.X[self._surface]),
-                       "eye": list(cam.eye), "target": list(cam.target), "up": list(cam.up)},
+            "mesh3d": {"example": _rounded(ex.X[self._surface]), "eye": list(cam.eye), "target": list(cam.target), "up": list(cam.up)},
         }
 
     def cancel(self, view: str) -> dict:
@@ -325,7 +335,7 @@ class DrawSession:
 
         self._wait_ready()
         sc = self.live.scene()
-        return {"triangles": self._faces, "rest": _rounded(self.mesh.V[self._surface]), "planes": sc, "grab_radius": GRAB_RADIUS * self.mesh.diagonal,
+        return {**self.surface_mesh(), "planes": sc, "grab_radius": GRAB_RADIUS * self.mesh.diagonal,
                 "views": [{"name": v.name, "eye": list(v.camera().eye), "target": list(v.camera().target), "up": list(v.camera().up)} for v in self.exp.views]}
 
     def live_examples(self) -> tuple[list, list[str]]:
