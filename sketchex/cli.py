@@ -349,8 +349,10 @@ def bench(
     data: Path = typer.Option(Path(__file__).resolve().parents[2] / "shared" / "data", "--data", help="folder with the real meshes (real/cow.vtu, real/fandisk.vtu, spot/spot.vtu); absent: the project's creature only"),
     section: Optional[list[str]] = typer.Option(None, "--section", help="only these sections (repeat): examples, methods, real, volume, multiview, simulation, material, cache"),
     docs: Optional[Path] = typer.Option(None, "--docs", help="also write the tables as this markdown page, the plots beside it (docs/benchmarks.md)"),
+    method: Optional[list[str]] = typer.Option(None, "--method", help="the real meshes' section: only these methods (repeat): improved, paper"),
 ):
     """Measure run time against error (examples, real meshes, simulation, the material, caching) on this machine (a few minutes)."""
+    from .example.options import METHODS
     from .tools.bench import SECTIONS, run_bench
     from .tools.report import write_bench
 
@@ -358,7 +360,12 @@ def bench(
     if unknown:
         typer.echo(f"error: --section {unknown[0]!r}: not one of {', '.join(SECTIONS)}", err=True)
         raise typer.Exit(1)
-    rows = run_bench(quick=quick, log=typer.echo, box_dir=koyama_box if koyama_box.exists() else None, data_dir=data if data.exists() else None, sections=tuple(section or SECTIONS))
+    unknown = sorted(set(method or ()) - set(METHODS))
+    if unknown:
+        typer.echo(f"error: --method {unknown[0]!r}: not one of {', '.join(METHODS)}", err=True)
+        raise typer.Exit(1)
+    rows = run_bench(quick=quick, log=typer.echo, box_dir=koyama_box if koyama_box.exists() else None, data_dir=data if data.exists() else None, sections=tuple(section or SECTIONS),
+                     methods=tuple(method or METHODS))
     files = write_bench(rows, out)
     if docs is not None:
         from .tools.report import write_docs

@@ -138,10 +138,11 @@ def bench_methods(log: Callable) -> list[Row]:
 # ----------------------------------------------------------------------------- real meshes
 
 
-def bench_real(quick: bool, log: Callable, data_dir: Path | None) -> list[Row]:
-    """Both methods on meshes with self-occluding parts (the project's creature; cow, fandisk
-    and Spot when ``data_dir`` holds them), a front perspective and a side orthographic view,
-    strokes made from each view's outline (``stroke.outline_strokes``), per stage."""
+def bench_real(quick: bool, log: Callable, data_dir: Path | None, methods: tuple[str, ...] = ("improved", "paper")) -> list[Row]:
+    """``methods`` (both by default) on meshes with self-occluding parts (the project's
+    creature; cow, fandisk and Spot when ``data_dir`` holds them), a front perspective and a
+    side orthographic view, strokes made from each view's outline (``stroke.outline_strokes``),
+    per stage; the log line of each mesh and view gives the stroke times' median, p95 and max."""
     meshes = {"creature": mesh_mod.creature(24)}
     if data_dir is not None:
         for name, rel in REAL_MESHES.items():
@@ -158,7 +159,7 @@ def bench_real(quick: bool, log: Callable, data_dir: Path | None) -> list[Row]:
             vp = pipeline.prepare_view(m, cam, view, improved)
             prep = time.perf_counter() - t
             strokes = outline_strokes(vp.outline.points)
-            for method in ("improved", "paper"):
+            for method in methods:
                 opt = pipeline.Options(method=method)
                 t = time.perf_counter()
                 mp = pipeline.prepare_mesh(m, opt)
@@ -173,7 +174,7 @@ def bench_real(quick: bool, log: Callable, data_dir: Path | None) -> list[Row]:
                 rows += got
                 log(f"real {name:26s} {view:5s} {method:8s} IoU >= {min(r.iou for r in got):.4f}, Hausdorff <= {100 * max(r.hausdorff_rel for r in got):.2f}%, "
                     f"folds {sum(r.folds for r in got)}, inverted {sum(r.inverted_tets for r in got)}, ms per stroke median {1000 * np.median([r.seconds for r in got]):.0f} "
-                    f"max {1000 * max(r.seconds for r in got):.0f}, failed {sum(bool(r.failed) for r in got)} of {len(got)}, preparation {prep_m:.2f} s")
+                    f"p95 {1000 * np.percentile([r.seconds for r in got], 95):.0f} max {1000 * max(r.seconds for r in got):.0f}, failed {sum(bool(r.failed) for r in got)} of {len(got)}, preparation {prep_m:.2f} s")
     return rows
 
 
@@ -228,8 +229,10 @@ def _cold_compile_seconds() -> float:
 SECTIONS = ("examples", "methods", "real", "volume", "multiview", "simulation", "material", "cache")
 
 
-def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None = None, data_dir: Path | None = None, sections=SECTIONS) -> list[Row]:
-    """The rows of ``sections``, in order (``quick``: smaller meshes, fewer settings, no cold compile)."""
+def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None = None, data_dir: Path | None = None, sections=SECTIONS,
+              methods: tuple[str, ...] = ("improved", "paper")) -> list[Row]:
+    """The rows of ``sections``, in order (``quick``: smaller meshes, fewer settings, no cold
+    compile; ``methods``: the real meshes' section runs these only)."""
     from ..warmup import warm_up
 
     t = time.perf_counter()
@@ -240,7 +243,7 @@ def run_bench(quick: bool = False, log: Callable = print, box_dir: Path | None =
         cold = _cold_compile_seconds()
         rows.append(Row("setup", "compile", "numba kernels: first compile (empty cache)", seconds=cold))
         log(f"numba kernels: first compile with an empty cache {cold:.1f} s")
-    run = {"examples": lambda: bench_examples(quick, log), "methods": lambda: bench_methods(log), "real": lambda: bench_real(quick, log, data_dir),
+    run = {"examples": lambda: bench_examples(quick, log), "methods": lambda: bench_methods(log), "real": lambda: bench_real(quick, log, data_dir, methods),
            "volume": lambda: bench_volume(quick, log), "multiview": lambda: bench_multiview(quick, log), "simulation": lambda: bench_simulation(quick, log, box_dir),
            "material": lambda: bench_material(quick, log, data_dir, box_dir), "cache": lambda: bench_cache(log)}
     for name in SECTIONS:
