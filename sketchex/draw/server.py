@@ -3,7 +3,9 @@
     GET  /                      the page (page.html, app.js beside this module)
     GET  /api/experiment        views (pixel sizes) and strokes of the experiment file
     GET  /api/picture?view=V    the view's picture to draw over (PNG, the view's pixel size)
+    GET  /api/surface           the surface the 3D view draws (triangles, rest positions): once, not per stroke
     POST /api/try    {view, name, points}   the stroke's example: figures, fit, 2D mesh, 3D
+    POST /api/cancel {view}                 stop the stroke being made in that view (it answers 409)
     POST /api/save   {view, name, points}   into the experiment file (a backup kept)
     POST /api/delete {name}                 out of it
     POST /api/restore {backup}              the file as one of its backups has it (undo, redo)
@@ -46,7 +48,7 @@ from .session import DrawSession
 HERE = Path(__file__).parent
 STATIC = {"/": ("page.html", "text/html; charset=utf-8"), "/app.js": ("app.js", "text/javascript; charset=utf-8"), "/page.css": ("page.css", "text/css; charset=utf-8")}
 MAX_BODY = 1 << 20  # bytes
-KEYS = {"/api/try": {"view", "name", "points"}, "/api/save": {"view", "name", "points"}, "/api/delete": {"name"}, "/api/restore": {"backup"},
+KEYS = {"/api/try": {"view", "name", "points"}, "/api/cancel": {"view"}, "/api/save": {"view", "name", "points"}, "/api/delete": {"name"}, "/api/restore": {"backup"},
         "/api/sim/control": {"action"}, "/api/sim/grab": {"vertex"}, "/api/sim/move": {"point"}, "/api/sim/release": set(), "/api/sim/params": {"values"},
         "/api/sim/save-params": set(), "/api/sim/save-gesture": set()}
 BACKLOG = 64  # connections waiting to be accepted (a browser opens several at once)
@@ -160,6 +162,8 @@ def make_handler(session: DrawSession, timeout: float = TIMEOUT):
                 return self._send(204, b"", "image/x-icon")
             if url.path == "/api/experiment":
                 return self._json(200, session.describe())
+            if url.path == "/api/surface":
+                return self._json(200, session.surface_mesh())
             if url.path == "/api/sim/scene":
                 return self._json(200, session.sim_scene())
             if url.path == "/api/sim/stream":
@@ -191,6 +195,8 @@ def make_handler(session: DrawSession, timeout: float = TIMEOUT):
             data = _json_body(raw, KEYS[url.path])
             if url.path == "/api/try":
                 return self._json(200, session.try_stroke(data["view"], data["name"], data["points"]))
+            if url.path == "/api/cancel":
+                return self._json(200, session.cancel(data["view"]))
             if url.path == "/api/save":
                 return self._json(200, session.save(data["view"], data["name"], data["points"]))
             if url.path == "/api/restore":

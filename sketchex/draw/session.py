@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..example import pipeline
+from ..example.stop import Stop, Stopped
 from ..experiment.edit import NoSuchBackup, NoSuchStroke, add_handle, delete_stroke, restore_backup, save_simulation, save_stroke
 from ..experiment.load import rest_mesh
 from ..experiment.runner import check_stroke
@@ -28,6 +29,7 @@ MAX_POINTS = 2000  # a stroke with more points than this is refused (the page se
 # smoothing passes of neighbour averaging, corners (a turn sharper than the pipeline's corner_deg over
 # corner_reach_px) kept; sent with the experiment, so that the page and the pipeline agree on corners
 PAGE_STROKE = {"spacing_px": 4.0, "smoothing": 2, "corner_reach_px": 8.0}
+STROKE_SECONDS = 10.0  # a stroke's example not made in this long is stopped (409); real meshes' strokes take well under 1 s
 
 
 PREPARING = "compiling the kernels (the first run on a machine takes minutes, then seconds) and preparing the mesh"
@@ -40,17 +42,19 @@ def _rounded(a, digits: int = 4) -> list:
 class DrawSession:
     """Everything ``sketchex draw`` serves, for the experiment file ``path``."""
 
-    def __init__(self, path, say=None, prepare: bool = True):
+    def __init__(self, path, say=None, prepare: bool = True, stroke_seconds: float = STROKE_SECONDS):
         """``say`` is told of long first steps (tetrahedralizing a surface, compiling the
         kernels on a machine's first run). With ``prepare=False`` the kernels and the mesh's
         factorisations are made later, by :meth:`prepare` (the server answers meanwhile, the
-        page says it is preparing, a stroke gets a 503 until it is ready)."""
+        page says it is preparing, a stroke gets a 503 until it is ready). A stroke whose
+        example takes longer than ``stroke_seconds`` is stopped (409)."""
         self.path = Path(path).resolve()
         self.exp = load_experiment(self.path)  # a bad file: ConfigError, one line
         if not self.exp.views:
             raise ConfigError(f"{self.path}: no [[views]] table: the drawing page draws over a view (add one, e.g. eye = [0.0, 0.0, 5.0], target = [0.0, 0.0, 0.0])")
         self._say = say
         self.mesh = None
+        self._surface_mesh = None
         # a surface file may take fTetWild a minute: with prepare=False it is meshed by prepare(),
         # behind the page; a tet mesh or a primitive is read here, so a bad one is a line at once
         surface = self.exp.mesh.path is not None and is_surface(self.exp.resolve(self.exp.mesh.path))
@@ -63,6 +67,8 @@ class DrawSession:
         self._file_lock = threading.Lock()
         self._tickets = itertools.count(1)
         self._latest: dict[str, int] = {}  # view -> the ticket of the newest stroke asked for in it
+        self._stops: dict[str, set[Stop]] = {v.name: set() for v in self.exp.views}  # view -> the stops of its strokes waiting or being made
+        self.stroke_seconds = stroke_seconds
         self.ready = threading.Event()
         self.preparing = PREPARING
         self.failed: str | None = None
@@ -115,6 +121,15 @@ class DrawSession:
     def surface(self) -> np.ndarray:
         """``(s,) int``: the mesh vertices on its surface, in the order the page's 3D view has them."""
         return self._surface
+
+    def surface_mesh(self) -> dict:
+        """The surface as the page's 3D view draws it, the same for every stroke (so sent once,
+        not with each): ``triangles`` (indices into ``rest``) and ``rest`` positions, the rows
+        of :attr:`surface`; each stroke's ``mesh3d.example`` has its positions in that order."""
+        self._wait_ready()
+        if self._surface_mesh is None:
+            self._surface_mesh = {"triangles": self._faces, "rest": _rounded(self.mesh.V[self._surface])}
+        return self._surface_mesh
 
     def current_experiment(self):
         """The experiment file as saved now (a file broken meanwhile: 409)."""
@@ -195,10 +210,12 @@ class DrawSession:
 
     def try_stroke(self, view: str, name, points) -> dict:
         """The example of stroke ``points`` drawn in ``view``: its figures, the fitted outline,
-        the relaxed 2D mesh and the 3D example against the rest shape. A stroke that cannot
+        the relaxed 2D mesh and the 3D example's surface positions (its triangles and rest
+        positions: :meth:`surface_mesh`, read once). A stroke that cannot
         make an example: ``RequestError(422)`` with the reason the CLI gives. A stroke still
         waiting for its view when a newer one is asked for in that view is not made (409): the
-        newer one supersedes it."""
+        newer one supersedes it. One cancelled (:meth:`cancel`) or not made within
+        ``stroke_seconds`` is stopped: 409 with the reason."""
         self._wait_ready()
         name = self._check_name(name)
         points = self._check_points(points)
@@ -208,15 +225,24 @@ class DrawSession:
         except ValueError as exc:
             raise RequestError(422, str(exc)) from None
         ticket = self._latest[view] = next(self._tickets)
-        with self._view_locks[view]:
-            if self._latest[view] != ticket:
-                raise RequestError(409, f"stroke {name!r} was superseded by a newer stroke in view {view!r} before it was made")
-            t0 = time.perf_counter()
-            vp = self.prepared(view)
-            try:
-                ex = pipeline.make_example(self.mp, vp, points, name, self.options)
-            except ValueError as exc:
-                raise RequestError(422, str(exc)) from None
+        stop = Stop()
+        self._stops[view].add(stop)
+        try:
+            with self._view_locks[view]:
+                if self._latest[view] != ticket:
+                    raise RequestError(409, f"stroke {name!r} was superseded by a newer stroke in view {view!r} before it was made")
+                t0 = time.perf_counter()
+                stop.limit(self.stroke_seconds)
+                vp = self.prepared(view)
+                try:
+                    ex = pipeline.make_example(self.mp, vp, points, name, self.options, stop=stop)
+                except ValueError as exc:
+                    raise RequestError(422, str(exc)) from None
+                except Stopped as exc:
+                    raise RequestError(409, f"stroke {name!r} was stopped ({exc}) after {time.perf_counter() - t0:.1f} s: no example made") from None
+        finally:
+            stop.close()
+            self._stops[view].discard(stop)
         seconds = time.perf_counter() - t0
         self.examples[name] = ex
         self.live.changed()  # joins the running simulation
@@ -228,9 +254,17 @@ class DrawSession:
             "failures": list(ex.failures), "warnings": warnings, "rounds": len(st.rounds),
             "stroke": _rounded(ex.stroke, 3), "fitted": _rounded(ex.fitted, 3),
             "planar": {"points": _rounded(ex.planar, 2), "triangles": np.asarray(ex.planar_T).tolist()},
-            "mesh3d": {"triangles": self._faces, "rest": _rounded(self.mesh.V[self._surface]), "example": _rounded(ex.X[self._surface]),
-                       "eye": list(cam.eye), "target": list(cam.target), "up": list(cam.up)},
+            "mesh3d": {"example": _rounded(ex.X[self._surface]), "eye": list(cam.eye), "target": list(cam.target), "up": list(cam.up)},
         }
+
+    def cancel(self, view: str) -> dict:
+        """Stop the strokes of ``view`` being made or waiting for it: each answers 409 at its
+        next stage or sweep; ``cancelled``: how many there were."""
+        self._spec(view)
+        stops = list(self._stops[view])
+        for stop in stops:
+            stop.cancel("cancelled")
+        return {"view": view, "cancelled": len(stops)}
 
     def save(self, view: str, name, points) -> dict:
         """Stroke ``name`` into the experiment file (replacing one of that name); the file's
@@ -299,7 +333,7 @@ class DrawSession:
 
         self._wait_ready()
         sc = self.live.scene()
-        return {"triangles": self._faces, "rest": _rounded(self.mesh.V[self._surface]), "planes": sc, "grab_radius": GRAB_RADIUS * self.mesh.diagonal,
+        return {**self.surface_mesh(), "planes": sc, "grab_radius": GRAB_RADIUS * self.mesh.diagonal,
                 "views": [{"name": v.name, "eye": list(v.camera().eye), "target": list(v.camera().target), "up": list(v.camera().up)} for v in self.exp.views]}
 
     def live_examples(self) -> tuple[list, list[str]]:

@@ -47,8 +47,9 @@ from .results import Example
 from .shared.contour import contour_loops, contour_normals, front_facing
 from .shared.metrics import example_figures, failures
 from .shared.stroke import close_stroke
+from .stop import Stop, Stopped
 
-__all__ = ["MeshPrep", "Options", "Side", "StrokeJob", "Timer", "ViewPrep", "make_example", "prepare_mesh", "prepare_view"]
+__all__ = ["MeshPrep", "Options", "Side", "Stop", "Stopped", "StrokeJob", "Timer", "ViewPrep", "make_example", "prepare_mesh", "prepare_view"]
 
 # ----------------------------------------------------------------------------- per mesh
 
@@ -92,7 +93,8 @@ def prepare_view(mesh: TetMesh, camera: Camera, name: str = "view", options: Opt
 # ----------------------------------------------------------------------------- per stroke
 
 
-def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke", options: Options = Options(), evaluate: bool = True, coarser: bool = True) -> Example:
+def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke", options: Options = Options(), evaluate: bool = True, coarser: bool = True,
+                 stop: Stop | None = None) -> Example:
     """Turn one stroke drawn in view ``vp`` into an example shape of ``mp.mesh``.
 
     ``points (s, 2)``: the stroke in the view's pixels (closed automatically). With
@@ -100,9 +102,12 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
     inverted tet, no folded triangle, IoU at least ``options.min_iou``): what fails is in
     ``Example.failures``. ``Example.seconds`` has each stage's time; ``total`` excludes the
     evaluation. An evaluated example of the improved method that turns tets or triangles over
-    is made again on coarser picture meshes (``coarser``; :func:`_coarser`).
+    is made again on coarser picture meshes (``coarser``; :func:`_coarser`). ``stop``: the
+    stroke's :class:`~sketchex.example.stop.Stop` (cancelled from another thread, or over
+    its time limit), looked at between stages and between the repair's sweeps; once set,
+    :class:`~sketchex.example.stop.Stopped` is raised within a stage's step.
     """
-    tick = Timer({})
+    tick = Timer({}, stop)
     S = close_stroke(points)
     tick("stroke")
     ex = method_of(options).make_example(mp, vp, StrokeJob(S, stroke_name, options, tick, evaluate))
@@ -113,7 +118,7 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
         if vp.repair is not None and vp.camera.projection == "perspective":
             # straight tets across diverging rays: the few a large scale turns over are mended
             # at their new depths, as the improved method mends the map's (screen positions kept)
-            U, X, _ = repair(mp.mesh, vp, vp.picture, U, X, S, options.outline_reach)
+            U, X, _ = repair(mp.mesh, vp, vp.picture, U, X, S, options.outline_reach, stop=stop)
         tick("volume")
         sec["total"] = sum(v for k, v in sec.items() if k not in ("evaluate", "total"))
         figures, _ = example_figures(mp.mesh, vp, U, X, S if evaluate else None)
@@ -122,14 +127,15 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
         stats = ex.stats.replace(**volume_figures(ex.X, mp.mesh))
         ex = _with_stats(ex, stats.replace(failed=tuple(failures(ex.X, stats, options.min_iou))))
         if coarser and ex.failures and vp.picture is not None and (ex.stats.inverted_tets or ex.stats.folds):
-            ex = _coarser(mp, vp, points, stroke_name, options, ex)
+            ex = _coarser(mp, vp, points, stroke_name, options, ex, stop)
     return ex
 
 
-COARSER = (3, 7.5)  # the picture mesh's node count divided by these, in turn, when an example turns elements over
+COARSER = (7.5, 3)  # the picture mesh's node count divided by these, in turn, when an example turns elements over:
+# the coarsest first, the one most likely to spare the tets (each try is a whole repair, up to seconds)
 
 
-def _coarser(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str, options: Options, ex: Example) -> Example:
+def _coarser(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str, options: Options, ex: Example, stop: Stop | None = None) -> Example:
     """``ex`` made again on coarser picture meshes while it still turns tets or triangles over,
     the best kept. The map is affine on each picture triangle and a tet inside one keeps its
     orientation, so larger triangles can spare the tets a strongly bent map turns over where
@@ -144,7 +150,7 @@ def _coarser(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str, options: Opti
         if nodes not in vp.coarser:
             pic = PictureMap(vp.outline.points, vp.P, vp.picture.active, nodes=planar_nodes(vp.outline, dataclasses.replace(options, planar_nodes=nodes)))
             vp.coarser[nodes] = dataclasses.replace(vp, picture=pic, coarser={})
-        again = make_example(mp, vp.coarser[nodes], points, stroke_name, dataclasses.replace(options, planar_nodes=nodes), coarser=False)
+        again = make_example(mp, vp.coarser[nodes], points, stroke_name, dataclasses.replace(options, planar_nodes=nodes), coarser=False, stop=stop)
         tried.append(f"{len(vp.coarser[nodes].picture.Q)} nodes: {again.stats.inverted_tets} inverted tets, {again.stats.folds} folds")
         if _defects(again) < _defects(ex):
             ex = again

@@ -18,6 +18,7 @@ from .options import Options
 from .paper.interior import MassSpring
 from .shared.arap2d import Arap2D
 from .shared.contour import Loops
+from .stop import Stop
 
 
 @dataclass
@@ -68,15 +69,19 @@ class ViewPrep:
 
 
 class Timer:
-    """Seconds per stage: ``tick(stage)`` adds the time since the last tick to ``sec[stage]``."""
+    """Seconds per stage: ``tick(stage)`` adds the time since the last tick to ``sec[stage]``;
+    with a ``stop`` that is set, a tick raises :class:`~sketchex.example.stop.Stopped` (so a
+    stroke stops between any two stages; the stages that loop look at ``stop`` themselves)."""
 
-    def __init__(self, sec: dict):
-        self.sec, self.t = sec, time.perf_counter()
+    def __init__(self, sec: dict, stop: Stop | None = None):
+        self.sec, self.t, self.stop = sec, time.perf_counter(), stop
 
     def __call__(self, stage: str) -> None:
         now = time.perf_counter()
         self.sec[stage] = self.sec.get(stage, 0.0) + now - self.t
         self.t = now
+        if self.stop is not None:
+            self.stop.check()
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,7 @@ class RoundStats:
     hausdorff_rel: float
     folds: int
     inverted_tets: int
-    kind: str = "fit"  # "fit", "nudge" or "retrace" (see improved_method.Round)
+    kind: str = "fit"  # "fit", "nudge" or "retrace" (see improved.method.Round)
 
 
 @dataclass(frozen=True)

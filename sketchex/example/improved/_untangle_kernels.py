@@ -35,7 +35,7 @@ def no_screen() -> Screen:
     return Screen(Elements(np.zeros((0, 3), np.int64), np.zeros((0, 2, 2)), np.zeros(0)), np.zeros((0, 2)), np.zeros((0, 2)))
 
 
-class Stop(NamedTuple):
+class Lbfgs(NamedTuple):
     """When one L-BFGS round stops (as SciPy's L-BFGS-B: ``maxiter``, ``ftol``, ``gtol``)."""
 
     max_iter: int
@@ -166,16 +166,16 @@ def _untangle_energy(Y, el, screen, eps, theta, grad, P, g2):
     return E
 
 
-@njit(cache=True)
-def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, stop):
+@njit(cache=True, nogil=True)
+def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, lbfgs):
     """Minimise the untangling energy of the :class:`Elements` ``el`` (with the
     :class:`Screen` term of ``_untangle_energy`` when ``screen`` has triangles) over the
     coordinates ``Y[rows[j], cols[j]]`` (in place) by L-BFGS (8 pairs) with a backtracking
     Armijo line search; a compiled stand-in for SciPy's L-BFGS-B on the small problems
-    untangling poses, whose set-up costs more than the solve. Stops (:class:`Stop`) like
+    untangling poses, whose set-up costs more than the solve. Stops (:class:`Lbfgs`) like
     L-BFGS-B: relative decrease below ``ftol``, largest gradient entry below ``gtol``, or
     ``max_iter`` iterations. Returns (energy, iterations)."""
-    max_iter, ftol, gtol = stop.max_iter, stop.ftol, stop.gtol
+    max_iter, ftol, gtol = lbfgs.max_iter, lbfgs.ftol, lbfgs.gtol
     k = rows.shape[0]
     m = 8
     grad = np.zeros_like(Y)
@@ -200,6 +200,8 @@ def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, stop):
     stored = 0
     newest = -1
     it = 0
+    last_t = 1.0  # the last accepted step
+    short = False  # whether the last step was short of its iteration's t_max
     for it in range(1, max_iter + 1):
         if np.abs(g).max() <= gtol:
             it -= 1
@@ -222,9 +224,17 @@ def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, stop):
             stored = 0
             d[:] = -g
             gd = -np.dot(g, g)
-        t = 1.0 if stored > 0 else min(1.0, 1.0 / np.sqrt(np.dot(d, d)))
+        t_max = 1.0 if stored > 0 else min(1.0, 1.0 / np.sqrt(np.dot(d, d)))
+        # near the barrier (small eps) the unit step overshoots by orders of magnitude, every
+        # iteration alike: after an iteration whose step was short of its t_max, the first
+        # trial is twice that step (then halved), and a first trial accepted below t_max is
+        # doubled while Armijo's condition still holds: the steps stay on the grid t_max 2^-k,
+        # so where that condition holds on an interval of steps this is the step halving
+        # from t_max finds, in 2-3 evaluations instead of about 20
+        t = min(t_max, 2.0 * last_t) if short else t_max
         fn = f
         ok = False
+        first = True
         for _ in range(60):
             zn[:] = z + t * d
             for j in range(k):
@@ -234,11 +244,24 @@ def untangle_lbfgs(Y, el, screen, rows, cols, eps, theta, stop):
                 ok = True
                 break
             t *= 0.5
+            first = False
         if not ok:  # no decrease along d: keep z (Y is restored below)
             it -= 1
             break
         for j in range(k):
             gn[j] = grad[rows[j], cols[j]]
+        while first and t < t_max:
+            t2 = min(t_max, 2.0 * t)
+            for j in range(k):
+                Y[rows[j], cols[j]] = z[j] + t2 * d[j]
+            f2 = _untangle_energy(Y, el, screen, eps, theta, grad, P, g2)
+            if not (np.isfinite(f2) and f2 <= f + 1e-4 * t2 * gd):
+                break
+            t, fn = t2, f2
+            for j in range(k):
+                gn[j] = grad[rows[j], cols[j]]
+        zn[:] = z + t * d
+        last_t, short = t, t < t_max
         sy = 0.0
         yy = 0.0
         for j in range(k):

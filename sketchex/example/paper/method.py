@@ -1,6 +1,6 @@
 """The paper's method taken literally (METHOD.md section 2): normal lines, two-step ARAP on
 each side, un-projection at the stored depth, mass-springs for the interior. Kept runnable
-for comparison; :mod:`.improved_method` is the default."""
+for comparison; :mod:`sketchex.example.improved.method` is the default."""
 
 from __future__ import annotations
 
