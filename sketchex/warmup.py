@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import pickle
 import subprocess
 import sys
 import time
@@ -60,11 +61,54 @@ def warm_up(say: Callable[[str], None] | None = None) -> float:
         say(f"compiling the numba kernels ({', '.join(cold)}): first run on this machine only, about {COLD_SECONDS} s; then loaded from the disk cache")
     if cold and (os.cpu_count() or 1) > 1:
         _compile_apart(list(PARTS))  # each part on a core of its own; what failed there is compiled here
-    _warm_up()
+    try:
+        _warm_up()
+    except Exception as e:
+        if not _stale_cache(e):
+            raise
+        removed = clear_cache()
+        if say is not None:
+            say(f"the numba kernels' disk cache is from another version of sketchex ({type(e).__name__}: {e}); removed its {removed} files, compiling again (about {COLD_SECONDS} s)")
+        cold = cold or ["all"]
+        if (os.cpu_count() or 1) > 1:
+            _compile_apart(list(PARTS))
+        _warm_up()
     took = time.perf_counter() - t
     if cold and say is not None:
         say(f"kernels compiled in {took:.0f} s")
     return took
+
+
+def _kernel_cache_files() -> list[Path]:
+    """The disk cache files (index ``.nbi``, builds ``.nbc``) of :data:`KERNEL_MODULES`."""
+    elsewhere = os.environ.get("NUMBA_CACHE_DIR")
+    files: list[Path] = []
+    for name in KERNEL_MODULES:
+        origin = Path(importlib.util.find_spec(name).origin)
+        where = Path(elsewhere).rglob if elsewhere else (origin.parent / "__pycache__").glob
+        files += [f for pattern in (f"{origin.stem}.*.nbi", f"{origin.stem}.*.nbc") for f in where(pattern)]
+    return files
+
+
+def clear_cache() -> int:
+    """Remove the kernels' disk cache; returns how many files went."""
+    files = _kernel_cache_files()
+    for f in files:
+        f.unlink(missing_ok=True)
+    return len(files)
+
+
+def _stale_cache(error: BaseException) -> bool:
+    """Whether ``error`` is numba failing to read a disk cache index written by other code:
+    the index pickles the argument types of every build it holds, and one whose class has
+    since been renamed or removed cannot be unpickled (numba reads the index before it
+    checks that the source it was built from is unchanged)."""
+    tb = error.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_code.co_filename.endswith(os.path.join("numba", "core", "caching.py")):
+            return isinstance(error, (AttributeError, ImportError, EOFError, pickle.UnpicklingError, TypeError))
+        tb = tb.tb_next
+    return False
 
 
 def _warm_up() -> None:

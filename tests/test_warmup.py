@@ -1,6 +1,8 @@
 """The kernels' first compile says so (it takes minutes on a new machine); a warm cache is quiet;
 a test that needs a missing system package skips, or fails where it must be there."""
 
+import pytest
+
 from sketchex import warmup
 
 
@@ -19,6 +21,74 @@ def test_cold_kernels_are_those_without_a_disk_cache(tmp_path, monkeypatch):
     (elsewhere / "_cold_kernels.g-3.py311.nbi").write_bytes(b"")
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "elsewhere"))  # the cache moved: looked for there
     assert warmup.cold_kernels() == ["hot_kernels"]
+
+
+STALE_MODULE = """
+from typing import NamedTuple
+from numba import njit
+
+class {name}(NamedTuple):
+    a: float
+
+@njit(cache=True)
+def twice(p):
+    return 2.0 * p.a
+
+def call():
+    return twice({name}(1.5))
+"""
+
+
+def test_a_cache_index_naming_a_class_that_is_gone_is_found_cleared_and_rebuilt(tmp_path, monkeypatch):
+    """numba reads a kernel's cache index, which pickles its builds' argument types, before
+    it checks the source: after an upgrade that renamed a parameter bundle it raises. That
+    error is told from others, the cache removed, and the kernels compiled again."""
+    import subprocess
+    import sys
+
+    pkg = tmp_path / "stalepkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    run = [sys.executable, "-c", "import stalepkg._k_kernels as k; print(k.call())"]
+    env = {**__import__("os").environ, "PYTHONPATH": str(tmp_path)}
+    env.pop("NUMBA_CACHE_DIR", None)
+    (pkg / "_k_kernels.py").write_text(STALE_MODULE.format(name="Old"))
+    assert subprocess.run(run, env=env, capture_output=True, text=True, check=True).stdout.strip() == "3.0"
+    (pkg / "_k_kernels.py").write_text(STALE_MODULE.format(name="New"))  # the bundle renamed; the index still names Old
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    import stalepkg._k_kernels as k
+
+    try:
+        k.call()
+        raised = None
+    except Exception as e:  # what numba raises, whatever it is, must be recognised
+        raised = e
+    assert raised is not None and warmup._stale_cache(raised)
+    assert not warmup._stale_cache(AttributeError("not from numba's cache"))
+    monkeypatch.setattr(warmup, "KERNEL_MODULES", ("stalepkg._k_kernels",))
+    assert warmup.clear_cache() >= 2 and warmup.clear_cache() == 0 and warmup.cold_kernels() == ["k_kernels"]
+    assert k.call() == 3.0
+
+
+def test_warm_up_rebuilds_a_stale_cache_and_says_so(monkeypatch):
+    said, cleared, calls = [], [], []
+
+    def warm():
+        calls.append(1)
+        if len(calls) == 1:
+            raise AttributeError("Can't get attribute 'Stop'")
+    monkeypatch.setattr(warmup, "_warm_up", warm)
+    monkeypatch.setattr(warmup, "_stale_cache", lambda e: isinstance(e, AttributeError))
+    monkeypatch.setattr(warmup, "clear_cache", lambda: cleared.append(1) or 5)
+    monkeypatch.setattr(warmup, "_compile_apart", lambda names: None)
+    monkeypatch.setattr(warmup, "cold_kernels", lambda: [])
+    warmup.warm_up(said.append)
+    assert calls == [1, 1] and cleared == [1]
+    assert "from another version of sketchex" in said[0] and "removed its 5 files" in said[0] and said[1].startswith("kernels compiled in ")
+    monkeypatch.setattr(warmup, "_warm_up", lambda: (_ for _ in ()).throw(ValueError("a real bug")))
+    with pytest.raises(ValueError, match="a real bug"):  # not a stale cache: raised
+        warmup.warm_up(said.append)
 
 
 def test_warm_up_says_it_compiles_only_when_it_does(monkeypatch):
