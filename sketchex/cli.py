@@ -357,7 +357,7 @@ def bench(
     method: Optional[list[str]] = typer.Option(None, "--method", help="the real meshes' section: only these methods (repeat): improved, paper"),
 ):
     """Measure run time against error (examples, real meshes, simulation, the material, caching) on this machine (a few minutes)."""
-    from .example.options import METHODS
+    from .example.options import METHOD_NAMES
     from .tools.bench import SECTIONS, run_bench
     from .tools.report import write_bench
 
@@ -365,12 +365,12 @@ def bench(
     if unknown:
         typer.echo(f"error: --section {unknown[0]!r}: not one of {', '.join(SECTIONS)}", err=True)
         raise typer.Exit(1)
-    unknown = sorted(set(method or ()) - set(METHODS))
+    unknown = sorted(set(method or ()) - set(METHOD_NAMES))
     if unknown:
-        typer.echo(f"error: --method {unknown[0]!r}: not one of {', '.join(METHODS)}", err=True)
+        typer.echo(f"error: --method {unknown[0]!r}: not one of {', '.join(METHOD_NAMES)}", err=True)
         raise typer.Exit(1)
     rows = run_bench(quick=quick, log=typer.echo, box_dir=koyama_box if koyama_box.exists() else None, data_dir=data if data.exists() else None, sections=tuple(section or SECTIONS),
-                     methods=tuple(method or METHODS))
+                     methods=tuple(method or METHOD_NAMES))
     files = write_bench(rows, out)
     if docs is not None:
         from .tools.report import write_docs

@@ -343,3 +343,13 @@ def test_a_simulation_only_experiment_needs_no_view(tmp_path):
 
     with pytest.raises(ConfigError, match="no \\[\\[views\\]\\] table"):
         DrawSession(p)
+
+
+@pytest.mark.parametrize("args, needle", [(["--section", "nope"], "--section 'nope': not one of examples,"), (["--method", "nope"], "--method 'nope': not one of improved, paper")])
+def test_bench_refuses_an_unknown_section_or_method_in_one_line(tmp_path, args, needle):
+    from typer.testing import CliRunner
+
+    from sketchex.cli import app
+
+    r = CliRunner().invoke(app, ["bench", "--out", str(tmp_path / "b"), *args])
+    assert r.exit_code == 1 and needle in r.output and "Traceback" not in r.output and not (tmp_path / "b").exists()
