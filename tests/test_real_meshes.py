@@ -11,6 +11,7 @@ from conftest import SHARED, outline_cases
 
 from sketchex import mesh
 from sketchex.example import methods, pipeline
+from sketchex.example.prep import Timer
 from sketchex.example.results import Stage
 from sketchex.example.shared.stroke import outline_strokes
 
@@ -137,7 +138,7 @@ def test_a_nudge_pushes_the_nodes_on_no_vertex_out_and_closes_the_notches():
     m, mp, vp = prepared("creature", "front")
     S = outline_strokes(vp.outline.points)["square"]
     opt = pipeline.Options()
-    first = im._round(m, vp, "fit", vp.outline, vp.picture, vp.P, vp.depth, S, opt, lambda _: None, True)
+    first = im._round(m, vp, "fit", vp.outline, vp.picture, vp.P, vp.depth, S, opt, Timer({}), True)
     assert im._needs_refit(first)
     targets = im.nudge(first, S)
     moved = np.linalg.norm(targets - first.targets, axis=1) > 0
@@ -145,7 +146,7 @@ def test_a_nudge_pushes_the_nodes_on_no_vertex_out_and_closes_the_notches():
     on_vertex[vp.picture.node[vp.picture.node >= 0]] = True
     assert moved.any() and not (moved & on_vertex).any()
     assert not shapely.contains_xy(shapely.Polygon(S), targets[moved, 0], targets[moved, 1]).any()
-    nudged = im._round(m, vp, "nudge", vp.outline, vp.picture, vp.P, vp.depth, S, opt, lambda _: None, True, fit=first.fit, targets=targets)
+    nudged = im._round(m, vp, "nudge", vp.outline, vp.picture, vp.P, vp.depth, S, opt, Timer({}), True, fit=first.fit, targets=targets)
     assert nudged.error < first.error
     ex = pipeline.make_example(mp, vp, S, "square", opt)
     kinds = [r.kind for r in ex.stats.rounds]

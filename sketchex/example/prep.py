@@ -93,7 +93,7 @@ class StrokeJob:
     S: np.ndarray
     name: str
     options: Options
-    tick: "Timer"
+    tick: "Timer"  # its stop, if any, is the stroke's
     evaluate: bool = True
 
     @property
