@@ -54,3 +54,24 @@ def test_hold_refuses_bad_input():
         sim.hold([0, 1], np.zeros((1, 3)))
     with pytest.raises(ValueError, match="vertices"):
         sim.hold([m.n], np.zeros((1, 3)))
+
+
+@pytest.mark.parametrize("solver", ["fem", "shape_matching"])
+def test_a_fast_drag_squashes_no_tet_between_the_handle_and_the_body(solver):
+    """A handle pulled into the body faster than it can follow (held vertices are placed, not
+    solved for) goes only as far as keeps the tets it touches upright, and on at the next
+    steps: no tet turns over, and it gets to the target once the body makes room."""
+    m = mesh_mod.box(cells=(4, 4, 4))
+    top = np.flatnonzero(m.V[:, 1] > 0.49)
+    sim = make_simulator(m.V, m.T, [], Params(solver=solver, gravity=0.0, dt=1 / 60))
+    target = m.V[top] - [0.0, 0.6, 0.0]  # the top face pushed 60% of the way down in one frame
+    sim.hold(top, target)
+    sim.advance(1)
+    ratio = lambda: (mesh_mod.signed_volumes(sim.state.X, m.T) / mesh_mod.signed_volumes(m.V, m.T)).min()  # noqa: E731
+    assert ratio() > 0.0 and np.linalg.norm(sim.state.X[top] - target, axis=1).max() > 0.05  # not all the way: a layer of tets would have turned over
+    worst = ratio()
+    for _ in range(120):
+        sim.advance(1)
+        worst = min(worst, ratio())
+    assert worst > 0.0
+    np.testing.assert_allclose(sim.state.X[top], target, atol=1e-9)

@@ -128,7 +128,7 @@ class LiveSimulation:
             sim._base[:] = old._base
             sim._t[0] = old.time
             if old._held is not None:
-                sim.hold(old._held, old._base[old._held])
+                sim.hold(old._held, old._hold_target)
         self.sim, self.names, self._dirty = sim, names, False
 
     def scene(self) -> list[dict]:

@@ -20,6 +20,10 @@ from .colliders import min_distance
 from .results import EarlyStop, SimResult, SimStages, SimStats, Stage
 from .scene import Scene, scene_for, with_live_handle
 
+HOLD_KEEP = 0.25  # a tet touching the live handle keeps this much of its volume at a step's start (fem.GUARD_MIN: every upright one is then kept upright)
+HOLD_FLOOR = 0.05  # ... or this much of its rest volume, the smaller of the two
+HOLD_HALVINGS = 8  # the handle's move halved at most this often (then it waits a step where it is)
+
 ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
 ROTATION_TOL = 1e-14
 INDEX = np.uint32  # the compiled step's index arrays: unsigned, so that no index is checked for wrapping round in the maps' and goals' loops
@@ -144,12 +148,19 @@ class Simulator:
     # ------------------------------------------------------------------ the mouse's handle
     _held = None  # the vertices a live handle holds (None: none)
     _scene0 = None  # the scene without it
+    _hold_target = None  # where the live handle is to take them
+    _hold_tets = None  # the tets that touch them and have a free vertex
 
     def hold(self, vertices, targets) -> None:
-        """A live kinematic handle (the mouse's drag): ``vertices (k,) int`` are at
-        ``targets (k, 3) float`` after the next step, and move with the velocity that takes
-        them there, until :meth:`release`; call again each frame with new targets. Vertices
-        a pin or keyframed handle of the scene holds stay with it."""
+        """A live kinematic handle (the mouse's drag): ``vertices (k,) int`` go to ``targets
+        (k, 3) float``, and move with the velocity that takes them there, until
+        :meth:`release`; call again each frame with new targets. Vertices a pin or keyframed
+        handle of the scene holds stay with it.
+
+        They get there in the next step unless that would squash a tet between them and the
+        body (:meth:`_approach`): held vertices are placed, not solved for, and a tet they
+        cross over at a step's start is one the solve may not keep upright; they then go as
+        far as keeps every such tet upright, and on at each step after."""
         verts = np.asarray(vertices, np.int64).reshape(-1)
         X = np.asarray(targets, float)
         if X.shape != (len(verts), 3):
@@ -163,13 +174,41 @@ class Simulator:
                 self._scene0 = self.scene
             self._set_scene(with_live_handle(self._scene0, verts))
             self._held = verts
-        self._base[verts] = X  # the live handle's keyframe is no offset: it puts them at base
+            held = np.zeros(len(self.V), bool)
+            held[verts] = True
+            self._hold_tets = np.flatnonzero(held[self.T].any(1) & ~held[self.T].all(1))
+        self._hold_target = X.copy()
+        self._approach()
+
+    def _approach(self) -> bool:
+        """The live handle's place for the next step (``_base``, where the step puts them):
+        the target, or the largest ``2^-k`` of the way there from where they are that keeps
+        every upright tet touching them above the smaller of ``HOLD_KEEP`` of its volume now
+        and ``HOLD_FLOOR`` of its rest volume; whether the target is reached."""
+        verts, target = self._held, self._hold_target
+        X = self.state.X
+        cur = X[verts]
+        T = self.T[self._hold_tets]
+        rest = self.rest_volumes[self._hold_tets]
+        now = signed_volumes(X, T) / rest
+        keep = np.minimum(HOLD_KEEP * now, HOLD_FLOOR)
+        upright = now > 0
+        Y = X.copy()
+        a = 1.0
+        for _ in range(HOLD_HALVINGS):
+            Y[verts] = cur + a * (target - cur)
+            if np.all((signed_volumes(Y, T) / rest)[upright] >= keep[upright]):
+                self._base[verts] = Y[verts]
+                return a == 1.0
+            a *= 0.5
+        self._base[verts] = cur
+        return False
 
     def release(self) -> None:
         """Let go of the vertices :meth:`hold` holds (they keep the velocity the drag gave them)."""
         if self._held is not None:
             self._set_scene(self._scene0)
-            self._held = None
+            self._held = self._hold_target = self._hold_tets = None
 
     def _set_scene(self, scene: Scene) -> None:
         """Step in ``scene`` from now on (its handles only differ)."""
@@ -184,6 +223,9 @@ class Simulator:
         """``n_steps`` time steps (the compiled step in one call, or a few where the pace tries
         the other build)."""
         while n_steps > 0:  # a call makes fewer when the pace tries the other build
+            if self._held is not None and not self._approach():  # the live handle on its way: a step at a time
+                n_steps -= self._advance(1, self._no_frames)[0]
+                continue
             n_steps -= self._advance(n_steps, self._no_frames)[0]
 
     def _recording(self, frames: int, every: int, rest_speed: float = -np.inf, rest_after: int = 0, rest_from: float = -np.inf):
