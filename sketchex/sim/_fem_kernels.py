@@ -16,6 +16,7 @@ cache cleared (``NUMBA_CACHE_DIR`` or ``__pycache__``).
 
 from __future__ import annotations
 
+import time
 from typing import NamedTuple
 
 import numpy as np
@@ -889,8 +890,6 @@ def part_times(steps: int, m: Model, s: State) -> np.ndarray:
     """Seconds each part of the step costs in ``steps`` steps: the steps run (serially) to count
     the iterations and energy evaluations a step makes, then each part is timed alone and
     multiplied by how often the steps call it."""
-    import time
-
     rec = (0, -np.inf, 0, -np.inf, np.empty((0, len(s.X), 3)), np.empty((0, len(s.X), 3)), np.empty((0, m.K)))
     X0, V0, w0, t0 = s.X.copy(), s.Vel.copy(), s.w.copy(), s.t.copy()
     evals = iters = 0

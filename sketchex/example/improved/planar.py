@@ -17,13 +17,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import matplotlib.tri as mtri
 import numpy as np
+import scipy.sparse as sp
+import shapely
 from scipy.spatial import Delaunay, cKDTree
 
 from ...polygon import polygon_area, roll1
-from ...tolerances import EDGE_ON_REL_AREA
+from ...sparse import Factor
+from ...tolerances import EDGE_ON_REL_AREA, REPAIR_MARGIN, REPAIR_RADIUS
 from ..shared.arap2d import Arap2D, count_folds
 from ..shared.contour import signed_areas_2d
+from ._repair_kernels import repair_sweeps
+from .repair import triangles_problem
+from .untangle import Untangler
 
 LATTICE_CLEARANCE = 0.6  # lattice points closer than this many spacings to the outline are dropped
 CONFORM_ROUNDS = 60  # rounds of splitting outline edges missing from the Delaunay triangulation
@@ -102,7 +109,6 @@ def triangulate_polygon(B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray
     edges missing from the Delaunay triangulation are split until it conforms (Delaunay
     refinement's segment recovery), and chords are split (:func:`_split_chords`).
     """
-    import shapely
 
     B = np.asarray(B, float)
     if polygon_area(B) < 0:
@@ -222,8 +228,6 @@ class PictureMap:
         return self.node >= 0
 
     def _locate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        import matplotlib.tri as mtri
-
         tri = np.zeros(len(X), np.int64)
         bary = np.zeros((len(X), 3))
         sel = np.flatnonzero(self.active)
@@ -251,8 +255,6 @@ class PictureMap:
     @property
     def untangler(self):
         if self._untangler is None:
-            from .untangle import Untangler
-
             self._untangler = Untangler(self.T, self.Q)
         return self._untangler
 
@@ -260,10 +262,6 @@ class PictureMap:
         """Tutte's embedding: every inside node at the mean of its neighbours, the outline at
         ``targets``. A bijection when the targets are in convex position (Floater 2003: the
         mesh has no chord), the start where two-step ARAP folds."""
-        import scipy.sparse as sp
-
-        from ...sparse import Factor
-
         nb, n = self.nb, len(self.Q)
         if self._tutte is None:
             E = np.concatenate([self.T[:, [0, 1]], self.T[:, [1, 2]], self.T[:, [2, 0]]])
@@ -312,10 +310,6 @@ class PictureMap:
     def _untangle(self, U: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """Inside nodes of folded planar triangles moved by the repair's max-min sweeps
         (:func:`sketchex.example.improved._repair_kernels.repair_sweeps` on triangles alone), in the targets' polygon."""
-        from ...tolerances import REPAIR_MARGIN, REPAIR_RADIUS
-        from ._repair_kernels import repair_sweeps
-        from .repair import triangles_problem
-
         n = len(self.Q)
         if self._sweep_data is None:
             E = np.concatenate([self.T[:, [0, 1]], self.T[:, [1, 2]], self.T[:, [2, 0]]])

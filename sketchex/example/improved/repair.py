@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+import shapely
+from scipy.optimize import linprog
 
 from ...camera import Camera
 from ...mesh import TetMesh, signed_volumes
@@ -47,7 +49,8 @@ from ...tolerances import (
 )
 from ..shared.contour import signed_areas_2d
 from ..stop import NEVER, Stop, flag_of
-from ._repair_kernels import Problem
+from ._repair_kernels import Problem, repair_sweeps
+from .untangle import Untangler, untangle_with_screen
 
 UNTANGLE_RINGS = (1, 2, 4)  # tet rings around what is left, untangled in turn (the wider while some is turned over)
 
@@ -56,7 +59,6 @@ def grown(S: np.ndarray, by: float) -> np.ndarray:
     """The stroke polygon ``S`` grown by ``by`` pixels (every point within ``by`` of it; round
     joins), with positive shoelace area: the region surface vertices may not leave."""
     if by > 0:
-        import shapely
 
         g = shapely.Polygon(S).buffer(by)
         g = max(getattr(g, "geoms", [g]), key=lambda q: q.area)
@@ -83,8 +85,6 @@ class RepairResult:
 
 
 def _compiled_sweeps(Xv, U, p, queue):
-    from ._repair_kernels import repair_sweeps
-
     return repair_sweeps(Xv, U, p, queue)
 
 
@@ -216,8 +216,6 @@ class Repair:
 
     def _untangle(self, Xv, U, kind, bad_tets, bad_tris, rings: int = 1, stop: np.ndarray = NEVER):
         """Garanzha et al.'s untangling of the bad elements' neighbourhood (``rings`` tet rings)."""
-        from .untangle import Untangler, untangle_with_screen
-
         if self._untanglers is None:
             self._untanglers = (Untangler(self.T, self.rest_view), Untangler(self.F, self.rest_screen, ignore=self.wf == 0))
         tets, tris = self._untanglers
@@ -333,8 +331,6 @@ def vertex_rows_reference(v, Xv, U, p: Problem):
 
 def solve_lp_reference(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``max y[-1] s.t. A y <= b`` by SciPy's HiGHS (the reference of ``interior_point_lp``)."""
-    from scipy.optimize import linprog
-
     c = np.zeros(A.shape[1])
     c[-1] = -1.0
     res = linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * A.shape[1], method="highs")

@@ -19,6 +19,7 @@ import scipy.sparse as sp
 from scipy.optimize import minimize
 
 from ...mesh import triple_products
+from . import _untangle_kernels as kernels
 from ._untangle_kernels import Elements, Lbfgs, Screen, no_screen
 
 LBFGS_MAX_ITER = 300  # per round
@@ -107,8 +108,6 @@ def _scipy_round(energy):
 def _compiled_round(place, rows: np.ndarray, cols: np.ndarray, el: Elements, theta: float, screen: Screen | None = None):
     """One round as one compiled L-BFGS call over the coordinates ``(rows, cols)`` of the
     placed positions; ``screen`` adds the screen triangles."""
-    from . import _untangle_kernels as kernels
-
     screen = no_screen() if screen is None else screen
     lbfgs = Lbfgs(LBFGS_MAX_ITER, LBFGS_FTOL, LBFGS_GTOL)
 
@@ -268,8 +267,6 @@ def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: 
     one compiled L-BFGS call; False: SciPy's L-BFGS-B on the same energy (the reference).
     ``stop (1,)``: nonzero, no more rounds.
     """
-    from . import _untangle_kernels as kernels
-
     X = np.asarray(Xv, float).copy()
     n = len(X)
     dof = np.asarray(dof, bool)
