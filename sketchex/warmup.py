@@ -54,12 +54,14 @@ def warm_up(say: Callable[[str], None] | None = None) -> float:
     """Compile or load every kernel; returns the seconds spent. On a machine's first run (no
     disk cache yet) the parts are compiled in processes of their own, at once, on the cores
     there are. ``say`` is told, once, when they are to be compiled (about ``COLD_SECONDS``) and
-    how long it took."""
+    how long it took. A disk cache another version of sketchex wrote that numba cannot read
+    (:func:`_stale_cache`) is removed and compiled again, saying so."""
     t = time.perf_counter()
     cold = cold_kernels()
     if cold and say is not None:
         say(f"compiling the numba kernels ({', '.join(cold)}): first run on this machine only, about {COLD_SECONDS} s; then loaded from the disk cache")
-    if cold and (os.cpu_count() or 1) > 1:
+    compiled = bool(cold)
+    if compiled and (os.cpu_count() or 1) > 1:
         _compile_apart(list(PARTS))  # each part on a core of its own; what failed there is compiled here
     try:
         _warm_up()
@@ -69,12 +71,12 @@ def warm_up(say: Callable[[str], None] | None = None) -> float:
         removed = clear_cache()
         if say is not None:
             say(f"the numba kernels' disk cache is from another version of sketchex ({type(e).__name__}: {e}); removed its {removed} files, compiling again (about {COLD_SECONDS} s)")
-        cold = cold or ["all"]
+        compiled = True
         if (os.cpu_count() or 1) > 1:
             _compile_apart(list(PARTS))
         _warm_up()
     took = time.perf_counter() - t
-    if cold and say is not None:
+    if compiled and say is not None:
         say(f"kernels compiled in {took:.0f} s")
     return took
 
