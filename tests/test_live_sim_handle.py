@@ -75,3 +75,15 @@ def test_a_fast_drag_squashes_no_tet_between_the_handle_and_the_body(solver):
         worst = min(worst, ratio())
     assert worst > 0.0
     np.testing.assert_allclose(sim.state.X[top], target, atol=1e-9)
+
+
+@pytest.mark.parametrize("solver", ["fem", "shape_matching"])
+def test_vertices_the_scene_pins_stay_pinned_when_held(solver):
+    m = mesh_mod.box(cells=(3, 3, 3))
+    pin = np.flatnonzero(m.V[:, 0] < -0.49)
+    sim = make_simulator(m.V, m.T, [], Params(solver=solver, gravity=0.0, dt=1 / 100), scene=make_scene(m.n, (0.0, 0.0, 0.0), handles=[(pin, [(0.0, (0, 0, 0))])]))
+    other = np.flatnonzero(m.V[:, 0] > 0.49)[:1]
+    sim.hold(np.concatenate([pin[:2], other]), np.concatenate([m.V[pin[:2]], m.V[other]]) + [0.0, 0.05, 0.0])
+    sim.advance(3)
+    np.testing.assert_allclose(sim.state.X[pin], m.V[pin], atol=1e-12)
+    np.testing.assert_allclose(sim.state.X[other], m.V[other] + [0.0, 0.05, 0.0], atol=1e-12)

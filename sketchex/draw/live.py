@@ -199,6 +199,8 @@ class LiveSimulation:
                 continue
             with self._cond:
                 if self.sim is sim:  # not reset meanwhile
+                    if stepped:
+                        self._record_drag(sim)
                     if self.playing:
                         self._owed -= stepped
                     self.frames_made += stepped > 0
@@ -369,7 +371,6 @@ class LiveSimulation:
                 offset = np.asarray(point, float) - p0
                 self.drag_seq += 1
                 self._want = ("hold", verts, X0 + offset, self.drag_seq)
-                self._record_key(sim.time, offset)
                 self._wake.set()
                 return {"drag_seq": self.drag_seq}
             if action == "release":
@@ -396,11 +397,21 @@ class LiveSimulation:
         self._applied_seq = seq
         return True
 
+    def _record_drag(self, sim) -> None:
+        """After a frame's steps: where the drag under way has taken the held vertices (the
+        handle goes no farther in a step than keeps the tets upright, ``Simulator.hold``), so
+        that the saved gesture replays the motion the body made, not the pointer's."""
+        with self._drag:
+            if self._grab is None or self._gesture is None or sim._held is None:
+                return
+            verts, X0, _ = self._grab
+            self._record_key(sim.time, sim.state.X[verts[0]] - X0[0])
+
     def _record_key(self, t: float, offset) -> None:
-        """A keyframe of the drag under way: the grabbed point's offset at the time the step
-        takes it there (the next frame's), one per step's time (the newest kept)."""
+        """A keyframe of the drag under way: the grabbed point's offset at simulated time
+        ``t``, one per time (the newest kept)."""
         g = self._gesture
-        dt = t + self.sim.p.dt - g["t0"]
+        dt = t - g["t0"]
         key = (round(dt, 6), tuple(round(float(x), 6) for x in offset))
         if key[0] <= g["keys"][-1][0]:
             if len(g["keys"]) > 1:

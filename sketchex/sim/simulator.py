@@ -22,7 +22,7 @@ from .scene import Scene, scene_for, with_live_handle
 
 HOLD_KEEP = 0.25  # a tet touching the live handle keeps this much of its volume at a step's start (fem.GUARD_MIN: every upright one is then kept upright)
 HOLD_FLOOR = 0.05  # ... or this much of its rest volume, the smaller of the two
-HOLD_HALVINGS = 8  # the handle's move halved at most this often (then it waits a step where it is)
+HOLD_HALVINGS = 8  # the handle's move tried at most this often, halved each time (1 down to 2^-7; then it waits a step where it is)
 
 ROTATION_MAX_ITER = 30  # hard bound of every rotation iteration
 ROTATION_TOL = 1e-14
@@ -169,6 +169,11 @@ class Simulator:
             raise ValueError(f"vertices must be some of 0..{len(self.V) - 1}")
         if not np.isfinite(X).all():
             raise ValueError("targets must be finite")
+        free = (self._scene0 if self._scene0 is not None else self.scene).handle[verts] < 0  # a pin's or a keyframed handle's stay with it
+        verts, X = verts[free], X[free]
+        if len(verts) == 0:
+            self.release()
+            return
         if self._held is None or not np.array_equal(self._held, verts):
             if self._scene0 is None:
                 self._scene0 = self.scene
