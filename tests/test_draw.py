@@ -667,3 +667,16 @@ def test_cancel_stops_the_strokes_of_its_view_and_the_next_is_made(tmp_path):
         assert status == 409 and "stopped (cancelled)" in answer["error"] and "c" not in session.examples
         assert post(server, "/api/try", {"view": "front", "name": "next", "points": TRIANGLE})[0] == 200
         assert post(server, "/api/cancel", {"view": "nope"})[0] == 404
+
+
+def test_a_file_stroke_made_for_the_live_simulation_keeps_the_time_limit(tmp_path):
+    """The live simulation makes the file's strokes it needs (example_of) under the view's
+    lock: within the stroke's time limit, or not at all (None), so that it cannot hold the
+    view and the simulation without end."""
+    exp = tmp_path / "e.toml"
+    shutil.copy(PAPER, exp)
+    session = DrawSession(exp, stroke_seconds=0.0)
+    spec = load_experiment(exp)
+    assert session.example_of("triangle", spec) is None and session._stops["front"] == set()
+    session.stroke_seconds = 60.0
+    assert not session.example_of("triangle", spec).failures

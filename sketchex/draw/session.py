@@ -231,9 +231,9 @@ class DrawSession:
             with self._view_locks[view]:
                 if self._latest[view] != ticket:
                     raise RequestError(409, f"stroke {name!r} was superseded by a newer stroke in view {view!r} before it was made")
+                vp = self.prepared(view)  # a view's first preparation is not the stroke's time
                 t0 = time.perf_counter()
                 stop.limit(self.stroke_seconds)
-                vp = self.prepared(view)
                 try:
                     ex = pipeline.make_example(self.mp, vp, points, name, self.options, stop=stop)
                 except ValueError as exc:
@@ -312,18 +312,26 @@ class DrawSession:
 
     def example_of(self, name: str, exp):
         """The example of the file's stroke ``name``: the one this session made last, else made
-        now (None: it cannot be made, or the stroke is not drawn in a view)."""
+        now, within the stroke's time limit (None: it cannot be made in it, or the stroke is not
+        drawn in a view)."""
         if name in self.examples:
             return self.examples[name]
         self._wait_ready()
         stroke = next((s for s in exp.strokes if s.name == name), None)
         if stroke is None or stroke.view not in self._view_locks:
             return None
-        with self._view_locks[stroke.view]:
-            try:
-                ex = pipeline.make_example(self.mp, self.prepared(stroke.view), [[float(x), float(y)] for x, y in stroke.points], name, self.options)
-            except ValueError:
-                return None
+        stop = Stop()
+        self._stops[stroke.view].add(stop)  # Cancel reaches it too
+        try:
+            with self._view_locks[stroke.view]:
+                vp = self.prepared(stroke.view)
+                stop.limit(self.stroke_seconds)
+                ex = pipeline.make_example(self.mp, vp, [[float(x), float(y)] for x, y in stroke.points], name, self.options, stop=stop)
+        except (ValueError, Stopped):
+            return None
+        finally:
+            stop.close()
+            self._stops[stroke.view].discard(stop)
         self.examples[name] = ex
         return ex
 
