@@ -9,6 +9,7 @@ imports it (the runner and the benchmark call it).
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
 import os
 import pickle
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from numba.core.dispatcher import Dispatcher
 
 from .camera import Camera
 from .example.improved.repair import Repair
@@ -82,13 +84,17 @@ def warm_up(say: Callable[[str], None] | None = None) -> float:
 
 
 def _kernel_cache_files() -> list[Path]:
-    """The disk cache files (index ``.nbi``, builds ``.nbc``) of :data:`KERNEL_MODULES`."""
-    elsewhere = os.environ.get("NUMBA_CACHE_DIR")
+    """The disk cache files (index ``.nbi``, builds ``.nbc``) of :data:`KERNEL_MODULES`, in the
+    folders numba itself caches each module's kernels in (``__pycache__`` beside it, a folder
+    of its own under ``NUMBA_CACHE_DIR``, or the user-wide cache when that is not writable):
+    no other checkout's."""
     files: list[Path] = []
     for name in KERNEL_MODULES:
-        origin = Path(importlib.util.find_spec(name).origin)
-        where = Path(elsewhere).rglob if elsewhere else (origin.parent / "__pycache__").glob
-        files += [f for pattern in (f"{origin.stem}.*.nbi", f"{origin.stem}.*.nbc") for f in where(pattern)]
+        module = importlib.import_module(name)
+        stem = Path(module.__file__).stem
+        where = {Path(d._cache._cache_path) for d in vars(module).values()
+                 if isinstance(d, Dispatcher) and d.py_func.__module__ == name and hasattr(d._cache, "_cache_path")}
+        files += [f for folder in where for pattern in (f"{stem}.*.nbi", f"{stem}.*.nbc") for f in folder.glob(pattern)]
     return files
 
 
