@@ -68,7 +68,10 @@ def test_a_stroke_makes_its_example_with_what_the_page_shows(served):
     assert status == 200
     assert r["iou"] >= 0.99 and r["folds"] == 0 and r["inverted_tets"] == 0 and r["failures"] == []
     m = session.mesh
-    assert len(r["fitted"]) > 3 and len(r["planar"]["triangles"]) > 10
+    edges = np.asarray(r["planar"]["edges"])
+    assert len(r["fitted"]) > 3 and len(edges) > 10 and len(np.unique(np.sort(edges, axis=1), axis=0)) == len(edges)  # each edge once
+    # the relaxed 2D mesh is a disk's triangulation: vertices - edges + triangles = 1 (Euler)
+    assert len(edges) == len(session.examples["t"].planar_T) + len(np.unique(edges)) - 1
     status, surface = get(server, "/api/surface")
     surface = json.loads(surface)
     assert status == 200 and len(surface["rest"]) == len(r["mesh3d"]["example"]) == len(np.unique(m.F)) and "rest" not in r["mesh3d"]

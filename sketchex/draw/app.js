@@ -279,9 +279,7 @@ function renderOverlay() {
     ctx.lineWidth = 0.6;
     ctx.beginPath();
     const Q = r.planar.points;
-    for (const [a, b, d] of r.planar.triangles) {
-      ctx.moveTo(Q[a][0], Q[a][1]); ctx.lineTo(Q[b][0], Q[b][1]); ctx.lineTo(Q[d][0], Q[d][1]); ctx.closePath();
-    }
+    for (const [a, b] of r.planar.edges) { ctx.moveTo(Q[a][0], Q[a][1]); ctx.lineTo(Q[b][0], Q[b][1]); }
     ctx.stroke();
   }
   ctx.strokeStyle = state.raw ? "#d62728" : "rgba(214,39,40,0.55)";

@@ -35,6 +35,13 @@ STROKE_SECONDS = 10.0  # a stroke's example not made in this long is stopped (40
 PREPARING = "compiling the kernels (the first run on a machine takes minutes, then seconds) and preparing the mesh"
 
 
+def _edges(triangles) -> np.ndarray:
+    """``(e, 2)``: the edges of ``triangles (t, 3)``, each once (the page strokes the relaxed 2D
+    mesh edge by edge: half the lines its triangles' outlines would be)."""
+    T = np.asarray(triangles, np.int64).reshape(-1, 3)
+    return np.unique(np.sort(T[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0)
+
+
 def _rounded(a, digits: int = 4) -> list:
     return np.round(np.asarray(a, float), digits).tolist()
 
@@ -253,7 +260,7 @@ class DrawSession:
             "iou": st.iou, "min_iou": self.options.min_iou, "hausdorff_rel": st.hausdorff_rel, "folds": st.folds, "inverted_tets": st.inverted_tets,
             "failures": list(ex.failures), "warnings": warnings, "rounds": len(st.rounds),
             "stroke": _rounded(ex.stroke, 3), "fitted": _rounded(ex.fitted, 3),
-            "planar": {"points": _rounded(ex.planar, 2), "triangles": np.asarray(ex.planar_T).tolist()},
+            "planar": {"points": _rounded(ex.planar, 2), "edges": _edges(ex.planar_T).tolist()},
             "mesh3d": {"example": _rounded(ex.X[self._surface]), "eye": list(cam.eye), "target": list(cam.target), "up": list(cam.up)},
         }
 
