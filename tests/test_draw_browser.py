@@ -78,13 +78,13 @@ def draw(page, corners):
     return draw_stroke(page, polyline(corners))
 
 
-def overlay_pixels(page, rgb):
-    """Pixels of the overlay canvas within 40 of colour ``rgb``."""
-    return page.evaluate("""(rgb) => {
+def overlay_pixels(page, rgb, alpha: int = 100):
+    """Pixels of the overlay canvas within 40 of colour ``rgb`` and more opaque than ``alpha`` (of 255)."""
+    return page.evaluate("""([rgb, alpha]) => {
         const c = document.getElementById('overlay'), d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
         let n = 0;
-        for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 100 && Math.abs(d[i] - rgb[0]) < 40 && Math.abs(d[i + 1] - rgb[1]) < 40 && Math.abs(d[i + 2] - rgb[2]) < 40) n++;
-        return n; }""", list(rgb))
+        for (let i = 0; i < d.length; i += 4) if (d[i + 3] > alpha && Math.abs(d[i] - rgb[0]) < 40 && Math.abs(d[i + 1] - rgb[1]) < 40 && Math.abs(d[i + 2] - rgb[2]) < 40) n++;
+        return n; }""", [list(rgb), alpha])
 
 
 def test_draw_a_triangle_see_its_example_save_and_run_it(page_on, tmp_path):
@@ -95,7 +95,8 @@ def test_draw_a_triangle_see_its_example_save_and_run_it(page_on, tmp_path):
     assert iou >= 0.99
     assert float(page.text_content("#iou")) >= 0.99 and page.text_content("#inverted") == "0" and page.text_content("#folds") == "0"
     assert "passes its checks" in page.text_content("#verdict")
-    assert overlay_pixels(page, (59, 111, 216)) > 500  # the relaxed 2D mesh is drawn over the picture
+    # the relaxed 2D mesh drawn over the picture (thin half-transparent lines): two pixels an edge at least
+    assert overlay_pixels(page, (59, 111, 216), alpha=30) > 2 * page.evaluate("state.result.planar.edges.length") > 200
     assert overlay_pixels(page, (46, 125, 50)) > 20  # and the fitted outline
     assert page.evaluate("document.getElementById('view3d').getContext('2d').getImageData(0, 0, 400, 340).data.some((v, i) => i % 4 === 3 && v > 0)")
     page.click("#save")

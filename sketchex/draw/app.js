@@ -275,7 +275,7 @@ function renderOverlay() {
   for (const s of state.exp.strokes) if (s.view === state.view && s.name !== $("name").value) poly(ctx, s.points, true);
   const r = state.result;
   if (r) {
-    ctx.strokeStyle = "rgba(59,111,216,0.35)";
+    ctx.strokeStyle = "rgba(59,111,216,0.5)";  // each edge once, a little darker than two strokes of 0.35 overlapping
     ctx.lineWidth = 0.6;
     ctx.beginPath();
     const Q = r.planar.points;
