@@ -214,3 +214,32 @@ def test_a_set_stop_ends_the_sweeps_before_any_move(setup, compiled):
     stop.cancel()
     with pytest.raises(Stopped):
         rp.run(Xv, U, STROKE, np.zeros(m.n, bool), compiled=compiled, stop=stop)
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "reference"])
+def test_sweeps_that_mend_nothing_give_up_before_the_joint_moves(setup, compiled):
+    """With ``give_up``, sweeps that leave as many bad elements as they found (here: none
+    queued, so none moves) end there, the positions as they were; without it the joint
+    moves of the bad elements' vertices mend some; sweeps that mend, either way alike."""
+    from sketchex.example.improved.repair import _compiled_sweeps, repair_sweeps_reference
+
+    m, P, d, rp = setup
+    sweep = _compiled_sweeps if compiled else repair_sweeps_reference
+    Xv, U = tangled(m, P, d)
+    before = int(sum(mask.sum() for mask in rp.bad(Xv, U)))
+    none = np.zeros(0, np.int64)
+    X0, U0, p = args(rp, Xv.copy(), U.copy(), rp.kind)
+    assert sweep(X0, U0, p, none, True) == (0, 0)
+    np.testing.assert_array_equal(X0, Xv)
+    np.testing.assert_array_equal(U0, U)
+    X1, U1, p = args(rp, Xv.copy(), U.copy(), rp.kind)
+    sweeps, moves = sweep(X1, U1, p, none, False)
+    assert moves > 0 and sum(mask.sum() for mask in rp.bad(X1, U1)) < before
+    # sweeps that mend: give_up changes nothing
+    bad_tets, bad_tris = rp.bad(Xv, U)
+    queue = np.unique(np.concatenate([rp.T[bad_tets].ravel(), rp.F[bad_tris].ravel()])).astype(np.int64)
+    X2, U2, p = args(rp, Xv.copy(), U.copy(), rp.kind)
+    X3, U3, _ = args(rp, Xv.copy(), U.copy(), rp.kind)
+    assert sweep(X2, U2, p, queue, True) == sweep(X3, U3, p, queue, False)
+    np.testing.assert_array_equal(X2, X3)
+

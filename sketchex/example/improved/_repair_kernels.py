@@ -679,7 +679,7 @@ def cluster_step(cl, Xv, U, p, frac, w):
 
 
 @nb.njit(cache=True, nogil=True)
-def repair_sweeps(Xv, U, p, queue):
+def repair_sweeps(Xv, U, p, queue, give_up=False):
     """Single-vertex max-min sweeps, then joint moves of the vertices of what is left.
 
     Single-vertex moves (see ``_sweeps``): a vertex whose incident elements are all above
@@ -691,7 +691,9 @@ def repair_sweeps(Xv, U, p, queue):
     above ``margin`` queues its neighbours. Elements still bad after that get joint moves of
     their vertices (``cluster_step``), each followed by sweeps again. The state with the
     fewest bad elements is returned in ``Xv``, ``U``; returns (sweeps, moves). ``p``: the
-    :class:`Problem` (``p.max_sweeps``, ``p.margin``, ``p.target``).
+    :class:`Problem` (``p.max_sweeps``, ``p.margin``, ``p.target``). ``give_up``: no joint
+    moves when the single-vertex sweeps leave at least as many bad elements as they found (a
+    map bent further than local moves follow, for a caller with another way out).
     """
     kind, T, wt, F, wf, margin = p.kind, p.T, p.wt, p.F, p.wf, p.margin
     w = new_scratch(Xv.shape[0], T.shape[0], F.shape[0])
@@ -704,7 +706,8 @@ def repair_sweeps(Xv, U, p, queue):
     best, _ = count_bad(Xv, U, p)
     bestX, bestU = Xv.copy(), U.copy()
     sweeps, moves = _sweeps(q, Xv, U, p, w)
-    for _ in range(CLUSTER_ROUNDS):
+    rounds = 0 if give_up and count_bad(Xv, U, p)[0] >= best else CLUSTER_ROUNDS
+    for _ in range(rounds):
         if p.stop[0] != 0:
             break
         c, _ = count_bad(Xv, U, p)

@@ -82,10 +82,10 @@ class RepairResult:
     moves: int
 
 
-def _compiled_sweeps(Xv, U, p, queue):
+def _compiled_sweeps(Xv, U, p, queue, give_up=False):
     from ._repair_kernels import repair_sweeps
 
-    return repair_sweeps(Xv, U, p, queue)
+    return repair_sweeps(Xv, U, p, queue, give_up)
 
 
 def _incidence(S: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -459,15 +459,17 @@ def _cluster_step_reference(cl, Xv, U, p: Problem, frac) -> bool:
     return False
 
 
-def repair_sweeps_reference(Xv, U, p: Problem, queue):
+def repair_sweeps_reference(Xv, U, p: Problem, queue, give_up: bool = False):
     """Python twin of ``_repair_kernels.repair_sweeps`` (same rules, SciPy's LP): sweeps,
-    then rounds of joint moves each followed by sweeps; the state with fewest bad elements."""
+    then rounds of joint moves each followed by sweeps (none with ``give_up`` when the sweeps
+    leave at least as many bad elements as they found); the state with fewest bad elements."""
     kind, T, wt, F, wf = p.kind, p.T, p.wt, p.F, p.wf
     q = [int(v) for v in dict.fromkeys(queue.tolist()) if kind[v] != 0]
     best = _count_bad(Xv, U, p)
     bestX, bestU = Xv.copy(), U.copy()
     sweeps, moves = _sweeps_reference(q, Xv, U, p)
-    for _ in range(REPAIR_CLUSTER_ROUNDS):
+    rounds = 0 if give_up and _count_bad(Xv, U, p) >= best else REPAIR_CLUSTER_ROUNDS
+    for _ in range(rounds):
         if p.stop[0]:
             break
         c = _count_bad(Xv, U, p)
