@@ -39,6 +39,7 @@ from ..camera import Camera
 from ..mesh import TetMesh
 from .improved.method import planar_nodes, repair
 from .improved.planar import PictureMap
+from .improved.repair import COARSER_TRY, FIRST_TRY, FULL, Effort
 from .methods import method_of
 from .options import Options
 from .post.volume import preserve_volume, volume_figures
@@ -107,10 +108,20 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
     its time limit), looked at between stages and between the repair's sweeps; once set,
     :class:`~sketchex.example.stop.Stopped` is raised within a stage's step.
     """
+    retry = coarser and evaluate and bool(_coarser_nodes(vp, options))
+    ex = _made(mp, vp, points, stroke_name, options, evaluate, stop, FIRST_TRY if retry else FULL)
+    if retry and ex.failures and (ex.stats.inverted_tets or ex.stats.folds):
+        ex = _coarser(mp, vp, points, stroke_name, options, ex, stop)
+    return ex
+
+
+def _made(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str, options: Options, evaluate: bool, stop: Stop | None, effort: Effort = FULL) -> Example:
+    """One try of :func:`make_example` on ``vp``'s picture mesh, its repair as hard as
+    ``effort``, measured and checked with ``evaluate``."""
     tick = Timer({}, stop)
     S = close_stroke(points)
     tick("stroke")
-    ex = method_of(options).make_example(mp, vp, StrokeJob(S, stroke_name, options, tick, evaluate))
+    ex = method_of(options).make_example(mp, vp, StrokeJob(S, stroke_name, options, tick, evaluate, effort))
     sec = tick.sec
     if options.volume == "preserve":
         X, s = preserve_volume(ex.X, mp.mesh, vp.camera, mp.active)
@@ -126,8 +137,6 @@ def make_example(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str = "stroke"
     if evaluate:
         stats = ex.stats.replace(**volume_figures(ex.X, mp.mesh))
         ex = _with_stats(ex, stats.replace(failed=tuple(failures(ex.X, stats, options.min_iou))))
-        if coarser and ex.failures and vp.picture is not None and (ex.stats.inverted_tets or ex.stats.folds):
-            ex = _coarser(mp, vp, points, stroke_name, options, ex, stop)
     return ex
 
 
@@ -135,30 +144,62 @@ COARSER = (7.5, 3)  # the picture mesh's node count divided by these, in turn, w
 # the coarsest first, the one most likely to spare the tets (each try is a whole repair, up to seconds)
 
 
-def _coarser(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str, options: Options, ex: Example, stop: Stop | None = None) -> Example:
-    """``ex`` made again on coarser picture meshes while it still turns tets or triangles over,
-    the best kept. The map is affine on each picture triangle and a tet inside one keeps its
-    orientation, so larger triangles can spare the tets a strongly bent map turns over where
-    the repair cannot (a mesh with no interior vertex, whose tets span it from front to back)."""
+def _coarser_nodes(vp: ViewPrep, options: Options) -> list[int]:
+    """The node counts of ``vp``'s coarser picture meshes, in the order they are tried (none
+    without a picture mesh: the paper method)."""
+    if vp.picture is None or vp.outline is None:
+        return []
+    counts = [max(50, int(options.planar_nodes / k)) for k in COARSER]
+    return [c for c in counts if c < len(vp.picture.Q)]
+
+
+def _coarse_view(vp: ViewPrep, nodes: int, options: Options) -> ViewPrep:
+    """``vp`` with a picture mesh of about ``nodes`` nodes, made on first need and kept in ``vp``."""
+    if nodes not in vp.coarser:
+        pic = PictureMap(vp.outline.points, vp.P, vp.picture.active, nodes=planar_nodes(vp.outline, dataclasses.replace(options, planar_nodes=nodes)))
+        vp.coarser[nodes] = dataclasses.replace(vp, picture=pic, coarser={})
+    return vp.coarser[nodes]
+
+
+def _coarser(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str, options: Options, first: Example, stop: Stop | None = None) -> Example:
+    """The first try ``first`` (its repair cut short: :data:`FIRST_TRY`) failed: the stroke
+    made on coarser picture meshes in turn (:data:`COARSER_TRY`), the first that passes kept.
+    The map is affine on each picture triangle and a tet inside one keeps its orientation,
+    so larger triangles can spare the tets a strongly bent map turns over where the repair
+    cannot (a mesh with no interior vertex, whose tets span it from front to back). When
+    none passes, the tries are made again in full, in the same order: the view's own picture
+    mesh, then, while it turns tets or triangles over, the coarser ones; the first that
+    passes is kept, else the best of every try."""
     t0 = time.perf_counter()
-    first = ex.seconds.get("total", 0.0)
+    spent = first.seconds.get("total", 0.0)
+    tries = [(vp, options)] + [(_coarse_view(vp, n, options), dataclasses.replace(options, planar_nodes=n)) for n in _coarser_nodes(vp, options)]
     tried = []
-    for k in COARSER:
-        nodes = max(50, int(options.planar_nodes / k))
-        if vp.outline is None or nodes >= len(vp.picture.Q):
-            continue
-        if nodes not in vp.coarser:
-            pic = PictureMap(vp.outline.points, vp.P, vp.picture.active, nodes=planar_nodes(vp.outline, dataclasses.replace(options, planar_nodes=nodes)))
-            vp.coarser[nodes] = dataclasses.replace(vp, picture=pic, coarser={})
-        again = make_example(mp, vp.coarser[nodes], points, stroke_name, dataclasses.replace(options, planar_nodes=nodes), coarser=False, stop=stop)
-        tried.append(f"{len(vp.coarser[nodes].picture.Q)} nodes: {again.stats.inverted_tets} inverted tets, {again.stats.folds} folds")
-        if _defects(again) < _defects(ex):
-            ex = again
-        if not ex.failures:
+
+    def attempt(v, o, effort):
+        ex = _made(mp, v, points, stroke_name, o, True, stop, effort)
+        tried.append(f"{len(v.picture.Q)} nodes{'' if effort == FULL else ', quick'}: {ex.stats.inverted_tets} inverted tets, {ex.stats.folds} folds")
+        return ex
+
+    tried.append(f"{len(vp.picture.Q)} nodes, quick: {first.stats.inverted_tets} inverted tets, {first.stats.folds} folds")
+    quick = [first]
+    for v, o in tries[1:]:
+        quick.append(attempt(v, o, COARSER_TRY))
+        if not quick[-1].failures:
             break
-    note = f"the map turned elements over the repair could not mend; made again on coarser picture meshes ({'; '.join(tried)}), the best kept"
+    ex = quick[-1]
+    if ex.failures:  # in full, as a stroke is made with no quick first try
+        ex = attempt(vp, options, FULL)
+        if ex.failures and (ex.stats.inverted_tets or ex.stats.folds):
+            for v, o in tries[1:]:
+                again = attempt(v, o, FULL)
+                if _defects(again) < _defects(ex):
+                    ex = again
+                if not ex.failures:
+                    break
+        ex = min(quick, key=_defects) if _defects(min(quick, key=_defects)) < _defects(ex) else ex
+    note = f"the map turned elements over the repair could not mend; made again on coarser picture meshes ({'; '.join(tried)}), the first that passes kept, else the best"
     wall = time.perf_counter() - t0
-    seconds = dict(ex.seconds, coarser=wall, total=first + wall)  # the first attempt and every retry
+    seconds = dict(ex.seconds, coarser=wall, total=spent + wall)  # the first try and every retry
     return dataclasses.replace(ex, seconds=seconds, stats=ex.stats.replace(notes=ex.stats.notes + (note,)))
 
 

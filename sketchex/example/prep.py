@@ -13,7 +13,7 @@ from ..camera import Camera
 from ..mesh import TetMesh
 from .improved.outline import Outline
 from .improved.planar import PictureMap
-from .improved.repair import Repair
+from .improved.repair import FULL, Effort, Repair
 from .options import Options
 from .paper.interior import MassSpring
 from .shared.arap2d import Arap2D
@@ -88,13 +88,15 @@ class Timer:
 class StrokeJob:
     """One stroke to make an example of: ``S (s, 2)`` validated and closed, in the view's
     pixels; ``tick(stage)`` times the stages into ``tick.sec``; with ``evaluate`` the example
-    is measured and checked."""
+    is measured and checked; ``effort``: how hard the improved method's repair tries
+    (:class:`~sketchex.example.improved.repair.Effort`)."""
 
     S: np.ndarray
     name: str
     options: Options
     tick: "Timer"  # its stop, if any, is the stroke's
     evaluate: bool = True
+    effort: Effort = FULL
 
     @property
     def sec(self) -> dict:

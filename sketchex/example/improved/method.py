@@ -24,7 +24,7 @@ from ..shared.metrics import example_figures
 from .fitting import fit_contour_along_stroke, flatten_turned_ears
 from .outline import Outline, visible_outline
 from .planar import PictureMap, PlanarResult
-from .repair import Repair
+from .repair import FULL, Effort, Repair
 
 BRIDGE_ARC_WEIGHT = 0.02  # a bridge between pieces counts this much of its length along the stroke
 
@@ -78,13 +78,14 @@ def carry(mesh, vp, picture: PictureMap, planar: PlanarResult, U0: np.ndarray, d
 
 
 def repair(mesh, vp, picture: PictureMap, U: np.ndarray, X: np.ndarray, S: np.ndarray, outline_reach: float, untangle: bool = True,
-           stop=None) -> tuple[np.ndarray, np.ndarray, RepairStats]:
+           stop=None, effort: Effort = FULL) -> tuple[np.ndarray, np.ndarray, RepairStats]:
     """The elements ``(U, X)`` turns over, mended (:class:`~sketchex.example.improved.repair.Repair`);
     the outline stays on the stroke or within ``outline_reach`` (of its diagonal) inside.
     ``untangle``: whether what the sweeps leave goes to the (slower) untangling; ``stop``:
-    the stroke's :class:`~sketchex.example.stop.Stop`, looked at between sweeps."""
+    the stroke's :class:`~sketchex.example.stop.Stop`, looked at between sweeps; ``effort``:
+    how hard it tries (:class:`~sketchex.example.improved.repair.Effort`)."""
     reach = outline_reach * float(np.linalg.norm(S.max(0) - S.min(0)))
-    rr = vp.repair.run(vp.camera.to_view(X), U, S, picture.pinned, reach, untangle=untangle, stop=stop)
+    rr = vp.repair.run(vp.camera.to_view(X), U, S, picture.pinned, reach, untangle=untangle, stop=stop, effort=effort)
     Xr = vp.camera.from_view(rr.Xv)
     Xr[~picture.active] = mesh.V[~picture.active]
     Ur = np.where(picture.active[:, None], rr.U, vp.P)
@@ -126,9 +127,9 @@ class Round:
 
 
 def _round(mesh, vp, kind, outline: Outline, picture: PictureMap, U0, depth, S, options, tick, evaluate: bool, snap: float = 0.0, fit: Fit | None = None,
-           targets: np.ndarray | None = None) -> Round:
+           targets: np.ndarray | None = None, effort: Effort = FULL) -> Round:
     """Fit (unless ``fit`` is given), map (onto ``targets``, the fit's by default), carry,
-    repair on one picture map; measured."""
+    repair (as hard as ``effort``) on one picture map; measured."""
     if fit is None:
         fit = fit_outline(picture, outline, mesh.F, S, options.corner_deg, snap)
         tick("fit")
@@ -137,7 +138,7 @@ def _round(mesh, vp, kind, outline: Outline, picture: PictureMap, U0, depth, S, 
     tick("arap")
     Uc, Xc = carry(mesh, vp, picture, planar, U0, depth)
     tick("unproject")
-    U, X, rep = repair(mesh, vp, picture, Uc, Xc, S, options.outline_reach, untangle=kind != "nudge", stop=tick.stop)  # a nudge is optional: not worth an untangling
+    U, X, rep = repair(mesh, vp, picture, Uc, Xc, S, options.outline_reach, untangle=kind != "nudge", stop=tick.stop, effort=effort)  # a nudge is optional: not worth an untangling
     tick("repair")
     figures, silhouette = example_figures(mesh, vp, U, X, S if evaluate else None)
     tick("evaluate")
@@ -186,7 +187,8 @@ def make_improved_example(mp: MeshPrep, vp: ViewPrep, job: StrokeJob) -> Example
     and so on. A round is kept only if it is better; a re-trace that is not ends the rounds."""
     S, stroke_name, options, sec, tick, evaluate = job.S, job.name, job.options, job.sec, job.tick, job.evaluate
     mesh = mp.mesh
-    best = _round(mesh, vp, "fit", vp.outline, vp.picture, vp.P, vp.depth, S, options, tick, evaluate)
+    effort = job.effort
+    best = _round(mesh, vp, "fit", vp.outline, vp.picture, vp.P, vp.depth, S, options, tick, evaluate, effort=effort)
     rounds, kept = [best.summary], 1
     repair_total = best.repair
     untangled, iterations = best.planar.untangled, best.planar.iterations
@@ -194,7 +196,7 @@ def make_improved_example(mp: MeshPrep, vp: ViewPrep, job: StrokeJob) -> Example
     while evaluate and len(rounds) < options.max_rounds and _needs_refit(best):
         targets = nudge(best, S) if last.kind != "nudge" else None
         if targets is not None:  # the same map, pushed where it falls short: cheap
-            trial = _round(mesh, vp, "nudge", best.outline, best.picture, best.U0, best.depth, S, options, tick, evaluate, fit=best.fit, targets=targets)
+            trial = _round(mesh, vp, "nudge", best.outline, best.picture, best.U0, best.depth, S, options, tick, evaluate, fit=best.fit, targets=targets, effort=effort)
         else:  # the example's own outline, traced and fitted again
             Pk, dk = vp.camera.project(best.X, check=False)
             try:
@@ -203,7 +205,7 @@ def make_improved_example(mp: MeshPrep, vp: ViewPrep, job: StrokeJob) -> Example
             except ValueError:
                 break
             tick("outline")
-            trial = _round(mesh, vp, "retrace", ol, pk, Pk, dk, S, options, tick, evaluate, snap=SNAP_REL)
+            trial = _round(mesh, vp, "retrace", ol, pk, Pk, dk, S, options, tick, evaluate, snap=SNAP_REL, effort=effort)
         rounds.append(trial.summary)
         last = trial
         outside = trial.figures["outside_stroke_rel"] > max(best.figures["outside_stroke_rel"], options.outline_reach)

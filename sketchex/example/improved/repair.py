@@ -52,6 +52,23 @@ from ._repair_kernels import Problem
 UNTANGLE_RINGS = (1, 2, 4)  # tet rings around what is left, untangled in turn (the wider while some is turned over)
 
 
+@dataclass(frozen=True)
+class Effort:
+    """How hard a repair tries: ``rings``, the untangling's neighbourhoods in turn (a prefix
+    of :data:`UNTANGLE_RINGS`); ``give_up``: nothing after single-vertex sweeps that leave at
+    least as many bad elements as they found (a try whose caller has another way out)."""
+
+    rings: tuple[int, ...] = UNTANGLE_RINGS
+    give_up: bool = False
+
+
+FULL = Effort()
+# a stroke's tries on picture meshes with coarser ones to fall back on: the view's own first
+# (its widest untangling is left for when no coarser mesh passes), then the coarser ones
+FIRST_TRY = Effort(UNTANGLE_RINGS[:2], give_up=True)
+COARSER_TRY = Effort(UNTANGLE_RINGS[:1], give_up=True)
+
+
 def grown(S: np.ndarray, by: float) -> np.ndarray:
     """The stroke polygon ``S`` grown by ``by`` pixels (every point within ``by`` of it; round
     joins), with positive shoelace area: the region surface vertices may not leave."""
@@ -155,7 +172,8 @@ class Repair:
         return tets, tris
 
     def run(self, Xv: np.ndarray, U: np.ndarray, stroke: np.ndarray, outline: np.ndarray, outline_reach: float = 0.0,
-            compiled: bool = True, margin: float = REPAIR_MARGIN, max_sweeps: int = REPAIR_SWEEPS, untangle: bool = True, stop: Stop | None = None) -> RepairResult:
+            compiled: bool = True, margin: float = REPAIR_MARGIN, max_sweeps: int = REPAIR_SWEEPS, untangle: bool = True, stop: Stop | None = None,
+            effort: Effort = FULL) -> RepairResult:
         """Repair the elements of ``Xv (n, 3)`` (view positions) and ``U (n, 2)`` (screen
         positions of the same shape) below ``margin``; the boxes are around these positions.
 
@@ -164,7 +182,9 @@ class Repair:
         leaves it by more than ``outline_reach`` (the stroke grown by that much bounds them).
         ``untangle``: what the sweeps leave goes to Garanzha's untangling (False: left, for a
         caller with a cheaper way out). ``stop``: looked at between sweeps and untangling
-        rounds; once set, :class:`~sketchex.example.stop.Stopped` is raised.
+        rounds; once set, :class:`~sketchex.example.stop.Stopped` is raised. ``effort``: the
+        untangling's neighbourhoods, and whether to give up after sweeps that mend nothing
+        (:class:`Effort`).
         """
         Xv = np.ascontiguousarray(Xv, float).copy()
         U = np.ascontiguousarray(U, float).copy()
@@ -180,12 +200,13 @@ class Repair:
         p = Problem(kind, self.offset, self.scale, self.T, self.wt, *self.vt, self.F, self.wf, *self.vf, home, radius, S, int(max_sweeps), float(margin), float(REPAIR_TARGET),
                     flag_of(stop))
         sweep = _compiled_sweeps if compiled else repair_sweeps_reference
-        sweeps, moves = sweep(Xv, U, p, queue)
+        sweeps, moves = sweep(Xv, U, p, queue, effort.give_up)
         at, af = self.bad(Xv, U, margin)
-        for rings in UNTANGLE_RINGS:
+        hopeless = effort.give_up and at.sum() + af.sum() >= bt.sum() + bf.sum()
+        for rings in effort.rings:
             if stop is not None:
                 stop.check()
-            if not (compiled and untangle) or not (at.any() or af.any()) or (rings > UNTANGLE_RINGS[0] and not self.inverted(Xv, U)):
+            if hopeless or not (compiled and untangle) or not (at.any() or af.any()) or (rings > UNTANGLE_RINGS[0] and not self.inverted(Xv, U)):
                 break  # wider neighbourhoods only for what is still turned over
             # what single and joint moves leave: Garanzha's untangling of its neighbourhood
             # (outline vertices held), then the sweeps again from there; a wider
