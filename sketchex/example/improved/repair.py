@@ -48,6 +48,7 @@ from ...tolerances import (
 from ..shared.contour import signed_areas_2d
 from ..stop import NEVER, Stop, flag_of
 from ._repair_kernels import Problem
+from .untangle import MAX_ROUNDS as UNTANGLE_MAX_ROUNDS
 
 UNTANGLE_RINGS = (1, 2, 4)  # tet rings around what is left, untangled in turn (the wider while some is turned over)
 
@@ -55,18 +56,23 @@ UNTANGLE_RINGS = (1, 2, 4)  # tet rings around what is left, untangled in turn (
 @dataclass(frozen=True)
 class Effort:
     """How hard a repair tries: ``rings``, the untangling's neighbourhoods in turn (a prefix
-    of :data:`UNTANGLE_RINGS`); ``give_up``: nothing after single-vertex sweeps that leave at
-    least as many bad elements as they found (a try whose caller has another way out)."""
+    of :data:`UNTANGLE_RINGS`), each at most ``untangle_rounds`` rounds; ``give_up``: nothing
+    after single-vertex sweeps that leave at least as many bad elements as they found (a try
+    whose caller has another way out)."""
 
     rings: tuple[int, ...] = UNTANGLE_RINGS
     give_up: bool = False
+    untangle_rounds: int = UNTANGLE_MAX_ROUNDS
 
 
 FULL = Effort()
 # a stroke's tries on picture meshes with coarser ones to fall back on: the view's own first
-# (its widest untangling is left for when no coarser mesh passes), then the coarser ones
-FIRST_TRY = Effort(UNTANGLE_RINGS[:2], give_up=True)
-COARSER_TRY = Effort(UNTANGLE_RINGS[:1], give_up=True)
+# (its widest untangling is left for when no coarser mesh passes), then the coarser ones.
+# Their untangling stops after QUICK_UNTANGLE_ROUNDS: the runs that untangle the real meshes'
+# neighbourhoods do so in two (the fewest the schedule makes), a stuck one runs up to nine.
+QUICK_UNTANGLE_ROUNDS = 3
+FIRST_TRY = Effort(UNTANGLE_RINGS[:2], give_up=True, untangle_rounds=QUICK_UNTANGLE_ROUNDS)
+COARSER_TRY = Effort(UNTANGLE_RINGS[:1], give_up=True, untangle_rounds=QUICK_UNTANGLE_ROUNDS)
 
 
 def grown(S: np.ndarray, by: float) -> np.ndarray:
@@ -213,7 +219,7 @@ class Repair:
             # neighbourhood while elements are left. Kept only if it leaves fewer elements
             # turned over (then fewer below the margin): a neighbourhood that cannot be
             # untangled with its outline held can end worse than it began.
-            Xn, Un = self._untangle(Xv, U, kind, at, af, rings, flag_of(stop))
+            Xn, Un = self._untangle(Xv, U, kind, at, af, rings, flag_of(stop), effort.untangle_rounds)
             queue = np.unique(np.concatenate([self.T[at].ravel(), self.F[af].ravel()])).astype(np.int64)
             queue = queue[kind[queue] != 0]
             s2, m2 = sweep(Xn, Un, p, queue)
@@ -235,8 +241,9 @@ class Repair:
         tets, tris = self.bad(Xv, U, 0.0)
         return bool(tets.any() or tris.any())
 
-    def _untangle(self, Xv, U, kind, bad_tets, bad_tris, rings: int = 1, stop: np.ndarray = NEVER):
-        """Garanzha et al.'s untangling of the bad elements' neighbourhood (``rings`` tet rings)."""
+    def _untangle(self, Xv, U, kind, bad_tets, bad_tris, rings: int = 1, stop: np.ndarray = NEVER, max_rounds: int = UNTANGLE_MAX_ROUNDS):
+        """Garanzha et al.'s untangling of the bad elements' neighbourhood (``rings`` tet rings),
+        at most ``max_rounds`` rounds."""
         from .untangle import Untangler, untangle_with_screen
 
         if self._untanglers is None:
@@ -253,7 +260,7 @@ class Repair:
         dof[free & (kind == 1), :2] = True
         if not dof.any():
             return Xv, U
-        r = untangle_with_screen(Xv, tets, tris, dof, self.scale, self.offset, stop=stop)
+        r = untangle_with_screen(Xv, tets, tris, dof, self.scale, self.offset, max_rounds=max_rounds, stop=stop)
         Xv = np.ascontiguousarray(r.X)
         U = U.copy()
         screen = kind != 2

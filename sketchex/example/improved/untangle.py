@@ -26,6 +26,7 @@ LBFGS_GTOL = 1e-10  # largest gradient entry
 LBFGS_FTOL = 1e7 * np.finfo(float).eps  # relative decrease (L-BFGS-B's default factr)
 STALL_ROUNDS = 3  # rounds without progress (or at the smallest eps) after which an untangling run is stuck
 EPS_FLOOR = 1e-12  # the smallest eps of the schedule
+MAX_ROUNDS = 30  # rounds of a run at most
 
 
 @dataclass(frozen=True)
@@ -183,7 +184,7 @@ class Untangler:
     def inverted(self, X: np.ndarray) -> np.ndarray:
         return inverted(X, self.S, self.rest_sign)
 
-    def run(self, X: np.ndarray, movable: np.ndarray, rings: int = 2, theta: float = 1 / 128, max_rounds: int = 30, min_rounds: int = 1, compiled: bool = True) -> UntangleResult:
+    def run(self, X: np.ndarray, movable: np.ndarray, rings: int = 2, theta: float = 1 / 128, max_rounds: int = MAX_ROUNDS, min_rounds: int = 1, compiled: bool = True) -> UntangleResult:
         """Move vertices near inverted elements until none is inverted.
 
         movable : (n,) bool, vertices allowed to move (handles and fixed vertices are False),
@@ -257,7 +258,7 @@ def untangle(X: np.ndarray, S: np.ndarray, X_rest: np.ndarray, movable: np.ndarr
     return Untangler(S, X_rest, ignore).run(X, movable, **kw)
 
 
-def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: np.ndarray, screen_scale: np.ndarray, screen_offset: np.ndarray, theta: float = 1 / 128, max_rounds: int = 30,
+def untangle_with_screen(Xv: np.ndarray, tets: Untangler, tris: Untangler, dof: np.ndarray, screen_scale: np.ndarray, screen_offset: np.ndarray, theta: float = 1 / 128, max_rounds: int = MAX_ROUNDS,
                          compiled: bool = True, stop: np.ndarray | None = None) -> UntangleResult:
     """Untangle tets in view coordinates while keeping the projected surface triangles unfolded.
 
