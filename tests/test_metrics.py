@@ -94,3 +94,22 @@ def test_inward_gaps_measure_how_far_inside_the_silhouette_begins():
     assert on[0] == 0.0
     far = sil.inward_gaps(np.array([[130.0, 150.0]]), np.array([[-1.0, 0.0]]), reach=10.0)
     assert far[0] == 10.0
+
+
+def test_overlap_and_boundary_matches_its_reference():
+    """The compiled overlap counts and boundary samples equal numpy's exactly: random masks,
+    samples on the grid's border included; a single sample is its own boundary, the inside
+    of a filled block is not."""
+    from sketchex.example.shared.metrics import overlap_and_boundary
+
+    rng = np.random.default_rng(5)
+    for shape in [(1, 1), (3, 7), (60, 45)]:
+        Ms, Mk = rng.uniform(size=shape) < 0.6, rng.uniform(size=shape) < 0.4
+        a, b = overlap_and_boundary(Ms, Mk), overlap_and_boundary(Ms, Mk, compiled=False)
+        assert a[:2] == b[:2] == (int((Ms & Mk).sum()), int((Ms | Mk).sum()))
+        np.testing.assert_array_equal(a[2], b[2])
+        np.testing.assert_array_equal(a[3], b[3])
+    block = np.zeros((6, 6), bool)
+    block[1:5, 1:5] = True
+    _, _, r, c = overlap_and_boundary(block, block)
+    assert len(r) == 12 and not ((r == 2) & (c == 2)).any()

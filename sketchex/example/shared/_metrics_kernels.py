@@ -4,7 +4,9 @@
 ``metrics.nonzero_winding_reference`` (one loop over the edges instead of arrays of every
 crossing) and ``fill_holes`` is
 ``scipy.ndimage.binary_fill_holes`` with its default 4-connected background, by a flood fill
-from the grid's border. Each is tested against its twin.
+from the grid's border; ``overlap_and_boundary`` is ``metrics.overlap_and_boundary_reference``
+(the masks' overlap counts and a mask's boundary samples in one pass). Each is tested
+against its twin.
 """
 
 from __future__ import annotations
@@ -64,3 +66,22 @@ def fill_holes(M):
                 stack[top] = rr * nx + cc
                 top += 1
     return ~outside
+
+
+@nb.njit(cache=True)
+def overlap_and_boundary(Ms, Mk):
+    """One pass over two ``(ny, nx)`` masks: the samples in both, in either, and the
+    ``(rows, cols)`` of ``Ms``'s boundary (its samples with a 4-neighbour outside it or off
+    the grid), in row-major order."""
+    ny, nx = Ms.shape
+    both, either, count = 0, 0, 0
+    at = np.empty(ny * nx, np.int64)  # boundary samples' flat indices
+    for r in range(ny):
+        for c in range(nx):
+            s, k = Ms[r, c], Mk[r, c]
+            both += s and k
+            either += s or k
+            if s and (r == 0 or c == 0 or r == ny - 1 or c == nx - 1 or not (Ms[r - 1, c] and Ms[r + 1, c] and Ms[r, c - 1] and Ms[r, c + 1])):
+                at[count] = r * nx + c
+                count += 1
+    return both, either, at[:count] // nx, at[:count] % nx

@@ -97,11 +97,21 @@ def fill_holes(M: np.ndarray, compiled: bool = True) -> np.ndarray:
     return binary_fill_holes(M)
 
 
-def _boundary_samples(M: np.ndarray, g: Grid) -> np.ndarray:
-    pad = np.pad(M, 1)
+def overlap_and_boundary(Ms: np.ndarray, Mk: np.ndarray, compiled: bool = True) -> tuple[int, int, np.ndarray, np.ndarray]:
+    """Samples in both masks ``(ny, nx) bool``, in either, and the ``(rows, cols)`` of
+    ``Ms``'s boundary (its samples with a 4-neighbour outside it or off the grid), row-major."""
+    if compiled:
+        both, either, r, c = _metrics_kernels.overlap_and_boundary(Ms, Mk)
+        return int(both), int(either), r, c
+    return overlap_and_boundary_reference(Ms, Mk)
+
+
+def overlap_and_boundary_reference(Ms: np.ndarray, Mk: np.ndarray) -> tuple[int, int, np.ndarray, np.ndarray]:
+    """numpy twin of :func:`overlap_and_boundary`."""
+    pad = np.pad(Ms, 1)
     inner = pad[1:-1, 1:-1] & pad[:-2, 1:-1] & pad[2:, 1:-1] & pad[1:-1, :-2] & pad[1:-1, 2:]
-    r, c = np.nonzero(M & ~inner)
-    return np.column_stack([g.x0 + (c + 0.5) * g.h, g.y0 + (r + 0.5) * g.h])
+    r, c = np.nonzero(Ms & ~inner)
+    return int(np.sum(Ms & Mk)), int(np.sum(Ms | Mk)), r, c
 
 
 def _densify(S: np.ndarray, h: float) -> np.ndarray:
@@ -149,9 +159,9 @@ def silhouette_fidelity(P: np.ndarray, F: np.ndarray, S: np.ndarray, samples: in
     g = make_grid(np.concatenate([used, S]), samples=samples)
     Ms = fill_holes(triangles_mask(P, F, g, compiled), compiled)
     Mk = polygon_mask(S, g, compiled)
-    union = np.sum(Ms | Mk)
-    iou = float(np.sum(Ms & Mk) / union) if union else 0.0
-    B = _boundary_samples(Ms, g)
+    both, union, r, c = overlap_and_boundary(Ms, Mk, compiled)
+    iou = float(both / union) if union else 0.0
+    B = np.column_stack([g.x0 + (c + 0.5) * g.h, g.y0 + (r + 0.5) * g.h])
     diag = float(np.linalg.norm(S.max(0) - S.min(0)))
     if len(B) == 0:
         return Silhouette(iou, np.inf, np.inf, Ms, g)
