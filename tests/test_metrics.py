@@ -113,3 +113,22 @@ def test_overlap_and_boundary_matches_its_reference():
     block[1:5, 1:5] = True
     _, _, r, c = overlap_and_boundary(block, block)
     assert len(r) == 12 and not ((r == 2) & (c == 2)).any()
+
+
+@pytest.mark.parametrize("density", [0.3, 0.45, 0.6, 0.8])
+def test_hole_filling_matches_scipy_on_masks_of_any_density(density):
+    """The compiled scanline fill equals SciPy's ``binary_fill_holes`` (4-connected
+    background) on random masks sparse to dense, and on a spiral whose corridor winds in."""
+    from scipy.ndimage import binary_fill_holes
+
+    from sketchex.example.shared.metrics import fill_holes
+
+    M = np.random.default_rng(int(100 * density)).uniform(size=(97, 131)) < density
+    np.testing.assert_array_equal(fill_holes(M), binary_fill_holes(M))
+    spiral = np.zeros((41, 41), bool)
+    lo, hi = 1, 39
+    while lo < hi:
+        spiral[lo, lo:hi + 1] = spiral[lo:hi + 1, hi] = spiral[hi, lo:hi + 1] = spiral[lo + 2:hi + 1, lo] = True
+        lo, hi = lo + 2, hi - 2
+    np.testing.assert_array_equal(fill_holes(spiral), binary_fill_holes(spiral))
+    np.testing.assert_array_equal(fill_holes(~spiral), binary_fill_holes(~spiral))

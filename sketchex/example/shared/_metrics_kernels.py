@@ -45,26 +45,42 @@ def nonzero_winding(xa, ya, xb, yb, weight, nx, ny):
 
 @nb.njit(cache=True)
 def fill_holes(M):
-    """``M`` with every region of False cells not 4-connected to the border set True."""
+    """``M`` with every region of False cells not 4-connected to the border set True.
+
+    A scanline flood fill of the outside from the border: each popped seed is widened to
+    its whole run of the row, and the runs above and below it seed the next ones.
+    """
     ny, nx = M.shape
     outside = np.zeros((ny, nx), np.bool_)
-    stack = np.empty(ny * nx, np.int64)
+    stack = np.empty(2 * ny * nx + 2 * (ny + nx), np.int64)  # seeds (flat indices): a cell is pushed by at most its row's two neighbouring runs, and the border
     top = 0
     for r in range(ny):
         for c in range(nx):
-            if (r == 0 or c == 0 or r == ny - 1 or c == nx - 1) and not M[r, c] and not outside[r, c]:
-                outside[r, c] = True
+            if (r == 0 or c == 0 or r == ny - 1 or c == nx - 1) and not M[r, c]:
                 stack[top] = r * nx + c
                 top += 1
     while top > 0:
         top -= 1
         r, c = divmod(stack[top], nx)
-        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-            rr, cc = r + dr, c + dc
-            if 0 <= rr < ny and 0 <= cc < nx and not M[rr, cc] and not outside[rr, cc]:
-                outside[rr, cc] = True
-                stack[top] = rr * nx + cc
-                top += 1
+        if outside[r, c]:
+            continue
+        lo, hi = c, c
+        while lo > 0 and not M[r, lo - 1] and not outside[r, lo - 1]:
+            lo -= 1
+        while hi < nx - 1 and not M[r, hi + 1] and not outside[r, hi + 1]:
+            hi += 1
+        for cc in range(lo, hi + 1):
+            outside[r, cc] = True
+        for rr in (r - 1, r + 1):
+            if rr < 0 or rr >= ny:
+                continue
+            run = False  # inside a run of fillable cells of row rr
+            for cc in range(lo, hi + 1):
+                free = not M[rr, cc] and not outside[rr, cc]
+                if free and not run:
+                    stack[top] = rr * nx + cc
+                    top += 1
+                run = free
     return ~outside
 
 
