@@ -679,7 +679,7 @@ def cluster_step(cl, Xv, U, p, frac, w):
 
 
 @nb.njit(cache=True, nogil=True)
-def repair_sweeps(Xv, U, p, queue, give_up=False):
+def repair_sweeps(Xv, U, p, queue, give_up):
     """Single-vertex max-min sweeps, then joint moves of the vertices of what is left.
 
     Single-vertex moves (see ``_sweeps``): a vertex whose incident elements are all above

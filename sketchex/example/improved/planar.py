@@ -334,7 +334,7 @@ class PictureMap:
         queue = np.unique(self.T[(wf != 0) & (rel <= REPAIR_MARGIN)])
         queue = queue[kind[queue] != 0].astype(np.int64)
         home = np.column_stack([U, np.zeros(n)])
-        repair_sweeps(Xv, U, triangles_problem(kind, self.T, wf, home, np.maximum(radius, 1e-12), S), queue)
+        repair_sweeps(Xv, U, triangles_problem(kind, self.T, wf, home, np.maximum(radius, 1e-12), S), queue, False)
         return U
 
     def carry(self, U: np.ndarray, rest: np.ndarray) -> np.ndarray:
