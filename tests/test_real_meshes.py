@@ -127,6 +127,42 @@ def test_an_example_that_turns_elements_over_is_made_again_on_coarser_picture_me
         vp.coarser.clear()  # the view the other tests share, as it was
 
 
+def test_a_stroke_no_quick_try_mends_is_made_again_in_full(monkeypatch):
+    """The retry's last resort, on the project's creature: every quick try (the view's own
+    picture mesh first, then the coarser ones) is made to report an inverted tet; the stroke
+    is then made in full on the view's own picture mesh, as with no retry at all, and that
+    example is kept, the tries in its note."""
+    import dataclasses
+
+    from sketchex.example.improved.repair import FULL
+
+    m, mp, vp = prepared("creature", "front")
+    S = outline_strokes(vp.outline.points)["ellipse"]
+    improved = methods.METHODS["improved"]
+    real = improved.make_example
+    efforts = []
+
+    def quick_tries_turn_one_over(mp_, vp_, job):
+        efforts.append((len(vp_.picture.Q), job.effort == FULL))
+        ex = real(mp_, vp_, job)
+        if job.effort != FULL:
+            ex = dataclasses.replace(ex, stats=ex.stats.replace(inverted_tets=1))
+        return ex
+
+    monkeypatch.setattr(improved, "make_example", quick_tries_turn_one_over)
+    try:
+        ex = pipeline.make_example(mp, vp, S, "e")
+        fine = len(vp.picture.Q)
+        assert efforts[0] == (fine, False) and efforts[-1] == (fine, True)
+        assert [full for _, full in efforts].count(True) == 1 and len(efforts) == 4  # three quick tries, then one in full
+        assert ex.failures == [] and ex.stats.planar_nodes == fine
+        assert any("quick" in n and "coarser picture meshes" in n for n in ex.stats.notes)
+        np.testing.assert_array_equal(ex.X, pipeline.make_example(mp, vp, S, "e", coarser=False).X)  # as made with no retry
+        check(ex, m, vp)
+    finally:
+        vp.coarser.clear()
+
+
 def test_a_nudge_pushes_the_nodes_on_no_vertex_out_and_closes_the_notches():
     """The creature's front square: the first fit leaves T-junction notches (Hausdorff 4.7%).
     A nudge moves only outline nodes on no mesh vertex, outward (off the stroke), and the same

@@ -196,7 +196,9 @@ def _coarser(mp: MeshPrep, vp: ViewPrep, points, stroke_name: str, options: Opti
                     ex = again
                 if not ex.failures:
                     break
-        ex = min(quick, key=_defects) if _defects(min(quick, key=_defects)) < _defects(ex) else ex
+        best_quick = min(quick, key=_defects)
+        if _defects(best_quick) < _defects(ex):
+            ex = best_quick
     note = f"the map turned elements over the repair could not mend; made again on coarser picture meshes ({'; '.join(tried)}), the first that passes kept, else the best"
     wall = time.perf_counter() - t0
     seconds = dict(ex.seconds, coarser=wall, total=spent + wall)  # the first try and every retry
