@@ -50,9 +50,32 @@ from ...tolerances import (
 from ..shared.contour import signed_areas_2d
 from ..stop import NEVER, Stop, flag_of
 from ._repair_kernels import Problem, repair_sweeps
+from .untangle import MAX_ROUNDS as UNTANGLE_MAX_ROUNDS
 from .untangle import Untangler, untangle_with_screen
 
 UNTANGLE_RINGS = (1, 2, 4)  # tet rings around what is left, untangled in turn (the wider while some is turned over)
+
+
+@dataclass(frozen=True)
+class Effort:
+    """How hard a repair tries: ``rings``, the untangling's neighbourhoods in turn (a prefix
+    of :data:`UNTANGLE_RINGS`), each at most ``untangle_rounds`` rounds; ``give_up``: nothing
+    after single-vertex sweeps that leave at least as many bad elements as they found (a try
+    whose caller has another way out)."""
+
+    rings: tuple[int, ...] = UNTANGLE_RINGS
+    give_up: bool = False
+    untangle_rounds: int = UNTANGLE_MAX_ROUNDS
+
+
+FULL = Effort()
+# a stroke's tries on picture meshes with coarser ones to fall back on: the view's own first
+# (its widest untangling is left for when no coarser mesh passes), then the coarser ones.
+# Their untangling stops after QUICK_UNTANGLE_ROUNDS: the runs that untangle the real meshes'
+# neighbourhoods do so in two (the fewest the schedule makes), a stuck one runs up to nine.
+QUICK_UNTANGLE_ROUNDS = 3
+FIRST_TRY = Effort(UNTANGLE_RINGS[:2], give_up=True, untangle_rounds=QUICK_UNTANGLE_ROUNDS)
+COARSER_TRY = Effort(UNTANGLE_RINGS[:1], give_up=True, untangle_rounds=QUICK_UNTANGLE_ROUNDS)
 
 
 def grown(S: np.ndarray, by: float) -> np.ndarray:
@@ -84,8 +107,8 @@ class RepairResult:
     moves: int
 
 
-def _compiled_sweeps(Xv, U, p, queue):
-    return repair_sweeps(Xv, U, p, queue)
+def _compiled_sweeps(Xv, U, p, queue, give_up=False):
+    return repair_sweeps(Xv, U, p, queue, give_up)
 
 
 def _incidence(S: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -155,7 +178,8 @@ class Repair:
         return tets, tris
 
     def run(self, Xv: np.ndarray, U: np.ndarray, stroke: np.ndarray, outline: np.ndarray, outline_reach: float = 0.0,
-            compiled: bool = True, margin: float = REPAIR_MARGIN, max_sweeps: int = REPAIR_SWEEPS, untangle: bool = True, stop: Stop | None = None) -> RepairResult:
+            compiled: bool = True, margin: float = REPAIR_MARGIN, max_sweeps: int = REPAIR_SWEEPS, untangle: bool = True, stop: Stop | None = None,
+            effort: Effort = FULL) -> RepairResult:
         """Repair the elements of ``Xv (n, 3)`` (view positions) and ``U (n, 2)`` (screen
         positions of the same shape) below ``margin``; the boxes are around these positions.
 
@@ -164,7 +188,9 @@ class Repair:
         leaves it by more than ``outline_reach`` (the stroke grown by that much bounds them).
         ``untangle``: what the sweeps leave goes to Garanzha's untangling (False: left, for a
         caller with a cheaper way out). ``stop``: looked at between sweeps and untangling
-        rounds; once set, :class:`~sketchex.example.stop.Stopped` is raised.
+        rounds; once set, :class:`~sketchex.example.stop.Stopped` is raised. ``effort``: the
+        untangling's neighbourhoods, and whether to give up after sweeps that mend nothing
+        (:class:`Effort`).
         """
         Xv = np.ascontiguousarray(Xv, float).copy()
         U = np.ascontiguousarray(U, float).copy()
@@ -180,19 +206,20 @@ class Repair:
         p = Problem(kind, self.offset, self.scale, self.T, self.wt, *self.vt, self.F, self.wf, *self.vf, home, radius, S, int(max_sweeps), float(margin), float(REPAIR_TARGET),
                     flag_of(stop))
         sweep = _compiled_sweeps if compiled else repair_sweeps_reference
-        sweeps, moves = sweep(Xv, U, p, queue)
+        sweeps, moves = sweep(Xv, U, p, queue, effort.give_up)
         at, af = self.bad(Xv, U, margin)
-        for rings in UNTANGLE_RINGS:
+        hopeless = effort.give_up and at.sum() + af.sum() >= bt.sum() + bf.sum()
+        for rings in effort.rings:
             if stop is not None:
                 stop.check()
-            if not (compiled and untangle) or not (at.any() or af.any()) or (rings > UNTANGLE_RINGS[0] and not self.inverted(Xv, U)):
+            if hopeless or not (compiled and untangle) or not (at.any() or af.any()) or (rings > UNTANGLE_RINGS[0] and not self.inverted(Xv, U)):
                 break  # wider neighbourhoods only for what is still turned over
             # what single and joint moves leave: Garanzha's untangling of its neighbourhood
             # (outline vertices held), then the sweeps again from there; a wider
             # neighbourhood while elements are left. Kept only if it leaves fewer elements
             # turned over (then fewer below the margin): a neighbourhood that cannot be
             # untangled with its outline held can end worse than it began.
-            Xn, Un = self._untangle(Xv, U, kind, at, af, rings, flag_of(stop))
+            Xn, Un = self._untangle(Xv, U, kind, at, af, rings, flag_of(stop), effort.untangle_rounds)
             queue = np.unique(np.concatenate([self.T[at].ravel(), self.F[af].ravel()])).astype(np.int64)
             queue = queue[kind[queue] != 0]
             s2, m2 = sweep(Xn, Un, p, queue)
@@ -214,8 +241,9 @@ class Repair:
         tets, tris = self.bad(Xv, U, 0.0)
         return bool(tets.any() or tris.any())
 
-    def _untangle(self, Xv, U, kind, bad_tets, bad_tris, rings: int = 1, stop: np.ndarray = NEVER):
-        """Garanzha et al.'s untangling of the bad elements' neighbourhood (``rings`` tet rings)."""
+    def _untangle(self, Xv, U, kind, bad_tets, bad_tris, rings: int = 1, stop: np.ndarray = NEVER, max_rounds: int = UNTANGLE_MAX_ROUNDS):
+        """Garanzha et al.'s untangling of the bad elements' neighbourhood (``rings`` tet rings),
+        at most ``max_rounds`` rounds."""
         if self._untanglers is None:
             self._untanglers = (Untangler(self.T, self.rest_view), Untangler(self.F, self.rest_screen, ignore=self.wf == 0))
         tets, tris = self._untanglers
@@ -230,7 +258,7 @@ class Repair:
         dof[free & (kind == 1), :2] = True
         if not dof.any():
             return Xv, U
-        r = untangle_with_screen(Xv, tets, tris, dof, self.scale, self.offset, stop=stop)
+        r = untangle_with_screen(Xv, tets, tris, dof, self.scale, self.offset, max_rounds=max_rounds, stop=stop)
         Xv = np.ascontiguousarray(r.X)
         U = U.copy()
         screen = kind != 2
@@ -455,15 +483,17 @@ def _cluster_step_reference(cl, Xv, U, p: Problem, frac) -> bool:
     return False
 
 
-def repair_sweeps_reference(Xv, U, p: Problem, queue):
+def repair_sweeps_reference(Xv, U, p: Problem, queue, give_up: bool = False):
     """Python twin of ``_repair_kernels.repair_sweeps`` (same rules, SciPy's LP): sweeps,
-    then rounds of joint moves each followed by sweeps; the state with fewest bad elements."""
+    then rounds of joint moves each followed by sweeps (none with ``give_up`` when the sweeps
+    leave at least as many bad elements as they found); the state with fewest bad elements."""
     kind, T, wt, F, wf = p.kind, p.T, p.wt, p.F, p.wf
     q = [int(v) for v in dict.fromkeys(queue.tolist()) if kind[v] != 0]
     best = _count_bad(Xv, U, p)
     bestX, bestU = Xv.copy(), U.copy()
     sweeps, moves = _sweeps_reference(q, Xv, U, p)
-    for _ in range(REPAIR_CLUSTER_ROUNDS):
+    rounds = 0 if give_up and _count_bad(Xv, U, p) >= best else REPAIR_CLUSTER_ROUNDS
+    for _ in range(rounds):
         if p.stop[0]:
             break
         c = _count_bad(Xv, U, p)
