@@ -9,6 +9,8 @@ imports it (the runner and the benchmark call it).
 
 from __future__ import annotations
 
+import ast
+import hashlib
 import importlib
 import importlib.util
 import os
@@ -57,8 +59,14 @@ def warm_up(say: Callable[[str], None] | None = None) -> float:
     disk cache yet) the parts are compiled in processes of their own, at once, on the cores
     there are. ``say`` is told, once, when they are to be compiled (about ``COLD_SECONDS``) and
     how long it took. A disk cache another version of sketchex wrote that numba cannot read
-    (:func:`_stale_cache`) is removed and compiled again, saying so."""
+    (:func:`_stale_cache`), or one built when a module the kernels take constants from read
+    otherwise (:func:`stale_constants`), is removed and compiled again, saying so."""
     t = time.perf_counter()
+    changed = stale_constants()
+    if changed:
+        clear_cache(changed)
+        if say is not None:
+            say(f"a module the kernels {', '.join(n.rsplit('.', 1)[-1].strip('_') for n in changed)} take constants from has changed since they were compiled: compiling them again")
     cold = cold_kernels()
     if cold and say is not None:
         say(f"compiling the numba kernels ({', '.join(cold)}): first run on this machine only, about {COLD_SECONDS} s; then loaded from the disk cache")
@@ -77,33 +85,98 @@ def warm_up(say: Callable[[str], None] | None = None) -> float:
         if (os.cpu_count() or 1) > 1:
             _compile_apart(list(PARTS))
         _warm_up()
+    _write_stamps()
     took = time.perf_counter() - t
     if compiled and say is not None:
         say(f"kernels compiled in {took:.0f} s")
     return took
 
 
-def _kernel_cache_files() -> list[Path]:
-    """The disk cache files (index ``.nbi``, builds ``.nbc``) of :data:`KERNEL_MODULES`, in the
-    folders numba itself caches each module's kernels in (``__pycache__`` beside it, a folder
-    of its own under ``NUMBA_CACHE_DIR``, or the user-wide cache when that is not writable):
-    no other checkout's."""
+def _cache_folders(name: str) -> set[Path]:
+    """The folders numba caches module ``name``'s kernels in (``__pycache__`` beside it, a
+    folder of its own under ``NUMBA_CACHE_DIR``, or the user-wide cache when that is not
+    writable): no other checkout's."""
+    module = importlib.import_module(name)
+    return {Path(d._cache._cache_path) for d in vars(module).values()
+            if isinstance(d, Dispatcher) and d.py_func.__module__ == name and hasattr(d._cache, "_cache_path")}
+
+
+def _kernel_cache_files(names=None) -> list[Path]:
+    """The disk cache files (index ``.nbi``, builds ``.nbc``) of the kernel modules ``names``
+    (all of :data:`KERNEL_MODULES` by default)."""
     files: list[Path] = []
-    for name in KERNEL_MODULES:
-        module = importlib.import_module(name)
-        stem = Path(module.__file__).stem
-        where = {Path(d._cache._cache_path) for d in vars(module).values()
-                 if isinstance(d, Dispatcher) and d.py_func.__module__ == name and hasattr(d._cache, "_cache_path")}
-        files += [f for folder in where for pattern in (f"{stem}.*.nbi", f"{stem}.*.nbc") for f in folder.glob(pattern)]
+    for name in KERNEL_MODULES if names is None else names:
+        stem = Path(importlib.util.find_spec(name).origin).stem
+        files += [f for folder in _cache_folders(name) for pattern in (f"{stem}.*.nbi", f"{stem}.*.nbc") for f in folder.glob(pattern)]
     return files
 
 
-def clear_cache() -> int:
-    """Remove the kernels' disk cache; returns how many files went."""
-    files = _kernel_cache_files()
+def clear_cache(names=None) -> int:
+    """Remove the disk cache of the kernel modules ``names`` (all by default); returns how
+    many files went."""
+    files = _kernel_cache_files(names)
     for f in files:
         f.unlink(missing_ok=True)
     return len(files)
+
+
+def _imported_sources(name: str) -> list[Path]:
+    """The package's own modules kernel module ``name`` imports from (its ``from .x import``
+    lines): numba bakes the constants it reads from them into its builds, but checks only the
+    kernel module's own source before it loads a cached build."""
+    origin = Path(importlib.util.find_spec(name).origin)
+    package = name.rsplit(".", 1)[0]
+    found = []
+    for node in ast.walk(ast.parse(origin.read_text())):
+        if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("sketchex")):
+            base = importlib.util.resolve_name("." * node.level + (node.module or ""), package) if node.level else node.module
+            for target in [base] + [f"{base}.{a.name}" for a in node.names]:
+                try:
+                    spec = importlib.util.find_spec(target)
+                except (ImportError, ValueError):
+                    continue
+                if spec is not None and spec.origin and spec.origin.endswith(".py") and Path(spec.origin) != origin:
+                    found.append(Path(spec.origin))
+    return sorted(set(found))
+
+
+def _constants_stamp(name: str) -> str:
+    h = hashlib.sha1()
+    for f in _imported_sources(name):
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
+
+
+STAMP = "{stem}.sketchex-imports"  # beside a kernel module's cache: the digest of the modules it imports from, when it was built
+
+
+def _stamp_files(name: str) -> list[Path]:
+    stem = Path(importlib.util.find_spec(name).origin).stem
+    return [folder / STAMP.format(stem=stem) for folder in _cache_folders(name)]
+
+
+def stale_constants() -> list[str]:
+    """The kernel modules whose cache was built when a module they import from (constants
+    like ``tolerances.py``'s) read otherwise, or before this was recorded: numba would load
+    those builds as they were."""
+    stale = []
+    for name in KERNEL_MODULES:
+        now = _constants_stamp(name)
+        stamps = _stamp_files(name)
+        unknown = not any(f.exists() for f in stamps) and _kernel_cache_files([name])  # built before stamps were kept: not known to be current
+        if unknown or any(f.exists() and f.read_text().strip() != now for f in stamps):
+            stale.append(name)
+    return stale
+
+
+def _write_stamps() -> None:
+    for name in KERNEL_MODULES:
+        now = _constants_stamp(name)
+        for f in _stamp_files(name):
+            try:
+                f.write_text(now + "\n")
+            except OSError:  # a read-only cache: numba's own check is all there is
+                pass
 
 
 def _stale_cache(error: BaseException) -> bool:
@@ -114,7 +187,7 @@ def _stale_cache(error: BaseException) -> bool:
     tb = error.__traceback__
     while tb is not None:
         if tb.tb_frame.f_code.co_filename.endswith(os.path.join("numba", "core", "caching.py")):
-            return isinstance(error, (AttributeError, ImportError, EOFError, pickle.UnpicklingError, TypeError))
+            return isinstance(error, (AttributeError, ImportError, EOFError, pickle.UnpicklingError, TypeError, OSError))  # OSError: a file another process removed
         tb = tb.tb_next
     return False
 

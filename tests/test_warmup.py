@@ -71,6 +71,46 @@ def test_a_cache_index_naming_a_class_that_is_gone_is_found_cleared_and_rebuilt(
     assert k.call() == 3.0
 
 
+CONSTANT_KERNELS = """
+from numba import njit
+
+from .consts import C
+
+
+@njit(cache=True)
+def f():
+    return C
+"""
+
+
+def test_a_kernel_built_before_a_constant_it_imports_changed_is_found_and_rebuilt(tmp_path):
+    """numba checks only a kernel module's own source before it loads a cached build, and a
+    constant imported from another module is baked in: changed there, the old value would
+    run on. The modules a kernel imports from are stamped when it is built; a stamp that no
+    longer matches sends that kernel's cache away."""
+    import os
+    import subprocess
+    import sys
+
+    pkg = tmp_path / "constpkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "_c_kernels.py").write_text(CONSTANT_KERNELS)
+    (pkg / "consts.py").write_text("C = 1.0\n")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    env.pop("NUMBA_CACHE_DIR", None)
+
+    def run(code: str) -> str:
+        head = "from sketchex import warmup; warmup.KERNEL_MODULES = ('constpkg._c_kernels',); import constpkg._c_kernels as k\n"
+        return subprocess.run([sys.executable, "-c", head + code], env=env, capture_output=True, text=True, check=True).stdout.strip()
+
+    assert run("print(k.f()); warmup._write_stamps(); print(warmup.stale_constants())") == "1.0\n[]"
+    (pkg / "consts.py").write_text("C = 2.0\n")
+    assert run("print(k.f())") == "1.0"  # numba's cache: the old constant (what the stamp is for)
+    assert run("print(warmup.stale_constants()); warmup.clear_cache(warmup.stale_constants())") == "['constpkg._c_kernels']"
+    assert run("print(k.f()); warmup._write_stamps(); print(warmup.stale_constants())") == "2.0\n[]"
+
+
 def test_warm_up_rebuilds_a_stale_cache_and_says_so(monkeypatch):
     said, cleared, calls = [], [], []
 
