@@ -1,4 +1,8 @@
-"""Named tolerances, in one place."""
+"""Named tolerances, in one place.
+
+The compiled kernels bake the ones they read into their builds; ``warmup.warm_up`` notices a
+change here (the modules a kernel imports from are stamped beside its cache) and compiles
+those kernels again."""
 
 # A tet whose |volume| is below this times (bounding-box diagonal)^3 is degenerate.
 DEGENERATE_TET_REL_VOLUME = 1e-14
