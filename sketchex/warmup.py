@@ -17,6 +17,7 @@ import os
 import pickle
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Callable
@@ -60,7 +61,17 @@ def warm_up(say: Callable[[str], None] | None = None) -> float:
     there are. ``say`` is told, once, when they are to be compiled (about ``COLD_SECONDS``) and
     how long it took. A disk cache another version of sketchex wrote that numba cannot read
     (:func:`_stale_cache`), or one built when a module the kernels take constants from read
-    otherwise (:func:`stale_constants`), is removed and compiled again, saying so."""
+    otherwise (:func:`stale_constants`), is removed and compiled again, saying so. One thread
+    at a time (a sweep's points on a dask cluster's threads each warm up): the others wait,
+    then find the kernels loaded."""
+    with _WARMING:
+        return _warm_up_once(say)
+
+
+_WARMING = threading.Lock()
+
+
+def _warm_up_once(say) -> float:
     t = time.perf_counter()
     changed = stale_constants()
     if changed:
