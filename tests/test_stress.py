@@ -80,19 +80,23 @@ def test_random_strokes_give_valid_examples(prepared, S):
 
 @SETTINGS
 @given(st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).filter(lambda v: np.linalg.norm(v) > 0.1), st.floats(0.05, 40), st.floats(1, 170))
+@example(direction=(0.0, 0.0, 1.0), distance=0.9921875, fov=1.0)  # found by hypothesis: inside the sphere, but no vertex in the cap behind the eye
 def test_random_cameras_prepare_or_refuse(paper_sphere, direction, distance, fov):
     """A camera outside the unit sphere, looking at it from any side, any distance and any
-    field of view, prepares a view; one inside it is refused with a CameraError saying that
-    vertices are behind its eye, and nothing else is ever refused."""
+    field of view, prepares a view; one with surface vertices behind its eye (inside the
+    sphere, all but in a cap too small to hold a vertex) is refused with a CameraError saying
+    so, and nothing else is ever refused."""
     d = np.asarray(direction) / np.linalg.norm(direction)
     up = (0.0, 1.0, 0.0) if abs(d[1]) < 0.99 else (1.0, 0.0, 0.0)
     cam = Camera(eye=tuple(distance * d), target=(0.0, 0.0, 0.0), up=up, fov_y_deg=fov)
-    reach = np.linalg.norm(paper_sphere.V[paper_sphere.surface_vertices], axis=1)
-    if distance < reach.min():  # the eye inside the body: some of it is behind the eye
+    S = paper_sphere.V[paper_sphere.surface_vertices]
+    reach = np.linalg.norm(S, axis=1)
+    ahead = (S - distance * d) @ -d  # each surface vertex's depth in front of the eye
+    if ahead.min() < -1e-6:  # some of the body behind the eye
         with pytest.raises(CameraError, match="at or behind the perspective camera's eye"):
             pipeline.prepare_view(paper_sphere, cam, "v")
         return
-    if distance <= 1.05 * reach.max():  # inside or touching the body: refused or prepared, never a crash
+    if distance <= 1.05 * reach.max():  # touching the body: refused or prepared, never a crash
         try:
             pipeline.prepare_view(paper_sphere, cam, "v")
         except CameraError as exc:
