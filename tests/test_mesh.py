@@ -142,3 +142,10 @@ def test_unused_vertices_are_kept():
     V, T = one_tet()
     m = mesh.make_mesh(np.vstack([V, [[9.0, 9.0, 9.0]]]), T)
     assert m.n == 5 and len(m.interior_vertices) == 0 and 4 not in m.surface_vertices
+
+
+def test_unique_edges_of_tets_and_of_triangles():
+    from sketchex.mesh import unique_edges
+
+    assert unique_edges(np.array([[0, 1, 2, 3]])).tolist() == [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]
+    assert unique_edges(np.array([[0, 1, 2], [2, 1, 3]])).tolist() == [[0, 1], [0, 2], [1, 2], [1, 3], [2, 3]]  # the shared edge once

@@ -8,6 +8,7 @@ import itertools
 import math
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ from ..experiment.edit import NoSuchBackup, NoSuchStroke, add_handle, delete_str
 from ..experiment.load import rest_mesh
 from ..experiment.runner import check_stroke
 from ..experiment.schema import ConfigError, StrokeSpec, load_experiment
+from ..mesh import unique_edges
 from ..mesh.tetra import is_surface
 from ..warmup import warm_up
 from .errors import RequestError
@@ -33,13 +35,6 @@ STROKE_SECONDS = 10.0  # a stroke's example not made in this long is stopped (40
 
 
 PREPARING = "compiling the kernels (the first run on a machine takes minutes, then seconds) and preparing the mesh"
-
-
-def _edges(triangles) -> np.ndarray:
-    """``(e, 2)``: the edges of ``triangles (t, 3)``, each once (the page strokes the relaxed 2D
-    mesh edge by edge: half the lines its triangles' outlines would be)."""
-    T = np.asarray(triangles, np.int64).reshape(-1, 3)
-    return np.unique(np.sort(T[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0)
 
 
 def _rounded(a, digits: int = 4) -> list:
@@ -232,24 +227,18 @@ class DrawSession:
         except ValueError as exc:
             raise RequestError(422, str(exc)) from None
         ticket = self._latest[view] = next(self._tickets)
-        stop = Stop()
-        self._stops[view].add(stop)
-        try:
-            with self._view_locks[view]:
-                if self._latest[view] != ticket:
-                    raise RequestError(409, f"stroke {name!r} was superseded by a newer stroke in view {view!r} before it was made")
-                vp = self.prepared(view)  # a view's first preparation is not the stroke's time
-                t0 = time.perf_counter()
-                stop.limit(self.stroke_seconds)
-                try:
-                    ex = pipeline.make_example(self.mp, vp, points, name, self.options, stop=stop)
-                except ValueError as exc:
-                    raise RequestError(422, str(exc)) from None
-                except Stopped as exc:
-                    raise RequestError(409, f"stroke {name!r} was stopped ({exc}) after {time.perf_counter() - t0:.1f} s: no example made") from None
-        finally:
-            stop.close()
-            self._stops[view].discard(stop)
+        with self._stroke_stop(view) as stop, self._view_locks[view]:
+            if self._latest[view] != ticket:
+                raise RequestError(409, f"stroke {name!r} was superseded by a newer stroke in view {view!r} before it was made")
+            vp = self.prepared(view)  # a view's first preparation is not the stroke's time
+            t0 = time.perf_counter()
+            stop.limit(self.stroke_seconds)
+            try:
+                ex = pipeline.make_example(self.mp, vp, points, name, self.options, stop=stop)
+            except ValueError as exc:
+                raise RequestError(422, str(exc)) from None
+            except Stopped as exc:
+                raise RequestError(409, f"stroke {name!r} was stopped ({exc}) after {time.perf_counter() - t0:.1f} s: no example made") from None
         seconds = time.perf_counter() - t0
         self.examples[name] = ex
         self.live.changed()  # joins the running simulation
@@ -260,9 +249,21 @@ class DrawSession:
             "iou": st.iou, "min_iou": self.options.min_iou, "hausdorff_rel": st.hausdorff_rel, "folds": st.folds, "inverted_tets": st.inverted_tets,
             "failures": list(ex.failures), "warnings": warnings, "rounds": len(st.rounds),
             "stroke": _rounded(ex.stroke, 3), "fitted": _rounded(ex.fitted, 3),
-            "planar": {"points": _rounded(ex.planar, 2), "edges": _edges(ex.planar_T).tolist()},
+            "planar": {"points": _rounded(ex.planar, 2), "edges": unique_edges(ex.planar_T).tolist()},
             "mesh3d": {"example": _rounded(ex.X[self._surface]), "eye": list(cam.eye), "target": list(cam.target), "up": list(cam.up)},
         }
+
+    @contextmanager
+    def _stroke_stop(self, view: str):
+        """A stroke's :class:`Stop`, one :meth:`cancel` of ``view`` reaches while it is made or
+        waits for the view (its time limit set by the caller, once the view is prepared)."""
+        stop = Stop()
+        self._stops[view].add(stop)
+        try:
+            yield stop
+        finally:
+            stop.close()
+            self._stops[view].discard(stop)
 
     def cancel(self, view: str) -> dict:
         """Stop the strokes of ``view`` being made or waiting for it: each answers 409 at its
@@ -327,18 +328,13 @@ class DrawSession:
         stroke = next((s for s in exp.strokes if s.name == name), None)
         if stroke is None or stroke.view not in self._view_locks:
             return None
-        stop = Stop()
-        self._stops[stroke.view].add(stop)  # Cancel reaches it too
         try:
-            with self._view_locks[stroke.view]:
+            with self._stroke_stop(stroke.view) as stop, self._view_locks[stroke.view]:
                 vp = self.prepared(stroke.view)
                 stop.limit(self.stroke_seconds)
                 ex = pipeline.make_example(self.mp, vp, [[float(x), float(y)] for x, y in stroke.points], name, self.options, stop=stop)
         except (ValueError, Stopped):
             return None
-        finally:
-            stop.close()
-            self._stops[stroke.view].discard(stop)
         self.examples[name] = ex
         return ex
 

@@ -118,9 +118,15 @@ def tet_orientation(X: np.ndarray, T: np.ndarray, rest_volumes: np.ndarray) -> t
     band = FLAT_TET_REL * np.abs(rest_volumes)
     return v < -band, np.abs(v) <= band
 
+TRIANGLE_EDGES = np.array([[0, 1], [1, 2], [2, 0]])
+
+
 def unique_edges(T: np.ndarray) -> np.ndarray:
-    """Unique undirected edges of the tets ``T : (m, 4)``, as ``(e, 2)`` with i < j."""
-    E = np.sort(T[:, TET_EDGES].reshape(-1, 2), axis=1)
+    """Unique undirected edges of the tets ``T : (m, 4)`` or the triangles ``T : (m, 3)``, as
+    ``(e, 2)`` with i < j."""
+    T = np.asarray(T, np.int64)
+    pairs = TET_EDGES if T.shape[1] == 4 else TRIANGLE_EDGES
+    E = np.sort(T[:, pairs].reshape(-1, 2), axis=1)
     return np.unique(E, axis=0)
 
 def boundary_faces(T: np.ndarray) -> np.ndarray:
