@@ -73,7 +73,8 @@ _WARMING = threading.Lock()
 
 def _warm_up_once(say) -> float:
     t = time.perf_counter()
-    changed = stale_constants()
+    stamps = _constants_stamps()  # the sources as they read at the start: what the builds below are made from
+    changed = stale_constants(stamps)
     if changed:
         clear_cache(changed)
         if say is not None:
@@ -96,7 +97,7 @@ def _warm_up_once(say) -> float:
         if (os.cpu_count() or 1) > 1:
             _compile_apart(list(PARTS))
         _warm_up()
-    _write_stamps()
+    _write_stamps(stamps)
     took = time.perf_counter() - t
     if compiled and say is not None:
         say(f"kernels compiled in {took:.0f} s")
@@ -166,26 +167,31 @@ def _stamp_files(name: str) -> list[Path]:
     return [folder / STAMP.format(stem=stem) for folder in _cache_folders(name)]
 
 
-def stale_constants() -> list[str]:
+def _constants_stamps() -> dict[str, str]:
+    """Each kernel module's :func:`_constants_stamp`, as its sources read now."""
+    return {name: _constants_stamp(name) for name in KERNEL_MODULES}
+
+
+def stale_constants(now: dict[str, str] | None = None) -> list[str]:
     """The kernel modules whose cache was built when a module they import from (constants
     like ``tolerances.py``'s) read otherwise, or before this was recorded: numba would load
-    those builds as they were."""
+    those builds as they were. ``now``: :func:`_constants_stamps` (made here if not given)."""
+    now = _constants_stamps() if now is None else now
     stale = []
     for name in KERNEL_MODULES:
-        now = _constants_stamp(name)
         stamps = _stamp_files(name)
         unknown = not any(f.exists() for f in stamps) and _kernel_cache_files([name])  # built before stamps were kept: not known to be current
-        if unknown or any(f.exists() and f.read_text().strip() != now for f in stamps):
+        if unknown or any(f.exists() and f.read_text().strip() != now[name] for f in stamps):
             stale.append(name)
     return stale
 
 
-def _write_stamps() -> None:
+def _write_stamps(now: dict[str, str] | None = None) -> None:
+    now = _constants_stamps() if now is None else now
     for name in KERNEL_MODULES:
-        now = _constants_stamp(name)
         for f in _stamp_files(name):
             try:
-                f.write_text(now + "\n")
+                f.write_text(now[name] + "\n")
             except OSError:  # a read-only cache: numba's own check is all there is
                 pass
 
