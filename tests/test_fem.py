@@ -45,6 +45,48 @@ def test_gradient_is_the_energy_derivative():
     np.testing.assert_allclose((g * d).sum(), fd, rtol=1e-6)
 
 
+def _rotations(n, seed):
+    q = np.random.default_rng(seed).standard_normal((n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
+
+
+def test_right_stretches_from_invariants():
+    """``fem.right_stretches`` (and the kernel's, through ``stretches``) against a known stretch
+    ``R diag(s) R^T`` (of ``F = Q R diag(s) R^T``, any rotation ``Q``) where the ``s`` coincide
+    (rest, uniaxial), differ, or nearly vanish (squashed 1e4-fold along one or two axes,
+    flattened, onto a segment), and against ``eigh`` on random maps."""
+    R, Q = _rotations(800, 3), _rotations(800, 6)
+    s = np.concatenate([np.ones((100, 3)), np.stack([np.geomspace(0.01, 10, 100), np.ones(100), np.ones(100)], 1),
+                        np.random.default_rng(4).uniform(0.3, 3.0, (200, 3)), np.tile([1.0, 1.0, 1e-4], (100, 1)), np.tile([1.0, 1e-4, 1e-4], (100, 1)),
+                        np.tile([1.0, 1.0, 0.0], (100, 1)), np.tile([2.0, 0.0, 0.0], (100, 1))])
+    U_true = np.einsum("mij,mj,mkj->mik", R, s, R)
+    F = Q @ U_true
+    np.testing.assert_allclose(fem.right_stretches(F), U_true, atol=1e-13)
+    assert np.array_equal(fem.right_stretches(np.eye(3)[None]), np.eye(3)[None])
+    F = np.eye(3) + 0.3 * np.random.default_rng(5).standard_normal((500, 3, 3))
+    lam, V = np.linalg.eigh(np.swapaxes(F, 1, 2) @ F)
+    np.testing.assert_allclose(fem.right_stretches(F), np.einsum("mij,mj,mkj->mik", V, np.sqrt(lam), V), atol=1e-13)
+    # the kernel: unit tets mapped by U_true (its own stretch)
+    n = len(U_true)
+    X = np.einsum("mij,kj->mki", U_true, [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]).reshape(-1, 3)
+    out = np.zeros((n, 6))
+    K.stretches(X, np.arange(4 * n).reshape(n, 4), np.tile(np.eye(3), (n, 1, 1)), out)
+    np.testing.assert_allclose(out, U_true[:, [0, 1, 2, 0, 0, 1], [0, 1, 2, 1, 2, 2]], atol=1e-13)
+
+
+def test_best_step_is_the_parabola_minimum():
+    E0, slope, c = 5.0, -4.0, 3.0  # E(a) = E0 + slope a + c a^2: minimum at 2/3
+    for step in (0.25, 0.5, 1.0):
+        assert fem.best_step(step, E0, E0 + slope * step + c * step * step, slope * step) == pytest.approx(2 / 3)
+        assert K._best_step(step, E0, E0 + slope * step + c * step * step, slope * step) == pytest.approx(2 / 3)
+    assert fem.best_step(0.5, E0, E0 + slope * 0.5 + 0.1 * 0.25, slope * 0.5) == 1.0  # the minimum beyond 1
+    assert fem.best_step(0.5, E0, E0 + slope * 0.5 - 1.0, slope * 0.5) == 1.0  # concave: no minimum
+
+
 def test_compiled_parts_match_numpy():
     m = mesh_mod.box(cells=(3, 3, 3))
     s = FemSimulator(m.V, m.T, [m.V * [1.3, 0.8, 1.0]], Params(floor_height=-1.0))

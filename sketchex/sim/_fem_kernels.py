@@ -26,10 +26,9 @@ from . import fem
 from ._step_kernels import _clone, _handle_offset
 from ._step_kernels import _weights as _weight_solve
 from .colliders import PLANE, SPHERE
-from .fem import ARMIJO, BARRIER_FROM, LINE_SEARCH_HALVINGS
+from .fem import ARMIJO, BARRIER_FROM, LINE_SEARCH_HALVINGS, SQRT_NEWTON_MAX, SQRT_RANK_ONE
 
 BLOCK = 256  # tets a block of the weights' sums takes (the threaded build's unit of work)
-JACOBI_SWEEPS = 12  # the stretches' symmetric eigen-decompositions: sweeps at most (each squares the off-diagonal's size)
 PARTS = ("weights (stretches, least squares, clamp)", "rest maps toward the blend (B = Dm^-1 Ub^-1)", "energy and gradient (per tet, gathered per point)",
          "L-BFGS (two-loop recursion, dot products)", "initial Hessian solves (3 triangular pairs)", "line search and colliders (projection, reduced gradient)",
          "contacts, drag, handles")
@@ -193,7 +192,7 @@ def signed_distances(kind, d, X, phi, nrm):
         phi[i], nrm[i, 0], nrm[i, 1], nrm[i, 2] = _sdf(kind, d, X[i, 0], X[i, 1], X[i, 2])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _project_point(i, X, ckind, cdata):
     """Point ``i`` moved out of every collider it is behind, in table order (reference: ``colliders.project``)."""
     for q in range(ckind.shape[0]):
@@ -204,7 +203,7 @@ def _project_point(i, X, ckind, cdata):
             X[i, 2] -= phi * nz
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _reduce_point(i, X, g, r, ckind, cdata, reach, fixed):
     """Point ``i``'s reduced gradient (reference: ``fem._reduced``); returns the colliders that
     hold it, as bits."""
@@ -224,7 +223,7 @@ def _reduce_point(i, X, g, r, ckind, cdata, reach, fixed):
     return held
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _hold_point(i, X, d, ckind, cdata, held):
     """Point ``i``'s direction without its normal components at the colliders that hold it
     (reference: ``fem._hold``)."""
@@ -241,24 +240,34 @@ def _hold_point(i, X, d, ckind, cdata, held):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _tet_F(t, X, T, B):
-    """``F = Ds B[t]`` of tet ``t``, row-major scalars."""
+def _tet_edges(t, X, T):
+    """Tet ``t``'s edge matrix ``Ds`` (column j: ``x_(j+1) - x_0``), row-major scalars."""
     i0, i1, i2, i3 = T[t, 0], T[t, 1], T[t, 2], T[t, 3]
-    d00, d01, d02 = X[i1, 0] - X[i0, 0], X[i2, 0] - X[i0, 0], X[i3, 0] - X[i0, 0]
-    d10, d11, d12 = X[i1, 1] - X[i0, 1], X[i2, 1] - X[i0, 1], X[i3, 1] - X[i0, 1]
-    d20, d21, d22 = X[i1, 2] - X[i0, 2], X[i2, 2] - X[i0, 2], X[i3, 2] - X[i0, 2]
-    b = B[t]
+    return (X[i1, 0] - X[i0, 0], X[i2, 0] - X[i0, 0], X[i3, 0] - X[i0, 0], X[i1, 1] - X[i0, 1], X[i2, 1] - X[i0, 1], X[i3, 1] - X[i0, 1],
+            X[i1, 2] - X[i0, 2], X[i2, 2] - X[i0, 2], X[i3, 2] - X[i0, 2])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _times(d00, d01, d02, d10, d11, d12, d20, d21, d22, b):
+    """``Ds b`` for a 3x3 ``b``, row-major scalars."""
     return (d00 * b[0, 0] + d01 * b[1, 0] + d02 * b[2, 0], d00 * b[0, 1] + d01 * b[1, 1] + d02 * b[2, 1], d00 * b[0, 2] + d01 * b[1, 2] + d02 * b[2, 2],
             d10 * b[0, 0] + d11 * b[1, 0] + d12 * b[2, 0], d10 * b[0, 1] + d11 * b[1, 1] + d12 * b[2, 1], d10 * b[0, 2] + d11 * b[1, 2] + d12 * b[2, 2],
             d20 * b[0, 0] + d21 * b[1, 0] + d22 * b[2, 0], d20 * b[0, 1] + d21 * b[1, 1] + d22 * b[2, 1], d20 * b[0, 2] + d21 * b[1, 2] + d22 * b[2, 2])
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _tet_energy_grad(t, X, T, B, vol, mu, lam, a, Ht, e, Jt, guard, kb):
+def _tet_F(t, X, T, B):
+    """``F = Ds B[t]`` of tet ``t``, row-major scalars."""
+    d00, d01, d02, d10, d11, d12, d20, d21, d22 = _tet_edges(t, X, T)
+    return _times(d00, d01, d02, d10, d11, d12, d20, d21, d22, B[t])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _tet_energy_grad(t, d00, d01, d02, d10, d11, d12, d20, d21, d22, B, vol, mu, lam, a, Ht, e, Jt, guard, kb):
     """Tet ``t``'s energy ``V Psi(F)`` into ``e[t]`` (with the barrier of a guarded tet,
-    ``fem.barrier``), ``det F`` into ``Jt[t]`` and its gradient by corner into ``Ht[t]``
-    (reference: ``fem.energy_density``, ``fem.stress``, ``fem.elastic_gradient``)."""
-    f00, f01, f02, f10, f11, f12, f20, f21, f22 = _tet_F(t, X, T, B)
+    ``fem.barrier``), ``det F`` into ``Jt[t]`` and its gradient by corner into ``Ht[t]``, from
+    its edge matrix ``d`` (reference: ``fem.energy_density``, ``fem.stress``, ``fem.elastic_gradient``)."""
+    f00, f01, f02, f10, f11, f12, f20, f21, f22 = _times(d00, d01, d02, d10, d11, d12, d20, d21, d22, B[t])
     # cofactor columns: f1 x f2, f2 x f0, f0 x f1 (f_j the columns of F)
     c00, c10, c20 = f11 * f22 - f21 * f12, f21 * f02 - f01 * f22, f01 * f12 - f11 * f02
     c01, c11, c21 = f12 * f20 - f22 * f10, f22 * f00 - f02 * f20, f02 * f10 - f12 * f00
@@ -292,20 +301,16 @@ def _tet_energy_grad(t, X, T, B, vol, mu, lam, a, Ht, e, Jt, guard, kb):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _tet_viscous(t, X, Xs, T, Dn, vol, eta_h, Ht, e):
+def _tet_viscous(t, d00, d01, d02, d10, d11, d12, d20, d21, d22, Dn, vol, eta_h, Ht, e):
     """Tet ``t``'s viscosity (reference: ``fem.viscous_energy``) added to ``e[t]`` and ``Ht[t]``:
-    ``eta V |D|^2 / h``, ``D = sym((Ds(X) - Ds(Xs)) Dn^-1)``, in scalars (no array per tet)."""
-    i0, i1, i2, i3 = T[t, 0], T[t, 1], T[t, 2], T[t, 3]
-    u0x, u0y, u0z = X[i0, 0] - Xs[i0, 0], X[i0, 1] - Xs[i0, 1], X[i0, 2] - Xs[i0, 2]
-    # the edge matrix of the step's move, row r = coordinate, column j = edge j
-    d00, d10, d20 = X[i1, 0] - Xs[i1, 0] - u0x, X[i1, 1] - Xs[i1, 1] - u0y, X[i1, 2] - Xs[i1, 2] - u0z
-    d01, d11, d21 = X[i2, 0] - Xs[i2, 0] - u0x, X[i2, 1] - Xs[i2, 1] - u0y, X[i2, 2] - Xs[i2, 2] - u0z
-    d02, d12, d22 = X[i3, 0] - Xs[i3, 0] - u0x, X[i3, 1] - Xs[i3, 1] - u0y, X[i3, 2] - Xs[i3, 2] - u0z
+    ``eta V |D|^2 / h``, ``D = sym((Ds(X) - Ds(Xs)) Dn) = sym(Ds(X) Dn - I)`` (``Dn`` the inverse
+    edge matrix at the step's start ``Xs``), from the edge matrix ``d = Ds(X)``, in scalars."""
     b = Dn[t]
     b00, b01, b02, b10, b11, b12, b20, b21, b22 = b[0, 0], b[0, 1], b[0, 2], b[1, 0], b[1, 1], b[1, 2], b[2, 0], b[2, 1], b[2, 2]
     a00, a01, a02 = d00 * b00 + d01 * b10 + d02 * b20, d00 * b01 + d01 * b11 + d02 * b21, d00 * b02 + d01 * b12 + d02 * b22
     a10, a11, a12 = d10 * b00 + d11 * b10 + d12 * b20, d10 * b01 + d11 * b11 + d12 * b21, d10 * b02 + d11 * b12 + d12 * b22
     a20, a21, a22 = d20 * b00 + d21 * b10 + d22 * b20, d20 * b01 + d21 * b11 + d22 * b21, d20 * b02 + d21 * b12 + d22 * b22
+    a00, a11, a22 = a00 - 1.0, a11 - 1.0, a22 - 1.0
     s01, s02, s12 = 0.5 * (a01 + a10), 0.5 * (a02 + a20), 0.5 * (a12 + a21)  # D, symmetric
     cv = eta_h * vol[t]
     e[t] += cv * (a00 * a00 + a11 * a11 + a22 * a22 + 2.0 * (s01 * s01 + s02 * s02 + s12 * s12))
@@ -325,54 +330,36 @@ def _tet_viscous(t, X, Xs, T, Dn, vol, eta_h, Ht, e):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _sym_sqrt(c00, c11, c22, c01, c02, c12):
-    """The square root of a symmetric positive semi-definite 3x3 (cyclic Jacobi), as
-    ``xx, yy, zz, xy, xz, yz`` (reference: ``fem.tet_stretches``)."""
-    a00, a11, a22, a01, a02, a12 = c00, c11, c22, c01, c02, c12
-    v00, v01, v02, v10, v11, v12, v20, v21, v22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
-    scale = abs(a00) + abs(a11) + abs(a22)
-    for _ in range(JACOBI_SWEEPS):
-        off = abs(a01) + abs(a02) + abs(a12)
-        if not off > 1e-300 + 1e-17 * scale:
+def _right_stretch(f00, f01, f02, f10, f11, f12, f20, f21, f22):
+    """``sqrt(F^T F)`` from the invariants, as ``xx, yy, zz, xy, xz, yz`` (reference:
+    ``fem.right_stretches``)."""
+    k00, k10, k20 = f11 * f22 - f21 * f12, f21 * f02 - f01 * f22, f01 * f12 - f11 * f02  # cof F, by columns
+    k01, k11, k21 = f12 * f20 - f22 * f10, f22 * f00 - f02 * f20, f02 * f10 - f12 * f00
+    k02, k12, k22 = f10 * f21 - f20 * f11, f20 * f01 - f00 * f21, f00 * f11 - f10 * f01
+    c00, c11, c22 = f00 * f00 + f10 * f10 + f20 * f20, f01 * f01 + f11 * f11 + f21 * f21, f02 * f02 + f12 * f12 + f22 * f22
+    c01, c02, c12 = f00 * f01 + f10 * f11 + f20 * f21, f00 * f02 + f10 * f12 + f20 * f22, f01 * f02 + f11 * f12 + f21 * f22
+    i1 = c00 + c11 + c22
+    i2 = k00 * k00 + k10 * k10 + k20 * k20 + k01 * k01 + k11 * k11 + k21 * k21 + k02 * k02 + k12 * k12 + k22 * k22
+    c = abs(f00 * k00 + f10 * k10 + f20 * k20)
+    a = np.sqrt(3.0 * i1)
+    for _ in range(SQRT_NEWTON_MAX):
+        b = 0.5 * (a * a - i1)
+        fp = 2.0 * (a * b - c)
+        if not fp > 0:
             break
-        for pq in range(3):
-            if pq == 0:
-                apq, app, aqq = a01, a00, a11
-            elif pq == 1:
-                apq, app, aqq = a02, a00, a22
-            else:
-                apq, app, aqq = a12, a11, a22
-            if apq == 0.0:
-                continue
-            theta = (aqq - app) / (2.0 * apq)
-            tt = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
-            c = 1.0 / np.sqrt(tt * tt + 1.0)
-            s = tt * c
-            # A <- G^T A G, V <- V G for the rotation G in the (p, q) plane
-            if pq == 0:
-                a00, a11 = app - tt * apq, aqq + tt * apq
-                a01 = 0.0
-                a02, a12 = c * a02 - s * a12, s * a02 + c * a12
-                v00, v01 = c * v00 - s * v01, s * v00 + c * v01
-                v10, v11 = c * v10 - s * v11, s * v10 + c * v11
-                v20, v21 = c * v20 - s * v21, s * v20 + c * v21
-            elif pq == 1:
-                a00, a22 = app - tt * apq, aqq + tt * apq
-                a02 = 0.0
-                a01, a12 = c * a01 - s * a12, s * a01 + c * a12
-                v00, v02 = c * v00 - s * v02, s * v00 + c * v02
-                v10, v12 = c * v10 - s * v12, s * v10 + c * v12
-                v20, v22 = c * v20 - s * v22, s * v20 + c * v22
-            else:
-                a11, a22 = app - tt * apq, aqq + tt * apq
-                a12 = 0.0
-                a01, a02 = c * a01 - s * a02, s * a01 + c * a02
-                v01, v02 = c * v01 - s * v02, s * v01 + c * v02
-                v11, v12 = c * v11 - s * v12, s * v11 + c * v12
-                v21, v22 = c * v21 - s * v22, s * v21 + c * v22
-    l0, l1, l2 = np.sqrt(max(a00, 0.0)), np.sqrt(max(a11, 0.0)), np.sqrt(max(a22, 0.0))
-    return (l0 * v00 * v00 + l1 * v01 * v01 + l2 * v02 * v02, l0 * v10 * v10 + l1 * v11 * v11 + l2 * v12 * v12, l0 * v20 * v20 + l1 * v21 * v21 + l2 * v22 * v22,
-            l0 * v00 * v10 + l1 * v01 * v11 + l2 * v02 * v12, l0 * v00 * v20 + l1 * v01 * v21 + l2 * v02 * v22, l0 * v10 * v20 + l1 * v11 * v21 + l2 * v12 * v22)
+        step = (b * b - 2.0 * a * c - i2) / fp
+        a -= step
+        if not abs(step) > 1e-15 * a:
+            break
+    b = 0.5 * (a * a - i1)
+    den = a * b - c
+    if not den > SQRT_RANK_ONE * a * a * a:  # rank one: C / sqrt(tr C)
+        r = 1.0 / np.sqrt(max(i1, 1e-300))
+        return c00 * r, c11 * r, c22 * r, c01 * r, c02 * r, c12 * r
+    k1, k0, r = a * a - b, a * c, 1.0 / den
+    return ((k1 * c00 + k0 - (c00 * c00 + c01 * c01 + c02 * c02)) * r, (k1 * c11 + k0 - (c01 * c01 + c11 * c11 + c12 * c12)) * r,
+            (k1 * c22 + k0 - (c02 * c02 + c12 * c12 + c22 * c22)) * r, (k1 * c01 - (c00 * c01 + c01 * c11 + c02 * c12)) * r,
+            (k1 * c02 - (c00 * c02 + c01 * c12 + c02 * c22)) * r, (k1 * c12 - (c01 * c02 + c11 * c12 + c12 * c22)) * r)
 
 
 @njit(cache=True, error_model="numpy")
@@ -385,8 +372,7 @@ def stretches(X, T, Dm_inv, out):
 @njit(cache=True, error_model="numpy", inline="always")
 def _tet_stretch(t, X, T, Dm_inv):
     f00, f01, f02, f10, f11, f12, f20, f21, f22 = _tet_F(t, X, T, Dm_inv)
-    return _sym_sqrt(f00 * f00 + f10 * f10 + f20 * f20, f01 * f01 + f11 * f11 + f21 * f21, f02 * f02 + f12 * f12 + f22 * f22,
-                     f00 * f01 + f10 * f11 + f20 * f21, f00 * f02 + f10 * f12 + f20 * f22, f01 * f02 + f11 * f12 + f21 * f22)
+    return _right_stretch(f00, f01, f02, f10, f11, f12, f20, f21, f22)
 
 
 # ------------------------------------------------------------------ the step's parts
@@ -464,20 +450,21 @@ def _energy_grad(m, s, X, g):
     and whether a tet of ``s.guard`` is turned over at ``X``."""
     if m.threads:
         return _energy_grad_threaded(X, s.y, m.T, s.B, m.vol, m.mass, m.vt_ptr, m.vt_row, m.mu, m.lam, m.a, m.kb, m.h, s.Ht, s.e, s.ep, g, s.Jt, s.guard, s.Xp, s.fn, s.fnrm, m.eps_f,
-                                     s.Xs, s.Dn, s.von, m.eta_h)
+                                     s.Dn, s.von, m.eta_h)
     return _energy_grad_serial(X, s.y, m.T, s.B, m.vol, m.mass, m.vt_ptr, m.vt_row, m.mu, m.lam, m.a, m.kb, m.h, s.Ht, s.e, s.ep, g, s.Jt, s.guard, s.Xp, s.fn, s.fnrm, m.eps_f,
-                                   s.Xs, s.Dn, s.von, m.eta_h)
+                                   s.Dn, s.von, m.eta_h)
 
 
-def _energy_grad_k(X, y, T, B, vol, mass, vt_ptr, vt_row, mu, lam, a, kb, h, Ht, e, ep, g, Jt, guard, Xp, fn, fnrm, eps, Xs, Dn, von, eta_h):
+def _energy_grad_k(X, y, T, B, vol, mass, vt_ptr, vt_row, mu, lam, a, kb, h, Ht, e, ep, g, Jt, guard, Xp, fn, fnrm, eps, Dn, von, eta_h):
     """The energy and gradient (the friction's and the viscosity's too: reference
     ``fem.friction_energy``, ``fem.viscous_energy``), and whether a guarded tet is turned over
     (``det F <= 0``)."""
     nt, n = T.shape[0], X.shape[0]
     for t in prange(nt):
-        _tet_energy_grad(t, X, T, B, vol, mu, lam, a, Ht, e, Jt, guard, kb)
+        d00, d01, d02, d10, d11, d12, d20, d21, d22 = _tet_edges(t, X, T)
+        _tet_energy_grad(t, d00, d01, d02, d10, d11, d12, d20, d21, d22, B, vol, mu, lam, a, Ht, e, Jt, guard, kb)
         if eta_h > 0 and von[t]:
-            _tet_viscous(t, X, Xs, T, Dn, vol, eta_h, Ht, e)
+            _tet_viscous(t, d00, d01, d02, d10, d11, d12, d20, d21, d22, Dn, vol, eta_h, Ht, e)
     ih2 = 1.0 / (h * h)
     for i in prange(n):
         mi = mass[i] * ih2
@@ -612,6 +599,15 @@ def _next_step(step, E, Et, dec, bad):
 
 
 @njit(cache=True, error_model="numpy")
+def _best_step(step, E, Et, dec):
+    """Reference: ``fem.best_step``."""
+    curv = Et - E - dec
+    if not curv > 0:
+        return 1.0
+    return min(1.0, -dec * step / (2.0 * curv))
+
+
+@njit(cache=True, error_model="numpy")
 def _guard(m, s):
     """``s.guard``: the tets upright at the safe start ``s.Xs`` (above ``fem.GUARD_MIN`` of their
     rest volume): none of them may turn over; and the viscosity's frames there (``s.Dn``, ``s.von``)."""
@@ -653,6 +649,7 @@ def _solve(m, s):
     npairs = 0
     head = 0  # the oldest pair's slot (a ring of mem slots)
     it = 0
+    start = 1.0  # the line search's first trial: the best step along the last direction (at most 1)
     h2 = m.h * m.h
     while it < m.max_iter:
         left = 0.0  # the force left moves no point by tol_x in a step: converged
@@ -682,7 +679,7 @@ def _solve(m, s):
                 for c in range(3):
                     d[i, c] = -Xt[i, c]
             _hold(m, X, d, held)
-        step = 1.0
+        step = start
         Et = 0.0
         accepted = False
         for _ in range(LINE_SEARCH_HALVINGS):
@@ -705,6 +702,7 @@ def _solve(m, s):
             npairs = 0
             head = 0
             continue
+        start = _best_step(step, E, Et, dec)
         _reduce(m, Xt, gt, rt, heldt)
         sy = ss = smax = 0.0
         for i in range(n):

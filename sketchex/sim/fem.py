@@ -244,13 +244,55 @@ def elastic_gradient(X: np.ndarray, el: Elements, B: np.ndarray, snh) -> tuple[f
 # ------------------------------------------------------------------ examples
 
 
+SQRT_NEWTON_MAX = 40  # Newton steps at most for tr U (from above it takes 4 to 8; a step below round-off ends it)
+SQRT_RANK_ONE = 1e-8  # (s1 + s2)(s2 + s3)(s3 + s1) below this of (tr U)^3: F of rank one or nearly (a tet squashed onto a segment, two stretches below about 1e-8 of the third), U = C / sqrt(tr C), off by about that much (the formula loses its digits there)
+
+
+def right_stretches(F: np.ndarray) -> np.ndarray:
+    """The right stretch ``U = sqrt(F^T F) (m, 3, 3)`` of maps ``F (m, 3, 3)`` from the
+    invariants (Hoger and Carlson 1984; Franca 1989), without an eigen-decomposition:
+
+        U = (-C^2 + (a^2 - b) C + a c I) / (a b - c),   C = F^T F,
+
+    ``a = tr U``, ``b = ii(U) = (a^2 - tr C) / 2``, ``c = det U = |det F|``. ``a`` is the largest
+    root of ``f(a) = b^2 - 2 a c - ii(C)``, a simple one (``f' = 2 (a b - c) = 2 (s1 + s2)(s2 +
+    s3)(s3 + s1) > 0``, ``s_i`` the eigenvalues of ``U``) with ``f`` convex beyond it: Newton from
+    the bound ``sqrt(3 tr C)`` comes down to it monotonically. The invariants come from ``F``
+    (``tr C = |F|^2``, ``ii(C) = |cof F|^2``, ``det F``), not from ``C``, so a squashed tet loses
+    no digits to ``C``'s squared condition. Exact at ``F = I``; within 1e-13 of ``R diag(s) R^T``
+    for ``s`` from 1e-4 to 10, coinciding or not, flattened or onto a segment (tested); about 4
+    times faster in the kernel than the Jacobi eigen-decomposition it replaced."""
+    F = np.asarray(F, float)
+    C = np.swapaxes(F, 1, 2) @ F
+    i1 = (F * F).sum((1, 2))
+    cof = cofactor(F)
+    i2 = (cof * cof).sum((1, 2))
+    c = np.abs((F[:, :, 0] * cof[:, :, 0]).sum(1))
+    a = np.sqrt(3.0 * i1)
+    on = np.ones(len(F), bool)
+    for _ in range(SQRT_NEWTON_MAX):
+        b = 0.5 * (a * a - i1)
+        fp = 2.0 * (a * b - c)
+        on &= fp > 0
+        if not on.any():
+            break
+        step = np.where(on, (b * b - 2.0 * a * c - i2) / np.where(on, fp, 1.0), 0.0)
+        a = a - step
+        on &= np.abs(step) > 1e-15 * a
+    b = 0.5 * (a * a - i1)
+    den = a * b - c
+    flat = ~(den > SQRT_RANK_ONE * a**3)
+    den = np.where(flat, 1.0, den)
+    U = (-(C @ C) + (a * a - b)[:, None, None] * C + (a * c)[:, None, None] * np.eye(3)) / den[:, None, None]
+    U[flat] = C[flat] / np.sqrt(np.maximum(i1[flat], 1e-300))[:, None, None]
+    return U
+
+
 def tet_stretches(X: np.ndarray, el: Elements) -> np.ndarray:
-    """Right stretch ``U = sqrt(F^T F) (m, 3, 3)`` of every tet at ``X``: the polar
-    decomposition's ``R^T F`` where ``det F > 0``, and still a rotation-invariant measure of
-    the tet's shape (its mirror image's stretch) where it is inverted."""
-    F = deformation_gradients(X, el.T, el.Dm_inv)
-    lam, Q = np.linalg.eigh(np.swapaxes(F, 1, 2) @ F)
-    return np.einsum("mij,mj,mkj->mik", Q, np.sqrt(np.maximum(lam, 0.0)), Q)
+    """Right stretch ``U = sqrt(F^T F) (m, 3, 3)`` of every tet at ``X`` (:func:`right_stretches`):
+    the polar decomposition's ``R^T F`` where ``det F > 0``, and still a rotation-invariant
+    measure of the tet's shape (its mirror image's stretch) where it is inverted."""
+    return right_stretches(deformation_gradients(X, el.T, el.Dm_inv))
 
 
 @dataclass(frozen=True)
@@ -372,6 +414,18 @@ def next_step(step: float, E: float, Et: float, dec: float, bad: bool) -> float:
     return min(0.5 * step, max(0.1 * step, -slope * step * step / (2.0 * curv)))
 
 
+def best_step(step: float, E: float, Et: float, dec: float) -> float:
+    """The next line search's first trial after ``step`` was taken: the minimum of the parabola
+    through ``E`` at 0 (slope ``dec / step``) and ``Et`` at ``step``, at most 1 (1 where the
+    parabola has no minimum). Near a contact or a drag the quasi-Newton direction overshoots
+    by a steady factor, and a first trial of 1 was refused there about half the time; this
+    start halved the cow's landing and tripled its drag's speed (``docs/simulation.md``)."""
+    curv = Et - E - dec
+    if not curv > 0:
+        return 1.0
+    return min(1.0, -dec * step / (2.0 * curv))
+
+
 def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elements, B: np.ndarray, snh, h: float, factor: Factor, free: np.ndarray, col: Colliders,
                     tol_x: float, max_iter: int, reach: float, friction: tuple | None = None, kb: float = 0.0,
                     eta: float = 0.0) -> tuple[np.ndarray, np.ndarray, int, int]:
@@ -418,6 +472,7 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
     r, held = _reduced(g, X, col, reach, free)
     S, Y = [], []
     it = 0
+    start = 1.0  # the line search's first trial (best_step)
     hm = h * h / el.mass[:, None]
     while it < max_iter and (it == 0 or float(np.abs(r * hm).max()) > tol_x):  # converged: what is left of the force moves no point by tol_x in a step (one iteration at least: a force as small as gravity's in a short step is below that, every step)
         it += 1
@@ -436,7 +491,7 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
         if not float((r * d).sum()) < 0:  # not a descent direction (curvature pairs gone stale): start over from H0
             S, Y = [], []
             d = _hold(-H0_inv(r), held)
-        step = 1.0
+        step = start
         accepted = False
         for _ in range(LINE_SEARCH_HALVINGS):
             Xn, _ = project(X + step * d, col, free)
@@ -453,6 +508,7 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
                 break
             S, Y = [], []
             continue
+        start = best_step(step, E, En, dec)
         s = Xn - X
         rn, held = _reduced(gn, Xn, col, reach, free)
         yv = rn - r
