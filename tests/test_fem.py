@@ -78,13 +78,25 @@ def test_right_stretches_from_invariants():
     np.testing.assert_allclose(out, U_true[:, [0, 1, 2, 0, 0, 1], [0, 1, 2, 1, 2, 2]], atol=1e-13)
 
 
-def test_best_step_is_the_parabola_minimum():
-    E0, slope, c = 5.0, -4.0, 3.0  # E(a) = E0 + slope a + c a^2: minimum at 2/3
-    for step in (0.25, 0.5, 1.0):
-        assert fem.best_step(step, E0, E0 + slope * step + c * step * step, slope * step) == pytest.approx(2 / 3)
-        assert K._best_step(step, E0, E0 + slope * step + c * step * step, slope * step) == pytest.approx(2 / 3)
-    assert fem.best_step(0.5, E0, E0 + slope * 0.5 + 0.1 * 0.25, slope * 0.5) == 1.0  # the minimum beyond 1
+def test_best_step_is_the_parabola_minimum_when_short():
+    E0, slope = 5.0, -4.0
+    for c, best in ((8.0, 0.25), (3.0, 1.0)):  # E(a) = E0 + slope a + c a^2: minimum at 1/4 (short: taken), at 2/3 (not short: 1)
+        for step in (0.25, 0.5, 1.0):
+            Et = E0 + slope * step + c * step * step
+            assert fem.best_step(step, E0, Et, slope * step) == pytest.approx(best)
+            assert K._best_step(step, E0, Et, slope * step) == pytest.approx(best)
     assert fem.best_step(0.5, E0, E0 + slope * 0.5 - 1.0, slope * 0.5) == 1.0  # concave: no minimum
+
+
+def test_spot_dropped_on_the_default_material_gets_its_shape_back(shared):
+    """Spot (31,407 tets) dropped 0.3 m at the default 3e5 Pa: squashed 5-6% on landing, it
+    stands up again (0.7-0.9% off its rest shape after 3 s, as with a 5x tighter tolerance).
+    When a step the line search cut short ended the solve, it stayed 5-6% off."""
+    from sketchex.tools.bench_material import DT, _normalised
+    m = _normalised(mesh_mod.load_mesh(shared / "spot" / "spot.vtu"))
+    f = drop(m, Params(dt=DT), 3.0, record_every=10)
+    assert f["max_error"] > 0.04 and f["inverted_end"] == 0
+    assert f["end_error"] < 0.015
 
 
 def test_compiled_parts_match_numpy():

@@ -26,7 +26,7 @@ from . import fem
 from ._step_kernels import _clone, _handle_offset
 from ._step_kernels import _weights as _weight_solve
 from .colliders import PLANE, SPHERE
-from .fem import ARMIJO, BARRIER_FROM, LINE_SEARCH_HALVINGS, SQRT_NEWTON_MAX, SQRT_RANK_ONE
+from .fem import ARMIJO, BARRIER_FROM, LINE_SEARCH_HALVINGS, SHORT_STEP, SQRT_NEWTON_MAX, SQRT_RANK_ONE
 
 BLOCK = 256  # tets a block of the weights' sums takes (the threaded build's unit of work)
 PARTS = ("weights (stretches, least squares, clamp)", "rest maps toward the blend (B = Dm^-1 Ub^-1)", "energy and gradient (per tet, gathered per point)",
@@ -604,7 +604,8 @@ def _best_step(step, E, Et, dec):
     curv = Et - E - dec
     if not curv > 0:
         return 1.0
-    return min(1.0, -dec * step / (2.0 * curv))
+    a = -dec * step / (2.0 * curv)
+    return a if a < SHORT_STEP else 1.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -702,6 +703,7 @@ def _solve(m, s):
             npairs = 0
             head = 0
             continue
+        cut = step / start  # 1: the first trial taken
         start = _best_step(step, E, Et, dec)
         _reduce(m, Xt, gt, rt, heldt)
         sy = ss = smax = 0.0
@@ -727,7 +729,7 @@ def _solve(m, s):
         r[:] = rt
         held[:] = heldt
         E = Et
-        if smax <= m.tol_x:
+        if smax <= cut * m.tol_x:  # a step the line search cut short is no sign of convergence
             break
     return it, evals
 

@@ -58,6 +58,7 @@ from .shape_matching import clamp_weights, resting_speed, vertex_masses
 LBFGS_MEMORY = 5  # curvature pairs kept (Liu et al. 2017 use 5)
 ARMIJO = 1e-4  # sufficient decrease of the line search
 LINE_SEARCH_HALVINGS = 12  # a step is halved at most this many times
+SHORT_STEP = 0.5  # a line search starts where the last one's parabola had its minimum when that is below this, else at 1 (best_step)
 CONTACT_REL = 1e-9  # a point within this many body diagonals of a collider touches it
 BARRIER_FROM = 0.2  # a guarded tet squeezed below this fraction of its volume meets a barrier (fem.barrier)
 GUARD_MIN = 0.0  # a tet above this fraction of its rest volume at a step's start may not turn over in the step: every upright tet (at 1e-4, a sliver in the cow's hoof, held by the barrier near flat, fell below it and turned over; guarding all of them took fewer iterations there)
@@ -423,7 +424,8 @@ def best_step(step: float, E: float, Et: float, dec: float) -> float:
     curv = Et - E - dec
     if not curv > 0:
         return 1.0
-    return min(1.0, -dec * step / (2.0 * curv))
+    a = -dec * step / (2.0 * curv)
+    return a if a < SHORT_STEP else 1.0
 
 
 def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elements, B: np.ndarray, snh, h: float, factor: Factor, free: np.ndarray, col: Colliders,
@@ -508,6 +510,7 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
                 break
             S, Y = [], []
             continue
+        cut = step / start  # 1: the first trial taken
         start = best_step(step, E, En, dec)
         s = Xn - X
         rn, held = _reduced(gn, Xn, col, reach, free)
@@ -519,7 +522,7 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
                 S.pop(0)
                 Y.pop(0)
         X, E, g, r = Xn, En, gn, rn
-        if float(np.abs(s).max()) <= tol_x:
+        if float(np.abs(s).max()) <= cut * tol_x:  # a step the line search cut short is no sign of convergence
             break
     return X, g, it, evals
 
