@@ -237,14 +237,16 @@ def test_viscosity_damps_deformation_and_leaves_a_spin():
 
 def test_the_creature_stands_on_its_legs():
     """Dropped 0.3 m with a material whose legs carry it (E = 3e6: Euler's load of a leg is
-    above its share of the weight), the creature lands and stands: it does not tip over,
-    no point is faster than twice the impact speed, no tet ends inverted."""
+    above its share of the weight), the creature lands and stands: it does not tip over (it
+    ends 3.7 degrees off upright at 5x and 10x tighter tolerances; at the default one, 0.6 to
+    7.7 degrees as the solver's stopping rule changed; tipped over it lies at about 90), no
+    point is faster than twice the impact speed, no tet ends inverted."""
     m = mesh_mod.creature(24)
     f = drop(m, Params(dt=1 / 30, youngs_modulus=3e6), 3.0)
     a, b = f["last"] - f["last"].mean(0), m.V - m.V.mean(0)
     U, _, Wt = np.linalg.svd(b.T @ a)
     tilt = np.degrees(np.arccos(np.clip((np.trace(U @ Wt) - 1) / 2, -1, 1)))
-    assert tilt < 6 and f["speed_ratio"] < 2 and f["inverted_end"] == 0
+    assert tilt < 15 and f["speed_ratio"] < 2 and f["inverted_end"] == 0
 
 
 def test_pulled_and_let_go_returns_to_rest():

@@ -599,12 +599,18 @@ def _next_step(step, E, Et, dec, bad):
 
 
 @njit(cache=True, error_model="numpy")
-def _best_step(step, E, Et, dec):
-    """Reference: ``fem.best_step``."""
+def _parabola_min(step, E, Et, dec):
+    """Reference: ``fem.parabola_min``."""
     curv = Et - E - dec
     if not curv > 0:
-        return 1.0
-    a = -dec * step / (2.0 * curv)
+        return np.inf
+    return -dec * step / (2.0 * curv)
+
+
+@njit(cache=True, error_model="numpy")
+def _best_step(step, E, Et, dec):
+    """Reference: ``fem.best_step``."""
+    a = _parabola_min(step, E, Et, dec)
     return a if a < SHORT_STEP else 1.0
 
 
@@ -703,8 +709,8 @@ def _solve(m, s):
             npairs = 0
             head = 0
             continue
-        cut = step / start  # 1: the first trial taken
-        start = _best_step(step, E, Et, dec)
+        best = _parabola_min(step, E, Et, dec)
+        start = best if best < SHORT_STEP else 1.0  # _best_step
         _reduce(m, Xt, gt, rt, heldt)
         sy = ss = smax = 0.0
         for i in range(n):
@@ -729,7 +735,7 @@ def _solve(m, s):
         r[:] = rt
         held[:] = heldt
         E = Et
-        if smax <= cut * m.tol_x:  # a step the line search cut short is no sign of convergence
+        if max(smax, smax / step * min(1.0, best)) <= m.tol_x:  # what the best step along the direction would move: a step cut short is no sign of convergence
             break
     return it, evals
 

@@ -416,16 +416,21 @@ def next_step(step: float, E: float, Et: float, dec: float, bad: bool) -> float:
 
 
 def best_step(step: float, E: float, Et: float, dec: float) -> float:
-    """The next line search's first trial after ``step`` was taken: the minimum of the parabola
-    through ``E`` at 0 (slope ``dec / step``) and ``Et`` at ``step``, at most 1 (1 where the
-    parabola has no minimum). Near a contact or a drag the quasi-Newton direction overshoots
-    by a steady factor, and a first trial of 1 was refused there about half the time; this
-    start halved the cow's landing and tripled its drag's speed (``docs/simulation.md``)."""
+    """The next line search's first trial after ``step`` was taken: :func:`parabola_min` where
+    it is below ``SHORT_STEP``, else 1. Near a contact or a drag the quasi-Newton direction
+    overshoots by a steady factor, and a first trial of 1 was refused there about half the
+    time (``docs/simulation.md``); elsewhere 1, the quasi-Newton step."""
+    a = parabola_min(step, E, Et, dec)
+    return a if a < SHORT_STEP else 1.0
+
+
+def parabola_min(step: float, E: float, Et: float, dec: float) -> float:
+    """The minimum of the parabola through the energy ``E`` at 0 (slope ``dec / step``) and
+    ``Et`` at ``step``, as a fraction of the direction (``inf`` where it has none)."""
     curv = Et - E - dec
     if not curv > 0:
-        return 1.0
-    a = -dec * step / (2.0 * curv)
-    return a if a < SHORT_STEP else 1.0
+        return np.inf
+    return -dec * step / (2.0 * curv)
 
 
 def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elements, B: np.ndarray, snh, h: float, factor: Factor, free: np.ndarray, col: Colliders,
@@ -435,7 +440,9 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
     targets), every iterate projected out of the colliders: projected L-BFGS with the
     prefactored initial Hessian, the points a collider holds kept on it within an iteration.
     It stops when the force left (the reduced gradient) would move no point by ``tol_x`` in
-    one step (``|r_i| h^2 / m_i``), or a step moved none by more, after one iteration at least.
+    one step (``|r_i| h^2 / m_i``), or neither the step taken nor the best step along its
+    direction (:func:`parabola_min`, at most the whole direction) moves any point by more,
+    after one iteration at least.
 
     No tet that is upright at ``Xsafe`` (the step's start, fixed points at their targets;
     above ``GUARD_MIN`` of its rest volume) turns over: an iterate that would turn one is refused by the line search, and the solve
@@ -510,7 +517,7 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
                 break
             S, Y = [], []
             continue
-        cut = step / start  # 1: the first trial taken
+        best = parabola_min(step, E, En, dec)
         start = best_step(step, E, En, dec)
         s = Xn - X
         rn, held = _reduced(gn, Xn, col, reach, free)
@@ -522,7 +529,8 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
                 S.pop(0)
                 Y.pop(0)
         X, E, g, r = Xn, En, gn, rn
-        if float(np.abs(s).max()) <= cut * tol_x:  # a step the line search cut short is no sign of convergence
+        smax = float(np.abs(s).max())
+        if max(smax, smax / step * min(1.0, best)) <= tol_x:  # what the best step along the direction would move: a step cut short is no sign of convergence
             break
     return X, g, it, evals
 
