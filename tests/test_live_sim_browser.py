@@ -72,6 +72,9 @@ def test_play_see_frames_drag_a_leg_and_let_go(browser, tmp_path):  # noqa: F811
         held = session.live.held()
         assert held is not None and len(held[0]) > 3
         verts, targets = held
+        deadline = time.monotonic() + 5  # the handle goes no farther in a step than keeps the tets upright: a loaded machine's few frames may not have got there yet
+        while not np.allclose(session.live.sim.state.X[verts], targets, atol=1e-9) and time.monotonic() < deadline:
+            time.sleep(0.05)
         np.testing.assert_allclose(session.live.sim.state.X[verts], targets, atol=1e-9)  # where the handle puts them
         assert np.linalg.norm(on_screen(page, leg) - target) < 3.0  # the leg under the pointer
         page.mouse.up()

@@ -3,8 +3,8 @@ call (weights, the tets' rest maps toward their blended example, the projected L
 with the prefactored initial Hessian's triangular solves, the contacts, the drag), and
 several steps a call with the frames recorded inside it, as the shape-matching step does.
 
-Two builds, threaded (the tets, the points and the three coordinates' solves over both cores)
-and serial; every sum is made per block and added in block order, so both give the same
+Two builds, threaded (the passes over the tets and the points on both cores; the triangular
+solves serial, the three coordinates in one sweep) and serial; every sum is made per block and added in block order, so both give the same
 numbers bit for bit (tested). ``fem_steps`` is tested against ``fem.step_reference``, the
 signed distances against ``colliders.signed_distance``, the stretches against ``fem.tet_stretches``.
 
@@ -376,7 +376,7 @@ def _tet_stretch(t, X, T, Dm_inv):
 
 
 # ------------------------------------------------------------------ the step's parts
-# Only the passes over tets and points and the three coordinates' solves run in parallel
+# Only the passes over tets and points run in parallel
 # (prange); the L-BFGS vector algebra is a few sweeps over 3n numbers, serial (and so summed
 # in one order in both builds).
 
