@@ -1,7 +1,8 @@
 """The drawing page's live simulation, measured in a real browser (headless Chromium): the
 frames per second the page shows while the simulation plays, and the time from a pointer move
 (a drag of the body in the 3D view) to the frame that includes it drawn (the page's own
-clock), on the creature with its eight examples (``experiments/creature_eight_strokes.toml``,
+clock), and how far the held vertices are from the pointer's place after each move (the
+handle goes no farther in a step than keeps the tets it touches upright), on the creature with its eight examples (``experiments/creature_eight_strokes.toml``,
 the default solver), on the paper's ball, and on the cow (``../shared/data/real/cow.vtu``,
 17,256 tets, four named deformations as its examples, dropped 0.3 m onto a floor; skipped,
 with a line saying so, when the shared data is not beside the checkout).
@@ -79,11 +80,12 @@ def measure_one(browser, path: Path, seconds: float) -> dict:
         page.mouse.down()
         page.wait_for_function("() => live.grab && live.grab.point !== null")
         page.evaluate("() => { live.latencies = []; live.applied = []; live.renderMs = []; }")
-        t0, k = time.perf_counter(), 0
+        t0, k, behind = time.perf_counter(), 0, []
         while time.perf_counter() - t0 < seconds:
             k += 1
             page.mouse.move(*(start + [40 * np.sin(k / 10), -30 + 20 * np.cos(k / 13)]))
             page.wait_for_timeout(16)
+            behind.append(_handle_behind(session))
         page.wait_for_timeout(300)
         lat, applied, render = page.evaluate("() => [live.latencies, live.applied, live.renderMs]")
         page.mouse.up()
@@ -92,7 +94,24 @@ def measure_one(browser, path: Path, seconds: float) -> dict:
             "dt": session.live.sim.p.dt if session.live.sim is not None else None, "fps_shown_median": statistics.median(fps), "fps_mean": mean_fps,
             "sim_seconds_per_second": sim_rate, "moves": k, "latency_ms_median": statistics.median(lat) if lat else None,
             "latency_ms_p90": float(np.percentile(lat, 90)) if lat else None, "latency_ms_max": max(lat) if lat else None,
-            "move_applied_ms_median": statistics.median(applied) if applied else None, "render_ms_median": statistics.median(render) if render else None}
+            "move_applied_ms_median": statistics.median(applied) if applied else None, "render_ms_median": statistics.median(render) if render else None,
+            **_spread("behind_pct", [b for b in behind if b is not None])}
+
+
+def _handle_behind(session) -> float | None:
+    """How far the held vertices are from where the mouse's handle is to take them (the
+    pointer's place), in percent of the body's diagonal, now (read between the steps' writes:
+    a measurement, not a figure the page uses); None when nothing is held."""
+    sim = session.live.sim
+    held, target = (getattr(sim, "_held", None), getattr(sim, "_hold_target", None)) if sim is not None else (None, None)
+    if held is None or target is None or len(held) != len(target):
+        return None
+    return float(100 * np.linalg.norm(sim.state.X[held] - target, axis=1).max() / sim.diagonal)
+
+
+def _spread(name: str, values: list[float]) -> dict:
+    return {f"{name}_median": float(np.median(values)) if values else None, f"{name}_p90": float(np.percentile(values, 90)) if values else None,
+            f"{name}_at_target": float(np.mean(np.asarray(values) < 1e-6)) if values else None}
 
 
 def measure(out: Path, seconds: float = 5.0, only: list[str] | None = None) -> list[dict]:
@@ -125,11 +144,14 @@ def main(argv=None):
     ap.add_argument("--only", nargs="+", choices=CASES, help="these cases only")
     a = ap.parse_args(argv)
     rows = measure(a.out, a.seconds, a.only)
-    print("| experiment | tets (surface vertices) | examples | frames/s shown: median (mean) | simulated s per s | pointer move to moved body drawn, ms: median (p90, max) | of which: move applied on the server, a frame drawn (medians, ms) |")
-    print("|---|---|---|---|---|---|---|")
+    print("| experiment | tets (surface vertices) | examples | frames/s shown: median (mean) | simulated s per s | pointer move to moved body drawn, ms: median (p90, max) | of which: move applied on the server, a frame drawn (medians, ms) "
+          "| held vertices behind the pointer, % of the diagonal: median (p90); share of moves at it |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         lat = f"{r['latency_ms_median']:.0f} ({r['latency_ms_p90']:.0f}, {r['latency_ms_max']:.0f})" if r["latency_ms_median"] is not None else "-"
-        print(f"| {r['experiment']} | {r['tets']:,} ({r['surface_vertices']}) | {r['examples']} | {r['fps_shown_median']:.0f} ({r['fps_mean']:.1f}) | {r['sim_seconds_per_second']:.2f} | {lat} | {r['move_applied_ms_median'] or 0:.0f}, {r['render_ms_median'] or 0:.0f} |")
+        behind = f"{r['behind_pct_median']:.1f} ({r['behind_pct_p90']:.1f}); {100 * r['behind_pct_at_target']:.0f}%" if r["behind_pct_median"] is not None else "-"
+        print(f"| {r['experiment']} | {r['tets']:,} ({r['surface_vertices']}) | {r['examples']} | {r['fps_shown_median']:.0f} ({r['fps_mean']:.1f}) | {r['sim_seconds_per_second']:.2f} | {lat} "
+              f"| {r['move_applied_ms_median'] or 0:.0f}, {r['render_ms_median'] or 0:.0f} | {behind} |")
     print(f"wrote {a.out / 'bench_live.json'}")
 
 
