@@ -83,9 +83,9 @@ def test_best_step_is_the_parabola_minimum_when_short():
     for c, best in ((8.0, 0.25), (3.0, 1.0)):  # E(a) = E0 + slope a + c a^2: minimum at 1/4 (short: taken), at 2/3 (not short: 1)
         for step in (0.25, 0.5, 1.0):
             Et = E0 + slope * step + c * step * step
-            assert fem.best_step(step, E0, Et, slope * step) == pytest.approx(best)
-            assert K._best_step(step, E0, Et, slope * step) == pytest.approx(best)
-    assert fem.best_step(0.5, E0, E0 + slope * 0.5 - 1.0, slope * 0.5) == 1.0  # concave: no minimum
+            assert fem.best_step(fem.parabola_min(step, E0, Et, slope * step)) == pytest.approx(best)
+            assert K._best_step(K._parabola_min(step, E0, Et, slope * step)) == pytest.approx(best)
+    assert fem.best_step(fem.parabola_min(0.5, E0, E0 + slope * 0.5 - 1.0, slope * 0.5)) == 1.0  # concave: no minimum
 
 
 def test_spot_dropped_on_the_default_material_gets_its_shape_back(shared):

@@ -4,8 +4,8 @@ with the prefactored initial Hessian's triangular solves, the contacts, the drag
 several steps a call with the frames recorded inside it, as the shape-matching step does.
 
 Two builds, threaded (the passes over the tets and the points on both cores; the triangular
-solves serial, the three coordinates in one sweep) and serial; every sum is made per block and added in block order, so both give the same
-numbers bit for bit (tested). ``fem_steps`` is tested against ``fem.step_reference``, the
+solves serial, the three coordinates in one sweep) and serial; every sum is made per block
+and added in block order, so both give the same numbers bit for bit (tested). ``fem_steps`` is tested against ``fem.step_reference``, the
 signed distances against ``colliders.signed_distance``, the stretches against ``fem.tet_stretches``.
 
 The handles' paths and the weights' solve are the shape-matching step's
@@ -608,10 +608,9 @@ def _parabola_min(step, E, Et, dec):
 
 
 @njit(cache=True, error_model="numpy")
-def _best_step(step, E, Et, dec):
+def _best_step(best):
     """Reference: ``fem.best_step``."""
-    a = _parabola_min(step, E, Et, dec)
-    return a if a < SHORT_STEP else 1.0
+    return best if best < SHORT_STEP else 1.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -710,7 +709,7 @@ def _solve(m, s):
             head = 0
             continue
         best = _parabola_min(step, E, Et, dec)
-        start = best if best < SHORT_STEP else 1.0  # _best_step
+        start = _best_step(best)
         _reduce(m, Xt, gt, rt, heldt)
         sy = ss = smax = 0.0
         for i in range(n):

@@ -415,13 +415,12 @@ def next_step(step: float, E: float, Et: float, dec: float, bad: bool) -> float:
     return min(0.5 * step, max(0.1 * step, -slope * step * step / (2.0 * curv)))
 
 
-def best_step(step: float, E: float, Et: float, dec: float) -> float:
-    """The next line search's first trial after ``step`` was taken: :func:`parabola_min` where
-    it is below ``SHORT_STEP``, else 1. Near a contact or a drag the quasi-Newton direction
-    overshoots by a steady factor, and a first trial of 1 was refused there about half the
-    time (``docs/simulation.md``); elsewhere 1, the quasi-Newton step."""
-    a = parabola_min(step, E, Et, dec)
-    return a if a < SHORT_STEP else 1.0
+def best_step(best: float) -> float:
+    """The next line search's first trial, from the last one's :func:`parabola_min` ``best``:
+    ``best`` where it is below ``SHORT_STEP``, else 1. Near a contact or a drag the
+    quasi-Newton direction overshoots by a steady factor, and a first trial of 1 was refused
+    there about half the time (``docs/simulation.md``); elsewhere 1, the quasi-Newton step."""
+    return best if best < SHORT_STEP else 1.0
 
 
 def parabola_min(step: float, E: float, Et: float, dec: float) -> float:
@@ -518,7 +517,7 @@ def solve_positions(y: np.ndarray, X0: np.ndarray, Xsafe: np.ndarray, el: Elemen
             S, Y = [], []
             continue
         best = parabola_min(step, E, En, dec)
-        start = best_step(step, E, En, dec)
+        start = best_step(best)
         s = Xn - X
         rn, held = _reduced(gn, Xn, col, reach, free)
         yv = rn - r

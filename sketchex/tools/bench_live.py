@@ -2,10 +2,11 @@
 frames per second the page shows while the simulation plays, and the time from a pointer move
 (a drag of the body in the 3D view) to the frame that includes it drawn (the page's own
 clock), and how far the held vertices are from the pointer's place after each move (the
-handle goes no farther in a step than keeps the tets it touches upright), on the creature with its eight examples (``experiments/creature_eight_strokes.toml``,
-the default solver), on the paper's ball, and on the cow (``../shared/data/real/cow.vtu``,
-17,256 tets, four named deformations as its examples, dropped 0.3 m onto a floor; skipped,
-with a line saying so, when the shared data is not beside the checkout).
+handle goes no farther in a step than keeps the tets it touches upright), on the creature
+with its eight examples (``experiments/creature_eight_strokes.toml``, the default solver), on
+the paper's ball, and on the cow (``../shared/data/real/cow.vtu``, 17,256 tets, four named
+deformations as its examples, dropped 0.3 m onto a floor; skipped, with a line saying so,
+when the shared data is not beside the checkout).
 
     python -m sketchex.tools.bench_live [--out DIR] [--seconds S] [--only NAME ...]
 
